@@ -1,0 +1,467 @@
+"""Batched multi-UAV corridor simulator: E environments x M UAV slots in one set of numpy arrays.
+
+``step`` has no Python loop over UAVs or environments; only episode generation (``reset`` and autoreset)
+loops over the environments it regenerates.
+
+Frames: every array here is in the global frame; the observation encoder moves things into each UAV's
+current-corridor frame.  Units: m, s, m/s, m/s^2.
+
+Per step, for every flying UAV:
+
+1. the commanded acceleration (global) is limited to the a_max ball, the velocity integrated and clipped to
+   v_max keeping its direction, the position advanced with the average velocity (paper section III-A);
+2. incidents are found *inside* the step (``incident_check="in_step"``, default): the trajectory is
+   sampled at S+1 instants, closest approaches between bodies are taken exactly on each chord, and the
+   corridor membership of every sample is tested; ``"endpoint"`` is the paper's step-end rule;
+3. the earliest event decides: collision (UAV, then NCFO) before a breach or an arrival in the same
+   sub-interval; a UAV that arrives, collides or breaches is removed from the episode;
+4. corridor hand-over happens when the end position has passed the current corridor's end plane.
+
+Rewards (paper section IV): -0.2 per step flown, +40 per corridor end passed (the last one pays +160
+instead), -140 breach, -80 collision, -10 once per step if a UAV sensed (at the step start) another UAV
+that collided during the step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .geometry import PATTERNS_EVALUATION, Route, RouteArrays, rotate_into, span_and_wall
+from .kinematics import clip_norm, norm3, first_true, integrate, positions_in_step, segment_min_distance
+from .observation import CORRIDOR_TOKENS, EncodedObservation, encode, select_sensed
+from .scenario import DEFAULT_SCENARIO, Scenario
+
+__all__ = [
+    "FLYING", "ARRIVED", "COLLIDED_UAV", "COLLIDED_NCFO", "BREACHED", "TIMED_OUT", "ABSENT",
+    "STATUS_NAMES", "CorridorEnv", "StepResult", "EpisodeOutcome", "release_spots",
+    "policy_action_to_local_accel",
+]
+
+FLYING, ARRIVED, COLLIDED_UAV, COLLIDED_NCFO, BREACHED, TIMED_OUT = 0, 1, 2, 3, 4, 5
+ABSENT = -1  # slot not used in this episode
+STATUS_NAMES = {FLYING: "flying", ARRIVED: "arrived", COLLIDED_UAV: "collided_uav",
+                COLLIDED_NCFO: "collided_ncfo", BREACHED: "breached", TIMED_OUT: "timed_out"}
+
+GEOMETRY_TOL = 1e-9     # m: tolerance on plane and wall tests (release spots lie exactly on a plane)
+NCFO_WAYPOINTS = 64     # waypoints drawn per mobile NCFO at reset, cycled
+INCIDENT_CHECKS = ("in_step", "endpoint")
+
+
+def release_spots(scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
+    """The hexagonal release grid: (37, 2) coordinates (m) on the start plane, pitch 0.6 m, radius <= 2 m."""
+    pitch, limit = scenario.release_spacing, scenario.release_radius
+    n = int(np.ceil(limit / pitch)) + 1
+    q, r = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+    xy = np.stack([pitch * (q + 0.5 * r), pitch * (np.sqrt(3.0) / 2.0) * r], axis=-1).reshape(-1, 2)
+    xy = xy[np.linalg.norm(xy, axis=1) <= limit + 1e-9]
+    return xy[np.lexsort((xy[:, 1], xy[:, 0]))]
+
+
+def policy_action_to_local_accel(action: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
+    """Paper Eq. 12: Beta-domain action (..., 3) in [0, 1]^3 -> local-frame acceleration (m/s^2).
+
+    rho = u0 in [0, 1], theta = -pi + 2 pi u1 in [-pi, pi], phi = pi u2 in [0, pi]; all three are used.
+    """
+    u = np.asarray(action, dtype=float)
+    rho, theta, phi = u[..., 0], np.pi * (2.0 * u[..., 1] - 1.0), np.pi * u[..., 2]
+    return scenario.a_max * np.stack([rho * np.sin(theta) * np.cos(phi), rho * np.sin(theta) * np.sin(phi),
+                                      rho * np.cos(theta)], axis=-1)
+
+
+@dataclass
+class EpisodeOutcome:
+    """What happened to the UAVs of one finished episode."""
+
+    pattern: str
+    status: np.ndarray         # (n,) final status per participating UAV
+    travel_time: np.ndarray    # (n,) s flown until the UAV left the episode (or T_max)
+    path_length: np.ndarray    # (n,) m flown
+    steps: int
+
+    @property
+    def n_uavs(self) -> int:
+        return int(self.status.size)
+
+
+@dataclass
+class StepResult:
+    observation: EncodedObservation   # (E, M, ...) for the UAVs flying next (after any autoreset)
+    reward: np.ndarray                # (E, M)
+    terminated: np.ndarray            # (E, M) arrived, collided or breached this step
+    truncated: np.ndarray             # (E, M) still flying at T_max
+    event: np.ndarray                 # (E, M) status set this step (FLYING where none)
+    episode_done: np.ndarray          # (E,)
+    outcomes: list[EpisodeOutcome] = field(default_factory=list)  # episodes that ended this step
+    corridor_ends: np.ndarray | None = None  # (E, M) corridor end planes passed this step
+
+
+class CorridorEnv:
+    """E environments x M UAVs; the batched core the trainer, the evaluator and the facade share.
+
+    Parameters: ``num_uavs`` is a count or an inclusive (low, high) range drawn per episode (unused slots
+    are ``ABSENT``); ``patterns`` are route type strings drawn uniformly per episode; ``zeta`` is the
+    curriculum complexity; ``object_capacity`` caps the sensed objects passed to the policy (nearest kept;
+    None = as many as sensed).  With ``autoreset`` an environment whose episode ended is regenerated at the
+    end of ``step`` and the finished episode is reported in ``StepResult.outcomes``.
+    """
+
+    def __init__(self, num_envs: int = 1, num_uavs: int | tuple[int, int] = 12,
+                 patterns: Sequence[str] = (PATTERNS_EVALUATION[0],), zeta: float = 1.0,
+                 scenario: Scenario = DEFAULT_SCENARIO, static_ncfos: int | None = None,
+                 mobile_ncfos: int | None = None, incident_check: str = "in_step", substeps: int = 8,
+                 object_capacity: int | None = None, autoreset: bool = False):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        lo, hi = (num_uavs, num_uavs) if np.isscalar(num_uavs) else tuple(num_uavs)
+        n_spots = len(release_spots(scenario))
+        if not (1 <= lo <= hi <= n_spots):
+            raise ValueError(f"num_uavs must lie in [1, {n_spots}] (release spots), got {num_uavs}")
+        if incident_check not in INCIDENT_CHECKS:
+            raise ValueError(f"incident_check must be one of {INCIDENT_CHECKS}, got {incident_check!r}")
+        if isinstance(patterns, str):
+            patterns = (patterns,)
+        for p in patterns:
+            if not p or set(p) - {"c", "t"}:
+                raise ValueError(f"route pattern must be a string of 'c' and 't', got {p!r}")
+        self.scenario = scenario
+        self.num_envs, self.num_uavs = num_envs, hi
+        self.uav_range = (lo, hi)
+        self.patterns = tuple(patterns)
+        self.zeta = float(zeta)
+        self.n_static = scenario.static_ncfos if static_ncfos is None else int(static_ncfos)
+        self.n_mobile = scenario.mobile_ncfos if mobile_ncfos is None else int(mobile_ncfos)
+        self.incident_check = incident_check
+        self.substeps = 1 if incident_check == "endpoint" else int(substeps)
+        self.taus = np.linspace(0.0, 1.0, self.substeps + 1)
+        self.object_capacity = object_capacity
+        self.autoreset = autoreset
+        self._spots = release_spots(scenario)
+
+        e, m, j = num_envs, hi, self.n_static + self.n_mobile
+        self.n_ncfos = j
+        self.route_arrays = RouteArrays.empty(e, max(len(p) for p in self.patterns))
+        self.routes: list[Route | None] = [None] * e
+        self.route_patterns: list[str] = [""] * e
+        self.pos = np.zeros((e, m, 3))
+        self.vel = np.zeros((e, m, 3))
+        self.corridor = np.zeros((e, m), np.int64)
+        self.status = np.full((e, m), ABSENT, np.int8)
+        self.travel_steps = np.zeros((e, m), np.int64)
+        self.path_length = np.zeros((e, m))
+        self.t = np.zeros(e, np.int64)
+        self.ncfo_pos = np.zeros((e, j, 3))
+        self.ncfo_vel = np.zeros((e, j, 3))
+        self.ncfo_speed = np.zeros((e, j))
+        self.ncfo_waypoints = np.zeros((e, j, NCFO_WAYPOINTS, 3))
+        self.ncfo_target = np.zeros((e, j), np.int64)
+        self.ncfo_mobile = np.zeros(j, bool)
+        self.ncfo_mobile[self.n_static:] = True
+        self._seed_root: list[np.random.SeedSequence | None] = [None] * e
+        self._episode_count = np.zeros(e, np.int64)
+        self._pairs = np.triu_indices(m, 1)
+
+    # ------------------------------------------------------------------ episodes
+    @property
+    def flying(self) -> np.ndarray:
+        """(E, M) UAVs still in the episode."""
+        return self.status == FLYING
+
+    def reset(self, seed: int | None = None, episode_seeds: Sequence[int] | None = None) -> EncodedObservation:
+        """Start a new episode in every environment.
+
+        ``seed`` fixes environment e's sequence of episodes (its k-th episode is drawn from
+        SeedSequence(seed).spawn(E)[e] and k); ``episode_seeds`` gives each environment's episode its own
+        seed instead, so an episode does not depend on how episodes are batched.
+        """
+        if episode_seeds is not None:
+            if len(episode_seeds) != self.num_envs:
+                raise ValueError(f"episode_seeds needs {self.num_envs} seeds, got {len(episode_seeds)}")
+            roots = [np.random.SeedSequence(int(s)) for s in episode_seeds]
+        else:
+            roots = np.random.SeedSequence(seed).spawn(self.num_envs)
+        self._seed_root = roots
+        self._episode_count[:] = 0
+        for e in range(self.num_envs):
+            self._new_episode(e)
+        return self.observe()
+
+    def _episode_rng(self, e: int) -> np.random.Generator:
+        root = self._seed_root[e]
+        k = int(self._episode_count[e])
+        self._episode_count[e] += 1
+        if k == 0:
+            return np.random.default_rng(root)
+        return np.random.default_rng(np.random.SeedSequence(root.entropy, spawn_key=root.spawn_key + (k,)))
+
+    def _new_episode(self, e: int) -> None:
+        rng = self._episode_rng(e)
+        s = self.scenario
+        pattern = self.patterns[int(rng.integers(len(self.patterns)))]
+        route = Route.generate(pattern, self.zeta, rng, s)
+        self.routes[e], self.route_patterns[e] = route, pattern
+        self.route_arrays.set_route(e, route)
+
+        n = int(rng.integers(self.uav_range[0], self.uav_range[1] + 1))
+        first = route[0]
+        spots = self._spots[rng.choice(len(self._spots), size=n, replace=False)]
+        self.status[e] = ABSENT
+        self.status[e, :n] = FLYING
+        self.pos[e] = first.start_center
+        self.pos[e, :n] = first.start_center + spots @ first.start_plane_basis()
+        self.vel[e] = 0.0
+        self.corridor[e] = 0
+        self.travel_steps[e] = 0
+        self.path_length[e] = 0.0
+        self.t[e] = 0
+
+        total = route.total_length
+        start = first.start_center
+        for j in range(self.n_ncfos):
+            if not self.ncfo_mobile[j]:  # static: inside a corridor, clear of the release plane
+                arc = rng.uniform(min(4.0, 0.5 * total), total)
+                point, tangent = route.point_at(arc)
+                offset = _random_perpendicular(rng, tangent) * s.tube_radius * 0.9 * np.sqrt(rng.uniform())
+                self.ncfo_pos[e, j] = point + offset
+                self.ncfo_vel[e, j] = 0.0
+                self.ncfo_speed[e, j] = 0.0
+                continue
+            wps = np.empty((NCFO_WAYPOINTS, 3))
+            for w in range(NCFO_WAYPOINTS):
+                while True:
+                    point, _ = route.point_at(rng.uniform(0.0, total))
+                    cand = point + _random_in_ball(rng) * s.ncfo_waypoint_spread
+                    if w > 0 or np.linalg.norm(cand - start) > s.release_radius + 2.0:
+                        break
+                wps[w] = cand
+            self.ncfo_waypoints[e, j] = wps
+            self.ncfo_pos[e, j] = wps[0]
+            self.ncfo_target[e, j] = 1
+            self.ncfo_speed[e, j] = rng.uniform(*s.ncfo_speed_range)
+            self._aim_ncfo(e, j)
+
+    def _aim_ncfo(self, e, j) -> None:
+        """Point NCFOs (e, j) (arrays or scalars) at their current target waypoint at their speed."""
+        target = self.ncfo_waypoints[e, j, self.ncfo_target[e, j] % NCFO_WAYPOINTS]
+        delta = target - self.ncfo_pos[e, j]
+        dist = np.linalg.norm(delta, axis=-1, keepdims=True)
+        self.ncfo_vel[e, j] = delta / np.maximum(dist, 1e-9) * np.asarray(self.ncfo_speed[e, j])[..., None]
+
+    # ------------------------------------------------------------------ observation
+    def current_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """(origin (E, M, 3), rotation (E, M, 3, 3)) of each UAV's current corridor frame."""
+        ra = self.route_arrays
+        eidx = np.arange(self.num_envs)[:, None]
+        return ra.origin[eidx, self.corridor], ra.rotation[eidx, self.corridor]
+
+    def sensed(self, capacity: int | None = None):
+        """For each UAV: indices into [UAVs..., NCFOs...] of the bodies it senses, nearest first.
+
+        Returns (index (E, M, K), valid (E, M, K), body_pos (E, M+J, 3), body_vel, body_is_uav (M+J,)).
+        """
+        m = self.num_uavs
+        body_pos = np.concatenate([self.pos, self.ncfo_pos], axis=1)
+        body_vel = np.concatenate([self.vel, self.ncfo_vel], axis=1)
+        body_valid = np.concatenate([self.flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
+        valid = np.broadcast_to(body_valid[:, None, :], (self.num_envs, m, m + self.n_ncfos)).copy()
+        valid[:, np.arange(m), np.arange(m)] = False
+        valid &= self.flying[:, :, None]
+        index, ok = select_sensed(self.pos, body_pos[:, None], valid, self.scenario.sensing_radius, capacity)
+        is_uav = np.arange(m + self.n_ncfos) < m
+        return index, ok, body_pos, body_vel, is_uav
+
+    def observe(self) -> EncodedObservation:
+        """Encoded observations (E, M, ...) of every slot; rows of non-flying UAVs are meaningless."""
+        origin, rot = self.current_frames()
+        index, ok, body_pos, body_vel, _ = self.sensed(self.object_capacity)
+        eidx = np.arange(self.num_envs)[:, None, None]
+        obj_pos, obj_vel = body_pos[eidx, index], body_vel[eidx, index]
+        ra = self.route_arrays
+        slots = self.corridor[:, :, None] + np.arange(-1, CORRIDOR_TOKENS - 1)
+        cvalid = (slots >= 0) & (slots < ra.n_corridors[:, None, None])
+        slots = np.clip(slots, 0, ra.kind.shape[1] - 1)
+        params = ra.params[eidx, slots]
+        return encode(self.pos, self.vel, origin, rot, params, cvalid, obj_pos, obj_vel, ok)
+
+    def local_to_global(self, accel_local: np.ndarray) -> np.ndarray:
+        """Rotate local-frame vectors (E, M, 3) of each UAV's current corridor into the global frame."""
+        _, rot = self.current_frames()
+        return np.einsum("emij,emj->emi", rot, accel_local)
+
+    # ------------------------------------------------------------------ dynamics
+    def _route_membership(self, samples: np.ndarray, cur: np.ndarray):
+        """Membership of sampled positions (E, M, S+1, 3) along each UAV's route from corridor ``cur``.
+
+        Returns (inside (E, M, S+1): in the current, next or next-but-one corridor;
+        arrived (E, M, S+1): beyond the final end plane; passed (E, M): corridor end planes passed by the
+        last sample, counted in a row from the current one).
+        """
+        ra = self.route_arrays
+        inside = np.zeros(samples.shape[:-1], bool)
+        arrived = np.zeros(samples.shape[:-1], bool)
+        passed = np.zeros(cur.shape, np.int64)
+        last = ra.n_corridors[:, None] - 1
+        # Only UAVs not yet shown inside (or done with) the earlier corridors look one corridor further.
+        todo = np.ones(cur.shape, bool)
+        chain = np.ones(cur.shape, bool)
+        for offset in range(3):
+            e, m = np.nonzero(todo & (cur + offset <= last))
+            if e.size == 0:
+                break
+            k = cur[e, m] + offset
+            local = rotate_into(samples[e, m] - ra.origin[e, k][:, None, :], ra.rotation[e, k])
+            progress, span, wall = span_and_wall(local, ra.kind[e, k][:, None], ra.length[e, k][:, None],
+                                                 ra.major_radius[e, k][:, None], ra.angle[e, k][:, None],
+                                                 ra.tube_radius[e, k][:, None])
+            ins = (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL) & (wall >= -GEOMETRY_TOL)
+            beyond = progress > span
+            inside[e, m] |= ins
+            arrived[e, m] |= (k == last[e, 0])[:, None] & beyond
+            chain[e, m] &= beyond[:, -1]
+            passed[e, m] += chain[e, m]
+            # Look further only where some sample has gone past this corridor's end plane.
+            todo[:] = False
+            todo[e, m] = beyond.any(axis=-1) & (k < last[e, 0])
+        return inside, arrived, passed
+
+    def step(self, accel: np.ndarray) -> StepResult:
+        """Advance every environment by one step with global-frame accelerations (E, M, 3) in m/s^2.
+
+        Commands longer than a_max are scaled onto the a_max ball; rows of non-flying UAVs are ignored.
+        """
+        s = self.scenario
+        accel = np.asarray(accel, dtype=float)
+        if accel.shape != self.pos.shape:
+            raise ValueError(f"accel must have shape {self.pos.shape} (envs, uavs, 3), got {accel.shape}")
+        flying = self.flying
+        if not np.all(np.isfinite(accel[flying])):
+            raise ValueError("accel contains non-finite values for flying UAVs")
+        accel = np.where(flying[..., None], clip_norm(accel, s.a_max), 0.0)
+        pos0, vel0 = self.pos, self.vel
+        pos1, vel1, a_eff = integrate(pos0, vel0, accel, s)
+        samples = positions_in_step(pos0, vel0, a_eff, self.taus, s.dt)  # (E, M, S+1, 3)
+
+        # NCFOs: constant velocity toward the current waypoint, stopping on it.
+        ncfo_step = self.ncfo_vel * s.dt
+        to_target = self.ncfo_waypoints[np.arange(self.num_envs)[:, None], np.arange(self.n_ncfos),
+                                        self.ncfo_target % NCFO_WAYPOINTS] - self.ncfo_pos
+        reach = self.ncfo_mobile & (norm3(to_target) <= norm3(ncfo_step))
+        ncfo_step = np.where(reach[..., None], to_target, ncfo_step)
+        ncfo_samples = self.ncfo_pos[..., None, :] + ncfo_step[..., None, :] * self.taus[:, None]
+
+        n_seg = self.substeps
+        never = n_seg  # segment index meaning "no event"
+        # Corridor membership of the samples after the start point (checked last step).
+        inside, arrived, passed = self._route_membership(samples, self.corridor)
+        arrive_at = first_true(arrived[..., 1:])           # segment in which the final plane is crossed
+        outside = ~inside[..., 1:] & ~arrived[..., 1:]
+        seg = np.arange(n_seg)
+        breach_at = first_true(outside & (seg < arrive_at[..., None]))
+
+        # UAV-UAV closest approach, pairs i < j with a possible encounter this step.
+        coll_uav_at = np.full(flying.shape, never)
+        dist = s.collision_distance
+        pi, pj = self._pairs
+        if pi.size:
+            pair_fly = flying[:, pi] & flying[:, pj]
+            d0 = norm3(pos0[:, pi] - pos0[:, pj])
+            reach_ij = (norm3(vel0[:, pi] - vel0[:, pj])
+                        + 0.5 * norm3(a_eff[:, pi] - a_eff[:, pj])) * s.dt
+            ce, cp = np.nonzero(pair_fly & (d0 - reach_ij <= dist + 1e-9))
+            if ce.size:
+                rel = samples[ce, pi[cp]] - samples[ce, pj[cp]]
+                hit = self._hits(rel, dist)
+                at = first_true(hit)
+                np.minimum.at(coll_uav_at, (ce, pi[cp]), at)
+                np.minimum.at(coll_uav_at, (ce, pj[cp]), at)
+
+        # UAV-NCFO closest approach.
+        coll_ncfo_at = np.full(flying.shape, never)
+        if self.n_ncfos:
+            d0 = norm3(pos0[:, :, None] - self.ncfo_pos[:, None])
+            reach_ij = (norm3(vel0[:, :, None] - ncfo_step[:, None] / s.dt)
+                        + 0.5 * norm3(a_eff)[..., None]) * s.dt
+            ce, cm, cj = np.nonzero(flying[..., None] & (d0 - reach_ij <= dist + 1e-9))
+            if ce.size:
+                rel = samples[ce, cm] - ncfo_samples[ce, cj]
+                at = first_true(self._hits(rel, dist))
+                np.minimum.at(coll_ncfo_at, (ce, cm), at)
+
+        # Earliest event wins; collisions before a breach or arrival in the same segment.
+        coll_at = np.minimum(coll_uav_at, coll_ncfo_at)
+        event = np.full(flying.shape, FLYING, np.int8)
+        collided = flying & (coll_at < never) & (coll_at <= np.minimum(breach_at, arrive_at))
+        event[collided & (coll_uav_at <= coll_ncfo_at)] = COLLIDED_UAV
+        event[collided & (coll_uav_at > coll_ncfo_at)] = COLLIDED_NCFO
+        breached = flying & ~collided & (breach_at < never) & (breach_at < arrive_at)
+        event[breached] = BREACHED
+        arrived_now = flying & ~collided & ~breached & (arrive_at < never)
+        event[arrived_now] = ARRIVED
+
+        # Rewards.
+        reward = np.where(flying, s.reward_step, 0.0)
+        clean = flying & ~collided & ~breached
+        n_corr = self.route_arrays.n_corridors[:, None]
+        ends = np.where(clean, np.minimum(passed, n_corr - self.corridor), 0)
+        ends = np.where(arrived_now, n_corr - self.corridor, ends)
+        reward += s.reward_corridor_end * (ends - arrived_now)
+        reward += np.where(arrived_now, s.reward_arrival, 0.0)
+        reward += np.where(breached, s.reward_breach, 0.0)
+        reward += np.where(collided, s.reward_collision, 0.0)
+        hit = (event == COLLIDED_UAV) | (event == COLLIDED_NCFO)
+        if hit.any():  # liability: sensed, at the step start, another UAV that collided during the step
+            near = norm3(pos0[:, :, None] - pos0[:, None]) <= s.sensing_radius
+            saw = (near & hit[:, None, :]).any(axis=-1)
+            reward += np.where(flying & ~collided & saw, s.reward_liability, 0.0)
+
+        # State update.
+        self.path_length += np.where(flying, norm3(pos1 - pos0), 0.0)
+        self.travel_steps += flying
+        self.pos = np.where(flying[..., None], pos1, pos0)
+        self.vel = np.where(flying[..., None], vel1, vel0)
+        self.corridor = np.where(clean & ~arrived_now, self.corridor + ends, self.corridor)
+        self.status = np.where(flying, event, self.status).astype(np.int8)
+        self.ncfo_pos = self.ncfo_pos + ncfo_step
+        if reach.any():
+            re, rj = np.nonzero(reach)
+            self.ncfo_target[re, rj] += 1
+            self._aim_ncfo(re, rj)
+        self.t += 1
+
+        truncated = (self.status == FLYING) & (self.t >= s.t_max)[:, None]
+        self.status[truncated] = TIMED_OUT
+        terminated = flying & (event != FLYING)
+        episode_done = ~(self.status == FLYING).any(axis=1)
+        outcomes = [self._outcome(e) for e in np.flatnonzero(episode_done)]
+        if self.autoreset:
+            for e in np.flatnonzero(episode_done):
+                self._new_episode(e)
+        return StepResult(self.observe(), reward, terminated, truncated, event, episode_done, outcomes, ends)
+
+    def _hits(self, rel: np.ndarray, dist: float) -> np.ndarray:
+        """Per-segment collision flags for sampled relative trajectories (n, S+1, 3) -> (n, S)."""
+        if self.incident_check == "endpoint":
+            return norm3(rel[:, -1:]) <= dist
+        return segment_min_distance(rel) <= dist
+
+    def _outcome(self, e: int) -> EpisodeOutcome:
+        used = self.status[e] != ABSENT
+        return EpisodeOutcome(self.route_patterns[e], self.status[e, used].copy(),
+                              self.travel_steps[e, used] * self.scenario.dt, self.path_length[e, used].copy(),
+                              int(self.t[e]))
+
+
+def _random_perpendicular(rng: np.random.Generator, axis: np.ndarray) -> np.ndarray:
+    while True:
+        v = rng.normal(size=3)
+        v -= axis * (v @ axis)
+        n = np.linalg.norm(v)
+        if n > 1e-6:
+            return v / n
+
+
+def _random_in_ball(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v) * rng.uniform() ** (1.0 / 3.0)

@@ -1,0 +1,61 @@
+"""Double-integrator dynamics and in-step closest-approach geometry (pure functions, any batch shape)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .scenario import DEFAULT_SCENARIO, Scenario
+
+__all__ = ["dot3", "norm3", "clip_norm", "integrate", "positions_in_step", "segment_min_distance", "first_true"]
+
+
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product over a last axis of length 3 (much faster than a reduction over it)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def norm3(v: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean norm over a last axis of length 3."""
+    return np.sqrt(dot3(v, v))
+
+
+def clip_norm(vectors: np.ndarray, limit: float) -> np.ndarray:
+    """Scale each row of ``vectors`` (..., 3) down to norm ``limit``, keeping its direction."""
+    norm = norm3(vectors)[..., None]
+    return vectors * np.minimum(1.0, limit / np.maximum(norm, 1e-300))
+
+
+def integrate(pos, vel, accel, scenario: Scenario = DEFAULT_SCENARIO):
+    """One step of the paper's model (section III-A) with v clipped to v_max keeping its direction.
+
+    Returns ``(pos_next, vel_next, accel_effective)`` where ``accel_effective = (v+ - v)/dt`` is the
+    constant acceleration that reproduces the step exactly: p(tau) = p + v tau + a_eff tau^2 / 2.
+    """
+    dt = scenario.dt
+    vel_next = clip_norm(vel + accel * dt, scenario.v_max)
+    pos_next = pos + 0.5 * (vel + vel_next) * dt
+    return pos_next, vel_next, (vel_next - vel) / dt
+
+
+def positions_in_step(pos, vel, accel_eff, taus: np.ndarray, dt: float = 1.0) -> np.ndarray:
+    """Positions at fractions ``taus`` (S+1,) of the step: (..., 3) -> (..., S+1, 3)."""
+    t = (np.asarray(taus) * dt)[:, None]
+    return pos[..., None, :] + vel[..., None, :] * t + 0.5 * accel_eff[..., None, :] * t * t
+
+
+def segment_min_distance(rel: np.ndarray) -> np.ndarray:
+    """Minimum norm over each straight segment of a sampled relative trajectory.
+
+    rel (..., S+1, 3) -> (..., S).  Between samples the true relative motion is quadratic; the chord
+    deviates from it by at most |a_rel| (dt/S)^2 / 8 (under 1.2 mm for S = 8 at |a_rel| <= 0.6 m/s^2).
+    """
+    d0 = rel[..., :-1, :]
+    w = rel[..., 1:, :] - d0
+    t = np.clip(-dot3(d0, w) / np.maximum(dot3(w, w), 1e-300), 0.0, 1.0)
+    return norm3(d0 + t[..., None] * w)
+
+
+def first_true(mask: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Index of the first True along ``axis``; ``mask.shape[axis]`` where there is none."""
+    n = mask.shape[axis]
+    return np.where(mask.any(axis=axis), np.argmax(mask, axis=axis), n)

@@ -1,0 +1,57 @@
+"""Episode metrics shared by evaluation, training, the demo and the tests (paper Fig. 3-4 quantities)."""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+
+from .env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV, TIMED_OUT, EpisodeOutcome
+
+__all__ = ["summarize", "TABLE_COLUMNS", "format_table"]
+
+
+def summarize(outcomes: Iterable[EpisodeOutcome], **setting) -> dict:
+    """Aggregate finished episodes into the DESIGN.md record.
+
+    ``arrival_rate`` is arrived UAVs / participating UAVs; incident fields count UAVs; travel time (s) and
+    speed (m/s, path length over travel time) are means over arrived UAVs (None when none arrived).
+    ``setting`` (path, uavs, shield, ...) is copied into the record first.
+    """
+    outcomes = list(outcomes)
+    status = np.concatenate([o.status for o in outcomes]) if outcomes else np.zeros(0, np.int8)
+    travel = np.concatenate([o.travel_time for o in outcomes]) if outcomes else np.zeros(0)
+    path = np.concatenate([o.path_length for o in outcomes]) if outcomes else np.zeros(0)
+    arrived = status == ARRIVED
+    record = dict(setting)
+    record.update(
+        episodes=len(outcomes),
+        uav_flights=int(status.size),
+        arrival_rate=float(arrived.mean()) if status.size else 0.0,
+        collisions_uav=int((status == COLLIDED_UAV).sum()),
+        collisions_ncfo=int((status == COLLIDED_NCFO).sum()),
+        breaches=int((status == BREACHED).sum()),
+        timeouts=int((status == TIMED_OUT).sum()),
+        mean_travel_time=float(travel[arrived].mean()) if arrived.any() else None,
+        mean_speed=float((path[arrived] / travel[arrived]).mean()) if arrived.any() else None,
+    )
+    record.setdefault("shield", False)
+    record.setdefault("shield_interventions", 0)
+    return record
+
+
+TABLE_COLUMNS = ("path", "uavs", "episodes", "shield", "arrival_rate", "collisions_uav", "collisions_ncfo",
+                 "breaches", "timeouts", "mean_travel_time", "mean_speed", "shield_interventions")
+
+
+def format_table(records: list[dict], columns=TABLE_COLUMNS) -> str:
+    """Plain fixed-width table of evaluation records."""
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.3f}"
+        return "-" if v is None else str(v)
+    rows = [[c for c in columns]] + [[cell(r.get(c)) for c in columns] for r in records]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(columns))]
+    lines = ["  ".join(v.rjust(w) for v, w in zip(row, widths)) for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

@@ -1,0 +1,164 @@
+"""The one observation encoder, shared by the simulator, the trainer and the onboard runtime.
+
+Inputs are global-frame quantities; outputs are in the standard local frame of the UAV's current corridor
+(see :mod:`corridor_safe.geometry`), scaled to O(1), as float32 arrays with any leading batch shape:
+
+* ``self_state``      (..., 6):  position / 10 m, velocity / v_max.
+* ``corridors``       (..., 4, 15): tokens for the previous, current, next and next-but-one corridor:
+  [is_cylinder, is_torus, anchor/10 m (3), orientation (3), tube radius/2 m, cylinder length/20 m,
+  end-plane centre/10 m (3), torus angle/pi, torus ring radius/10 m]; absent corridors are zero rows.
+* ``corridor_valid``  (..., 4) bool.
+* ``objects``         (..., K, 10): sensed objects nearest first: [relative position/6 m (3),
+  velocity/v_max (3), relative velocity/v_max (3), distance/6 m]; padding rows are zero.
+* ``object_valid``    (..., K) bool.  The self token is always present in the model, so a UAV that senses
+  nothing still has one valid attention key.
+
+The policy does not see whether an object is a cooperative UAV or not (as in the paper).
+Bump ``OBS_SPEC_VERSION`` whenever anything here changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import CORRIDOR_PARAMS, PARAM_ANCHOR, PARAM_END, PARAM_ORIENTATION, rotate_into
+from .kinematics import norm3
+from .scenario import DEFAULT_SCENARIO
+
+__all__ = [
+    "OBS_SPEC_VERSION",
+    "SELF_DIM",
+    "CORRIDOR_TOKENS",
+    "CORRIDOR_DIM",
+    "OBJECT_DIM",
+    "EncodedObservation",
+    "encode",
+    "select_sensed",
+]
+
+OBS_SPEC_VERSION = 1
+SELF_DIM = 6
+CORRIDOR_TOKENS = 4
+CORRIDOR_DIM = CORRIDOR_PARAMS
+OBJECT_DIM = 10
+
+POSITION_SCALE = 10.0   # m
+LENGTH_SCALE = 20.0     # m
+TUBE_SCALE = 2.0        # m
+SENSING_SCALE = DEFAULT_SCENARIO.sensing_radius
+SPEED_SCALE = DEFAULT_SCENARIO.v_max
+
+_PARAM_SCALE = np.ones(CORRIDOR_PARAMS)
+_PARAM_SCALE[PARAM_ANCHOR] = POSITION_SCALE
+_PARAM_SCALE[8] = TUBE_SCALE
+_PARAM_SCALE[9] = LENGTH_SCALE
+_PARAM_SCALE[PARAM_END] = POSITION_SCALE
+_PARAM_SCALE[13] = np.pi
+_PARAM_SCALE[14] = POSITION_SCALE
+_INV_PARAM_SCALE = 1.0 / _PARAM_SCALE
+
+
+@dataclass
+class EncodedObservation:
+    """Model input for a batch of UAVs (see module docstring for layout and units)."""
+
+    self_state: np.ndarray
+    corridors: np.ndarray
+    corridor_valid: np.ndarray
+    objects: np.ndarray
+    object_valid: np.ndarray
+
+    def reshape(self, *lead: int) -> "EncodedObservation":
+        """Same data with new leading dimensions (e.g. flatten (E, M) to (E*M,))."""
+        return EncodedObservation(
+            self.self_state.reshape(*lead, SELF_DIM),
+            self.corridors.reshape(*lead, CORRIDOR_TOKENS, CORRIDOR_DIM),
+            self.corridor_valid.reshape(*lead, CORRIDOR_TOKENS),
+            self.objects.reshape(*lead, self.objects.shape[-2], OBJECT_DIM),
+            self.object_valid.reshape(*lead, self.object_valid.shape[-1]),
+        )
+
+    def __getitem__(self, index) -> "EncodedObservation":
+        return EncodedObservation(self.self_state[index], self.corridors[index], self.corridor_valid[index],
+                                  self.objects[index], self.object_valid[index])
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {"self_state": self.self_state, "corridors": self.corridors,
+                "corridor_valid": self.corridor_valid, "objects": self.objects,
+                "object_valid": self.object_valid}
+
+
+def encode(self_pos, self_vel, frame_origin, frame_rotation, corridor_params, corridor_valid,
+           object_pos, object_vel, object_valid) -> EncodedObservation:
+    """Encode global-frame quantities into the model input.
+
+    Shapes: self_pos, self_vel, frame_origin (..., 3); frame_rotation (..., 3, 3) with the current
+    corridor's local axes as columns; corridor_params (..., 4, 15) global rows from
+    :func:`corridor_safe.geometry.corridor_params`; corridor_valid (..., 4); object_pos, object_vel
+    (..., K, 3); object_valid (..., K).
+    """
+    rot = np.asarray(frame_rotation, dtype=float)
+    origin = np.asarray(frame_origin, dtype=float)
+    params = np.asarray(corridor_params, dtype=float)
+    obj_pos = np.asarray(object_pos, dtype=float)
+    # One batched rotation for all points and one for all free vectors.
+    self_pos = np.asarray(self_pos, dtype=float)
+    n = CORRIDOR_TOKENS
+    lead, k = self_pos.shape[:-1], obj_pos.shape[-2]
+    points = np.empty(lead + (1 + 2 * n + k, 3))
+    points[..., 0, :] = self_pos
+    points[..., 1:1 + n, :] = params[..., PARAM_ANCHOR]
+    points[..., 1 + n:1 + 2 * n, :] = params[..., PARAM_END]
+    points[..., :1 + 2 * n, :] -= origin[..., None, :]
+    points[..., 1 + 2 * n:, :] = obj_pos - self_pos[..., None, :]  # objects: relative to the UAV
+    vectors = np.empty(lead + (1 + n + k, 3))
+    vectors[..., 0, :] = self_vel
+    vectors[..., 1:1 + n, :] = params[..., PARAM_ORIENTATION]
+    vectors[..., 1 + n:, :] = object_vel
+    points, vectors = rotate_into(points, rot), rotate_into(vectors, rot)
+    vel_l = vectors[..., 0, :]
+    self_state = np.empty(lead + (SELF_DIM,), np.float32)
+    self_state[..., :3] = points[..., 0, :] * (1.0 / POSITION_SCALE)
+    self_state[..., 3:] = vel_l * (1.0 / SPEED_SCALE)
+
+    cvalid = np.asarray(corridor_valid, dtype=bool)
+    corridors = (params * _INV_PARAM_SCALE).astype(np.float32)
+    corridors[..., PARAM_ANCHOR] = points[..., 1:1 + n, :] * (1.0 / POSITION_SCALE)
+    corridors[..., PARAM_END] = points[..., 1 + n:1 + 2 * n, :] * (1.0 / POSITION_SCALE)
+    corridors[..., PARAM_ORIENTATION] = vectors[..., 1:1 + n, :]
+    corridors *= cvalid[..., None]
+
+    ovalid = np.asarray(object_valid, dtype=bool)
+    rel_p = points[..., 1 + 2 * n:, :]
+    obj_v = vectors[..., 1 + n:, :]
+    objects = np.empty(rel_p.shape[:-1] + (OBJECT_DIM,), np.float32)
+    objects[..., 0:3] = rel_p * (1.0 / SENSING_SCALE)
+    objects[..., 3:6] = obj_v * (1.0 / SPEED_SCALE)
+    objects[..., 6:9] = (obj_v - vel_l[..., None, :]) * (1.0 / SPEED_SCALE)
+    objects[..., 9] = norm3(rel_p) * (1.0 / SENSING_SCALE)
+    objects *= ovalid[..., None]
+    return EncodedObservation(self_state, corridors, cvalid, objects, ovalid)
+
+
+def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
+                  capacity: int | None = None):
+    """Pick the sensed bodies of each UAV, nearest first.
+
+    self_pos (..., 3); body_pos (..., B, 3); body_valid (..., B) (False for the UAV itself, removed UAVs
+    and padding).  Returns ``(index, valid)`` of shape (..., K) where K = ``capacity`` or, if None, the
+    largest sensed count in the batch.  Rule beyond capacity: the nearest ``capacity`` objects are kept and
+    the rest are dropped from the *policy* input (the shield always sees every sensed object).
+    """
+    d = norm3(body_pos - np.asarray(self_pos)[..., None, :])
+    sensed = np.asarray(body_valid, dtype=bool) & (d <= sensing_radius)
+    count = int(sensed.sum(axis=-1).max(initial=0))
+    k = count if capacity is None else min(capacity, body_pos.shape[-2])
+    order = np.argsort(np.where(sensed, d, np.inf), axis=-1, kind="stable")[..., :k]
+    valid = np.take_along_axis(sensed, order, axis=-1)
+    if k > order.shape[-1]:  # capacity larger than the number of bodies: pad
+        pad = k - order.shape[-1]
+        order = np.concatenate([order, np.zeros(order.shape[:-1] + (pad,), order.dtype)], axis=-1)
+        valid = np.concatenate([valid, np.zeros(valid.shape[:-1] + (pad,), bool)], axis=-1)
+    return order, valid

@@ -1,0 +1,1 @@
+"""corridor_safe.export (stage package; see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""corridor_safe.shields (stage package; see DESIGN.md)."""

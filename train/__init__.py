@@ -1,0 +1,1 @@
+"""corridor_safe.train (stage package; see DESIGN.md)."""
