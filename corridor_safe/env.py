@@ -47,6 +47,7 @@ STATUS_NAMES = {FLYING: "flying", ARRIVED: "arrived", COLLIDED_UAV: "collided_ua
 
 GEOMETRY_TOL = 1e-9     # m: tolerance on plane and wall tests (release spots lie exactly on a plane)
 NCFO_WAYPOINTS = 64     # waypoints drawn per mobile NCFO at reset, cycled
+RELEASE_INSET = 1e-3    # m: release spots sit this far past the first start plane, strictly inside
 INCIDENT_CHECKS = ("in_step", "endpoint")
 
 
@@ -189,11 +190,11 @@ class CorridorEnv:
         return self.observe()
 
     def _episode_rng(self, e: int) -> np.random.Generator:
+        # Episode k of a root gets spawn key root.spawn_key + (k,): (env, k) under ``seed``, (k,) under
+        # ``episode_seeds``, so the two modes never share a stream.
         root = self._seed_root[e]
         k = int(self._episode_count[e])
         self._episode_count[e] += 1
-        if k == 0:
-            return np.random.default_rng(root)
         return np.random.default_rng(np.random.SeedSequence(root.entropy, spawn_key=root.spawn_key + (k,)))
 
     def _new_episode(self, e: int) -> None:
@@ -210,7 +211,8 @@ class CorridorEnv:
         self.status[e] = ABSENT
         self.status[e, :n] = FLYING
         self.pos[e] = first.start_center
-        self.pos[e, :n] = first.start_center + spots @ first.start_plane_basis()
+        self.pos[e, :n] = (first.start_center + RELEASE_INSET * first.start_tangent
+                           + spots @ first.start_plane_basis())
         self.vel[e] = 0.0
         self.corridor[e] = 0
         self.travel_steps[e] = 0
@@ -241,6 +243,39 @@ class CorridorEnv:
             self.ncfo_target[e, j] = 1
             self.ncfo_speed[e, j] = rng.uniform(*s.ncfo_speed_range)
             self._aim_ncfo(e, j)
+
+    def load_episode(self, e: int, route: Route, uav_pos, uav_vel=None, ncfo_pos=None, ncfo_vel=None) -> None:
+        """Set environment ``e`` to a hand-built situation (tests, named scenarios).
+
+        uav_pos, uav_vel (n, 3) global, n <= num_uavs (other slots ABSENT); ncfo_pos, ncfo_vel (J, 3) for
+        all J NCFOs of this env, each then flying at its constant velocity (zero: static).  Not seeded.
+        """
+        uav_pos = np.asarray(uav_pos, dtype=float).reshape(-1, 3)
+        n = len(uav_pos)
+        if n > self.num_uavs or len(route) > self.route_arrays.kind.shape[1]:
+            raise ValueError(f"situation needs {n} UAVs and {len(route)} corridors; env has "
+                             f"{self.num_uavs} slots and room for {self.route_arrays.kind.shape[1]} corridors")
+        self.routes[e], self.route_patterns[e] = route, route.pattern
+        self.route_arrays.set_route(e, route)
+        self.status[e] = ABSENT
+        self.status[e, :n] = FLYING
+        self.pos[e] = route[0].start_center
+        self.pos[e, :n] = uav_pos
+        self.vel[e] = 0.0
+        if uav_vel is not None:
+            self.vel[e, :n] = np.asarray(uav_vel, dtype=float).reshape(n, 3)
+        self.corridor[e] = 0
+        self.travel_steps[e] = 0
+        self.path_length[e] = 0.0
+        self.t[e] = 0
+        j = self.n_ncfos
+        pos = np.zeros((j, 3)) if ncfo_pos is None else np.asarray(ncfo_pos, dtype=float).reshape(j, 3)
+        vel = np.zeros((j, 3)) if ncfo_vel is None else np.asarray(ncfo_vel, dtype=float).reshape(j, 3)
+        self.ncfo_pos[e], self.ncfo_vel[e] = pos, vel
+        self.ncfo_speed[e] = norm3(vel)
+        # A waypoint far along the velocity keeps the NCFO on its straight line for the whole episode.
+        self.ncfo_waypoints[e] = (pos + vel * 1e6)[:, None, :]
+        self.ncfo_target[e] = 0
 
     def _aim_ncfo(self, e, j) -> None:
         """Point NCFOs (e, j) (arrays or scalars) at their current target waypoint at their speed."""
@@ -295,7 +330,7 @@ class CorridorEnv:
         """Membership of sampled positions (E, M, S+1, 3) along each UAV's route from corridor ``cur``.
 
         Returns (inside (E, M, S+1): in the current, next or next-but-one corridor;
-        arrived (E, M, S+1): beyond the final end plane; passed (E, M): corridor end planes passed by the
+        arrived (E, M, S+1): beyond the final end plane, inside the tube's extension; passed (E, M): corridor end planes passed by the
         last sample, counted in a row from the current one).
         """
         ra = self.route_arrays
@@ -318,7 +353,7 @@ class CorridorEnv:
             ins = (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL) & (wall >= -GEOMETRY_TOL)
             beyond = progress > span
             inside[e, m] |= ins
-            arrived[e, m] |= (k == last[e, 0])[:, None] & beyond
+            arrived[e, m] |= (k == last[e, 0])[:, None] & beyond & (wall >= -GEOMETRY_TOL)
             chain[e, m] &= beyond[:, -1]
             passed[e, m] += chain[e, m]
             # Look further only where some sample has gone past this corridor's end plane.

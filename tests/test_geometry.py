@@ -1,0 +1,171 @@
+import math
+
+import numpy as np
+import pytest
+
+from corridor_safe.geometry import (PATTERNS_EVALUATION, PATTERNS_TRAINING, Cylinder, Route, Torus,
+                                    TORUS)
+from corridor_safe.scenario import DEFAULT_SCENARIO
+
+
+def random_rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def random_corridors(rng, n=40):
+    out = []
+    for _ in range(n):
+        anchor = rng.uniform(-30, 30, 3)
+        d = rng.normal(size=3)
+        out.append(Cylinder(anchor, d, rng.uniform(5, 20), 2.0, roll=rng.normal(size=3)))
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        radial = rng.normal(size=3)
+        radial -= axis * (radial @ axis)
+        radial /= np.linalg.norm(radial)
+        big_r = rng.uniform(5, 10)
+        out.append(Torus(anchor, axis, 2.0, anchor + big_r * radial, rng.uniform(0.05, 2 * math.pi - 0.05)))
+    return out
+
+
+def test_transforms_are_rigid_and_standardise():
+    rng = np.random.default_rng(0)
+    for c in random_corridors(rng):
+        rot = c.frame.rotation
+        np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-12)
+        assert np.linalg.det(rot) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(c.to_local(c.anchor), 0.0, atol=1e-9)
+        np.testing.assert_allclose(c.to_local_vectors(c.orientation), [0, 0, 1], atol=1e-12)
+        if c.kind == TORUS:
+            np.testing.assert_allclose(c.to_local(c.end_center), [0, c.major_radius, 0], atol=1e-9)
+            a0 = math.pi / 2 - c.angle
+            np.testing.assert_allclose(c.to_local(c.start_center),
+                                       [c.major_radius * math.cos(a0), c.major_radius * math.sin(a0), 0], atol=1e-9)
+        else:
+            np.testing.assert_allclose(c.to_local(c.end_center), [0, 0, c.length / 2], atol=1e-9)
+            np.testing.assert_allclose(c.to_local(c.start_center), [0, 0, -c.length / 2], atol=1e-9)
+        # Homogeneous matrix, inverse and round trip agree with apply().
+        p = rng.normal(size=(5, 3)) * 10
+        ph = np.c_[p, np.ones(5)] @ c.frame.matrix.T
+        np.testing.assert_allclose(ph[:, :3], c.to_local(p), atol=1e-9)
+        np.testing.assert_allclose(c.frame.to_global(c.to_local(p)), p, atol=1e-9)
+        np.testing.assert_allclose(c.frame.inverse().apply(c.to_local(p)), p, atol=1e-9)
+
+
+def paper_contains(c, p):
+    """Independent check of Eq. 4-6, written in the global frame without the corridor's transform."""
+    rel = p - c.anchor
+    d = c.orientation
+    if c.kind != TORUS:
+        ver = np.abs(rel @ d)
+        hor = np.sqrt(np.maximum(np.sum(rel * rel, axis=1) - ver ** 2, 0.0))
+        return (ver <= c.length / 2) & (hor <= c.radius)
+    q = rel - np.outer(rel @ d, d)                         # projection on the ring plane
+    b = c.anchor + c.major_radius * q / np.linalg.norm(q, axis=1, keepdims=True)
+    in_tube = np.linalg.norm(p - b, axis=1) <= c.radius
+    u_end = (c.end_center - c.anchor) / c.major_radius
+    ang = np.arctan2(np.cross(u_end, q) @ d, q @ u_end)   # 0 at the end plane, negative toward the start
+    ang = np.where(ang > 0, ang - 2 * np.pi, ang)          # measured backwards from the end, in (-2pi, 0]
+    return in_tube & (ang >= -c.angle)
+
+
+def test_contains_matches_paper_inequalities_on_dense_points():
+    rng = np.random.default_rng(1)
+    for c in random_corridors(rng, 25):
+        centre = c.anchor
+        span = 12.0 if c.kind == TORUS else c.length / 2 + 3
+        p = centre + rng.uniform(-span, span, size=(20000, 3))
+        # Concentrate half the points near the tube.
+        s = rng.uniform(0, c.centerline_length, 10000)
+        pts, _ = c.point_at(s)
+        p[:10000] = pts + rng.normal(scale=1.5, size=(10000, 3))
+        m = c.metrics(p)
+        near_boundary = (np.abs(m.wall_distance) < 1e-7) | (np.abs(m.progress) < 1e-7) | \
+            (np.abs(m.progress - m.span_length) < 1e-7)
+        got = c.contains(p)[~near_boundary]
+        want = paper_contains(c, p)[~near_boundary]
+        assert got.sum() > 1000
+        np.testing.assert_array_equal(got, want)
+
+
+def test_metrics_on_the_centre_line_and_wall():
+    rng = np.random.default_rng(2)
+    for c in random_corridors(rng, 10):
+        s = np.linspace(0.01, c.centerline_length - 0.01, 50)
+        pts, tangents = c.point_at(s)
+        np.testing.assert_allclose(c.wall_distance(pts), c.radius, atol=1e-9)
+        np.testing.assert_allclose(c.remaining_length(pts), c.centerline_length - s, atol=1e-9)
+        np.testing.assert_allclose(c.closest_centerline_point(pts), pts, atol=1e-9)
+        np.testing.assert_allclose(c.centerline_tangent(pts), tangents, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(tangents, axis=1), 1.0, atol=1e-12)
+        want_k = 1 / c.major_radius if c.kind == TORUS else 0.0
+        np.testing.assert_allclose(c.curvature(pts), want_k)
+        # A point 0.5 m off the centre line (perpendicular to the tangent) is 1.5 m from the wall.
+        off = np.cross(tangents, rng.normal(size=3))
+        off /= np.linalg.norm(off, axis=1, keepdims=True)
+        np.testing.assert_allclose(c.wall_distance(pts + 0.5 * off), c.radius - 0.5, atol=1e-9)
+        assert np.all(c.contains(pts + 0.5 * off))
+        # Planes: the start centre is on the start plane, the end centre on the end plane.
+        assert c.start_plane_distance(c.start_center) == pytest.approx(0.0, abs=1e-9)
+        assert c.end_plane_distance(c.end_center) == pytest.approx(0.0, abs=1e-9)
+        assert c.end_plane_distance(c.end_center + 0.3 * c.end_tangent) == pytest.approx(-0.3, abs=1e-9)
+        assert c.start_plane_distance(c.start_center - 0.3 * c.start_tangent) == pytest.approx(-0.3, abs=1e-9)
+
+
+@pytest.mark.parametrize("zeta", [round(0.1 * k, 1) for k in range(1, 11)])
+def test_generated_routes_join_and_follow_the_curriculum(zeta):
+    s = DEFAULT_SCENARIO
+    for seed in range(30):
+        for pattern in PATTERNS_TRAINING + PATTERNS_EVALUATION:
+            route = Route.generate(pattern, zeta, seed)
+            assert route.pattern == pattern
+            for a, b in zip(route.corridors[:-1], route.corridors[1:]):
+                np.testing.assert_allclose(a.end_center, b.start_center, atol=1e-9)
+                np.testing.assert_allclose(a.end_tangent, b.start_tangent, atol=1e-9)
+                if a.kind == TORUS and b.kind == TORUS:
+                    assert a.major_radius == pytest.approx(b.major_radius, rel=1e-12)
+            for c in route.corridors:
+                assert c.radius == s.tube_radius
+                if c.kind == TORUS:
+                    lo = math.pi / 2 * max(0.1, zeta - 0.1)
+                    assert lo - 1e-12 <= c.angle <= math.pi / 2 * (zeta + 0.1) + 1e-12
+                    assert 5.0 <= c.major_radius <= 10.0
+                else:
+                    assert 5.0 <= c.length <= 5.0 + 15.0 * zeta + 1e-12
+            total = sum(c.centerline_length for c in route)
+            assert route.total_length == pytest.approx(total)
+            np.testing.assert_allclose(route.remaining_length(route[0].start_center, 0), total, atol=1e-9)
+
+
+def test_route_rejects_disjoint_corridors():
+    a = Cylinder([0, 0, 0], [0, 0, 1], 10.0)
+    b = Cylinder([0, 0, 11], [0, 0, 1], 10.0)
+    with pytest.raises(ValueError, match="do not join"):
+        Route([a, b])
+
+
+@pytest.mark.parametrize("make, name", [
+    (lambda: Cylinder([0, 0, 0], [0, 0, 0], 5.0), "orientation"),
+    (lambda: Cylinder([0, 0, 0], [0, 0, 1], 0.0), "length"),
+    (lambda: Cylinder([0, 0, 0], [0, 0, 1], -1.0), "length"),
+    (lambda: Cylinder([0, 0, 0], [0, 0, 1], 5.0, radius=0.0), "radius"),
+    (lambda: Cylinder([0, np.nan, 0], [0, 0, 1], 5.0), "anchor"),
+    (lambda: Cylinder([0, 0, 0], [0, 0, 1], np.inf), "length"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], 0.0), "angle"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], 2 * math.pi), "angle"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], np.nan), "angle"),
+    (lambda: Torus([0, 0, 0], [0, 0, 0], 2.0, [0, 6, 0], 1.0), "orientation"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], -2.0, [0, 6, 0], 1.0), "radius"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 1], 1.0), "perpendicular"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 0, 0], 1.0), "end_center"),
+    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, np.inf, 0], 1.0), "end_center"),
+    (lambda: Route.generate("cxt"), "pattern"),
+    (lambda: Route.generate("ct", zeta=0.0), "zeta"),
+])
+def test_invalid_parameters_name_the_parameter(make, name):
+    with pytest.raises(ValueError, match=name):
+        make()
