@@ -219,30 +219,36 @@ class CorridorEnv:
         self.path_length[e] = 0.0
         self.t[e] = 0
 
+        self._place_ncfos(e, route, rng)
+
+    def _place_ncfos(self, e: int, route: Route, rng: np.random.Generator) -> None:
+        """Static NCFOs inside the corridors (clear of the release plane); mobile ones on random waypoints
+        within ``ncfo_waypoint_spread`` of the centre line, starting clear of the release area."""
+        s = self.scenario
         total = route.total_length
-        start = first.start_center
-        for j in range(self.n_ncfos):
-            if not self.ncfo_mobile[j]:  # static: inside a corridor, clear of the release plane
-                arc = rng.uniform(min(4.0, 0.5 * total), total)
-                point, tangent = route.point_at(arc)
-                offset = _random_perpendicular(rng, tangent) * s.tube_radius * 0.9 * np.sqrt(rng.uniform())
-                self.ncfo_pos[e, j] = point + offset
-                self.ncfo_vel[e, j] = 0.0
-                self.ncfo_speed[e, j] = 0.0
-                continue
-            wps = np.empty((NCFO_WAYPOINTS, 3))
-            for w in range(NCFO_WAYPOINTS):
-                while True:
-                    point, _ = route.point_at(rng.uniform(0.0, total))
-                    cand = point + _random_in_ball(rng) * s.ncfo_waypoint_spread
-                    if w > 0 or np.linalg.norm(cand - start) > s.release_radius + 2.0:
-                        break
-                wps[w] = cand
-            self.ncfo_waypoints[e, j] = wps
-            self.ncfo_pos[e, j] = wps[0]
-            self.ncfo_target[e, j] = 1
-            self.ncfo_speed[e, j] = rng.uniform(*s.ncfo_speed_range)
-            self._aim_ncfo(e, j)
+        static, mobile = np.flatnonzero(~self.ncfo_mobile), np.flatnonzero(self.ncfo_mobile)
+        if static.size:
+            point, tangent = route.point_at(rng.uniform(min(4.0, 0.5 * total), total, static.size))
+            radius = s.tube_radius * 0.9 * np.sqrt(rng.uniform(size=static.size))
+            self.ncfo_pos[e, static] = point + _random_perpendicular(rng, tangent) * radius[:, None]
+            self.ncfo_vel[e, static] = 0.0
+            self.ncfo_speed[e, static] = 0.0
+        if mobile.size:
+            shape = (mobile.size, NCFO_WAYPOINTS)
+            point, _ = route.point_at(rng.uniform(0.0, total, shape))
+            wps = point + _random_in_ball(rng, shape) * s.ncfo_waypoint_spread
+            clear = s.release_radius + 2.0
+            while True:  # the first waypoint is the start: keep it clear of the release area
+                bad = np.flatnonzero(norm3(wps[:, 0] - route[0].start_center) <= clear)
+                if bad.size == 0:
+                    break
+                point, _ = route.point_at(rng.uniform(0.0, total, bad.size))
+                wps[bad, 0] = point + _random_in_ball(rng, (bad.size,)) * s.ncfo_waypoint_spread
+            self.ncfo_waypoints[e, mobile] = wps
+            self.ncfo_pos[e, mobile] = wps[:, 0]
+            self.ncfo_target[e, mobile] = 1
+            self.ncfo_speed[e, mobile] = rng.uniform(*s.ncfo_speed_range, mobile.size)
+            self._aim_ncfo(e, mobile)
 
     def load_episode(self, e: int, route: Route, uav_pos, uav_vel=None, ncfo_pos=None, ncfo_vel=None) -> None:
         """Set environment ``e`` to a hand-built situation (tests, named scenarios).
@@ -488,15 +494,17 @@ class CorridorEnv:
                               int(self.t[e]))
 
 
-def _random_perpendicular(rng: np.random.Generator, axis: np.ndarray) -> np.ndarray:
-    while True:
-        v = rng.normal(size=3)
-        v -= axis * (v @ axis)
-        n = np.linalg.norm(v)
-        if n > 1e-6:
-            return v / n
+def _random_perpendicular(rng: np.random.Generator, axes: np.ndarray) -> np.ndarray:
+    """Uniformly random unit vectors perpendicular to unit ``axes`` (n, 3)."""
+    base = np.where(np.abs(axes[:, :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    u = np.cross(axes, base)
+    u /= norm3(u)[:, None]
+    w = np.cross(axes, u)
+    phase = rng.uniform(0.0, 2.0 * np.pi, len(axes))[:, None]
+    return u * np.cos(phase) + w * np.sin(phase)
 
 
-def _random_in_ball(rng: np.random.Generator) -> np.ndarray:
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v) * rng.uniform() ** (1.0 / 3.0)
+def _random_in_ball(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Points uniformly distributed in the unit ball, shape (*shape, 3)."""
+    v = rng.normal(size=shape + (3,))
+    return v / norm3(v)[..., None] * rng.uniform(size=shape + (1,)) ** (1.0 / 3.0)

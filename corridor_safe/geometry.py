@@ -75,6 +75,13 @@ def _positive(name: str, value) -> float:
     return x
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~25 us per call; route generation makes many)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _any_perpendicular(axis: np.ndarray) -> np.ndarray:
     """A deterministic unit vector perpendicular to ``axis`` (unit)."""
     helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
@@ -327,7 +334,7 @@ class Cylinder(_Corridor):
             if np.linalg.norm(x_axis) < 1e-9:
                 raise ValueError("roll must not be parallel to orientation")
             x_axis /= np.linalg.norm(x_axis)
-        y_axis = np.cross(self.orientation, x_axis)
+        y_axis = _cross(self.orientation, x_axis)
         self.frame = RigidTransform.from_axes(self.anchor, x_axis, y_axis, self.orientation)
 
     def _kernel_params(self):
@@ -390,7 +397,7 @@ class Torus(_Corridor):
             raise ValueError(f"radius ({self.radius}) must be smaller than the ring radius "
                              f"|end_center - anchor| = {self.major_radius:.3f}")
         y_axis = radial / self.major_radius
-        x_axis = np.cross(y_axis, self.orientation)
+        x_axis = _cross(y_axis, self.orientation)
         self.frame = RigidTransform.from_axes(self.anchor, x_axis, y_axis, self.orientation)
 
     def _kernel_params(self):
@@ -464,8 +471,9 @@ class Route:
                                  f"apart, tangents differ by {bend:.3g}")
         self.corridors = list(corridors)
         lengths = np.array([c.centerline_length for c in self.corridors])
-        # Centre-line length still ahead after the end of corridor k.
+        # Centre-line length still ahead after the end of corridor k, and where each corridor starts.
         self.lengths_after = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])
+        self.starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
 
     def __len__(self) -> int:
         return len(self.corridors)
@@ -485,11 +493,18 @@ class Route:
         """Centre-line arc length from the point (in corridor ``index``) to the route's end (m)."""
         return self.corridors[index].remaining_length(points) + self.lengths_after[index]
 
-    def point_at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Centre-line point and tangent (global) at arc length ``s`` from the route's start."""
-        starts = self.total_length - self.lengths_after - np.array([c.centerline_length for c in self])
-        k = int(np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self) - 1))
-        return self.corridors[k].point_at(np.clip(s - starts[k], 0.0, self.corridors[k].centerline_length))
+    def point_at(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """Centre-line points and tangents (global, (..., 3)) at arc lengths ``s`` (...) from the route's
+        start; clipped to the route."""
+        s = np.asarray(s, dtype=float)
+        flat = np.clip(s.reshape(-1), 0.0, self.total_length)
+        k = np.clip(np.searchsorted(self.starts, flat, side="right") - 1, 0, len(self) - 1)
+        points, tangents = np.empty(flat.shape + (3,)), np.empty(flat.shape + (3,))
+        for i in np.unique(k):
+            sel = k == i
+            c = self.corridors[i]
+            points[sel], tangents[sel] = c.point_at(np.clip(flat[sel] - self.starts[i], 0.0, c.centerline_length))
+        return points.reshape(s.shape + (3,)), tangents.reshape(s.shape + (3,))
 
     @classmethod
     def generate(cls, pattern: str, zeta: float = 1.0, rng: np.random.Generator | int | None = None,
@@ -534,9 +549,9 @@ class Route:
                 continue
             major, mu, phase = param
             base = _any_perpendicular(tangent)
-            bend = base * math.cos(phase) + np.cross(tangent, base) * math.sin(phase)  # toward the ring centre
+            bend = base * math.cos(phase) + _cross(tangent, base) * math.sin(phase)  # toward the ring centre
             centre = pos + major * bend
-            axis = np.cross(tangent, bend)
+            axis = _cross(tangent, bend)
             radial_end = -bend * math.cos(mu) + tangent * math.sin(mu)
             end = centre + major * radial_end
             new_tangent = tangent * math.cos(mu) + bend * math.sin(mu)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import CORRIDOR_PARAMS, PARAM_ANCHOR, PARAM_END, PARAM_ORIENTATION, rotate_into
+from .geometry import CORRIDOR_PARAMS, PARAM_ANCHOR, PARAM_END, PARAM_ORIENTATION
 from .kinematics import norm3
 from .scenario import DEFAULT_SCENARIO
 
@@ -99,45 +99,39 @@ def encode(self_pos, self_vel, frame_origin, frame_rotation, corridor_params, co
     :func:`corridor_safe.geometry.corridor_params`; corridor_valid (..., 4); object_pos, object_vel
     (..., K, 3); object_valid (..., K).
     """
-    rot = np.asarray(frame_rotation, dtype=float)
-    origin = np.asarray(frame_origin, dtype=float)
-    params = np.asarray(corridor_params, dtype=float)
-    obj_pos = np.asarray(object_pos, dtype=float)
-    # One batched rotation for all points and one for all free vectors.
-    self_pos = np.asarray(self_pos, dtype=float)
+    f32 = np.float32
     n = CORRIDOR_TOKENS
-    lead, k = self_pos.shape[:-1], obj_pos.shape[-2]
-    points = np.empty(lead + (1 + 2 * n + k, 3))
-    points[..., 0, :] = self_pos
-    points[..., 1:1 + n, :] = params[..., PARAM_ANCHOR]
-    points[..., 1 + n:1 + 2 * n, :] = params[..., PARAM_END]
-    points[..., :1 + 2 * n, :] -= origin[..., None, :]
-    points[..., 1 + 2 * n:, :] = obj_pos - self_pos[..., None, :]  # objects: relative to the UAV
-    vectors = np.empty(lead + (1 + n + k, 3))
-    vectors[..., 0, :] = self_vel
-    vectors[..., 1:1 + n, :] = params[..., PARAM_ORIENTATION]
-    vectors[..., 1 + n:, :] = object_vel
-    points, vectors = rotate_into(points, rot), rotate_into(vectors, rot)
-    vel_l = vectors[..., 0, :]
-    self_state = np.empty(lead + (SELF_DIM,), np.float32)
-    self_state[..., :3] = points[..., 0, :] * (1.0 / POSITION_SCALE)
-    self_state[..., 3:] = vel_l * (1.0 / SPEED_SCALE)
+    origin = np.asarray(frame_origin, dtype=float)
+    self_pos = np.asarray(self_pos, dtype=float)
+    self_vel = np.asarray(self_vel, dtype=float)
+    params = np.asarray(corridor_params, dtype=float)
+    k = np.shape(object_pos)[-2]
+    # Differences in float64 (global coordinates can be large), then one float32 rotation of everything:
+    # [self position, self velocity, n anchors, n end centres, n orientations, K rel. positions, K rel. velocities].
+    rows = np.concatenate([
+        (self_pos - origin)[..., None, :], self_vel[..., None, :],
+        params[..., PARAM_ANCHOR] - origin[..., None, :], params[..., PARAM_END] - origin[..., None, :],
+        params[..., PARAM_ORIENTATION],
+        np.asarray(object_pos, dtype=float) - self_pos[..., None, :],
+        np.asarray(object_vel, dtype=float) - self_vel[..., None, :]], axis=-2).astype(f32)
+    local = np.matmul(rows, np.asarray(frame_rotation, dtype=f32))
+    vel_l = local[..., 1, :]
+    self_state = np.concatenate([local[..., 0, :] * f32(1.0 / POSITION_SCALE),
+                                 vel_l * f32(1.0 / SPEED_SCALE)], axis=-1)
 
     cvalid = np.asarray(corridor_valid, dtype=bool)
-    corridors = (params * _INV_PARAM_SCALE).astype(np.float32)
-    corridors[..., PARAM_ANCHOR] = points[..., 1:1 + n, :] * (1.0 / POSITION_SCALE)
-    corridors[..., PARAM_END] = points[..., 1 + n:1 + 2 * n, :] * (1.0 / POSITION_SCALE)
-    corridors[..., PARAM_ORIENTATION] = vectors[..., 1:1 + n, :]
-    corridors *= cvalid[..., None]
+    corridors = params.astype(f32)
+    corridors[..., PARAM_ANCHOR] = local[..., 2:2 + n, :]
+    corridors[..., PARAM_END] = local[..., 2 + n:2 + 2 * n, :]
+    corridors[..., PARAM_ORIENTATION] = local[..., 2 + 2 * n:2 + 3 * n, :]
+    corridors *= (_INV_PARAM_SCALE.astype(f32) * cvalid[..., None])
 
     ovalid = np.asarray(object_valid, dtype=bool)
-    rel_p = points[..., 1 + 2 * n:, :]
-    obj_v = vectors[..., 1 + n:, :]
-    objects = np.empty(rel_p.shape[:-1] + (OBJECT_DIM,), np.float32)
-    objects[..., 0:3] = rel_p * (1.0 / SENSING_SCALE)
-    objects[..., 3:6] = obj_v * (1.0 / SPEED_SCALE)
-    objects[..., 6:9] = (obj_v - vel_l[..., None, :]) * (1.0 / SPEED_SCALE)
-    objects[..., 9] = norm3(rel_p) * (1.0 / SENSING_SCALE)
+    rel_p = local[..., 2 + 3 * n:2 + 3 * n + k, :]
+    rel_v = local[..., 2 + 3 * n + k:, :]
+    dist = np.sqrt(rel_p[..., 0:1] ** 2 + rel_p[..., 1:2] ** 2 + rel_p[..., 2:3] ** 2)
+    objects = np.concatenate([rel_p * f32(1.0 / SENSING_SCALE), (rel_v + vel_l[..., None, :]) * f32(1.0 / SPEED_SCALE),
+                              rel_v * f32(1.0 / SPEED_SCALE), dist * f32(1.0 / SENSING_SCALE)], axis=-1)
     objects *= ovalid[..., None]
     return EncodedObservation(self_state, corridors, cvalid, objects, ovalid)
 

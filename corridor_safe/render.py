@@ -237,8 +237,10 @@ class _Scene:
         ax.zaxis.set_rotate_label(False)
         ax.set_zlabel("z (m)", fontsize=8, labelpad=-2)
         ax.tick_params(labelsize=7, pad=0)
+        from matplotlib.ticker import MaxNLocator
         for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
             axis.pane.set_alpha(0.25)
+            axis.set_major_locator(MaxNLocator(5))
 
         def markers(**kw):
             (line,) = ax.plot([], [], [], linestyle="none", zorder=5, **kw)
@@ -255,8 +257,8 @@ class _Scene:
         self.flying = markers(marker="o", ms=6, color=UAV_COLOR, mec="#0a1f66", mew=0.6, label="UAV")
         self.title = self.fig.suptitle("", fontsize=11, y=0.985)
         handles = [self.flying, self.arrived, self.incident, self.static, self.mobile]
-        self.fig.legend(handles=handles, loc="lower left", fontsize=7, frameon=False, ncol=1,
-                        bbox_to_anchor=(0.01, 0.01))
+        self.fig.legend(handles=handles, loc="upper left", fontsize=7, frameon=False, ncol=1,
+                        bbox_to_anchor=(0.01, 0.99))
         self.artists = [self.static, self.mobile, self.arrived, self.incident, self.timeout, self.flying,
                         self.title]
 

@@ -1,0 +1,64 @@
+"""Benchmarks (``corridor-safe bench ...``): throughput and latency figures, never asserted in tests."""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import numpy as np
+
+from .controllers import ScriptedController
+from .env import CorridorEnv
+
+__all__ = ["cpu_name", "bench_sim"]
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def bench_sim(envs: int = 64, uavs: int = 12, steps: int = 300, seed: int = 0, warmup: int = 20,
+              path: str = "cttcttc", incident_check: str = "in_step") -> dict:
+    """Agent-steps per second of ``CorridorEnv.step`` (dynamics, in-step incidents, hand-over, rewards and
+    the encoded observations it returns) with autoreset, flown by the scripted controller (timed apart).
+
+    An agent-step is one flying UAV advanced by one step; episode regeneration on autoreset is included.
+    """
+    env = CorridorEnv(num_envs=envs, num_uavs=uavs, patterns=(path,), autoreset=True,
+                      incident_check=incident_check)
+    env.reset(seed=seed)
+    controller = ScriptedController()
+    for _ in range(warmup):
+        env.step(controller(env))
+    sim_time = ctrl_time = 0.0
+    agent_steps = 0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        accel = controller(env)
+        t1 = time.perf_counter()
+        agent_steps += int(env.flying.sum())
+        env.step(accel)
+        t2 = time.perf_counter()
+        ctrl_time += t1 - t0
+        sim_time += t2 - t1
+    return {
+        "bench": "sim",
+        "envs": envs,
+        "uavs": uavs,
+        "path": path,
+        "incident_check": incident_check,
+        "steps": steps,
+        "agent_steps": agent_steps,
+        "agent_steps_per_s": agent_steps / sim_time,
+        "step_ms": 1e3 * sim_time / steps,
+        "controller_agent_steps_per_s": agent_steps / ctrl_time,
+        "cpu": cpu_name(),
+        "numpy": np.__version__,
+    }
