@@ -45,13 +45,14 @@ class ScriptedController:
     cruise_speed: float = 1.45        # m/s, leaves room for lateral velocity under v_max
     centripetal_budget: float = 0.2   # m/s^2 kept for turning (of a_max = 0.3)
     braking: float = 0.12             # m/s^2 planned deceleration before a torus
-    keep_radius: float = 1.4          # m, offsets beyond this are pulled back toward the centre line
+    keep_radius: float = 1.6          # m, offsets beyond this are pulled back toward the centre line
     lateral_gain: float = 0.35        # 1/s, offset error -> lateral velocity
-    clearance: float = 0.9            # m, lateral separation below which sensed objects repel
+    clearance: float = 0.6            # m, lateral separation below which sensed objects repel
+    in_line_width: float = 0.55       # m, lateral separation below which the UAV follows an object ahead
     lookahead: float = 4.0            # m, along-track range in which sensed objects are considered
     repulsion_speed: float = 0.5      # m/s, lateral escape speed at zero separation
     headway_gain: float = 0.35        # 1/s, along-track gap error -> speed reduction
-    min_gap: float = 1.0              # m, along-track gap kept behind objects on the UAV's line
+    min_gap: float = 1.5              # m, along-track gap kept behind objects on the UAV's line
 
     def __call__(self, env: CorridorEnv) -> np.ndarray:
         index, valid, body_pos, body_vel, _ = env.sensed()
@@ -117,11 +118,15 @@ class ScriptedController:
         away = np.where((sep > 1e-3)[..., None], -lateral / np.maximum(sep, 1e-9)[..., None],
                         fallback[:, :, None, :])
         closeness = np.where(relevant, 1.0 - sep / self.clearance, 0.0)
-        v_lat = v_lat + self.repulsion_speed * np.sum(away * closeness[..., None], axis=-2)
+        v_rep = self.repulsion_speed * np.sum(away * closeness[..., None], axis=-2)
+        # Near the wall, repulsion may not push further out.
+        out_dir = offset / np.maximum(offset_norm, 1e-9)[..., None]
+        outward = np.maximum(dot3(v_rep, out_dir), 0.0) * (offset_norm >= self.keep_radius)
+        v_lat = v_lat + v_rep - outward[..., None] * out_dir
 
         # Car-following behind objects on the UAV's line ahead.
         obj_along_speed = dot3(obj_vel, tangent[:, :, None, :])
-        in_line = obj_valid & (along > 0.0) & (sep < 0.6)
+        in_line = obj_valid & (along > 0.0) & (sep < self.in_line_width)
         follow = np.where(in_line, np.maximum(obj_along_speed, 0.0)
                           + self.headway_gain * (along - self.min_gap), np.inf)
         speed_cap = np.maximum(np.minimum(speed_cap, follow.min(axis=-1, initial=np.inf)), 0.0)

@@ -148,7 +148,7 @@ def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAUL
     d = norm3(body_pos - np.asarray(self_pos)[..., None, :])
     sensed = np.asarray(body_valid, dtype=bool) & (d <= sensing_radius)
     count = int(sensed.sum(axis=-1).max(initial=0))
-    k = count if capacity is None else min(capacity, body_pos.shape[-2])
+    k = count if capacity is None else int(capacity)
     order = np.argsort(np.where(sensed, d, np.inf), axis=-1, kind="stable")[..., :k]
     valid = np.take_along_axis(sensed, order, axis=-1)
     if k > order.shape[-1]:  # capacity larger than the number of bodies: pad

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import Callable
 
@@ -29,6 +28,7 @@ import numpy as np
 
 from .env import ABSENT, ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV, FLYING, TIMED_OUT, CorridorEnv
 from .geometry import CYLINDER, TORUS, Route
+from .io import atomic_path
 
 __all__ = ["Recording", "record_episode", "tube_surface", "write_animation", "write_snapshot"]
 
@@ -293,18 +293,6 @@ def _frame_index(rec: Recording, frame: int) -> int:
     return frame % n
 
 
-def _atomic_target(out_path) -> tuple[str, str]:
-    """(final path, temporary path next to it with the same extension)."""
-    out_path = os.fspath(out_path)
-    directory = os.path.dirname(os.path.abspath(out_path))
-    if not os.path.isdir(directory):
-        raise ValueError(f"output directory does not exist: {directory}")
-    ext = os.path.splitext(out_path)[1]
-    fd, tmp = tempfile.mkstemp(prefix=".render-", suffix=ext, dir=directory)
-    os.close(fd)
-    return out_path, tmp
-
-
 def _positive_int(name: str, value) -> int:
     if int(value) != value or int(value) < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -340,15 +328,9 @@ def write_animation(recording: Recording, out_path, fps: int = 8, stride: int = 
     scene = _Scene(recording, elev=elev, azim=azim, show_departed=show_departed)
     anim = animation.FuncAnimation(scene.fig, scene.draw_frame, frames=frames, init_func=lambda: scene.artists,
                                    blit=False, repeat=False, cache_frame_data=False)
-    final, tmp = _atomic_target(out_path)
-    try:
+    with atomic_path(out_path) as tmp:
         anim.save(tmp, writer=writer, dpi=dpi)
-        os.replace(tmp, final)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return final
+    return os.fspath(out_path)
 
 
 def write_snapshot(recording: Recording, out_path, frame: int = -1, dpi: int = 100, elev: float | None = None,
@@ -361,12 +343,6 @@ def write_snapshot(recording: Recording, out_path, frame: int = -1, dpi: int = 1
     i = _frame_index(recording, frame)
     scene = _Scene(recording, elev=elev, azim=azim, show_departed=show_departed)
     scene.draw_frame(i)
-    final, tmp = _atomic_target(out_path)
-    try:
+    with atomic_path(out_path) as tmp:
         scene.fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, final)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return final
+    return os.fspath(out_path)

@@ -1,0 +1,63 @@
+import json
+
+import pytest
+
+from corridor_safe.cli import main
+
+FIELDS = ("path", "uavs", "episodes", "shield", "arrival_rate", "collisions_uav", "collisions_ncfo", "breaches",
+          "timeouts", "mean_travel_time", "mean_speed", "shield_interventions")
+
+
+def test_demo_runs_end_to_end_and_writes_the_json(tmp_path, capsys):
+    out = tmp_path / "demo.json"
+    assert main(["demo", "--episodes", "3", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "arrival_rate" in printed and "cttcttc" in printed
+    (record,) = json.loads(out.read_text())["results"]
+    assert all(f in record for f in FIELDS)
+    assert record["uavs"] == 12 and record["episodes"] == 3 and record["path"] == "cttcttc"
+    assert record["uav_flights"] == 36
+
+
+def test_evaluate_writes_one_record_per_setting(tmp_path):
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--controller", "random", "--path", "cttcttc,ct", "--uavs", "2,3",
+                 "--episodes", "4", "--seed", "7", "--json", str(out)]) == 0
+    results = json.loads(out.read_text())["results"]
+    assert [(r["path"], r["uavs"]) for r in results] == [("cttcttc", 2), ("cttcttc", 3), ("ct", 2), ("ct", 3)]
+    for r in results:
+        assert r["uav_flights"] == 4 * r["uavs"]
+        assert r["collisions_uav"] + r["collisions_ncfo"] + r["breaches"] + r["timeouts"] \
+            + round(r["arrival_rate"] * r["uav_flights"]) == r["uav_flights"]
+
+
+def test_evaluate_is_reproducible_and_endpoint_check_is_selectable(tmp_path):
+    a, b, c = (tmp_path / n for n in ("a.json", "b.json", "c.json"))
+    args = ["evaluate", "--uavs", "12", "--episodes", "6", "--seed", "3", "--batch", "4"]
+    assert main(args + ["--json", str(a)]) == 0
+    assert main(args[:-2] + ["--batch", "6", "--json", str(b)]) == 0
+    assert main(args + ["--incident-check", "endpoint", "--json", str(c)]) == 0
+    ra, rb, rc = (json.loads(p.read_text())["results"][0] for p in (a, b, c))
+    for key in ("arrival_rate", "collisions_uav", "collisions_ncfo", "breaches", "mean_travel_time"):
+        assert ra[key] == rb[key], key  # batch size does not change the episodes
+    assert rc["incident_check"] == "endpoint"
+
+
+@pytest.mark.parametrize("controller", ["default", "missing.onnx"])
+def test_unavailable_controllers_fail_clearly(controller, capsys):
+    assert main(["evaluate", "--controller", controller, "--uavs", "2", "--episodes", "1"]) == 2
+    assert "--controller scripted" in capsys.readouterr().err
+
+
+def test_bench_sim_reports_agent_steps_per_s(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "sim", "--envs", "4", "--uavs", "3", "--steps", "10", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["agent_steps_per_s"] > 0 and result["envs"] == 4
+
+
+def test_render_writes_a_png(tmp_path):
+    out = tmp_path / "frame.png"
+    assert main(["render", "--path", "ct", "--uavs", "3", "--max-steps", "5", "--zeta", "0.3",
+                 "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

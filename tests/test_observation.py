@@ -1,0 +1,89 @@
+import numpy as np
+
+from corridor_safe import CorridorEnv
+from corridor_safe.geometry import CORRIDOR_PARAMS, Cylinder, Route, TORUS, Torus
+from corridor_safe.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
+
+from test_geometry import random_rotation
+
+
+def moved_route(route, rot, shift):
+    """The same route after the rigid motion x -> rot @ x + shift."""
+    out = []
+    for c in route:
+        if c.kind == TORUS:
+            out.append(Torus(rot @ c.anchor + shift, rot @ c.orientation, c.radius, rot @ c.end_center + shift,
+                             c.angle))
+        else:
+            out.append(Cylinder(rot @ c.anchor + shift, rot @ c.orientation, c.length, c.radius,
+                                roll=rot @ c.frame.rotation[:, 0]))
+    return Route(out)
+
+
+def test_observations_do_not_depend_on_where_the_route_sits():
+    env = CorridorEnv(num_envs=1, num_uavs=8, patterns=("cttcttc",))
+    env.reset(seed=4)
+    from corridor_safe.controllers import ScriptedController
+    ctrl = ScriptedController()
+    for _ in range(35):  # fly into the first torus so corridor tokens and objects are all in play
+        env.step(ctrl(env))
+    before = env.observe()
+    rng = np.random.default_rng(0)
+    rot, shift = random_rotation(rng), rng.uniform(-500, 500, 3)
+    moved = CorridorEnv(num_envs=1, num_uavs=8, patterns=("cttcttc",))
+    moved.reset(seed=4)
+    moved.load_episode(0, moved_route(env.routes[0], rot, shift), env.pos[0] @ rot.T + shift,
+                       env.vel[0] @ rot.T, env.ncfo_pos[0] @ rot.T + shift, env.ncfo_vel[0] @ rot.T)
+    moved.corridor[:] = env.corridor
+    moved.status[:] = env.status
+    after = moved.observe()
+    flying = env.flying[0]
+    assert flying.sum() >= 4 and (env.corridor[0, flying] > 0).any()
+    for key, a in before.as_dict().items():
+        b = after.as_dict()[key]
+        if a.dtype == bool:
+            assert np.array_equal(a[0, flying], b[0, flying]), key
+        else:
+            np.testing.assert_allclose(a[0, flying], b[0, flying], atol=2e-5, err_msg=key)
+
+
+def test_shapes_masks_and_nearest_first_order():
+    env = CorridorEnv(num_envs=3, num_uavs=12)
+    obs = env.reset(seed=1)
+    k = obs.objects.shape[2]
+    assert obs.self_state.shape == (3, 12, SELF_DIM)
+    assert obs.corridors.shape == (3, 12, CORRIDOR_TOKENS, CORRIDOR_PARAMS)
+    assert obs.objects.shape == (3, 12, k, OBJECT_DIM)
+    assert obs.self_state.dtype == np.float32 and obs.objects.dtype == np.float32
+    # At release: no previous corridor, current/next/next2 present.
+    assert not obs.corridor_valid[..., 0].any() and obs.corridor_valid[..., 1:].all()
+    assert np.all(obs.corridors[..., 0, :] == 0)
+    # Distances (last column) ascend over the valid objects; padding rows are zero.
+    dist = obs.objects[..., 9]
+    for e in range(3):
+        for m in range(12):
+            v = obs.object_valid[e, m]
+            assert np.all(np.diff(dist[e, m, v]) >= -1e-6)  # float32 rounding of equal distances
+            assert np.all(obs.objects[e, m, ~v] == 0)
+            assert np.all(dist[e, m, v] <= 1.0 + 1e-6)
+
+
+def test_capacity_keeps_the_nearest_and_nothing_sensed_is_all_masked():
+    rng = np.random.default_rng(2)
+    self_pos = np.zeros((1, 3))
+    bodies = rng.uniform(-5, 5, (1, 30, 3))
+    valid = np.ones((1, 30), bool)
+    idx, ok = select_sensed(self_pos, bodies, valid, 6.0, capacity=5)
+    d = np.linalg.norm(bodies[0], axis=1)
+    sensed = np.flatnonzero(d <= 6.0)
+    want = sensed[np.argsort(d[sensed])][:5]
+    assert list(idx[0]) == list(want) and ok.all()
+    # Far away bodies: nothing sensed, every object row masked (the model keeps its self token).
+    idx, ok = select_sensed(self_pos, bodies + 100.0, valid, 6.0, capacity=4)
+    assert idx.shape == (1, 4) and not ok.any()
+    enc = encode(self_pos, np.zeros((1, 3)), np.zeros((1, 3)), np.eye(3)[None], np.zeros((1, 4, CORRIDOR_PARAMS)),
+                 np.zeros((1, 4), bool), bodies[:, idx[0]], np.zeros((1, 4, 3)), ok)
+    assert not enc.object_valid.any() and np.all(enc.objects == 0)
+    # Capacity above the number of bodies pads.
+    idx, ok = select_sensed(self_pos, bodies[:, :3], valid[:, :3], 6.0, capacity=8)
+    assert idx.shape == (1, 8) and ok[0, 3:].sum() == 0
