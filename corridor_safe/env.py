@@ -163,6 +163,7 @@ class CorridorEnv:
         self._seed_root: list[np.random.SeedSequence | None] = [None] * e
         self._episode_count = np.zeros(e, np.int64)
         self._pairs = np.triu_indices(m, 1)
+        self._self_body = np.eye(m, m + j, dtype=bool)  # (UAV, body) pairs that are the UAV itself
 
     # ------------------------------------------------------------------ episodes
     @property
@@ -305,10 +306,9 @@ class CorridorEnv:
         m = self.num_uavs
         body_pos = np.concatenate([self.pos, self.ncfo_pos], axis=1)
         body_vel = np.concatenate([self.vel, self.ncfo_vel], axis=1)
-        body_valid = np.concatenate([self.flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
-        valid = np.broadcast_to(body_valid[:, None, :], (self.num_envs, m, m + self.n_ncfos)).copy()
-        valid[:, np.arange(m), np.arange(m)] = False
-        valid &= self.flying[:, :, None]
+        flying = self.flying
+        body_valid = np.concatenate([flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
+        valid = body_valid[:, None, :] & flying[:, :, None] & ~self._self_body
         index, ok = select_sensed(self.pos, body_pos[:, None], valid, self.scenario.sensing_radius, capacity)
         is_uav = np.arange(m + self.n_ncfos) < m
         return index, ok, body_pos, body_vel, is_uav
@@ -333,10 +333,10 @@ class CorridorEnv:
 
     # ------------------------------------------------------------------ dynamics
     def _route_membership(self, samples: np.ndarray, cur: np.ndarray):
-        """Membership of sampled positions (E, M, S+1, 3) along each UAV's route from corridor ``cur``.
+        """Membership of sampled positions (E, M, S, 3) along each UAV's route from corridor ``cur``.
 
-        Returns (inside (E, M, S+1): in the current, next or next-but-one corridor;
-        arrived (E, M, S+1): beyond the final end plane, inside the tube's extension; passed (E, M): corridor end planes passed by the
+        Returns (inside (E, M, S): in the current, next or next-but-one corridor;
+        arrived (E, M, S): beyond the final end plane, inside the tube's extension; passed (E, M): corridor end planes passed by the
         last sample, counted in a row from the current one).
         """
         ra = self.route_arrays
@@ -394,10 +394,11 @@ class CorridorEnv:
 
         n_seg = self.substeps
         never = n_seg  # segment index meaning "no event"
-        # Corridor membership of the samples after the start point (checked last step).
-        inside, arrived, passed = self._route_membership(samples, self.corridor)
-        arrive_at = first_true(arrived[..., 1:])           # segment in which the final plane is crossed
-        outside = ~inside[..., 1:] & ~arrived[..., 1:]
+        # Corridor membership of the samples after the start point (checked last step): sample k+1 ends
+        # segment k.
+        inside, arrived, passed = self._route_membership(samples[..., 1:, :], self.corridor)
+        arrive_at = first_true(arrived)           # segment in which the final plane is crossed
+        outside = ~inside & ~arrived
         seg = np.arange(n_seg)
         breach_at = first_true(outside & (seg < arrive_at[..., None]))
 

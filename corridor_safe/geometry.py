@@ -201,6 +201,20 @@ def span_and_wall(p_local, kind, length, major_radius, angle, tube_radius):
     return progress, span, wall
 
 
+def centerline_local(s, kind, length, major_radius, angle) -> tuple[np.ndarray, np.ndarray]:
+    """Centre-line point and unit tangent in the local frame at arc length ``s`` from the start plane."""
+    s = np.asarray(s, dtype=float)
+    is_torus = np.asarray(kind) == TORUS
+    big_r = np.where(is_torus, major_radius, 1.0)
+    polar = 0.5 * np.pi - np.where(is_torus, angle, 0.0) + s / big_r
+    cos_p, sin_p, zeros = np.cos(polar), np.sin(polar), np.zeros_like(s)
+    point = np.where(is_torus[..., None], np.stack([big_r * cos_p, big_r * sin_p, zeros], axis=-1),
+                     np.stack([zeros, zeros, s - 0.5 * np.asarray(length)], axis=-1))
+    tangent = np.where(is_torus[..., None], np.stack([-sin_p, cos_p, zeros], axis=-1),
+                       np.stack([zeros, zeros, zeros + 1.0], axis=-1))
+    return point, tangent
+
+
 def local_metrics(p_local, kind, length, major_radius, angle, tube_radius) -> LocalMetrics:
     """Evaluate corridor quantities for local-frame points; parameters broadcast against p[..., 0].
 
@@ -290,7 +304,9 @@ class _Corridor:
 
     def point_at(self, s) -> tuple[np.ndarray, np.ndarray]:
         """Centre-line point and unit tangent (global) at arc length ``s`` (m) from the start plane."""
-        raise NotImplementedError
+        kind, length, major, angle, _ = self._kernel_params()
+        point, tangent = centerline_local(s, kind, length, major, angle)
+        return self.frame.to_global(point), self.frame.vector_to_global(tangent)
 
     def start_plane_basis(self) -> np.ndarray:
         """Two orthonormal global vectors spanning the start plane, (2, 3): local x and y for cylinders,
@@ -343,10 +359,6 @@ class Cylinder(_Corridor):
     @property
     def centerline_length(self) -> float:
         return self.length
-
-    def point_at(self, s):
-        s = np.asarray(s, dtype=float)[..., None]
-        return self.start_center + s * self.orientation, np.broadcast_to(self.orientation, s.shape[:-1] + (3,))
 
     def start_plane_basis(self):
         return self.frame.rotation[:, :2].T.copy()
@@ -413,12 +425,6 @@ class Torus(_Corridor):
     def _ring_tangent(self, polar: float) -> np.ndarray:
         return self.frame.vector_to_global(np.array([-math.sin(polar), math.cos(polar), 0.0]))
 
-    def point_at(self, s):
-        polar = 0.5 * math.pi - self.angle + np.asarray(s, dtype=float) / self.major_radius
-        ring = np.stack([np.cos(polar), np.sin(polar), np.zeros_like(polar)], axis=-1)
-        tangent = np.stack([-np.sin(polar), np.cos(polar), np.zeros_like(polar)], axis=-1)
-        return self.frame.to_global(self.major_radius * ring), self.frame.vector_to_global(tangent)
-
     def start_plane_basis(self):
         polar = 0.5 * math.pi - self.angle
         radial = self.frame.vector_to_global(np.array([math.cos(polar), math.sin(polar), 0.0]))
@@ -474,6 +480,11 @@ class Route:
         # Centre-line length still ahead after the end of corridor k, and where each corridor starts.
         self.lengths_after = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])
         self.starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+        self._lengths = lengths
+        params = np.array([c._kernel_params()[:4] for c in self.corridors])
+        self._stacked = (params[:, 0].astype(int), params[:, 1], params[:, 2], params[:, 3],
+                         np.array([c.frame.origin for c in self.corridors]),
+                         np.array([c.frame.rotation for c in self.corridors]))
 
     def __len__(self) -> int:
         return len(self.corridors)
@@ -499,11 +510,11 @@ class Route:
         s = np.asarray(s, dtype=float)
         flat = np.clip(s.reshape(-1), 0.0, self.total_length)
         k = np.clip(np.searchsorted(self.starts, flat, side="right") - 1, 0, len(self) - 1)
-        points, tangents = np.empty(flat.shape + (3,)), np.empty(flat.shape + (3,))
-        for i in np.unique(k):
-            sel = k == i
-            c = self.corridors[i]
-            points[sel], tangents[sel] = c.point_at(np.clip(flat[sel] - self.starts[i], 0.0, c.centerline_length))
+        kind, length, major, angle, origin, rot = self._stacked
+        along = np.clip(flat - self.starts[k], 0.0, self._lengths[k])
+        p_local, t_local = centerline_local(along, kind[k], length[k], major[k], angle[k])
+        points = np.matmul(rot[k], p_local[:, :, None])[:, :, 0] + origin[k]
+        tangents = np.matmul(rot[k], t_local[:, :, None])[:, :, 0]
         return points.reshape(s.shape + (3,)), tangents.reshape(s.shape + (3,))
 
     @classmethod

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import CORRIDOR_PARAMS, PARAM_ANCHOR, PARAM_END, PARAM_ORIENTATION
-from .kinematics import norm3
+from .kinematics import dot3
 from .scenario import DEFAULT_SCENARIO
 
 __all__ = [
@@ -145,11 +145,12 @@ def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAUL
     largest sensed count in the batch.  Rule beyond capacity: the nearest ``capacity`` objects are kept and
     the rest are dropped from the *policy* input (the shield always sees every sensed object).
     """
-    d = norm3(body_pos - np.asarray(self_pos)[..., None, :])
-    sensed = np.asarray(body_valid, dtype=bool) & (d <= sensing_radius)
+    rel = body_pos - np.asarray(self_pos)[..., None, :]
+    d2 = dot3(rel, rel)
+    sensed = np.asarray(body_valid, dtype=bool) & (d2 <= sensing_radius ** 2)
     count = int(sensed.sum(axis=-1).max(initial=0))
     k = count if capacity is None else int(capacity)
-    order = np.argsort(np.where(sensed, d, np.inf), axis=-1, kind="stable")[..., :k]
+    order = np.argsort(np.where(sensed, d2, np.inf), axis=-1, kind="stable")[..., :k]
     valid = np.take_along_axis(sensed, order, axis=-1)
     if k > order.shape[-1]:  # capacity larger than the number of bodies: pad
         pad = k - order.shape[-1]
