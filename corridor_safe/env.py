@@ -29,9 +29,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .geometry import PATTERNS_EVALUATION, Route, RouteArrays, rotate_into, span_and_wall
+from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, Route, RouteArrays, rotate_into, span_and_wall
 from .kinematics import clip_norm, norm3, first_true, integrate, positions_in_step, segment_min_distance
-from .observation import CORRIDOR_TOKENS, EncodedObservation, encode, select_sensed
+from .observation import (CORRIDOR_TOKENS, EncodedObservation, encode_corridors, encode_self, nearest_first,
+                          object_features)
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
@@ -94,7 +95,7 @@ class StepResult:
     terminated: np.ndarray            # (E, M) arrived, collided or breached this step
     truncated: np.ndarray             # (E, M) still flying at T_max
     event: np.ndarray                 # (E, M) status set this step (FLYING where none)
-    episode_done: np.ndarray          # (E,)
+    episode_done: np.ndarray          # (E,) the episode ended in this step
     outcomes: list[EpisodeOutcome] = field(default_factory=list)  # episodes that ended this step
     corridor_ends: np.ndarray | None = None  # (E, M) corridor end planes passed this step
 
@@ -144,6 +145,10 @@ class CorridorEnv:
         e, m, j = num_envs, hi, self.n_static + self.n_mobile
         self.n_ncfos = j
         self.route_arrays = RouteArrays.empty(e, max(len(p) for p in self.patterns))
+        # Encoded corridor tokens (see observation.encode_corridors) seen from each corridor of each route.
+        k = self.route_arrays.kind.shape[1]
+        self._corridor_tokens = np.zeros((e, k, CORRIDOR_TOKENS, CORRIDOR_PARAMS), np.float32)
+        self._corridor_token_valid = np.zeros((e, k, CORRIDOR_TOKENS), bool)
         self.routes: list[Route | None] = [None] * e
         self.route_patterns: list[str] = [""] * e
         self.pos = np.zeros((e, m, 3))
@@ -204,7 +209,7 @@ class CorridorEnv:
         pattern = self.patterns[int(rng.integers(len(self.patterns)))]
         route = Route.generate(pattern, self.zeta, rng, s)
         self.routes[e], self.route_patterns[e] = route, pattern
-        self.route_arrays.set_route(e, route)
+        self._set_route(e, route)
 
         n = int(rng.integers(self.uav_range[0], self.uav_range[1] + 1))
         first = route[0]
@@ -221,6 +226,17 @@ class CorridorEnv:
         self.t[e] = 0
 
         self._place_ncfos(e, route, rng)
+
+    def _set_route(self, e: int, route: Route) -> None:
+        """Load ``route`` into row e of the route arrays and encode its corridor tokens as seen from each of
+        its corridors (a UAV's tokens depend only on its current corridor)."""
+        ra = self.route_arrays
+        ra.set_route(e, route)
+        k = ra.kind.shape[1]
+        slots = np.arange(k)[:, None] + np.arange(-1, CORRIDOR_TOKENS - 1)
+        valid = (slots >= 0) & (slots < ra.n_corridors[e])
+        self._corridor_tokens[e], self._corridor_token_valid[e] = encode_corridors(
+            ra.origin[e], ra.rotation[e], ra.params[e, np.clip(slots, 0, k - 1)], valid)
 
     def _place_ncfos(self, e: int, route: Route, rng: np.random.Generator) -> None:
         """Static NCFOs inside the corridors (clear of the release plane); mobile ones on random waypoints
@@ -263,7 +279,7 @@ class CorridorEnv:
             raise ValueError(f"situation needs {n} UAVs and {len(route)} corridors; env has "
                              f"{self.num_uavs} slots and room for {self.route_arrays.kind.shape[1]} corridors")
         self.routes[e], self.route_patterns[e] = route, route.pattern
-        self.route_arrays.set_route(e, route)
+        self._set_route(e, route)
         self.status[e] = ABSENT
         self.status[e, :n] = FLYING
         self.pos[e] = route[0].start_center
@@ -292,39 +308,58 @@ class CorridorEnv:
         self.ncfo_vel[e, j] = delta / np.maximum(dist, 1e-9) * np.asarray(self.ncfo_speed[e, j])[..., None]
 
     # ------------------------------------------------------------------ observation
+    def _frame_rows(self) -> np.ndarray:
+        """(E, M) row of each UAV's current corridor in arrays flattened over (env, corridor)."""
+        return self.corridor + self.route_arrays.kind.shape[1] * np.arange(self.num_envs)[:, None]
+
     def current_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """(origin (E, M, 3), rotation (E, M, 3, 3)) of each UAV's current corridor frame."""
-        ra = self.route_arrays
-        eidx = np.arange(self.num_envs)[:, None]
-        return ra.origin[eidx, self.corridor], ra.rotation[eidx, self.corridor]
+        ra, rows = self.route_arrays, self._frame_rows()
+        return ra.origin.reshape(-1, 3).take(rows, axis=0), ra.rotation.reshape(-1, 3, 3).take(rows, axis=0)
+
+    def _bodies(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities (E, M+J, 3) of all bodies: [UAVs..., NCFOs...]."""
+        return (np.concatenate([self.pos, self.ncfo_pos], axis=1),
+                np.concatenate([self.vel, self.ncfo_vel], axis=1))
+
+    def _sense(self, body_pos: np.ndarray, capacity: int | None):
+        """:meth:`sensed` indices and masks, plus the squared distances (E, M, M+J) from each UAV to each body."""
+        flying = self.flying
+        body_valid = np.concatenate([flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
+        valid = body_valid[:, None, :] & flying[:, :, None] & ~self._self_body
+        d2 = _squared_distances(self.pos, body_pos)
+        index, ok = nearest_first(d2, valid, self.scenario.sensing_radius, capacity)
+        return index, ok, d2
 
     def sensed(self, capacity: int | None = None):
         """For each UAV: indices into [UAVs..., NCFOs...] of the bodies it senses, nearest first.
 
         Returns (index (E, M, K), valid (E, M, K), body_pos (E, M+J, 3), body_vel, body_is_uav (M+J,)).
         """
-        m = self.num_uavs
-        body_pos = np.concatenate([self.pos, self.ncfo_pos], axis=1)
-        body_vel = np.concatenate([self.vel, self.ncfo_vel], axis=1)
-        flying = self.flying
-        body_valid = np.concatenate([flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
-        valid = body_valid[:, None, :] & flying[:, :, None] & ~self._self_body
-        index, ok = select_sensed(self.pos, body_pos[:, None], valid, self.scenario.sensing_radius, capacity)
-        is_uav = np.arange(m + self.n_ncfos) < m
+        body_pos, body_vel = self._bodies()
+        index, ok, _ = self._sense(body_pos, capacity)
+        is_uav = np.arange(self.num_uavs + self.n_ncfos) < self.num_uavs
         return index, ok, body_pos, body_vel, is_uav
 
     def observe(self) -> EncodedObservation:
         """Encoded observations (E, M, ...) of every slot; rows of non-flying UAVs are meaningless."""
         origin, rot = self.current_frames()
-        index, ok, body_pos, body_vel, _ = self.sensed(self.object_capacity)
-        eidx = np.arange(self.num_envs)[:, None, None]
-        obj_pos, obj_vel = body_pos[eidx, index], body_vel[eidx, index]
-        ra = self.route_arrays
-        slots = self.corridor[:, :, None] + np.arange(-1, CORRIDOR_TOKENS - 1)
-        cvalid = (slots >= 0) & (slots < ra.n_corridors[:, None, None])
-        slots = np.clip(slots, 0, ra.kind.shape[1] - 1)
-        params = ra.params[eidx, slots]
-        return encode(self.pos, self.vel, origin, rot, params, cvalid, obj_pos, obj_vel, ok)
+        body_pos, body_vel = self._bodies()
+        index, ok, d2 = self._sense(body_pos, self.object_capacity)
+        # Gather each sensed object's homogeneous row [position, velocity, 1] and distance; padding slots
+        # point at an extra all-zero row, which encodes as zeros.
+        e, m, b = d2.shape
+        table = np.zeros((e * b + 1, 7))
+        table[:-1] = np.concatenate([body_pos, body_vel, np.ones((e, b, 1))], axis=-1).reshape(-1, 7)
+        rows = table.take(np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0)
+        pair = np.where(ok, index + b * np.arange(e * m).reshape(e, m, 1), e * m * b)
+        distance = np.sqrt(np.append(d2, 0.0).take(pair))
+        frames = self._frame_rows()
+        return EncodedObservation(
+            encode_self(self.pos, self.vel, origin, rot),
+            self._corridor_tokens.reshape((-1,) + self._corridor_tokens.shape[2:]).take(frames, axis=0),
+            self._corridor_token_valid.reshape(-1, CORRIDOR_TOKENS).take(frames, axis=0),
+            object_features(rows, distance, self.pos, self.vel, rot), ok)
 
     def local_to_global(self, accel_local: np.ndarray) -> np.ndarray:
         """Rotate local-frame vectors (E, M, 3) of each UAV's current corridor into the global frame."""
@@ -475,7 +510,7 @@ class CorridorEnv:
         truncated = (self.status == FLYING) & (self.t >= s.t_max)[:, None]
         self.status[truncated] = TIMED_OUT
         terminated = flying & (event != FLYING)
-        episode_done = ~(self.status == FLYING).any(axis=1)
+        episode_done = flying.any(axis=1) & ~(self.status == FLYING).any(axis=1)  # ended in this step
         outcomes = [self._outcome(e) for e in np.flatnonzero(episode_done)]
         if self.autoreset:
             for e in np.flatnonzero(episode_done):
@@ -493,6 +528,15 @@ class CorridorEnv:
         return EpisodeOutcome(self.route_patterns[e], self.status[e, used].copy(),
                               self.travel_steps[e, used] * self.scenario.dt, self.path_length[e, used].copy(),
                               int(self.t[e]))
+
+
+def _squared_distances(points: np.ndarray, bodies: np.ndarray) -> np.ndarray:
+    """Squared distances (E, M, B) from points (E, M, 3) to bodies (E, B, 3) of the same environment.
+
+    Component-major differences (E, M, 3, B) keep numpy's inner loops long (a last axis of 3 is slow).
+    """
+    rel = bodies.transpose(0, 2, 1)[:, None] - points[..., None]
+    return rel[:, :, 0] ** 2 + rel[:, :, 1] ** 2 + rel[:, :, 2] ** 2
 
 
 def _random_perpendicular(rng: np.random.Generator, axes: np.ndarray) -> np.ndarray:

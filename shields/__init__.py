@@ -1,1 +1,7 @@
-"""corridor_safe.shields (stage package; see DESIGN.md)."""
+"""corridor_safe.shields: the decentralised CBF-QP safety shield (OSQP), its cvxpy specification and
+qpsolvers backends.  See :mod:`.constraints` for the safe set and why it is invariant at dt = 1 s."""
+
+from .cbf import STATUSES, BatchShieldResult, CBFShield, ShieldResult
+from .constraints import ShieldConfig
+
+__all__ = ["CBFShield", "ShieldConfig", "ShieldResult", "BatchShieldResult", "STATUSES"]

@@ -1,0 +1,258 @@
+"""Decentralised CBF-QP safety shield: one small QP per UAV per step (see :mod:`.constraints`).
+
+Order of decisions for one UAV (every result carries its ``status``):
+
+1. ``recovery``: the UAV is already outside its corridor - a bounded acceleration back toward the centre
+   line, flagged.
+2. ``nominal``: the policy's acceleration satisfies every row - flown unchanged.
+3. ``solved``: the QP solution, accepted only with OSQP's *solved* status, every row holding to
+   ``accept_tol`` and a re-check of the true next state (in-step samples inside the route, in-step
+   distances, speed and acceleration balls); ``solved_polished``: the same after a polished re-solve
+   (C-level stdout silenced).  Mobile-NCFO rows are soft from the start (one slack).
+4. ``relaxed``: the QP again with every object row soft (walls stay hard) - the closest thing to an
+   evasive manoeuvre that still never leaves the corridor.
+5. ``backup_braking``: linear braking a = -kappa v, which keeps a state that is in the safe set in it
+   (checked on the true geometry, not on the rows); ``backup_emergency``: the state is already outside
+   the safe set - the strongest braking along -v, the shortest stop.  Never the unfiltered command.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from corridor_safe.geometry import Route, RouteArrays, local_metrics, rotate_into, span_and_wall
+from corridor_safe.kinematics import clip_norm, positions_in_step, segment_min_distance
+
+from .constraints import (ShieldConfig, corridor_rows, object_rows, prune_redundant, segment_closest_to_origin,
+                          stop_segment)
+from .qp import OsqpQP, QPProblem, QPSolution, solve_qpsolvers, solve_spec
+
+__all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
+
+STATUSES = ("nominal", "solved", "solved_polished", "relaxed", "backup_braking", "backup_emergency",
+            "recovery")
+BACKUP_STATUSES = ("backup_braking", "backup_emergency")
+
+
+@dataclass
+class ShieldResult:
+    """Outcome for one UAV.  Accelerations in the global frame, m/s^2."""
+
+    accel: np.ndarray
+    nominal: np.ndarray
+    intervened: bool
+    slack: float
+    status: str
+    state_safe: bool      # the current state was in the shield's safe set
+    rows: int             # constraint rows after pruning
+    solve_us: float       # time in the QP solver(s), microseconds
+
+    @property
+    def backup(self) -> bool:
+        return self.status in BACKUP_STATUSES
+
+
+@dataclass
+class BatchShieldResult:
+    accel: np.ndarray          # (E, M, 3)
+    intervened: np.ndarray     # (E, M) bool
+    backup: np.ndarray         # (E, M) bool
+    slack: np.ndarray          # (E, M)
+    status: np.ndarray         # (E, M) index into STATUSES (-1 for UAVs not flying)
+    solve_us: float = 0.0
+    counts: dict = field(default_factory=dict)
+
+
+class CBFShield:
+    """Filter a nominal acceleration into a safe one.  ``backend``: "osqp" (default), "cvxpy" (the
+    specification) or any qpsolvers solver name ("daqp", "quadprog", ...)."""
+
+    def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp"):
+        self.config = config or ShieldConfig()
+        self.backend = backend
+        c = self.config
+        self._osqp = OsqpQP(c.max_rows + len(c.accel_normals) + 1, c.eps, c.ncfo_slack_weight) \
+            if backend == "osqp" else None
+        self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
+
+    # ------------------------------------------------------------------ problem
+    def build_problem(self, pos, vel, accel_nominal, ra: RouteArrays, env: int, corridor: int,
+                      obj_pos, obj_vel, cooperative, mobile) -> tuple[QPProblem, np.ndarray]:
+        """The pruned QP for one UAV, and the mask of its object rows (softened when relaxing)."""
+        c = self.config
+        gs, hs = [c.accel_normals], [np.full(len(c.accel_normals), c.accel_offset)]
+        speed = c.speed_row(vel)
+        if speed is not None:
+            gs.append(speed[0][None])
+            hs.append(np.array([speed[1]]))
+        g, h, _ = corridor_rows(pos, vel, ra, env, corridor, c)
+        keep = prune_redundant(g, h, c.scenario.a_max)
+        gs.append(g[keep])
+        hs.append(h[keep])
+        n_fixed = sum(len(x) for x in hs)
+        soft = np.zeros(0, bool)
+        if len(obj_pos):
+            g, h, soft, _ = object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, c)
+            keep = prune_redundant(g, h, c.scenario.a_max)
+            gs.append(g[keep])
+            hs.append(h[keep])
+            soft = soft[keep]
+        h_all = np.concatenate(hs)
+        is_object = np.arange(len(h_all)) >= n_fixed
+        soft_all = np.zeros(len(h_all), bool)
+        soft_all[is_object] = soft
+        problem = QPProblem(np.asarray(accel_nominal, dtype=float), np.concatenate(gs), h_all, soft_all,
+                            c.ncfo_slack_weight)
+        return problem, is_object
+
+    def _solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
+        if self.backend == "osqp":
+            return self._osqp.solve(problem, polish=polish)
+        if self.backend == "cvxpy":
+            return solve_spec(problem)
+        return solve_qpsolvers(problem, self.backend)
+
+    # ------------------------------------------------------------------ one UAV
+    def filter(self, pos, vel, accel_nominal, route: Route, corridor: int, obj_pos=None, obj_vel=None,
+               cooperative=None, mobile=None) -> ShieldResult:
+        """Shield one UAV.  Global frame: pos (3,) m, vel (3,) m/s, accel_nominal (3,) m/s^2; ``route`` and
+        the index of the current ``corridor``; sensed objects obj_pos, obj_vel (K, 3) flagged
+        ``cooperative`` (UAVs running this shield) or ``mobile`` (moving non-cooperative objects)."""
+        ra = self._route_arrays(route)
+        k = 0 if obj_pos is None else len(obj_pos)
+        obj_pos = np.zeros((0, 3)) if obj_pos is None else np.asarray(obj_pos, dtype=float).reshape(k, 3)
+        obj_vel = np.zeros((k, 3)) if obj_vel is None else np.asarray(obj_vel, dtype=float).reshape(k, 3)
+        cooperative = np.zeros(k, bool) if cooperative is None else np.asarray(cooperative, bool).reshape(k)
+        mobile = np.zeros(k, bool) if mobile is None else np.asarray(mobile, bool).reshape(k)
+        return self._filter_one(np.asarray(pos, float), np.asarray(vel, float),
+                                np.asarray(accel_nominal, float), ra, 0, int(corridor), obj_pos, obj_vel,
+                                cooperative, mobile)
+
+    def _route_arrays(self, route: Route) -> RouteArrays:
+        cached = self._route_cache.get(id(route))
+        if cached is None or cached[0] is not route:
+            if len(self._route_cache) > 64:
+                self._route_cache.clear()
+            cached = (route, RouteArrays.stack([route]))
+            self._route_cache[id(route)] = cached
+        return cached[1]
+
+    def _filter_one(self, pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
+        c = self.config
+        if not self._inside_route(pos[None], ra, env, corridor)[0]:
+            return ShieldResult(self._recovery(pos, vel, ra, env, corridor), a_nom, True, 0.0, "recovery",
+                                False, 0, 0.0)
+        problem, is_object = self.build_problem(pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel,
+                                                cooperative, mobile)
+        rows = len(problem.h)
+        if problem.violation(a_nom) <= 0.0:
+            return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
+        t0 = time.perf_counter()
+        relaxed = QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
+                            problem.slack_weight)
+        attempts = [(problem, False, "solved"), (problem, True, "solved_polished"), (relaxed, False, "relaxed")]
+        for prob, polish, status in attempts:
+            if polish and self.backend != "osqp":
+                continue  # only OSQP has a polishing stage to try
+            sol = self._solve(prob, polish=polish)
+            if sol.ok and prob.violation(sol.a, sol.sigma) <= c.accept_tol and \
+                    self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative):
+                us = (time.perf_counter() - t0) * 1e6
+                return ShieldResult(sol.a, a_nom, True, sol.sigma, status, status != "relaxed", rows, us)
+        us = (time.perf_counter() - t0) * 1e6
+        if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
+            return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, us)
+        speed = float(np.linalg.norm(vel))
+        brake = -vel / speed * min(c.accel_offset, speed / c.scenario.dt) if speed > 0.0 else np.zeros(3)
+        return ShieldResult(brake, a_nom, True, 0.0, "backup_emergency", False, rows, us)
+
+    # ------------------------------------------------------------------ checks and backups
+    def state_is_safe(self, pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile) -> bool:
+        """The safe set on the true geometry: |v| <= v_cap, the stop segment inside the route, and the
+        relative stop segment to every static object and cooperative UAV at least D from it."""
+        c = self.config
+        if np.linalg.norm(vel) > c.v_cap + 1e-9:
+            return False
+        start, end = stop_segment(pos, vel, c)
+        n = max(9, int(np.ceil(np.linalg.norm(end - start) / 0.1)) + 1)
+        points = start + np.linspace(0.0, 1.0, n)[:, None] * (end - start)
+        if not np.all(self._inside_route(points, ra, env, corridor)):
+            return False
+        guarded = ~mobile
+        if guarded.any():
+            rel_p = pos - obj_pos[guarded]
+            rel_v = vel - np.where(cooperative[guarded, None], obj_vel[guarded], 0.0)
+            closest = segment_closest_to_origin(rel_p, rel_p + c.t_stop * rel_v)
+            if np.min(np.linalg.norm(closest, axis=1)) < c.collision_distance - 1e-9:
+                return False
+        return True
+
+    def _inside_route(self, points, ra: RouteArrays, env: int, corridor: int) -> np.ndarray:
+        """Points (n, 3) inside corridor ``corridor`` or one of the three after it (or past the final end
+        plane inside the last tube's extension); points behind the current start plane are outside."""
+        inside = np.zeros(len(points), bool)
+        last = int(ra.n_corridors[env]) - 1
+        for k in range(corridor, min(corridor + 4, last + 1)):
+            local = rotate_into(points - ra.origin[env, k], ra.rotation[env, k])
+            progress, span, wall = span_and_wall(local, ra.kind[env, k], ra.length[env, k],
+                                                 ra.major_radius[env, k], ra.angle[env, k], ra.tube_radius[env, k])
+            inside |= (wall >= 0.0) & (progress >= 0.0) & ((progress <= span) | (k == last))
+        return inside
+
+    def _recheck(self, pos, vel, a, ra, env, corridor, obj_pos, obj_vel, cooperative) -> bool:
+        """The true next state: |a| and |v+| balls, in-step samples inside the route, in-step distances."""
+        s = self.config.scenario
+        if np.linalg.norm(a) > s.a_max + 1e-9 or np.linalg.norm(vel + a * s.dt) > s.v_max + 1e-9:
+            return False
+        taus = np.linspace(0.0, 1.0, 9)
+        samples = positions_in_step(pos, vel, a, taus, s.dt)
+        if not np.all(self._inside_route(samples[1:], ra, env, corridor)):
+            return False
+        if len(obj_pos):
+            # Cooperative UAVs brake at least as hard as their backup; other objects keep their velocity.
+            obj_a = np.where(cooperative[:, None], -self.config.kappa * obj_vel, 0.0)
+            obj_samples = positions_in_step(obj_pos, obj_vel, obj_a, taus, s.dt)
+            if np.min(segment_min_distance(samples[None] - obj_samples)) <= s.collision_distance:
+                return False
+        return True
+
+    def _recovery(self, pos, vel, ra, env, corridor) -> np.ndarray:
+        """Back toward the closest centre-line point of the current corridor, damping velocity."""
+        rot = ra.rotation[env, corridor]
+        local = rotate_into(pos - ra.origin[env, corridor], rot)
+        m = local_metrics(local, ra.kind[env, corridor], ra.length[env, corridor], ra.major_radius[env, corridor],
+                          ra.angle[env, corridor], ra.tube_radius[env, corridor])
+        toward = rot @ (m.closest_point - local)
+        return clip_norm(0.3 * toward - 0.8 * vel, self.config.accel_offset)
+
+    # ------------------------------------------------------------------ many UAVs
+    def filter_batch(self, env, accel_nominal: np.ndarray) -> BatchShieldResult:
+        """Shield every flying UAV of every environment of a CorridorEnv (global frame, (E, M, 3)).
+
+        Each UAV uses only what it senses: objects within the sensing radius, flagged cooperative (UAVs)
+        or mobile (non-cooperative objects with non-zero velocity).
+        """
+        index, valid, body_pos, body_vel, is_uav = env.sensed()
+        out = np.array(accel_nominal, dtype=float)
+        e_n, m_n = env.flying.shape
+        intervened = np.zeros((e_n, m_n), bool)
+        backup = np.zeros((e_n, m_n), bool)
+        slack = np.zeros((e_n, m_n))
+        status = np.full((e_n, m_n), -1, np.int8)
+        solve_us = 0.0
+        for e, m in zip(*np.nonzero(env.flying)):
+            idx = index[e, m][valid[e, m]]
+            obj_pos, obj_vel = body_pos[e, idx], body_vel[e, idx]
+            coop = is_uav[idx]
+            mobile = ~coop & (np.linalg.norm(obj_vel, axis=1) > 1e-9)
+            r = self._filter_one(env.pos[e, m], env.vel[e, m], out[e, m], env.route_arrays, e,
+                                 int(env.corridor[e, m]), obj_pos, obj_vel, coop, mobile)
+            out[e, m] = r.accel
+            intervened[e, m], backup[e, m], slack[e, m] = r.intervened, r.backup, r.slack
+            status[e, m] = STATUSES.index(r.status)
+            solve_us += r.solve_us
+        counts = {name: int((status == i).sum()) for i, name in enumerate(STATUSES)}
+        return BatchShieldResult(out, intervened, backup, slack, status, solve_us, counts)

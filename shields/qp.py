@@ -1,0 +1,153 @@
+"""The shield's QP and its solvers.
+
+    minimise  |a - a_nom|^2 + w sigma^2
+    s.t.      G_hard a <= h_hard,   G_soft a - sigma <= h_soft,   sigma >= 0
+
+``a`` is the acceleration (3), ``sigma`` one slack shared by the soft (mobile-NCFO) rows.  ``OsqpQP`` sets
+OSQP up once with a fixed sparsity pattern (every row pre-allocated, unused rows with infinite bounds) and
+then only calls ``update`` and ``solve`` with a warm start; ``solve_spec`` states the very same problem in
+cvxpy (the readable specification tests compare against); ``solve_qpsolvers`` runs it through qpsolvers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["QPProblem", "QPSolution", "OsqpQP", "solve_spec", "solve_qpsolvers", "c_stdout_silenced"]
+
+
+@dataclass
+class QPProblem:
+    a_nominal: np.ndarray     # (3,)
+    g: np.ndarray             # (n, 3)
+    h: np.ndarray             # (n,)
+    soft: np.ndarray          # (n,) bool
+    slack_weight: float
+
+    def violation(self, a: np.ndarray, sigma: float = 0.0) -> float:
+        """Largest row violation of (a, sigma) (<= 0 when every row holds)."""
+        lhs = self.g @ a - np.where(self.soft, sigma, 0.0)
+        return float(np.max(lhs - self.h, initial=-np.inf))
+
+
+@dataclass
+class QPSolution:
+    ok: bool
+    a: np.ndarray
+    sigma: float
+    status: str
+
+
+@contextlib.contextmanager
+def c_stdout_silenced():
+    """Redirect the process's C-level stdout (fd 1) to /dev/null (OSQP prints from C while polishing)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+class OsqpQP:
+    """OSQP, set up once for up to ``max_rows`` rows, then ``update`` + warm-started ``solve``.
+
+    Polishing is off: OSQP 1.x prints "Polishing not needed" to stdout, and with eps 1e-7 the rows hold to
+    ~1e-7 anyway.  The caller checks every row after the solve; ``solve(polish=True)`` re-solves with
+    polishing under a C-level stdout redirect for the rare case that check fails.
+    """
+
+    def __init__(self, max_rows: int, eps: float, slack_weight: float):
+        import osqp
+        import scipy.sparse as sp
+
+        self._osqp = osqp
+        self.max_rows = max_rows
+        self.n = max_rows + 1  # + the sigma >= 0 row
+        p = sp.csc_matrix(np.diag([2.0, 2.0, 2.0, 2.0 * slack_weight]))
+        # Fixed pattern: every row has entries in all four columns (explicit zeros where unused).
+        self._dense = np.zeros((self.n, 4))
+        self._dense[-1, 3] = 1.0
+        a = sp.csc_matrix(np.ones((self.n, 4)))          # all entries stored, column-major
+        self._rows_of_data = a.indices.copy()
+        self._cols_of_data = np.repeat(np.arange(4), self.n)
+        a.data[:] = self._dense[self._rows_of_data, self._cols_of_data]
+        self._l = np.full(self.n, -np.inf)
+        self._u = np.full(self.n, np.inf)
+        self._l[-1], self._u[-1] = 0.0, np.inf
+        self._settings = dict(verbose=False, polishing=False, warm_starting=True, eps_abs=eps, eps_rel=eps,
+                              max_iter=4000)
+        self.model = osqp.OSQP()
+        self.model.setup(p, np.zeros(4), a, self._l, self._u, **self._settings)
+        self._polishing = False
+
+    def solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
+        m = len(problem.h)
+        if m > self.max_rows:
+            raise ValueError(f"{m} rows exceed the {self.max_rows} pre-allocated")
+        dense = self._dense
+        dense[:m, :3] = problem.g
+        dense[:m, 3] = np.where(problem.soft, -1.0, 0.0)
+        dense[m:-1] = 0.0
+        u = self._u
+        u[:m] = problem.h
+        u[m:-1] = np.inf
+        q = np.concatenate([-2.0 * problem.a_nominal, [0.0]])
+        self.model.update(q=q, Ax=dense[self._rows_of_data, self._cols_of_data], l=self._l, u=u)
+        if polish != self._polishing:
+            self.model.update_settings(polishing=polish)
+            self._polishing = polish
+        if polish:
+            with c_stdout_silenced():
+                res = self.model.solve(raise_error=False)
+        else:
+            res = self.model.solve(raise_error=False)
+        ok = res.info.status_val == self._osqp.SolverStatus.OSQP_SOLVED and res.x is not None
+        x = res.x if ok else np.zeros(4)
+        return QPSolution(ok, np.array(x[:3]), max(float(x[3]), 0.0), str(res.info.status))
+
+
+def solve_spec(problem: QPProblem) -> QPSolution:
+    """The specification: the same QP written out in cvxpy (Clarabel), for tests and comparisons."""
+    import cvxpy as cp
+
+    a = cp.Variable(3)
+    sigma = cp.Variable(nonneg=True)
+    hard, soft = ~problem.soft, problem.soft
+    constraints = []
+    if hard.any():
+        constraints.append(problem.g[hard] @ a <= problem.h[hard])
+    if soft.any():
+        constraints.append(problem.g[soft] @ a - sigma <= problem.h[soft])
+    objective = cp.Minimize(cp.sum_squares(a - problem.a_nominal) + problem.slack_weight * cp.square(sigma))
+    prob = cp.Problem(objective, constraints)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as exc:
+        return QPSolution(False, np.zeros(3), 0.0, f"solver error: {exc}")
+    ok = prob.status == cp.OPTIMAL
+    return QPSolution(ok, np.array(a.value) if ok else np.zeros(3), float(sigma.value) if ok else 0.0,
+                      prob.status)
+
+
+def solve_qpsolvers(problem: QPProblem, solver: str) -> QPSolution:
+    """The same QP through qpsolvers (daqp, quadprog, osqp, ...): a fresh problem each call."""
+    from qpsolvers import solve_qp
+
+    g = np.concatenate([np.c_[problem.g, np.where(problem.soft, -1.0, 0.0)], [[0.0, 0.0, 0.0, -1.0]]])
+    h = np.concatenate([problem.h, [0.0]])
+    p = np.diag([2.0, 2.0, 2.0, 2.0 * problem.slack_weight])
+    q = np.concatenate([-2.0 * problem.a_nominal, [0.0]])
+    x = solve_qp(p, q, g, h, solver=solver)
+    if x is None:
+        return QPSolution(False, np.zeros(3), 0.0, "infeasible or failed")
+    return QPSolution(True, np.asarray(x[:3]), max(float(x[3]), 0.0), "solved")
