@@ -18,7 +18,7 @@ from .metrics import format_table
 
 __all__ = ["main"]
 
-CONTROLLERS = ("scripted", "random", "default")
+CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 
 
 class CliError(Exception):
@@ -27,10 +27,12 @@ class CliError(Exception):
 
 def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     """Zero-argument factory of a fresh controller per evaluation batch."""
-    from .controllers import RandomController, ScriptedController
+    from .controllers import FullThrustController, RandomController, ScriptedController
 
     if name == "scripted":
         return ScriptedController
+    if name == "full-thrust":
+        return FullThrustController
     if name == "random":
         counter = iter(range(1 << 30))
         return lambda: RandomController(seed=np.random.SeedSequence([seed, next(counter)]))
@@ -77,17 +79,20 @@ def _uav_list(text: str) -> list[int]:
 
 
 def _evaluate_records(controller: str, paths: list[str], uavs: list[int], episodes: int, seed: int,
-                      static: int, mobile: int, incident_check: str, batch: int) -> list[dict]:
+                      static: int, mobile: int, incident_check: str, batch: int, shield: bool) -> list[dict]:
     from .evaluation import evaluate_setting
+    from .shields import CBFShield
 
     factory = make_controller_factory(controller, seed)
     records = []
     for path in paths:
         for n in uavs:
-            bar = _Progress(episodes, f"{controller} {path} {n} UAVs")
+            label = f"{controller}{' + shield' if shield else ''} {path} {n} UAVs"
+            bar = _Progress(episodes, label)
             t0 = time.perf_counter()
             record = evaluate_setting(factory, path, n, episodes, seed, batch=batch, progress=bar,
-                                      static_ncfos=static, mobile_ncfos=mobile, incident_check=incident_check)
+                                      shield=CBFShield() if shield else None, static_ncfos=static,
+                                      mobile_ncfos=mobile, incident_check=incident_check)
             bar.close()
             record.update(controller=controller, static_ncfos=static, mobile_ncfos=mobile,
                           incident_check=incident_check, wall_s=round(time.perf_counter() - t0, 2))
@@ -104,7 +109,8 @@ def _write_json(path: str | None, command: str, records: list[dict], **meta) -> 
 
 def cmd_evaluate(args) -> None:
     records = _evaluate_records(args.controller, args.path, args.uavs, args.episodes, args.seed,
-                                args.static_ncfos, args.mobile_ncfos, args.incident_check, args.batch)
+                                args.static_ncfos, args.mobile_ncfos, args.incident_check, args.batch,
+                                args.shield)
     print(format_table(records))
     _write_json(args.json, "evaluate", records)
 
@@ -112,9 +118,12 @@ def cmd_evaluate(args) -> None:
 def cmd_demo(args) -> None:
     print("corridor-safe demo: the paper's test scenario, cttcttc, 12 UAVs released together, "
           f"{args.static_ncfos} static + {args.mobile_ncfos} mobile NCFOs, {args.episodes} seeded episodes.")
-    print("Policy: the scripted corridor follower (no trained policy is shipped yet).")
-    records = _evaluate_records("scripted", ["cttcttc"], [12], args.episodes, args.seed, args.static_ncfos,
-                                args.mobile_ncfos, "in_step", batch=args.episodes)
+    print("Policy: the scripted corridor follower (no trained policy is shipped yet), without and with the "
+          "CBF-QP shield.")
+    records = []
+    for shield in (False, True):
+        records += _evaluate_records("scripted", ["cttcttc"], [12], args.episodes, args.seed,
+                                     args.static_ncfos, args.mobile_ncfos, "in_step", args.episodes, shield)
     print(format_table(records))
     if args.animate:
         _render("scripted", "cttcttc", 12, args.seed, 1.0, args.static_ncfos, args.mobile_ncfos,
@@ -177,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("evaluate", help="seeded Monte-Carlo evaluation table")
-    p.add_argument("--controller", default="scripted", help="scripted | random | default | PATH")
+    p.add_argument("--controller", default="scripted", help="scripted | random | full-thrust | default | PATH")
     p.add_argument("--path", default=["cttcttc"], type=lambda s: s.split(","),
                    help=f"route type string(s), comma-separated (evaluation paths: {', '.join(PATTERNS_EVALUATION)})")
     p.add_argument("--uavs", default=[6, 12, 24, 36], type=_uav_list, help="comma-separated UAV counts")
@@ -185,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=50, help="episodes simulated together")
     p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step",
                    help="in_step: closest approach inside each step (default); endpoint: the paper's rule")
+    p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=False,
+                   help="filter every command through the CBF-QP shield")
     p.add_argument("--json", metavar="FILE")
     _add_scenario_args(p)
     p.set_defaults(func=cmd_evaluate)

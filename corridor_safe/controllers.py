@@ -15,7 +15,7 @@ from .geometry import TORUS, RouteArrays, local_metrics, rotate_into
 from .kinematics import clip_norm, dot3, norm3
 from .scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["ScriptedController", "RandomController"]
+__all__ = ["ScriptedController", "RandomController", "FullThrustController"]
 
 
 def _corridor_metrics(ra: RouteArrays, env_idx, k, points_global):
@@ -157,3 +157,16 @@ class RandomController:
     def __call__(self, env: CorridorEnv) -> np.ndarray:
         u = self.rng.uniform(size=env.pos.shape)
         return env.local_to_global(policy_action_to_local_accel(u, self.scenario))
+
+
+@dataclass
+class FullThrustController:
+    """Adversarial regression policy: full thrust a_max along the current corridor's centre-line tangent
+    at the UAV's closest centre-line point, whatever the speed or the curve ahead (global frame)."""
+
+    scenario: Scenario = DEFAULT_SCENARIO
+
+    def __call__(self, env: CorridorEnv) -> np.ndarray:
+        eidx = np.arange(env.num_envs)[:, None]
+        here, rot = _corridor_metrics(env.route_arrays, eidx, env.corridor, env.pos)
+        return self.scenario.a_max * _to_global(here.tangent, rot)

@@ -36,12 +36,12 @@ def summarize(outcomes: Iterable[EpisodeOutcome], **setting) -> dict:
         mean_speed=float((path[arrived] / travel[arrived]).mean()) if arrived.any() else None,
     )
     record.setdefault("shield", False)
-    record.setdefault("shield_interventions", 0)
     return record
 
 
 TABLE_COLUMNS = ("path", "uavs", "episodes", "shield", "arrival_rate", "collisions_uav", "collisions_ncfo",
-                 "breaches", "timeouts", "mean_travel_time", "mean_speed", "shield_interventions")
+                 "breaches", "timeouts", "mean_travel_time", "mean_speed", "shield_intervention_rate",
+                 "shield_backups", "deadlocks")
 
 
 def format_table(records: list[dict], columns=TABLE_COLUMNS) -> str:

@@ -23,14 +23,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.geometry import Route, RouteArrays, local_metrics, rotate_into, span_and_wall
-from corridor_safe.kinematics import clip_norm, positions_in_step, segment_min_distance
+from corridor_safe.geometry import PARAM_END, TORUS, Route, RouteArrays, local_metrics, rotate_into, span_and_wall
+from corridor_safe.kinematics import clip_norm, norm3, positions_in_step, segment_min_distance
 
 from .constraints import (ShieldConfig, corridor_rows, object_rows, prune_redundant, segment_closest_to_origin,
                           stop_segment)
 from .qp import OsqpQP, QPProblem, QPSolution, solve_qpsolvers, solve_spec
 
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
+
+
+def _end_tangent(ra: RouteArrays, env: int, k: int) -> np.ndarray:
+    """Unit flight tangent at the end plane of corridor k (global): a cylinder's axis, a torus's -x."""
+    rot = ra.rotation[env, k]
+    return -rot[:, 0] if ra.kind[env, k] == TORUS else rot[:, 2]
 
 STATUSES = ("nominal", "solved", "solved_polished", "relaxed", "backup_braking", "backup_emergency",
             "recovery")
@@ -74,8 +80,7 @@ class CBFShield:
         self.config = config or ShieldConfig()
         self.backend = backend
         c = self.config
-        self._osqp = OsqpQP(c.max_rows + len(c.accel_normals) + 1, c.eps, c.ncfo_slack_weight) \
-            if backend == "osqp" else None
+        self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
 
     # ------------------------------------------------------------------ problem
@@ -100,17 +105,26 @@ class CBFShield:
             gs.append(g[keep])
             hs.append(h[keep])
             soft = soft[keep]
-        h_all = np.concatenate(hs)
+        g_all, h_all = np.concatenate(gs), np.concatenate(hs)
+        scale = 1.0 / norm3(g_all)  # unit rows: residuals and tolerances in m/s^2 of acceleration
         is_object = np.arange(len(h_all)) >= n_fixed
         soft_all = np.zeros(len(h_all), bool)
         soft_all[is_object] = soft
-        problem = QPProblem(np.asarray(accel_nominal, dtype=float), np.concatenate(gs), h_all, soft_all,
-                            c.ncfo_slack_weight)
+        # Rows are tightened by twice the acceptance tolerance, so a solution accepted within it still
+        # satisfies the untightened rows exactly.
+        problem = QPProblem(np.asarray(accel_nominal, dtype=float), g_all * scale[:, None],
+                            h_all * scale - 2.0 * c.accept_tol, soft_all, c.ncfo_slack_weight)
         return problem, is_object
 
     def _solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
         if self.backend == "osqp":
-            return self._osqp.solve(problem, polish=polish)
+            capacity = 32
+            while capacity < len(problem.h):
+                capacity *= 2
+            qp = self._osqp.get(capacity)
+            if qp is None:
+                qp = self._osqp[capacity] = OsqpQP(capacity, self.config.eps, self.config.ncfo_slack_weight)
+            return qp.solve(problem, polish=polish)
         if self.backend == "cvxpy":
             return solve_spec(problem)
         return solve_qpsolvers(problem, self.backend)
@@ -191,15 +205,22 @@ class CBFShield:
         return True
 
     def _inside_route(self, points, ra: RouteArrays, env: int, corridor: int) -> np.ndarray:
-        """Points (n, 3) inside corridor ``corridor`` or one of the three after it (or past the final end
-        plane inside the last tube's extension); points behind the current start plane are outside."""
+        """Points (n, 3) inside corridor ``corridor`` or one of the three after it, or past the final end
+        plane inside the straight extension of the last tube (arrived); points behind the current start
+        plane are outside."""
         inside = np.zeros(len(points), bool)
         last = int(ra.n_corridors[env]) - 1
         for k in range(corridor, min(corridor + 4, last + 1)):
             local = rotate_into(points - ra.origin[env, k], ra.rotation[env, k])
             progress, span, wall = span_and_wall(local, ra.kind[env, k], ra.length[env, k],
                                                  ra.major_radius[env, k], ra.angle[env, k], ra.tube_radius[env, k])
-            inside |= (wall >= 0.0) & (progress >= 0.0) & ((progress <= span) | (k == last))
+            inside |= (wall >= 0.0) & (progress >= 0.0) & (progress <= span)
+        if corridor + 3 >= last:
+            end, tangent = ra.params[env, last, PARAM_END], _end_tangent(ra, env, last)
+            rel = points - end
+            along = rel @ tangent
+            lateral = np.linalg.norm(rel - along[:, None] * tangent, axis=1)
+            inside |= (along > 0.0) & (lateral <= ra.tube_radius[env, last])
         return inside
 
     def _recheck(self, pos, vel, a, ra, env, corridor, obj_pos, obj_vel, cooperative) -> bool:

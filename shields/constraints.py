@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.geometry import TORUS, RouteArrays, rotate_into, span_and_wall
+from corridor_safe.geometry import PARAM_END, TORUS, RouteArrays, rotate_into, span_and_wall
 from corridor_safe.kinematics import dot3, norm3
 from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 
@@ -83,9 +83,8 @@ class ShieldConfig:
     tube_facets: int = 16               # inscribed polygon of the tube cross-section
     ring_facet_deg: float = 7.5         # half-spacing (deg) of the angular facets bounding a torus ring
     ncfo_slack_weight: float = 1e4      # cost of violating a (soft) mobile-NCFO row
-    max_rows: int = 96                  # pre-allocated QP rows (beyond the acceleration polytope)
-    eps: float = 1e-7                   # OSQP absolute and relative tolerance
-    accept_tol: float = 1e-6            # rows must hold to this after the solve (m or m/s)
+    eps: float = 1e-6                   # OSQP absolute and relative tolerance (rows are unit-normalised)
+    accept_tol: float = 1e-6            # rows must hold to this (m/s^2) after the solve
     # Derived (filled in __post_init__).
     accel_normals: np.ndarray = field(init=False, repr=False)
     accel_offset: float = field(init=False)
@@ -239,7 +238,8 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
     dilation = c[1] * config.scenario.a_max  # how far one step can move the stop point
     n_corr = int(ra.n_corridors[env])
     spanned = [corridor]
-    while spanned[-1] + 1 < n_corr:
+    beyond_last = False  # the next stop segment may pass the final end plane
+    while True:
         k = spanned[-1]
         local = rotate_into(segment - ra.origin[env, k], ra.rotation[env, k])
         progress, span, _ = span_and_wall(local, ra.kind[env, k], ra.length[env, k], ra.major_radius[env, k],
@@ -250,6 +250,9 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
             stretch = float(ra.major_radius[env, k] / (ra.major_radius[env, k] - ra.tube_radius[env, k]))
         if np.max(progress) + dilation * stretch <= span[0]:
             break
+        if k + 1 == n_corr:
+            beyond_last = True
+            break
         spanned.append(k + 1)
     gs, hs = [], []
     for k in spanned:
@@ -259,6 +262,15 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
                                segment, config)
         else:
             g, h = _cylinder_rows(q0, c, origin, rot, config)
+        gs.append(g)
+        hs.append(h)
+    last = n_corr - 1
+    if beyond_last and ra.kind[env, last] == TORUS:
+        # Past the final end plane the UAV has arrived; the set continues as the straight tube there
+        # (the torus rows alone would also admit the ring curving on beyond its end).
+        rot = ra.rotation[env, last]
+        straight = np.column_stack([rot[:, 1], rot[:, 2], -rot[:, 0]])  # radial, ring axis, end tangent
+        g, h = _cylinder_rows(q0, c, ra.params[env, last, PARAM_END], straight, config)
         gs.append(g)
         hs.append(h)
     # Start plane of the current corridor: t_s . (q - start_centre) >= 0.

@@ -61,8 +61,8 @@ def c_stdout_silenced():
 class OsqpQP:
     """OSQP, set up once for up to ``max_rows`` rows, then ``update`` + warm-started ``solve``.
 
-    Polishing is off: OSQP 1.x prints "Polishing not needed" to stdout, and with eps 1e-7 the rows hold to
-    ~1e-7 anyway.  The caller checks every row after the solve; ``solve(polish=True)`` re-solves with
+    Polishing is off: OSQP 1.x prints "Polishing not needed" to stdout, and with eps 1e-6 on unit-norm rows
+    they hold to a few 1e-7 anyway (measured).  The caller checks every row after the solve; ``solve(polish=True)`` re-solves with
     polishing under a C-level stdout redirect for the rare case that check fails.
     """
 

@@ -1,0 +1,72 @@
+"""One-step invariance of the shield's safe set, property-based: zero failures over >= 10,000 samples."""
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from corridor_safe.shields import CBFShield
+from corridor_safe.shields.constraints import ShieldConfig
+
+from helpers import random_safe_state, step_checks
+
+SHIELD = CBFShield(ShieldConfig())
+NOMINALS = ("random", "outward", "toward_object", "forward", "backward")
+
+
+def nominal(kind: str, state, rng) -> np.ndarray:
+    a_max = SHIELD.config.scenario.a_max
+    pos, vel = state["pos"], state["vel"]
+    if kind == "random":
+        v = rng.normal(size=3)
+        return v / np.linalg.norm(v) * a_max * rng.uniform(0.0, 1.5)
+    if kind == "toward_object" and len(state["obj_pos"]):
+        d = state["obj_pos"][0] - pos
+        return d / max(np.linalg.norm(d), 1e-9) * a_max
+    route, k = state["route"], state["corridor"]
+    centre = route[k].closest_centerline_point(pos)
+    tangent = route[k].centerline_tangent(pos)
+    if kind == "outward":
+        d = pos - centre + 1e-6 * rng.normal(size=3)
+        return d / np.linalg.norm(d) * a_max
+    if kind == "backward":
+        return -tangent * a_max
+    return tangent * a_max  # forward (and toward_object without objects)
+
+
+def shielded_step(state, kind, rng):
+    a_nom = nominal(kind, state, rng)
+    res = SHIELD.filter(state["pos"], state["vel"], a_nom, state["route"], state["corridor"], state["obj_pos"],
+                        state["obj_vel"], state["coop"], np.zeros(len(state["coop"]), bool))
+    # Each cooperative neighbour runs the same shield on what it senses (this UAV and the others).
+    obj_accel = np.zeros_like(state["obj_vel"])
+    for j in np.flatnonzero(state["coop"]):
+        others = [i for i in range(len(state["coop"])) if i != j]
+        o_pos = np.vstack([state["pos"][None], state["obj_pos"][others]])
+        o_vel = np.vstack([state["vel"][None], state["obj_vel"][others]])
+        o_coop = np.concatenate([[True], state["coop"][others]])
+        r = SHIELD.filter(state["obj_pos"][j], state["obj_vel"][j], nominal("random", state, rng), state["route"],
+                          state["corridor"], o_pos, o_vel, o_coop, np.zeros(len(o_coop), bool))
+        obj_accel[j] = r.accel
+    return res, obj_accel
+
+
+@settings(max_examples=5000, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
+def test_one_step_invariance_single_uav(seed, kind):
+    rng = np.random.default_rng(seed)
+    state = random_safe_state(SHIELD, rng, max_objects=0)
+    res, obj_accel = shielded_step(state, kind, rng)
+    assert not step_checks(SHIELD, state, res.accel, obj_accel), (res.status, step_checks(SHIELD, state, res.accel,
+                                                                                            obj_accel))
+
+
+@settings(max_examples=5000, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
+def test_one_step_invariance_with_neighbours_and_static_objects(seed, kind):
+    rng = np.random.default_rng(seed)
+    state = random_safe_state(SHIELD, rng, max_objects=3)
+    res, obj_accel = shielded_step(state, kind, rng)
+    assert not step_checks(SHIELD, state, res.accel, obj_accel), (res.status, step_checks(SHIELD, state, res.accel,
+                                                                                            obj_accel))
