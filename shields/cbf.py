@@ -113,7 +113,7 @@ class CBFShield:
         # Rows are tightened by twice the acceptance tolerance, so a solution accepted within it still
         # satisfies the untightened rows exactly.
         problem = QPProblem(np.asarray(accel_nominal, dtype=float), g_all * scale[:, None],
-                            h_all * scale - 2.0 * c.accept_tol, soft_all, c.ncfo_slack_weight)
+                            h_all * scale - 2.0 * c.accept_tol, soft_all, c.slack_weight)
         return problem, is_object
 
     def _solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
@@ -123,11 +123,21 @@ class CBFShield:
                 capacity *= 2
             qp = self._osqp.get(capacity)
             if qp is None:
-                qp = self._osqp[capacity] = OsqpQP(capacity, self.config.eps, self.config.ncfo_slack_weight)
+                qp = self._osqp[capacity] = OsqpQP(capacity, self.config.eps, self.config.slack_weight)
             return qp.solve(problem, polish=polish)
         if self.backend == "cvxpy":
             return solve_spec(problem)
         return solve_qpsolvers(problem, self.backend)
+
+    def solve_accepted(self, problem: QPProblem) -> tuple[QPSolution | None, bool]:
+        """Solve; accept only a *solved* status with every row holding to ``accept_tol``, re-solving once
+        with polishing (OSQP) when the first answer misses.  Returns (solution or None, polished)."""
+        tol = self.config.accept_tol
+        for polish in ((False, True) if self.backend == "osqp" else (False,)):
+            sol = self._solve(problem, polish=polish)
+            if sol.ok and problem.violation(sol.a, sol.sigma) <= tol:
+                return sol, polish
+        return None, False
 
     # ------------------------------------------------------------------ one UAV
     def filter(self, pos, vel, accel_nominal, route: Route, corridor: int, obj_pos=None, obj_vel=None,
@@ -167,15 +177,16 @@ class CBFShield:
         t0 = time.perf_counter()
         relaxed = QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
                             problem.slack_weight)
-        attempts = [(problem, False, "solved"), (problem, True, "solved_polished"), (relaxed, False, "relaxed")]
-        for prob, polish, status in attempts:
-            if polish and self.backend != "osqp":
-                continue  # only OSQP has a polishing stage to try
-            sol = self._solve(prob, polish=polish)
-            if sol.ok and prob.violation(sol.a, sol.sigma) <= c.accept_tol and \
-                    self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative):
+        for prob, relax in ((problem, False), (relaxed, True)):
+            sol, polished = self.solve_accepted(prob)
+            # A relaxed answer is the best escape there is from an already unsafe encounter: it is
+            # re-checked against the route and the balls, not against the predicted objects.
+            checked = obj_pos[:0] if relax else obj_pos
+            if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, checked,
+                                                 obj_vel[:len(checked)], cooperative[:len(checked)]):
+                status = "relaxed" if relax else ("solved_polished" if polished else "solved")
                 us = (time.perf_counter() - t0) * 1e6
-                return ShieldResult(sol.a, a_nom, True, sol.sigma, status, status != "relaxed", rows, us)
+                return ShieldResult(sol.a, a_nom, True, sol.sigma, status, not relax, rows, us)
         us = (time.perf_counter() - t0) * 1e6
         if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
             return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, us)

@@ -82,7 +82,7 @@ class ShieldConfig:
     accel_faces: int = 14               # inner polytope of the |a| <= a_max ball (14 or 26 faces)
     tube_facets: int = 16               # inscribed polygon of the tube cross-section
     ring_facet_deg: float = 7.5         # half-spacing (deg) of the angular facets bounding a torus ring
-    ncfo_slack_weight: float = 1e4      # cost of violating a (soft) mobile-NCFO row
+    slack_weight: float = 100.0         # cost of the slack on soft rows (1e4 stalls OSQP; same optimum)
     eps: float = 1e-6                   # OSQP absolute and relative tolerance (rows are unit-normalised)
     accept_tol: float = 1e-6            # rows must hold to this (m/s^2) after the solve
     # Derived (filled in __post_init__).
@@ -127,13 +127,18 @@ class ShieldConfig:
         return 0.5 * dt * dt, 0.5 * dt * dt + self.t_stop * dt
 
     def speed_row(self, vel: np.ndarray) -> tuple[np.ndarray, float] | None:
-        """(g, h) of the speed row, or None where |v| + a_max dt <= v_cap makes it redundant."""
+        """(g, h) of the speed row, or None where |v| + a_max dt <= v_cap makes it redundant.
+
+        Above v_cap (a state outside the safe set, e.g. handed over at full speed) the row asks for a
+        deceleration of half the guaranteed authority instead, which keeps it feasible and leaves room to
+        steer."""
         speed = float(np.linalg.norm(vel))
         s = self.scenario
         if speed + s.a_max * s.dt <= self.v_cap:
             return None
         v_hat = vel / speed
-        return v_hat * s.dt, math.sqrt(self.v_cap ** 2 - s.a_max ** 2) - speed
+        bound = max(math.sqrt(self.v_cap ** 2 - s.a_max ** 2) - speed, -0.5 * self.accel_offset * s.dt)
+        return v_hat * s.dt, bound
 
 
 def stop_segment(pos, vel, config: ShieldConfig):

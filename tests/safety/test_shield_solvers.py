@@ -1,0 +1,91 @@
+"""The OSQP path against the cvxpy specification and the qpsolvers backends; silence on stdout."""
+
+import numpy as np
+import pytest
+
+from corridor_safe.shields import CBFShield
+from corridor_safe.shields.qp import QPProblem, solve_qpsolvers, solve_spec
+
+from helpers import random_safe_state
+
+SHIELD = CBFShield()
+
+
+def random_problems(n, seed=0):
+    """QPs built by the shield for random safe states and random (often infeasible-as-given) nominals,
+    including relaxed variants with every object row soft."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        s = random_safe_state(SHIELD, rng, max_objects=3)
+        a_nom = rng.normal(size=3) * 0.3
+        mobile = rng.uniform(size=len(s["coop"])) < 0.3
+        mobile &= ~s["coop"]
+        vel_obj = np.where(mobile[:, None], rng.normal(size=(len(mobile), 3)), s["obj_vel"])
+        problem, is_object = SHIELD.build_problem(s["pos"], s["vel"], a_nom, s["ra"], 0, s["corridor"],
+                                                  s["obj_pos"], vel_obj, s["coop"], mobile)
+        if problem.violation(a_nom) <= 0:
+            continue  # the nominal is feasible: nothing to solve
+        out.append(problem)
+        if len(out) % 4 == 0:
+            out.append(QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
+                                 problem.slack_weight))
+    return out[:n]
+
+
+PROBLEMS = random_problems(1000)
+
+
+def test_osqp_agrees_with_the_cvxpy_specification():
+    checked = 0
+    for p in PROBLEMS:
+        spec = solve_spec(p)
+        fast, _ = SHIELD.solve_accepted(p)  # the shield's OSQP path, polishing re-solve included
+        if not spec.ok:
+            # The specification calls it infeasible: the exact active-set solver agrees, and the shield
+            # accepts no OSQP answer.
+            exact = solve_qpsolvers(p, "daqp")
+            assert not exact.ok or p.violation(exact.a, exact.sigma) > 1e-7
+            assert fast is None
+            continue
+        assert fast is not None
+        assert np.max(np.abs(fast.a - spec.a)) <= 1e-4, (fast.a, spec.a)
+        assert p.violation(fast.a, fast.sigma) <= 1e-6
+        checked += 1
+    assert checked >= 900
+
+
+@pytest.mark.parametrize("solver", ["daqp", "clarabel"])
+def test_qpsolvers_backends_agree_with_the_specification(solver):
+    for p in PROBLEMS[:300]:
+        spec = solve_spec(p)
+        other = solve_qpsolvers(p, solver)
+        if spec.ok:
+            assert other.ok and np.max(np.abs(other.a - spec.a)) <= 1e-4, (solver, other.a, spec.a)
+
+
+@pytest.mark.parametrize("backend", ["cvxpy", "daqp"])
+def test_shield_backends_give_the_same_accelerations(backend):
+    shield = CBFShield(backend=backend)
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        s = random_safe_state(SHIELD, rng, max_objects=2)
+        a_nom = rng.normal(size=3) * 0.3
+        args = (s["pos"], s["vel"], a_nom, s["route"], s["corridor"], s["obj_pos"], s["obj_vel"], s["coop"])
+        a, b = SHIELD.filter(*args), shield.filter(*args)
+        if a.status == b.status == "solved":
+            assert np.max(np.abs(a.accel - b.accel)) <= 1e-4
+
+
+def test_the_solver_writes_nothing_to_stdout(capfd):
+    # Polished re-solves are the ones OSQP 1.x would print from; force them and look at fd 1 itself.
+    for p in PROBLEMS[:50]:
+        SHIELD._solve(p, polish=True)
+        SHIELD._solve(p, polish=False)
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        s = random_safe_state(SHIELD, rng, max_objects=2)
+        SHIELD.filter(s["pos"], s["vel"], rng.normal(size=3), s["route"], s["corridor"], s["obj_pos"], s["obj_vel"],
+                      s["coop"])
+    out, _ = capfd.readouterr()
+    assert out == ""
