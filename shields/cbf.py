@@ -9,11 +9,12 @@ Order of decisions for one UAV (every result carries its ``status``):
    ``accept_tol`` and a re-check of the true next state (in-step samples inside the route, in-step
    distances, speed and acceleration balls); ``solved_polished``: the same after a polished re-solve
    (C-level stdout silenced).  Mobile-NCFO rows are soft from the start (one slack).
-4. ``relaxed``: the QP again with every object row soft (walls stay hard) - the closest thing to an
-   evasive manoeuvre that still never leaves the corridor.
-5. ``backup_braking``: linear braking a = -kappa v, which keeps a state that is in the safe set in it
-   (checked on the true geometry, not on the rows); ``backup_emergency``: the state is already outside
-   the safe set - the strongest braking along -v, the shortest stop.  Never the unfiltered command.
+4. ``backup_braking``: when no QP answer is accepted but the state is in the safe set (checked on the
+   true geometry, not on the rows): linear braking a = -kappa v, which keeps it there.
+5. ``relaxed``: the state is already outside the safe set (an NCFO cut in, or it was handed over too
+   fast): the QP again with every object row soft and the corridor rows hard - an evasive manoeuvre that
+   never leaves the corridor.  ``backup_emergency``: even that fails - the strongest braking along -v.
+   Never the unfiltered command.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from corridor_safe.geometry import PARAM_END, TORUS, Route, RouteArrays, local_metrics, rotate_into, span_and_wall
+from corridor_safe.env import GEOMETRY_TOL
 from corridor_safe.kinematics import clip_norm, norm3, positions_in_step, segment_min_distance
 
 from .constraints import (ShieldConfig, corridor_rows, object_rows, prune_redundant, segment_closest_to_origin,
@@ -175,21 +177,23 @@ class CBFShield:
         if problem.violation(a_nom) <= 0.0:
             return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
         t0 = time.perf_counter()
+        sol, polished = self.solve_accepted(problem)
+        if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative):
+            us = (time.perf_counter() - t0) * 1e6
+            return ShieldResult(sol.a, a_nom, True, sol.sigma, "solved_polished" if polished else "solved",
+                                True, rows, us)
+        if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
+            us = (time.perf_counter() - t0) * 1e6
+            return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, us)
+        # Already outside the safe set: the best escape that keeps the corridor rows, re-checked against
+        # the route and the balls only (the predicted objects are what it escapes from).
         relaxed = QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
                             problem.slack_weight)
-        for prob, relax in ((problem, False), (relaxed, True)):
-            sol, polished = self.solve_accepted(prob)
-            # A relaxed answer is the best escape there is from an already unsafe encounter: it is
-            # re-checked against the route and the balls, not against the predicted objects.
-            checked = obj_pos[:0] if relax else obj_pos
-            if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, checked,
-                                                 obj_vel[:len(checked)], cooperative[:len(checked)]):
-                status = "relaxed" if relax else ("solved_polished" if polished else "solved")
-                us = (time.perf_counter() - t0) * 1e6
-                return ShieldResult(sol.a, a_nom, True, sol.sigma, status, not relax, rows, us)
+        sol, _ = self.solve_accepted(relaxed)
         us = (time.perf_counter() - t0) * 1e6
-        if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
-            return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, us)
+        if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos[:0], obj_vel[:0],
+                                             cooperative[:0]):
+            return ShieldResult(sol.a, a_nom, True, sol.sigma, "relaxed", False, rows, us)
         speed = float(np.linalg.norm(vel))
         brake = -vel / speed * min(c.accel_offset, speed / c.scenario.dt) if speed > 0.0 else np.zeros(3)
         return ShieldResult(brake, a_nom, True, 0.0, "backup_emergency", False, rows, us)
@@ -225,7 +229,7 @@ class CBFShield:
             local = rotate_into(points - ra.origin[env, k], ra.rotation[env, k])
             progress, span, wall = span_and_wall(local, ra.kind[env, k], ra.length[env, k],
                                                  ra.major_radius[env, k], ra.angle[env, k], ra.tube_radius[env, k])
-            inside |= (wall >= 0.0) & (progress >= 0.0) & (progress <= span)
+            inside |= (wall >= -GEOMETRY_TOL) & (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL)
         if corridor + 3 >= last:
             end, tangent = ra.params[env, last, PARAM_END], _end_tangent(ra, env, last)
             rel = points - end

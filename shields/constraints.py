@@ -282,6 +282,13 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
     start_center, start_tangent = _start_plane(ra, env, corridor)
     gs.append(-c[:, None] * start_tangent[None])
     hs.append((q0 - start_center) @ start_tangent)
+    # Near a junction the next velocity may not point back across it (t_j . v+ >= 0): a UAV handed over
+    # to the next corridor then never backs out through that corridor's start plane.
+    dt = config.scenario.dt
+    for k in spanned[1:]:
+        _, tangent = _start_plane(ra, env, k)
+        gs.append(-dt * tangent[None])
+        hs.append(np.array([tangent @ vel]))
     return np.concatenate(gs), np.concatenate(hs), spanned
 
 
@@ -319,7 +326,9 @@ def object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, config: ShieldC
     seg_a, seg_b = rel_p, rel_p + config.t_stop * rel_v
     closest = segment_closest_to_origin(seg_a, seg_b)
     dist = norm3(closest)
-    fallback = rel_p / np.maximum(norm3(rel_p), 1e-9)[:, None]
+    # Degenerate geometry (segment through the object, or the object on the UAV): a fixed direction.
+    gap = norm3(rel_p)
+    fallback = np.where((gap > 1e-9)[:, None], rel_p / np.maximum(gap, 1e-9)[:, None], np.array([1.0, 0.0, 0.0]))
     n = np.where((dist > 1e-9)[:, None], closest / np.maximum(dist, 1e-9)[:, None], fallback)
     margin_now = dist - d
     gs, hs = [], []

@@ -59,7 +59,7 @@ def c_stdout_silenced():
 
 
 class OsqpQP:
-    """OSQP, set up once for up to ``max_rows`` rows, then ``update`` + warm-started ``solve``.
+    """OSQP, set up once for up to ``max_rows`` rows, then ``update`` + ``solve`` warm-started at the nominal.
 
     Polishing is off: OSQP 1.x prints "Polishing not needed" to stdout, and with eps 1e-6 on unit-norm rows
     they hold to a few 1e-7 anyway (measured).  The caller checks every row after the solve; ``solve(polish=True)`` re-solves with
@@ -103,6 +103,9 @@ class OsqpQP:
         u[m:-1] = np.inf
         q = np.concatenate([-2.0 * problem.a_nominal, [0.0]])
         self.model.update(q=q, Ax=dense[self._rows_of_data, self._cols_of_data], l=self._l, u=u)
+        # Warm start from the nominal command, never from the previous call's (another UAV's) solution:
+        # the answer must depend on this problem alone (same inputs, same command, in any order).
+        self.model.warm_start(x=np.concatenate([problem.a_nominal, [0.0]]), y=np.zeros(self.n))
         if polish != self._polishing:
             self.model.update_settings(polishing=polish)
             self._polishing = polish

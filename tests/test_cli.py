@@ -13,10 +13,14 @@ def test_demo_runs_end_to_end_and_writes_the_json(tmp_path, capsys):
     assert main(["demo", "--episodes", "3", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "arrival_rate" in printed and "cttcttc" in printed
-    (record,) = json.loads(out.read_text())["results"]
-    assert all(f in record for f in FIELDS)
-    assert record["uavs"] == 12 and record["episodes"] == 3 and record["path"] == "cttcttc"
-    assert record["uav_flights"] == 36
+    plain, shielded = json.loads(out.read_text())["results"]
+    for record in (plain, shielded):
+        assert all(f in record for f in FIELDS)
+        assert record["uavs"] == 12 and record["episodes"] == 3 and record["path"] == "cttcttc"
+        assert record["uav_flights"] == 36
+    assert (plain["shield"], shielded["shield"]) == (False, True)
+    assert plain["shield_interventions"] == 0 and shielded["shield_interventions"] > 0
+    assert shielded["breaches"] == 0 and shielded["collisions_uav"] == 0
 
 
 def test_evaluate_writes_one_record_per_setting(tmp_path):

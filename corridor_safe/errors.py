@@ -1,0 +1,43 @@
+"""Errors raised by the onboard runtime (:mod:`corridor_safe.policy`).
+
+Every error names *what* was wrong in terms flight-software engineers use: the observation field (as
+written in :class:`corridor_safe.policy.FlightObservation`, with indices such as ``route[2].radius`` or
+``objects_velocity[17]``) and the reason in plain words.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ObservationError", "ActorError", "ShieldError", "PolicyUnavailableError"]
+
+
+class ObservationError(ValueError):
+    """A :class:`~corridor_safe.policy.FlightObservation` violates the input contract of ``act()``.
+
+    Attributes:
+        field:  the offending field, e.g. ``"velocity"``, ``"objects_position[3]"``, ``"route[1].radius"``.
+        reason: what is wrong with it, e.g. ``"contains NaN"``.
+
+    ``str(err)`` reads ``"observation.<field>: <reason>"``.
+    """
+
+    def __init__(self, field: str, reason: str):
+        self.field = str(field)
+        self.reason = str(reason)
+        super().__init__(f"observation.{self.field}: {self.reason}")
+
+    def __reduce__(self):  # picklable across processes (multiprocessing, logging handlers)
+        return (type(self), (self.field, self.reason))
+
+
+class ActorError(RuntimeError):
+    """The actor (policy network or scripted controller) returned something that is not a finite (3,)
+    acceleration or Beta action, so there is no nominal command to shield."""
+
+
+class ShieldError(RuntimeError):
+    """The shield returned a command that is not a finite acceleration inside the a_max ball (a shield bug:
+    ``SafePolicy`` never flies such a command)."""
+
+
+class PolicyUnavailableError(RuntimeError):
+    """No policy can be loaded: no shipped model file, or no loader for the requested file (yet)."""
