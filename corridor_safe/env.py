@@ -29,8 +29,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, Route, RouteArrays, rotate_into, span_and_wall
-from .kinematics import clip_norm, norm3, first_true, integrate, positions_in_step, segment_min_distance
+from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, TORUS, Route, RouteArrays, span_and_wall_xyz
+from .kinematics import (clip_norm, cross3, first_true, integrate, motion_rows, norm3, sample_motion,
+                         segment_min_distance, time_powers)
 from .observation import (CORRIDOR_TOKENS, EncodedObservation, encode_corridors, encode_self, nearest_first,
                           object_features)
 from .scenario import DEFAULT_SCENARIO, Scenario
@@ -167,7 +168,8 @@ class CorridorEnv:
         self.ncfo_mobile[self.n_static:] = True
         self._seed_root: list[np.random.SeedSequence | None] = [None] * e
         self._episode_count = np.zeros(e, np.int64)
-        self._pairs = np.triu_indices(m, 1)
+        # (UAV, body) pairs checked for collisions: UAV pairs i < j and every UAV with every NCFO.
+        self._pairs = np.arange(m)[:, None] < np.arange(m + j)
         self._self_body = np.eye(m, m + j, dtype=bool)  # (UAV, body) pairs that are the UAV itself
 
     # ------------------------------------------------------------------ episodes
@@ -244,16 +246,21 @@ class CorridorEnv:
         s = self.scenario
         total = route.total_length
         static, mobile = np.flatnonzero(~self.ncfo_mobile), np.flatnonzero(self.ncfo_mobile)
-        if static.size:
-            point, tangent = route.point_at(rng.uniform(min(4.0, 0.5 * total), total, static.size))
-            radius = s.tube_radius * 0.9 * np.sqrt(rng.uniform(size=static.size))
-            self.ncfo_pos[e, static] = point + _random_perpendicular(rng, tangent) * radius[:, None]
-            self.ncfo_vel[e, static] = 0.0
-            self.ncfo_speed[e, static] = 0.0
+        shape = (mobile.size, NCFO_WAYPOINTS)
+        # Draws: static arc lengths, radii and phases, then mobile arc lengths and offsets; one centre-line
+        # evaluation then serves all of them.
+        along_static = rng.uniform(min(4.0, 0.5 * total), total, static.size)
+        radius = s.tube_radius * 0.9 * np.sqrt(rng.uniform(size=static.size))
+        phase = rng.uniform(0.0, 2.0 * np.pi, static.size)
+        along_mobile = rng.uniform(0.0, total, shape)
+        offset = _random_in_ball(rng, shape) * s.ncfo_waypoint_spread
+        point, tangent = route.point_at(np.concatenate([along_static, along_mobile.reshape(-1)]))
+        n = static.size
+        self.ncfo_pos[e, static] = point[:n] + _perpendicular(tangent[:n], phase) * radius[:, None]
+        self.ncfo_vel[e, static] = 0.0
+        self.ncfo_speed[e, static] = 0.0
         if mobile.size:
-            shape = (mobile.size, NCFO_WAYPOINTS)
-            point, _ = route.point_at(rng.uniform(0.0, total, shape))
-            wps = point + _random_in_ball(rng, shape) * s.ncfo_waypoint_spread
+            wps = point[n:].reshape(shape + (3,)) + offset
             clear = s.release_radius + 2.0
             while True:  # the first waypoint is the start: keep it clear of the release area
                 bad = np.flatnonzero(norm3(wps[:, 0] - route[0].start_center) <= clear)
@@ -300,11 +307,17 @@ class CorridorEnv:
         self.ncfo_waypoints[e] = (pos + vel * 1e6)[:, None, :]
         self.ncfo_target[e] = 0
 
+    def _ncfo_targets(self) -> np.ndarray:
+        """(E, J, 3) current target waypoint of every NCFO."""
+        rows = (self.ncfo_target % NCFO_WAYPOINTS) + NCFO_WAYPOINTS * np.arange(self.ncfo_target.size).reshape(
+            self.ncfo_target.shape)
+        return self.ncfo_waypoints.reshape(-1, 3).take(rows, axis=0)
+
     def _aim_ncfo(self, e, j) -> None:
         """Point NCFOs (e, j) (arrays or scalars) at their current target waypoint at their speed."""
         target = self.ncfo_waypoints[e, j, self.ncfo_target[e, j] % NCFO_WAYPOINTS]
         delta = target - self.ncfo_pos[e, j]
-        dist = np.linalg.norm(delta, axis=-1, keepdims=True)
+        dist = norm3(delta)[..., None]
         self.ncfo_vel[e, j] = delta / np.maximum(dist, 1e-9) * np.asarray(self.ncfo_speed[e, j])[..., None]
 
     # ------------------------------------------------------------------ observation
@@ -323,13 +336,11 @@ class CorridorEnv:
                 np.concatenate([self.vel, self.ncfo_vel], axis=1))
 
     def _sense(self, body_pos: np.ndarray, capacity: int | None):
-        """:meth:`sensed` indices and masks, plus the squared distances (E, M, M+J) from each UAV to each body."""
+        """:meth:`sensed` indices and masks, plus the squared distance (E, M, K) of each sensed body."""
         flying = self.flying
         body_valid = np.concatenate([flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
         valid = body_valid[:, None, :] & flying[:, :, None] & ~self._self_body
-        d2 = _squared_distances(self.pos, body_pos)
-        index, ok = nearest_first(d2, valid, self.scenario.sensing_radius, capacity)
-        return index, ok, d2
+        return nearest_first(_squared_distances(self.pos, body_pos), valid, self.scenario.sensing_radius, capacity)
 
     def sensed(self, capacity: int | None = None):
         """For each UAV: indices into [UAVs..., NCFOs...] of the bodies it senses, nearest first.
@@ -346,20 +357,18 @@ class CorridorEnv:
         origin, rot = self.current_frames()
         body_pos, body_vel = self._bodies()
         index, ok, d2 = self._sense(body_pos, self.object_capacity)
-        # Gather each sensed object's homogeneous row [position, velocity, 1] and distance; padding slots
-        # point at an extra all-zero row, which encodes as zeros.
-        e, m, b = d2.shape
+        # Gather each sensed object's homogeneous row [position, velocity, 1]; padding slots point at an extra
+        # all-zero row, which encodes as zeros.
+        e, b = body_pos.shape[:2]
         table = np.zeros((e * b + 1, 7))
         table[:-1] = np.concatenate([body_pos, body_vel, np.ones((e, b, 1))], axis=-1).reshape(-1, 7)
         rows = table.take(np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0)
-        pair = np.where(ok, index + b * np.arange(e * m).reshape(e, m, 1), e * m * b)
-        distance = np.sqrt(np.append(d2, 0.0).take(pair))
         frames = self._frame_rows()
         return EncodedObservation(
             encode_self(self.pos, self.vel, origin, rot),
             self._corridor_tokens.reshape((-1,) + self._corridor_tokens.shape[2:]).take(frames, axis=0),
             self._corridor_token_valid.reshape(-1, CORRIDOR_TOKENS).take(frames, axis=0),
-            object_features(rows, distance, self.pos, self.vel, rot), ok)
+            object_features(rows, np.sqrt(d2), self.pos, self.vel, rot), ok)
 
     def local_to_global(self, accel_local: np.ndarray) -> np.ndarray:
         """Rotate local-frame vectors (E, M, 3) of each UAV's current corridor into the global frame."""
@@ -367,40 +376,91 @@ class CorridorEnv:
         return np.einsum("emij,emj->emi", rot, accel_local)
 
     # ------------------------------------------------------------------ dynamics
-    def _route_membership(self, samples: np.ndarray, cur: np.ndarray):
-        """Membership of sampled positions (E, M, S, 3) along each UAV's route from corridor ``cur``.
+    def _route_membership(self, motion: np.ndarray, flying: np.ndarray):
+        """Membership of the S samples after the step start of each flying UAV's motion rows (E, M, 3, 3)
+        (see :func:`kinematics.motion_rows`) along its route from its current corridor.
 
         Returns (inside (E, M, S): in the current, next or next-but-one corridor;
-        arrived (E, M, S): beyond the final end plane, inside the tube's extension; passed (E, M): corridor end planes passed by the
-        last sample, counted in a row from the current one).
+        arrived (E, M, S): beyond the final end plane, inside the tube's extension; passed (E, M): corridor
+        end planes passed by the last sample, counted in a row from the current one).  Rows of UAVs that are
+        not flying are all False / 0.
         """
         ra = self.route_arrays
-        inside = np.zeros(samples.shape[:-1], bool)
-        arrived = np.zeros(samples.shape[:-1], bool)
-        passed = np.zeros(cur.shape, np.int64)
-        last = ra.n_corridors[:, None] - 1
-        # Only UAVs not yet shown inside (or done with) the earlier corridors look one corridor further.
-        todo = np.ones(cur.shape, bool)
-        chain = np.ones(cur.shape, bool)
-        for offset in range(3):
-            e, m = np.nonzero(todo & (cur + offset <= last))
-            if e.size == 0:
+        m, n_slots = self.num_uavs, ra.kind.shape[1]
+        n_samples = self.substeps
+        inside = np.zeros((flying.size, n_samples), bool)
+        arrived = np.zeros((flying.size, n_samples), bool)
+        passed = np.zeros(flying.size, np.int64)
+        # UAVs (flat rows e * M + m) still to look at, the corridor each looks at and its route's last one.
+        rows = np.flatnonzero(flying)
+        k = self.corridor.reshape(-1)[rows]
+        last = ra.n_corridors[rows // m] - 1
+        chain = np.ones(rows.size, bool)
+        powers = time_powers(self.taus[1:], self.scenario.dt)
+        for _ in range(3):
+            keep = k <= last
+            rows, k, last, chain = rows[keep], k[keep], last[keep], chain[keep]
+            if rows.size == 0:
                 break
-            k = cur[e, m] + offset
-            local = rotate_into(samples[e, m] - ra.origin[e, k][:, None, :], ra.rotation[e, k])
-            progress, span, wall = span_and_wall(local, ra.kind[e, k][:, None], ra.length[e, k][:, None],
-                                                 ra.major_radius[e, k][:, None], ra.angle[e, k][:, None],
-                                                 ra.tube_radius[e, k][:, None])
-            ins = (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL) & (wall >= -GEOMETRY_TOL)
+            corridor = (rows // m) * n_slots + k  # row in the route arrays flattened over (env, corridor)
+            # Cylinders first, then tori, so that each kind's formulas run on its own rows only.
+            corridor_kind = ra.kind.reshape(-1)[corridor]
+            order = np.argsort(corridor_kind, kind="stable")
+            rows, k, last, chain, corridor = rows[order], k[order], last[order], chain[order], corridor[order]
+            n_cylinders = np.count_nonzero(corridor_kind != TORUS)
+            # Shift and rotate the motion rows into the corridor frame, then sample them there, component-major:
+            # x, y, z (n, S) each.
+            local_rows = motion.reshape(-1, 3, 3)[rows]
+            local_rows[:, 0] -= ra.origin.reshape(-1, 3)[corridor]
+            local_rows = np.matmul(local_rows, ra.rotation.reshape(-1, 3, 3)[corridor])
+            xyz = np.matmul(local_rows.transpose(2, 0, 1), powers.T)
+            params = [a.reshape(-1)[corridor, None] for a in (ra.kind, ra.length, ra.major_radius, ra.angle,
+                                                               ra.tube_radius)]
+            progress, span, wall = (np.concatenate(parts) for parts in zip(*(
+                span_and_wall_xyz(*xyz[:, group], *(p[group] for p in params))
+                for group in (slice(None, n_cylinders), slice(n_cylinders, None)))))
+            in_wall = wall >= -GEOMETRY_TOL
             beyond = progress > span
-            inside[e, m] |= ins
-            arrived[e, m] |= (k == last[e, 0])[:, None] & beyond & (wall >= -GEOMETRY_TOL)
-            chain[e, m] &= beyond[:, -1]
-            passed[e, m] += chain[e, m]
-            # Look further only where some sample has gone past this corridor's end plane.
-            todo[:] = False
-            todo[e, m] = beyond.any(axis=-1) & (k < last[e, 0])
-        return inside, arrived, passed
+            inside[rows] |= (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL) & in_wall
+            arrived[rows] |= (k == last)[:, None] & beyond & in_wall
+            chain &= beyond[:, -1]
+            passed[rows] += chain
+            # Only UAVs with some sample past this corridor's end plane look one corridor further.
+            further = beyond.any(axis=-1) & (k < last)
+            rows, k, last, chain = rows[further], k[further] + 1, last[further], chain[further]
+        shape = flying.shape
+        return inside.reshape(shape + (n_samples,)), arrived.reshape(shape + (n_samples,)), passed.reshape(shape)
+
+    def _collision_segments(self, motion: np.ndarray, ncfo_motion: np.ndarray, flying: np.ndarray):
+        """Earliest segment in which each UAV collides with a UAV and with an NCFO ((E, M) each, S where
+        none), from the motion rows of the UAVs (E, M, 3, 3) and the NCFOs (E, J, 3, 3); also the distances
+        (E, M, M+J) from each UAV to each body at the step start."""
+        s = self.scenario
+        m, n_seg = self.num_uavs, self.substeps
+        uav_at = np.full(flying.shape, n_seg)
+        ncfo_at = np.full(flying.shape, n_seg)
+        bodies = np.concatenate([motion, ncfo_motion], axis=1)  # (E, B, 3, 3)
+        distance = np.sqrt(_squared_distances(motion[:, :, 0], bodies[:, :, 0]))
+        # A pair can meet in the step only if its distance minus its reach (|v_rel| + |a_rel| / 2) dt is within
+        # the collision distance.  The bodies' own reaches add up to a bound on the pair's (up to rounding,
+        # hence the margin), which screens all pairs cheaply before the pair's own reach is computed.
+        own_reach = (norm3(bodies[:, :, 1]) + 0.5 * norm3(bodies[:, :, 2])) * s.dt  # (E, B)
+        active = np.concatenate([flying, np.ones(ncfo_motion.shape[:2], bool)], axis=1)
+        limit = s.collision_distance + 1e-9
+        ce, ci, cb = np.nonzero(self._pairs & flying[..., None] & active[:, None, :]
+                                & (distance - own_reach[:, :m, None] - own_reach[:, None, :] <= limit + 1e-6))
+        rel_rows = bodies[ce, ci] - bodies[ce, cb]
+        reach = (norm3(rel_rows[:, 1]) + 0.5 * norm3(rel_rows[:, 2])) * s.dt
+        close = distance[ce, ci, cb] - reach <= limit
+        if not close.any():
+            return uav_at, ncfo_at, distance
+        ce, ci, cb = ce[close], ci[close], cb[close]
+        at = first_true(self._hits(sample_motion(rel_rows[close], self.taus, s.dt), s.collision_distance))
+        uav = cb < m
+        np.minimum.at(uav_at, (ce[uav], ci[uav]), at[uav])
+        np.minimum.at(uav_at, (ce[uav], cb[uav]), at[uav])
+        np.minimum.at(ncfo_at, (ce[~uav], ci[~uav]), at[~uav])
+        return uav_at, ncfo_at, distance
 
     def step(self, accel: np.ndarray) -> StepResult:
         """Advance every environment by one step with global-frame accelerations (E, M, 3) in m/s^2.
@@ -412,59 +472,32 @@ class CorridorEnv:
         if accel.shape != self.pos.shape:
             raise ValueError(f"accel must have shape {self.pos.shape} (envs, uavs, 3), got {accel.shape}")
         flying = self.flying
-        if not np.all(np.isfinite(accel[flying])):
+        finite = np.isfinite(accel)
+        if not finite.all() and not finite[flying].all():
             raise ValueError("accel contains non-finite values for flying UAVs")
         accel = np.where(flying[..., None], clip_norm(accel, s.a_max), 0.0)
         pos0, vel0 = self.pos, self.vel
         pos1, vel1, a_eff = integrate(pos0, vel0, accel, s)
-        samples = positions_in_step(pos0, vel0, a_eff, self.taus, s.dt)  # (E, M, S+1, 3)
+        motion = motion_rows(pos0, vel0, a_eff)
 
         # NCFOs: constant velocity toward the current waypoint, stopping on it.
         ncfo_step = self.ncfo_vel * s.dt
-        to_target = self.ncfo_waypoints[np.arange(self.num_envs)[:, None], np.arange(self.n_ncfos),
-                                        self.ncfo_target % NCFO_WAYPOINTS] - self.ncfo_pos
+        to_target = self._ncfo_targets() - self.ncfo_pos
         reach = self.ncfo_mobile & (norm3(to_target) <= norm3(ncfo_step))
         ncfo_step = np.where(reach[..., None], to_target, ncfo_step)
-        ncfo_samples = self.ncfo_pos[..., None, :] + ncfo_step[..., None, :] * self.taus[:, None]
+        ncfo_motion = motion_rows(self.ncfo_pos, ncfo_step / s.dt, np.zeros_like(ncfo_step))
 
         n_seg = self.substeps
         never = n_seg  # segment index meaning "no event"
         # Corridor membership of the samples after the start point (checked last step): sample k+1 ends
         # segment k.
-        inside, arrived, passed = self._route_membership(samples[..., 1:, :], self.corridor)
+        inside, arrived, passed = self._route_membership(motion, flying)
         arrive_at = first_true(arrived)           # segment in which the final plane is crossed
         outside = ~inside & ~arrived
         seg = np.arange(n_seg)
         breach_at = first_true(outside & (seg < arrive_at[..., None]))
-
-        # UAV-UAV closest approach, pairs i < j with a possible encounter this step.
-        coll_uav_at = np.full(flying.shape, never)
-        dist = s.collision_distance
-        pi, pj = self._pairs
-        if pi.size:
-            pair_fly = flying[:, pi] & flying[:, pj]
-            d0 = norm3(pos0[:, pi] - pos0[:, pj])
-            reach_ij = (norm3(vel0[:, pi] - vel0[:, pj])
-                        + 0.5 * norm3(a_eff[:, pi] - a_eff[:, pj])) * s.dt
-            ce, cp = np.nonzero(pair_fly & (d0 - reach_ij <= dist + 1e-9))
-            if ce.size:
-                rel = samples[ce, pi[cp]] - samples[ce, pj[cp]]
-                hit = self._hits(rel, dist)
-                at = first_true(hit)
-                np.minimum.at(coll_uav_at, (ce, pi[cp]), at)
-                np.minimum.at(coll_uav_at, (ce, pj[cp]), at)
-
-        # UAV-NCFO closest approach.
-        coll_ncfo_at = np.full(flying.shape, never)
-        if self.n_ncfos:
-            d0 = norm3(pos0[:, :, None] - self.ncfo_pos[:, None])
-            reach_ij = (norm3(vel0[:, :, None] - ncfo_step[:, None] / s.dt)
-                        + 0.5 * norm3(a_eff)[..., None]) * s.dt
-            ce, cm, cj = np.nonzero(flying[..., None] & (d0 - reach_ij <= dist + 1e-9))
-            if ce.size:
-                rel = samples[ce, cm] - ncfo_samples[ce, cj]
-                at = first_true(self._hits(rel, dist))
-                np.minimum.at(coll_ncfo_at, (ce, cm), at)
+        # Closest approaches of UAV pairs and UAV-NCFO pairs.
+        coll_uav_at, coll_ncfo_at, distance = self._collision_segments(motion, ncfo_motion, flying)
 
         # Earliest event wins; collisions before a breach or arrival in the same segment.
         coll_at = np.minimum(coll_uav_at, coll_ncfo_at)
@@ -489,7 +522,7 @@ class CorridorEnv:
         reward += np.where(collided, s.reward_collision, 0.0)
         hit = (event == COLLIDED_UAV) | (event == COLLIDED_NCFO)
         if hit.any():  # liability: sensed, at the step start, another UAV that collided during the step
-            near = norm3(pos0[:, :, None] - pos0[:, None]) <= s.sensing_radius
+            near = distance[:, :, :self.num_uavs] <= s.sensing_radius
             saw = (near & hit[:, None, :]).any(axis=-1)
             reward += np.where(flying & ~collided & saw, s.reward_liability, 0.0)
 
@@ -535,17 +568,17 @@ def _squared_distances(points: np.ndarray, bodies: np.ndarray) -> np.ndarray:
 
     Component-major differences (E, M, 3, B) keep numpy's inner loops long (a last axis of 3 is slow).
     """
-    rel = bodies.transpose(0, 2, 1)[:, None] - points[..., None]
+    rel = np.ascontiguousarray(bodies.transpose(0, 2, 1))[:, None] - points[..., None]
     return rel[:, :, 0] ** 2 + rel[:, :, 1] ** 2 + rel[:, :, 2] ** 2
 
 
-def _random_perpendicular(rng: np.random.Generator, axes: np.ndarray) -> np.ndarray:
-    """Uniformly random unit vectors perpendicular to unit ``axes`` (n, 3)."""
+def _perpendicular(axes: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """Unit vectors perpendicular to unit ``axes`` (n, 3) at angles ``phase`` (n,) (rad) about them."""
     base = np.where(np.abs(axes[:, :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    u = np.cross(axes, base)
+    u = cross3(axes, base)
     u /= norm3(u)[:, None]
-    w = np.cross(axes, u)
-    phase = rng.uniform(0.0, 2.0 * np.pi, len(axes))[:, None]
+    w = cross3(axes, u)
+    phase = phase[:, None]
     return u * np.cos(phase) + w * np.sin(phase)
 
 

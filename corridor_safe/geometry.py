@@ -24,6 +24,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from .kinematics import cross3
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
@@ -46,21 +47,27 @@ PATTERNS_TRAINING = ("ttctt", "tcttc", "cttct")
 PATTERNS_EVALUATION = ("cttcttc", "cttcttcttc", "cttctcttc")
 
 _PERPENDICULAR_TOL = 1e-6
+_AXES = np.eye(3)
 
 
 # --------------------------------------------------------------------------- validation helpers
+def _norm(v: np.ndarray) -> float:
+    """Euclidean norm of one 3-vector; equals np.linalg.norm (sqrt of the dot product) without its overhead."""
+    return math.sqrt(v.dot(v))
+
+
 def _finite_vector(name: str, value) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (3,):
         raise ValueError(f"{name} must be a 3-vector, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not all(map(math.isfinite, arr.tolist())):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
 
 def _unit_vector(name: str, value) -> np.ndarray:
     arr = _finite_vector(name, value)
-    norm = float(np.linalg.norm(arr))
+    norm = _norm(arr)
     if norm < 1e-12:
         raise ValueError(f"{name} must be a non-zero vector (it defines a direction), got {arr.tolist()}")
     return arr / norm
@@ -75,18 +82,11 @@ def _positive(name: str, value) -> float:
     return x
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~25 us per call; route generation makes many)."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
 def _any_perpendicular(axis: np.ndarray) -> np.ndarray:
     """A deterministic unit vector perpendicular to ``axis`` (unit)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    helper = _AXES[int(np.argmin(np.abs(axis)))]
     perp = helper - axis * float(helper @ axis)
-    return perp / np.linalg.norm(perp)
+    return perp / _norm(perp)
 
 
 # --------------------------------------------------------------------------- rigid transforms
@@ -102,7 +102,7 @@ class RigidTransform:
 
     @classmethod
     def from_axes(cls, origin, x_axis, y_axis, z_axis) -> "RigidTransform":
-        rot = np.column_stack([x_axis, y_axis, z_axis]).astype(float)
+        rot = np.array([x_axis, y_axis, z_axis], dtype=float).T.copy()  # axes as columns
         return cls(rotation=rot, origin=np.asarray(origin, dtype=float))
 
     @property
@@ -190,15 +190,28 @@ def _torus_polar(x, y, mu):
 def span_and_wall(p_local, kind, length, major_radius, angle, tube_radius):
     """The membership subset of :func:`local_metrics`: (progress, span_length, wall_distance)."""
     p = np.asarray(p_local, dtype=float)
-    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    return span_and_wall_xyz(p[..., 0], p[..., 1], p[..., 2], kind, length, major_radius, angle, tube_radius)
+
+
+def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
+    """:func:`span_and_wall` of local coordinates given as separate arrays (contiguous ones keep numpy's
+    loops fast).  Only the formulas of the kinds present are evaluated."""
     is_torus = np.asarray(kind) == TORUS
-    big_r = np.where(is_torus, major_radius, 1.0)  # avoid 0-division on cylinder rows
-    mu = np.where(is_torus, angle, 1.0)
+    has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
     rho = np.hypot(x, y)
-    progress = np.where(is_torus, big_r * _torus_polar(x, y, mu), z + 0.5 * np.asarray(length))
-    span = np.where(is_torus, big_r * mu, length) + np.zeros_like(x)
-    wall = tube_radius - np.where(is_torus, np.hypot(rho - big_r, z), rho)
-    return progress, span, wall
+    if has_torus:
+        big_r = np.where(is_torus, major_radius, 1.0)  # avoid 0-division on cylinder rows
+        mu = np.where(is_torus, angle, 1.0)
+        torus = (big_r * _torus_polar(x, y, mu), big_r * mu, np.hypot(rho - big_r, z))
+    if has_cylinder or not has_torus:  # (an empty batch takes the cylinder formulas)
+        cylinder = (z + 0.5 * np.asarray(length), length, rho)
+    if not has_torus:
+        progress, span, centre_distance = cylinder
+    elif not has_cylinder:
+        progress, span, centre_distance = torus
+    else:
+        progress, span, centre_distance = (np.where(is_torus, t, c) for t, c in zip(torus, cylinder))
+    return progress, span + np.zeros_like(x), tube_radius - centre_distance
 
 
 def centerline_local(s, kind, length, major_radius, angle) -> tuple[np.ndarray, np.ndarray]:
@@ -347,10 +360,10 @@ class Cylinder(_Corridor):
         else:
             roll = _finite_vector("roll", roll)
             x_axis = roll - self.orientation * float(roll @ self.orientation)
-            if np.linalg.norm(x_axis) < 1e-9:
+            if _norm(x_axis) < 1e-9:
                 raise ValueError("roll must not be parallel to orientation")
-            x_axis /= np.linalg.norm(x_axis)
-        y_axis = _cross(self.orientation, x_axis)
+            x_axis /= _norm(x_axis)
+        y_axis = cross3(self.orientation, x_axis)
         self.frame = RigidTransform.from_axes(self.anchor, x_axis, y_axis, self.orientation)
 
     def _kernel_params(self):
@@ -400,7 +413,7 @@ class Torus(_Corridor):
             raise ValueError(f"angle must lie in (0, 2*pi) rad, got {angle!r}")
         self.angle = angle
         radial = self.end_center_ - self.anchor
-        self.major_radius = float(np.linalg.norm(radial))
+        self.major_radius = _norm(radial)
         if self.major_radius <= 0.0:
             raise ValueError("end_center must differ from anchor (the ring radius would be zero)")
         if abs(float(radial @ self.orientation)) > _PERPENDICULAR_TOL * max(1.0, self.major_radius):
@@ -409,7 +422,7 @@ class Torus(_Corridor):
             raise ValueError(f"radius ({self.radius}) must be smaller than the ring radius "
                              f"|end_center - anchor| = {self.major_radius:.3f}")
         y_axis = radial / self.major_radius
-        x_axis = _cross(y_axis, self.orientation)
+        x_axis = cross3(y_axis, self.orientation)
         self.frame = RigidTransform.from_axes(self.anchor, x_axis, y_axis, self.orientation)
 
     def _kernel_params(self):
@@ -457,7 +470,7 @@ Corridor = Cylinder | Torus
 # --------------------------------------------------------------------------- routes
 def _random_unit(rng: np.random.Generator) -> np.ndarray:
     v = rng.normal(size=3)
-    return v / np.linalg.norm(v)
+    return v / _norm(v)
 
 
 class Route:
@@ -470,11 +483,21 @@ class Route:
             raise ValueError("corridors must not be empty")
         for k in range(len(corridors) - 1):
             a, b = corridors[k], corridors[k + 1]
-            gap = float(np.linalg.norm(a.end_center - b.start_center))
-            bend = float(np.linalg.norm(a.end_tangent - b.start_tangent))
-            if gap > self.JUNCTION_TOL * 10 or bend > self.JUNCTION_TOL * 10:
+            gap = _norm(a.end_center - b.start_center)
+            bend = _norm(a.end_tangent - b.start_tangent)
+            if not (gap <= self.JUNCTION_TOL * 10 and bend <= self.JUNCTION_TOL * 10):  # NaN fails too
                 raise ValueError(f"corridors {k} and {k + 1} do not join: end/start centres {gap:.3g} m "
                                  f"apart, tangents differ by {bend:.3g}")
+        self._set_corridors(corridors)
+
+    @classmethod
+    def _joined(cls, corridors: Sequence[Corridor]) -> "Route":
+        """A route of corridors that join by construction (:meth:`generate`), without the junction checks."""
+        route = cls.__new__(cls)
+        route._set_corridors(corridors)
+        return route
+
+    def _set_corridors(self, corridors: Sequence[Corridor]) -> None:
         self.corridors = list(corridors)
         lengths = np.array([c.centerline_length for c in self.corridors])
         # Centre-line length still ahead after the end of corridor k, and where each corridor starts.
@@ -560,9 +583,9 @@ class Route:
                 continue
             major, mu, phase = param
             base = _any_perpendicular(tangent)
-            bend = base * math.cos(phase) + _cross(tangent, base) * math.sin(phase)  # toward the ring centre
+            bend = base * math.cos(phase) + cross3(tangent, base) * math.sin(phase)  # toward the ring centre
             centre = pos + major * bend
-            axis = _cross(tangent, bend)
+            axis = cross3(tangent, bend)
             radial_end = -bend * math.cos(mu) + tangent * math.sin(mu)
             end = centre + major * radial_end
             new_tangent = tangent * math.cos(mu) + bend * math.sin(mu)
@@ -577,7 +600,7 @@ class Route:
         for kc, length, p0, t0 in pending_cylinders:
             roll = last_torus_bend if last_torus_bend is not None else None
             corridors[kc] = Cylinder(p0 + t0 * 0.5 * length, t0, length, s.tube_radius, roll=roll)
-        return cls(corridors)
+        return cls._joined(corridors)
 
     def __repr__(self) -> str:
         return f"Route({self.pattern!r}, length={self.total_length:.1f} m)"
@@ -624,21 +647,20 @@ class RouteArrays:
         n = len(route)
         if n > self.kind.shape[1]:
             raise ValueError(f"route has {n} corridors, more than the {self.kind.shape[1]} allocated")
+        kind, length, major, angle, origin, rotation = route._stacked
         self.kind[i] = -1
+        self.kind[i, :n] = kind
         self.rotation[i] = np.eye(3)
+        self.rotation[i, :n] = rotation
         self.origin[i] = 0.0
+        self.origin[i, :n] = origin
         self.params[i] = 0.0
+        self.params[i, :n] = [corridor_params(c) for c in route.corridors]
         self.n_corridors[i] = n
-        for k, c in enumerate(route.corridors):
-            kind, length, major, angle, tube = c._kernel_params()
-            self.kind[i, k] = kind
-            self.origin[i, k] = c.frame.origin
-            self.rotation[i, k] = c.frame.rotation
-            self.length[i, k], self.major_radius[i, k], self.angle[i, k] = length, major, angle
-            self.tube_radius[i, k] = tube
-            self.centerline_length[i, k] = c.centerline_length
-            self.lengths_after[i, k] = route.lengths_after[k]
-            self.params[i, k] = corridor_params(c)
+        self.length[i, :n], self.major_radius[i, :n], self.angle[i, :n] = length, major, angle
+        self.tube_radius[i, :n] = [c.tube_radius for c in route.corridors]
+        self.centerline_length[i, :n] = route._lengths
+        self.lengths_after[i, :n] = route.lengths_after
 
 
 # Global-frame parameter row of one corridor: what the observation encoder moves into a UAV's frame.

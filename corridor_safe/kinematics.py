@@ -6,7 +6,8 @@ import numpy as np
 
 from .scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["dot3", "norm3", "clip_norm", "integrate", "positions_in_step", "segment_min_distance", "first_true"]
+__all__ = ["dot3", "norm3", "cross3", "clip_norm", "integrate", "motion_rows", "time_powers", "sample_motion",
+           "positions_in_step", "segment_min_distance", "first_true"]
 
 
 def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -17,6 +18,14 @@ def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def norm3(v: np.ndarray) -> np.ndarray:
     """Row-wise Euclidean norm over a last axis of length 3."""
     return np.sqrt(dot3(v, v))
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of 3-vectors (3,) or of rows (n, 3); the arithmetic of np.cross without its ~25 us of
+    overhead per call (route generation makes many)."""
+    a0, a1, a2 = a.T
+    b0, b1, b2 = b.T
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]).T
 
 
 def clip_norm(vectors: np.ndarray, limit: float) -> np.ndarray:
@@ -37,10 +46,29 @@ def integrate(pos, vel, accel, scenario: Scenario = DEFAULT_SCENARIO):
     return pos_next, vel_next, (vel_next - vel) / dt
 
 
+def motion_rows(pos, vel, accel_eff) -> np.ndarray:
+    """The motion of a step as rows (..., 3, 3) = [p, v, a]: p(t) = [1, t, t^2/2] @ rows.
+
+    The motion is linear in its rows, so rows can be differenced (relative motion) or rotated and shifted
+    (another frame) before sampling them with :func:`sample_motion`.
+    """
+    return np.stack([pos, vel, accel_eff], axis=-2)
+
+
+def time_powers(taus: np.ndarray, dt: float = 1.0) -> np.ndarray:
+    """(S+1, 3) rows [1, t, t^2/2] at fractions ``taus`` (S+1,) of the step: positions = powers @ motion rows."""
+    t = np.asarray(taus, dtype=float) * dt
+    return np.stack([np.ones_like(t), t, 0.5 * t * t], axis=-1)
+
+
+def sample_motion(rows, taus: np.ndarray, dt: float = 1.0) -> np.ndarray:
+    """Positions (..., S+1, 3) at fractions ``taus`` (S+1,) of the step from motion rows (..., 3, 3)."""
+    return np.matmul(time_powers(taus, dt), rows)
+
+
 def positions_in_step(pos, vel, accel_eff, taus: np.ndarray, dt: float = 1.0) -> np.ndarray:
     """Positions at fractions ``taus`` (S+1,) of the step: (..., 3) -> (..., S+1, 3)."""
-    t = (np.asarray(taus) * dt)[:, None]
-    return pos[..., None, :] + vel[..., None, :] * t + 0.5 * accel_eff[..., None, :] * t * t
+    return sample_motion(motion_rows(pos, vel, accel_eff), taus, dt)
 
 
 def segment_min_distance(rel: np.ndarray) -> np.ndarray:

@@ -35,7 +35,11 @@ __all__ = [
     "OBJECT_DIM",
     "EncodedObservation",
     "encode",
+    "encode_self",
+    "encode_corridors",
+    "object_features",
     "select_sensed",
+    "nearest_first",
 ]
 
 OBS_SPEC_VERSION = 1
@@ -58,6 +62,7 @@ _PARAM_SCALE[PARAM_END] = POSITION_SCALE
 _PARAM_SCALE[13] = np.pi
 _PARAM_SCALE[14] = POSITION_SCALE
 _INV_PARAM_SCALE = 1.0 / _PARAM_SCALE
+_SELF_SCALE = np.repeat([1.0 / POSITION_SCALE, 1.0 / SPEED_SCALE], 3)
 
 
 @dataclass
@@ -99,41 +104,65 @@ def encode(self_pos, self_vel, frame_origin, frame_rotation, corridor_params, co
     :func:`corridor_safe.geometry.corridor_params`; corridor_valid (..., 4); object_pos, object_vel
     (..., K, 3); object_valid (..., K).
     """
-    f32 = np.float32
-    n = CORRIDOR_TOKENS
-    origin = np.asarray(frame_origin, dtype=float)
     self_pos = np.asarray(self_pos, dtype=float)
     self_vel = np.asarray(self_vel, dtype=float)
-    params = np.asarray(corridor_params, dtype=float)
-    k = np.shape(object_pos)[-2]
-    # Differences in float64 (global coordinates can be large), then one float32 rotation of everything:
-    # [self position, self velocity, n anchors, n end centres, n orientations, K rel. positions, K rel. velocities].
-    rows = np.concatenate([
-        (self_pos - origin)[..., None, :], self_vel[..., None, :],
-        params[..., PARAM_ANCHOR] - origin[..., None, :], params[..., PARAM_END] - origin[..., None, :],
-        params[..., PARAM_ORIENTATION],
-        np.asarray(object_pos, dtype=float) - self_pos[..., None, :],
-        np.asarray(object_vel, dtype=float) - self_vel[..., None, :]], axis=-2).astype(f32)
-    local = np.matmul(rows, np.asarray(frame_rotation, dtype=f32))
-    vel_l = local[..., 1, :]
-    self_state = np.concatenate([local[..., 0, :] * f32(1.0 / POSITION_SCALE),
-                                 vel_l * f32(1.0 / SPEED_SCALE)], axis=-1)
-
-    cvalid = np.asarray(corridor_valid, dtype=bool)
-    corridors = params.astype(f32)
-    corridors[..., PARAM_ANCHOR] = local[..., 2:2 + n, :]
-    corridors[..., PARAM_END] = local[..., 2 + n:2 + 2 * n, :]
-    corridors[..., PARAM_ORIENTATION] = local[..., 2 + 2 * n:2 + 3 * n, :]
-    corridors *= (_INV_PARAM_SCALE.astype(f32) * cvalid[..., None])
-
+    object_pos = np.asarray(object_pos, dtype=float)
     ovalid = np.asarray(object_valid, dtype=bool)
-    rel_p = local[..., 2 + 3 * n:2 + 3 * n + k, :]
-    rel_v = local[..., 2 + 3 * n + k:, :]
-    dist = np.sqrt(rel_p[..., 0:1] ** 2 + rel_p[..., 1:2] ** 2 + rel_p[..., 2:3] ** 2)
-    objects = np.concatenate([rel_p * f32(1.0 / SENSING_SCALE), (rel_v + vel_l[..., None, :]) * f32(1.0 / SPEED_SCALE),
-                              rel_v * f32(1.0 / SPEED_SCALE), dist * f32(1.0 / SENSING_SCALE)], axis=-1)
-    objects *= ovalid[..., None]
-    return EncodedObservation(self_state, corridors, cvalid, objects, ovalid)
+    corridors, cvalid = encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_valid)
+    rows = np.concatenate([object_pos, np.asarray(object_vel, dtype=float), np.ones(object_pos.shape[:-1] + (1,))],
+                          axis=-1) * ovalid[..., None]
+    rel = object_pos - self_pos[..., None, :]
+    distance = np.sqrt(dot3(rel, rel)) * ovalid
+    objects = object_features(rows, distance, self_pos, self_vel, frame_rotation)
+    return EncodedObservation(encode_self(self_pos, self_vel, frame_origin, frame_rotation), corridors, cvalid,
+                              objects, ovalid)
+
+
+def encode_self(self_pos, self_vel, frame_origin, frame_rotation) -> np.ndarray:
+    """The ``self_state`` field (..., 6) float32."""
+    rows = np.stack([np.asarray(self_pos, dtype=float) - frame_origin, np.asarray(self_vel, dtype=float)], axis=-2)
+    local = np.matmul(rows, np.asarray(frame_rotation, dtype=float)).reshape(rows.shape[:-2] + (SELF_DIM,))
+    return (local * _SELF_SCALE).astype(np.float32)
+
+
+def encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_valid):
+    """The ``corridors`` (..., 4, 15) float32 and ``corridor_valid`` (..., 4) fields."""
+    origin = np.asarray(frame_origin, dtype=float)[..., None, :]
+    params = np.asarray(corridor_params, dtype=float)
+    cvalid = np.asarray(corridor_valid, dtype=bool)
+    n = CORRIDOR_TOKENS
+    # Points relative to the frame origin in float64 (global coordinates can be large), then one rotation of
+    # [n anchors, n end centres, n orientations].
+    rows = np.concatenate([params[..., PARAM_ANCHOR] - origin, params[..., PARAM_END] - origin,
+                           params[..., PARAM_ORIENTATION]], axis=-2)
+    local = np.matmul(rows, np.asarray(frame_rotation, dtype=float))
+    tokens = params.copy()
+    tokens[..., PARAM_ANCHOR] = local[..., :n, :]
+    tokens[..., PARAM_END] = local[..., n:2 * n, :]
+    tokens[..., PARAM_ORIENTATION] = local[..., 2 * n:, :]
+    tokens *= _INV_PARAM_SCALE * cvalid[..., None]
+    return tokens.astype(np.float32), cvalid
+
+
+def object_features(rows, distance, self_pos, self_vel, frame_rotation) -> np.ndarray:
+    """The ``objects`` field (..., K, 10) float32 from homogeneous global rows [position, velocity, 1]
+    (..., K, 7) of the objects (all-zero rows for padding, which encode as zeros) and their distances
+    (..., K) to the UAV (zero for padding).
+
+    Every feature but the distance is affine in a row, so one batched matmul with a per-UAV (7, 10) matrix
+    (the frame rotation, the scales and the UAV's own position and velocity) encodes all objects; the
+    position difference is formed inside it in float64.
+    """
+    rot = np.asarray(frame_rotation, dtype=float)
+    own = np.matmul(np.stack([np.asarray(self_pos, dtype=float), np.asarray(self_vel, dtype=float)], axis=-2), rot)
+    w = np.zeros(rot.shape[:-2] + (7, OBJECT_DIM))
+    w[..., 0:3, 0:3] = rot * (1.0 / SENSING_SCALE)
+    w[..., 3:6, 3:6] = w[..., 3:6, 6:9] = rot * (1.0 / SPEED_SCALE)
+    w[..., 6, 0:3] = own[..., 0, :] * (-1.0 / SENSING_SCALE)
+    w[..., 6, 6:9] = own[..., 1, :] * (-1.0 / SPEED_SCALE)
+    objects = np.matmul(rows, w)
+    objects[..., 9] = distance * (1.0 / SENSING_SCALE)
+    return objects.astype(np.float32)
 
 
 def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
@@ -146,14 +175,32 @@ def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAUL
     the rest are dropped from the *policy* input (the shield always sees every sensed object).
     """
     rel = body_pos - np.asarray(self_pos)[..., None, :]
-    d2 = dot3(rel, rel)
+    index, valid, _ = nearest_first(dot3(rel, rel), body_valid, sensing_radius, capacity)
+    return index, valid
+
+
+def nearest_first(d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
+                  capacity: int | None = None):
+    """:func:`select_sensed` from the squared distances ``d2`` (..., B) to the bodies; also returns the
+    squared distance of each selected body (..., K) (0 in invalid slots)."""
+    d2 = np.asarray(d2, dtype=float)
     sensed = np.asarray(body_valid, dtype=bool) & (d2 <= sensing_radius ** 2)
-    count = int(sensed.sum(axis=-1).max(initial=0))
-    k = count if capacity is None else int(capacity)
-    order = np.argsort(np.where(sensed, d2, np.inf), axis=-1, kind="stable")[..., :k]
-    valid = np.take_along_axis(sensed, order, axis=-1)
-    if k > order.shape[-1]:  # capacity larger than the number of bodies: pad
-        pad = k - order.shape[-1]
-        order = np.concatenate([order, np.zeros(order.shape[:-1] + (pad,), order.dtype)], axis=-1)
-        valid = np.concatenate([valid, np.zeros(valid.shape[:-1] + (pad,), bool)], axis=-1)
-    return order, valid
+    count = np.count_nonzero(sensed, axis=-1)
+    k = int(count.max(initial=0)) if capacity is None else int(capacity)
+    b = d2.shape[-1]
+    # Bodies not sensed get distinct keys above every sensed one, increasing with their index, so that the
+    # fast unstable sort orders all bodies like a stable sort unless two keys tie (then sort stably).
+    key = np.where(sensed, d2, 2.0 * sensing_radius ** 2 + 1.0 + np.arange(b))
+    order = np.argsort(key, axis=-1)
+    rows = order + b * np.arange(order.size // max(b, 1)).reshape(order.shape[:-1] + (1,))
+    ranked = key.reshape(-1).take(rows)
+    if np.any(ranked[..., 1:] == ranked[..., :-1]):
+        order = np.argsort(key, axis=-1, kind="stable")
+        ranked = np.take_along_axis(key, order, axis=-1)
+    order, ranked = order[..., :k], ranked[..., :k]
+    if k > b:  # capacity larger than the number of bodies: pad
+        pad = np.zeros(order.shape[:-1] + (k - b,), order.dtype)
+        order, ranked = np.concatenate([order, pad], axis=-1), np.concatenate([ranked, pad], axis=-1)
+    # Sensed bodies sort before the others, so the first ``count`` slots are the valid ones.
+    valid = np.arange(k) < count[..., None]
+    return order, valid, np.where(valid, ranked, 0.0)
