@@ -163,8 +163,20 @@ def cmd_bench(args) -> None:
         if args.json:
             write_json_atomic(args.json, result)
             print(f"wrote {args.json}")
+    elif args.target == "shield":
+        from .shields.bench import bench_shield
+
+        records = bench_shield(count=args.samples, seed=args.seed)
+        rows = [{"backend": r["backend"], "objects": r["objects"], "samples": r["samples"],
+                 "p50_us": r["p50_us"], "p99_us": r["p99_us"], "max_us": r["max_us"],
+                 "solve_p50_us": r["solve_p50_us"], "solve_p99_us": r["solve_p99_us"]} for r in records]
+        print(f"bench shield: per-UAV time (whole filter call, and the solver alone) on {cpu_name()}")
+        print(format_table(rows, columns=tuple(rows[0])))
+        if args.json:
+            write_json_atomic(args.json, {"bench": "shield", "cpu": cpu_name(), "results": records})
+            print(f"wrote {args.json}")
     else:
-        raise CliError(f"bench {args.target}: arrives with the shield and export issues")
+        raise CliError(f"bench {args.target}: arrives with the export issue")
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -218,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step")
+    p.add_argument("--samples", type=int, default=2000, help="bench shield: views per object count")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -56,7 +56,7 @@ class ShieldResult:
     status: str
     state_safe: bool      # the current state was in the shield's safe set
     rows: int             # constraint rows after pruning
-    solve_us: float       # time in the QP solver(s), microseconds
+    solve_us: float       # time inside the QP solver(s) for this call, microseconds
 
     @property
     def backup(self) -> bool:
@@ -84,6 +84,7 @@ class CBFShield:
         c = self.config
         self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
+        self._solver_s = 0.0  # time spent inside the QP solver(s) during the current filter call
 
     # ------------------------------------------------------------------ problem
     def build_problem(self, pos, vel, accel_nominal, ra: RouteArrays, env: int, corridor: int,
@@ -119,6 +120,13 @@ class CBFShield:
         return problem, is_object
 
     def _solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
+        t0 = time.perf_counter()
+        try:
+            return self._solve_backend(problem, polish)
+        finally:
+            self._solver_s += time.perf_counter() - t0
+
+    def _solve_backend(self, problem: QPProblem, polish: bool) -> QPSolution:
         if self.backend == "osqp":
             capacity = 32
             while capacity < len(problem.h):
@@ -176,21 +184,19 @@ class CBFShield:
         rows = len(problem.h)
         if problem.violation(a_nom) <= 0.0:
             return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
-        t0 = time.perf_counter()
+        self._solver_s = 0.0
         sol, polished = self.solve_accepted(problem)
         if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative):
-            us = (time.perf_counter() - t0) * 1e6
             return ShieldResult(sol.a, a_nom, True, sol.sigma, "solved_polished" if polished else "solved",
-                                True, rows, us)
+                                True, rows, self._solver_s * 1e6)
         if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
-            us = (time.perf_counter() - t0) * 1e6
-            return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, us)
+            return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, self._solver_s * 1e6)
         # Already outside the safe set: the best escape that keeps the corridor rows, re-checked against
         # the route and the balls only (the predicted objects are what it escapes from).
         relaxed = QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
                             problem.slack_weight)
         sol, _ = self.solve_accepted(relaxed)
-        us = (time.perf_counter() - t0) * 1e6
+        us = self._solver_s * 1e6
         if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos[:0], obj_vel[:0],
                                              cooperative[:0]):
             return ShieldResult(sol.a, a_nom, True, sol.sigma, "relaxed", False, rows, us)
