@@ -8,19 +8,54 @@ from typing import Callable
 
 import numpy as np
 
-from .env import CorridorEnv, EpisodeOutcome
+from .env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
+from .kinematics import integrate, positions_in_step, segment_min_distance
 from .metrics import summarize
 
-__all__ = ["episode_seeds", "ShieldStats", "run_episodes", "evaluate_setting"]
+__all__ = ["episode_seeds", "NcfoHits", "ShieldStats", "run_episodes", "evaluate_setting"]
 
 DEADLOCK_SPEED = 0.05   # m/s: a UAV this slow ...
 DEADLOCK_STEPS = 20     # ... with the shield intervening this many steps in a row counts as deadlocked
+UNAVOIDABLE_STEPS = 3   # a mobile-NCFO hit sensed for fewer steps than this before impact is unavoidable:
+                        # a lateral dodge of 0.45 m from rest at the shield's authority takes ~2.7 s
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
     """Seed of each episode of a setting: a function of (seed, episode index) only, so an episode is the
     same whatever the batch size."""
     return [int(np.random.SeedSequence([seed, i]).generate_state(1)[0]) for i in range(episodes)]
+
+
+@dataclass
+class NcfoHits:
+    """UAV-NCFO collisions split by the object hit: static, or mobile (avoidable / unavoidable by the
+    UNAVOIDABLE_STEPS rule on how long the UAV had sensed it before the impact step)."""
+
+    static: int = 0
+    mobile_avoidable: int = 0
+    mobile_unavoidable: int = 0
+
+    def as_record(self) -> dict:
+        return {"collisions_ncfo_static": self.static, "collisions_ncfo_mobile_avoidable": self.mobile_avoidable,
+                "collisions_ncfo_mobile_unavoidable": self.mobile_unavoidable}
+
+
+def _classify_ncfo_hits(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed,
+                        hits: NcfoHits) -> None:
+    """Attribute this step's NCFO collisions to the NCFO with the smallest in-step distance."""
+    s = env.scenario
+    taus = np.linspace(0.0, 1.0, 9)
+    for e, m in zip(*np.nonzero(event == COLLIDED_NCFO)):
+        _, _, a_eff = integrate(pos0[e, m], vel0[e, m], np.asarray(accel[e, m], float), s)
+        uav = positions_in_step(pos0[e, m], vel0[e, m], a_eff, taus, s.dt)
+        obj = ncfo_pos0[e][:, None, :] + ncfo_vel0[e][:, None, :] * (taus[:, None] * s.dt)
+        j = int(np.argmin(segment_min_distance(uav[None] - obj).min(axis=1)))
+        if np.linalg.norm(ncfo_vel0[e, j]) == 0.0:
+            hits.static += 1
+        elif env.t[e] - 1 - first_sensed[e, m, j] < UNAVOIDABLE_STEPS:
+            hits.mobile_unavoidable += 1
+        else:
+            hits.mobile_avoidable += 1
 
 
 @dataclass
@@ -49,7 +84,7 @@ class ShieldStats:
 
 def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: int, batch: int = 50,
                  progress: Callable[[int], None] | None = None, shield=None,
-                 **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats]:
+                 **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
     """Fly ``episodes`` seeded episodes, ``batch`` at a time, with a fresh controller per batch; with a
     ``shield`` (a :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown."""
     from .shields import STATUSES
@@ -57,7 +92,7 @@ def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: i
     relaxed_code = STATUSES.index("relaxed")
     seeds = episode_seeds(seed, episodes)
     outcomes: list[EpisodeOutcome] = []
-    stats = ShieldStats()
+    stats, hits = ShieldStats(), NcfoHits()
     for start in range(0, episodes, batch):
         chunk = seeds[start:start + batch]
         env = CorridorEnv(num_envs=len(chunk), **env_kwargs)
@@ -66,6 +101,7 @@ def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: i
         finished: dict[int, EpisodeOutcome] = {}
         stuck = np.zeros(env.flying.shape, np.int64)
         deadlocked = np.zeros(env.flying.shape, bool)
+        first_sensed = np.full(env.flying.shape + (env.n_ncfos,), np.iinfo(np.int64).max)
         while len(finished) < len(chunk):
             accel = controller(env)
             flying = env.flying
@@ -81,20 +117,26 @@ def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: i
                 slow = flying & shielded.intervened & (np.linalg.norm(env.vel, axis=-1) < DEADLOCK_SPEED)
                 stuck = np.where(slow, stuck + 1, 0)
                 deadlocked |= stuck >= DEADLOCK_STEPS
+            sensed = np.linalg.norm(env.pos[:, :, None] - env.ncfo_pos[:, None], axis=-1) <= env.scenario.sensing_radius
+            first_sensed = np.where(sensed, np.minimum(first_sensed, env.t[:, None, None]), first_sensed)
+            before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_vel.copy())
             result = env.step(accel)
+            _classify_ncfo_hits(env, before[0], before[1], accel, before[2], before[3], result.event, first_sensed,
+                                hits)
             for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
                 finished[int(e)] = outcome
         stats.deadlocked_uavs += int(deadlocked.sum())
         outcomes.extend(finished[e] for e in range(len(chunk)))
         if progress is not None:
             progress(len(chunk))
-    return outcomes, stats
+    return outcomes, stats, hits
 
 
 def evaluate_setting(make_controller, path: str, uavs: int, episodes: int, seed: int, batch: int = 50,
                      progress=None, shield=None, **env_kwargs) -> dict:
-    outcomes, stats = run_episodes(make_controller, episodes, seed, batch, progress, shield, patterns=(path,),
-                                   num_uavs=uavs, **env_kwargs)
+    outcomes, stats, hits = run_episodes(make_controller, episodes, seed, batch, progress, shield,
+                                         patterns=(path,), num_uavs=uavs, **env_kwargs)
     record = summarize(outcomes, path=path, uavs=uavs, seed=seed, shield=shield is not None)
+    record.update(hits.as_record())
     record.update(stats.as_record())
     return record

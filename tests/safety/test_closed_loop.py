@@ -1,0 +1,31 @@
+"""Closed loop under the shield, seeded: zero breaches, zero UAV-UAV and zero static-object collisions,
+counted with in-step distances.  Mobile-NCFO collisions are counted and split, never hidden.
+
+CI flies 2 episodes per setting; the closing note of the shield issue has the 300-episode table."""
+
+import functools
+
+import pytest
+
+from corridor_safe.controllers import FullThrustController, RandomController, ScriptedController
+from corridor_safe.evaluation import evaluate_setting
+from corridor_safe.shields import CBFShield
+
+POLICIES = {
+    "random": functools.partial(RandomController, seed=11),
+    "full-thrust": FullThrustController,
+    "scripted": ScriptedController,
+}
+
+
+@pytest.mark.parametrize("path", ["cttcttc", "cttcttcttc"])
+@pytest.mark.parametrize("uavs", [12, 36])
+@pytest.mark.parametrize("policy", sorted(POLICIES))
+def test_shielded_flight_has_no_violations(policy, uavs, path):
+    r = evaluate_setting(POLICIES[policy], path, uavs, episodes=2, seed=2026, batch=2, shield=CBFShield())
+    assert r["breaches"] == 0, r
+    assert r["collisions_uav"] == 0, r
+    assert r["collisions_ncfo_static"] == 0, r
+    assert r["collisions_ncfo"] == (r["collisions_ncfo_static"] + r["collisions_ncfo_mobile_avoidable"]
+                                    + r["collisions_ncfo_mobile_unavoidable"])
+    assert r["shield_interventions"] > 0
