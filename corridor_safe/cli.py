@@ -1,4 +1,4 @@
-"""``corridor-safe`` command line: demo, evaluate, render, bench."""
+"""``corridor-safe`` command line: demo, evaluate, render, train, bench."""
 
 from __future__ import annotations
 
@@ -222,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="flight.gif")
     _add_scenario_args(p)
     p.set_defaults(func=cmd_render)
+
+    from .train.cli import add_train_parser  # imports torch only when the command runs
+
+    add_train_parser(sub)
 
     p = sub.add_parser("bench", help="throughput and latency benchmarks")
     p.add_argument("target", choices=["sim", "shield", "act"])

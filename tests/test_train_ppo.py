@@ -1,0 +1,279 @@
+import argparse
+import json
+import os
+import signal
+from dataclasses import replace
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+from corridor_safe import CorridorEnv  # noqa: E402
+from corridor_safe.env import ARRIVED, EpisodeOutcome  # noqa: E402
+from corridor_safe.geometry import Cylinder, Route, Torus  # noqa: E402
+from corridor_safe.train import trainer  # noqa: E402
+from corridor_safe.train.cli import add_train_parser  # noqa: E402
+from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
+from corridor_safe.train.models import beta_distribution, make_model, to_tensors  # noqa: E402
+from corridor_safe.train.ppo import (Curriculum, _gae, behaviour_cloning, collect_rollout, make_env,  # noqa: E402
+                                     make_optimizer, ppo_update, remaining_route_length, scripted_dataset,
+                                     set_learning_rate)
+
+SMOKE = load_config(CONFIGS / "smoke.toml")
+
+
+def params(model_state):
+    return {k: v.clone() for k, v in model_state.items()}
+
+
+def assert_same_state(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The smoke run in one go (with TensorBoard on, which must not change the result): its final checkpoint."""
+    out = tmp_path_factory.mktemp("full")
+    summary = trainer.run_training(replace(SMOKE, tensorboard=True), out)
+    assert summary["iteration"] == SMOKE.total_iterations and not summary["interrupted"]
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    return trainer.load_checkpoint(out / trainer.CHECKPOINT)
+
+
+# --------------------------------------------------------------------------- GAE
+def test_gae_per_slot_with_termination_truncation_and_autoreset():
+    g, lam = 0.9, 0.8
+    # Slot 0: t0, t1 (terminated). Slot 1: t0, t1, t2 (truncated). Slot 0 again: t2 (new trajectory, terminated).
+    steps = [dict(rows=np.array([0, 1]), value=np.array([1.0, 2.0]), reward=np.array([0.5, 0.1]),
+                  term=np.array([False, False]), trunc=np.array([False, False])),
+             dict(rows=np.array([0, 1]), value=np.array([3.0, 4.0]), reward=np.array([-1.0, 0.2]),
+                  term=np.array([True, False]), trunc=np.array([False, False])),
+             dict(rows=np.array([0, 1]), value=np.array([5.0, 6.0]), reward=np.array([2.0, 0.3]),
+                  term=np.array([True, False]), trunc=np.array([False, True]))]
+    adv = _gae(steps, 3, g, lam)
+    # slot 0, first trajectory
+    d01 = -1.0 - 3.0
+    d00 = 0.5 + g * 3.0 - 1.0
+    # slot 1: truncated at t2 bootstraps with its own value 6
+    d12 = 0.3 + g * 6.0 - 6.0
+    d11 = 0.2 + g * 6.0 - 4.0
+    d10 = 0.1 + g * 4.0 - 2.0
+    a12 = d12
+    a11 = d11 + g * lam * a12
+    a10 = d10 + g * lam * a11
+    expected = [d00 + g * lam * d01, a10, d01, a11, 2.0 - 5.0, a12]
+    np.testing.assert_allclose(adv, expected)
+
+
+# --------------------------------------------------------------------------- one iteration
+def test_rollout_stores_only_flying_uavs_and_whole_episodes():
+    config = replace(SMOKE, batch_transitions=200)
+    env = make_env(config, 0.3)
+    model = make_model(config.model, config)
+    ro = collect_rollout(model, env, config, seed=5)
+    n = len(ro.actions)
+    assert n >= config.batch_transitions
+    assert ro.obs.self_state.shape == (n, 6) and ro.log_probs.shape == ro.values.shape == (n,)
+    assert ro.actions.min() >= config.action_eps and ro.actions.max() <= 1 - config.action_eps
+    # Every stored transition belongs to a recorded episode: transitions = sum of the episodes' UAV steps.
+    assert n == sum(int(o.travel_time.sum()) for o in ro.outcomes)
+    assert len(ro.uav_returns) == sum(o.n_uavs for o in ro.outcomes)
+    # Same seed, same model, same torch RNG -> the same rollout.
+    torch.manual_seed(0)
+    a = collect_rollout(model, make_env(config, 0.3), config, seed=5)
+    torch.manual_seed(0)
+    b = collect_rollout(model, make_env(config, 0.3), config, seed=5)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.advantages, b.advantages)
+
+
+def test_one_smoke_iteration_changes_parameters_with_finite_losses():
+    config = SMOKE
+    torch.manual_seed(0)
+    model = make_model(config.model, config)
+    optimizer = make_optimizer(model, config)
+    before = params(model.state_dict())
+    set_learning_rate(optimizer, config, 0)
+    rollout = collect_rollout(model, make_env(config, 0.1), config, seed=1)
+    losses = ppo_update(model, optimizer, rollout, config, np.random.default_rng(0))
+    for k in ("policy_loss", "value_loss", "entropy", "loss", "approx_kl", "clip_fraction", "grad_norm"):
+        assert np.isfinite(losses[k]), k
+    changed = [k for k, v in model.state_dict().items() if not torch.equal(v, before[k])]
+    assert "policy_out.weight" in changed and "value_out.weight" in changed
+    assert any(k.startswith("encoders.") for k in changed) and any(k.startswith("decoders.") for k in changed)
+
+
+def test_actor_and_critic_learning_rates_and_annealing():
+    config = replace(SMOKE, actor_lr=1e-3, critic_lr=1e-4, total_iterations=4)
+    model = make_model(config.model, config)
+    opt = make_optimizer(model, config)
+    critic = {id(p) for p in model.value_out.parameters()}
+    groups = {g["name"]: g for g in opt.param_groups}
+    assert {id(p) for p in groups["critic"]["params"]} == critic
+    assert sum(p.numel() for g in opt.param_groups for p in g["params"]) == sum(p.numel() for p in model.parameters())
+    set_learning_rate(opt, config, 3)
+    assert groups["actor"]["lr"] == pytest.approx(0.25e-3) and groups["critic"]["lr"] == pytest.approx(0.25e-4)
+
+
+# --------------------------------------------------------------------------- curriculum and shaping
+def outcome(arrived, n=4):
+    return EpisodeOutcome("c", np.array([ARRIVED] * arrived + [4] * (n - arrived)), np.ones(n), np.ones(n), 10)
+
+
+def test_curriculum_follows_algorithm_1():
+    c = Curriculum(replace(SMOKE, milestone_episodes=3, milestone_arrival=0.8, zeta_start=0.1, zeta_step=0.1))
+    assert c.zeta == 0.1
+    c.record([outcome(4), outcome(4)])
+    assert not c.advance()                      # fewer than 3 episodes in the window
+    c.record([outcome(3)])                      # mean (1 + 1 + 0.75) / 3 = 0.917 > 0.8
+    assert c.advance() and c.zeta == 0.2 and not c.window
+    c.record([outcome(3)] * 3)                  # 0.75: not above 0.8
+    assert not c.advance() and c.zeta == 0.2
+    c.record([outcome(4)] * 3)                  # the window keeps the last 3 episodes
+    assert c.advance() and c.zeta == 0.3
+    for _ in range(7):
+        c.record([outcome(4)] * 3)
+        assert c.advance()
+    assert c.zeta == 1.0 and not c.finished     # 0.3 -> 1.0 in 7 milestones
+    c.record([outcome(4)] * 3)
+    assert c.advance() and c.zeta == 1.0 and c.finished  # the milestone at zeta = 1 ends the curriculum
+    c.record([outcome(4)] * 3)
+    assert not c.advance()
+    restored = Curriculum(c.config)
+    restored.load_state_dict(json.loads(json.dumps(c.state_dict())))
+    assert restored.state_dict() == c.state_dict()
+
+
+def test_remaining_route_length_along_a_hand_built_route():
+    z = np.array([0.0, 0.0, 1.0])
+    cyl = Cylinder([0, 0, 5.0], z, 10.0)                                    # z from 0 to 10
+    torus = Torus([7.0, 0, 10.0], [0, 1.0, 0], 2.0, [7.0, 0, 17.0], np.pi / 2)  # quarter ring of radius 7
+    route = Route([cyl, torus])
+    env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("ct",), static_ncfos=0, mobile_ncfos=0)
+    env.load_episode(0, route, [[0.5, 0, 0.001], [0.0, 0.3, 6.0]])
+    total = 10.0 + 7.0 * np.pi / 2
+    np.testing.assert_allclose(remaining_route_length(env)[0], [total - 0.001, total - 6.0], atol=1e-9)
+
+
+# --------------------------------------------------------------------------- behaviour cloning
+def test_behaviour_cloning_raises_the_likelihood_of_scripted_actions():
+    config = replace(SMOKE, bc_steps=30, bc_transitions=600, bc_lr=3e-3, bc_minibatch=256, bc_zeta=0.3)
+    torch.manual_seed(0)
+    model = make_model(config.model, config)
+    obs, targets = scripted_dataset(config, 300, seed=11)
+    assert len(targets) >= 300 and targets.min() >= 0 and targets.max() <= 1
+
+    def nll():
+        with torch.no_grad():
+            a, b, _ = model(*to_tensors(obs))
+            t = torch.from_numpy(np.clip(targets, config.bc_margin, 1 - config.bc_margin))
+            return -float(beta_distribution(a, b).log_prob(t).sum(-1).mean())
+
+    before = nll()
+    stats = behaviour_cloning(model, config, np.random.default_rng(0))
+    assert np.isfinite(stats["bc_nll"])
+    assert nll() < before - 0.3
+
+
+# --------------------------------------------------------------------------- checkpoints and resume
+def test_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted):
+    k = 1
+    first = trainer.run_training(SMOKE, tmp_path, max_iterations=k)
+    assert first["iteration"] == k
+    ckpt = trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)
+    assert ckpt["iteration"] == k and ckpt["config"] == SMOKE.to_dict()
+    second = trainer.run_training(SMOKE, tmp_path, resume=True)
+    assert second["iteration"] == SMOKE.total_iterations
+    final = trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)
+    assert_same_state(final["model"], uninterrupted["model"])
+    assert final["numpy_rng"] == uninterrupted["numpy_rng"]
+    assert torch.equal(final["torch_rng"], uninterrupted["torch_rng"])
+    assert final["curriculum"] == uninterrupted["curriculum"]
+    records = [json.loads(line) for line in (tmp_path / "progress.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in records] == [1, 2]
+    # Exported weights sit beside the checkpoint with their config and observation-spec version.
+    from safetensors import safe_open
+    with safe_open(str(tmp_path / "model.safetensors"), "pt") as f:
+        assert int(f.metadata()["obs_spec_version"]) == ckpt["obs_spec_version"]
+        assert torch.equal(f.get_tensor("policy_out.weight"), final["model"]["policy_out.weight"])
+
+
+def test_sigterm_mid_iteration_saves_the_last_boundary_and_resumes_exactly(tmp_path, uninterrupted, monkeypatch):
+    calls = []
+    real_update = trainer.ppo_update
+
+    def update_then_signal(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # during the second iteration's update
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real_update(*args, **kwargs)
+
+    monkeypatch.setattr(trainer, "ppo_update", update_then_signal)
+    summary = trainer.run_training(SMOKE, tmp_path)
+    assert summary["interrupted"] and summary["iteration"] == 1
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
+    monkeypatch.setattr(trainer, "ppo_update", real_update)
+    trainer.run_training(SMOKE, tmp_path, resume=True)
+    assert_same_state(trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)["model"], uninterrupted["model"])
+
+
+def test_train_subcommand(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    add_train_parser(parser.add_subparsers(dest="command"))
+    out = tmp_path / "run"
+    args = parser.parse_args(["train", "--config", str(CONFIGS / "smoke.toml"), "--out", str(out)])
+    args.func(args)
+    assert json.loads(capsys.readouterr().out)["iteration"] == SMOKE.total_iterations
+    with pytest.raises(ValueError, match="already holds a checkpoint"):
+        args.func(args)
+    args = parser.parse_args(["train", "--resume", str(out)])
+    args.func(args)  # already complete: resumes and stops at once
+    assert trainer.load_checkpoint(out / trainer.CHECKPOINT)["iteration"] == SMOKE.total_iterations
+    args = parser.parse_args(["train", "--resume", str(out), "--config", str(CONFIGS / "paper.toml")])
+    with pytest.raises(ValueError, match="differs"):
+        args.func(args)
+
+
+def test_shipped_configs_load():
+    for name in ("smoke", "default", "paper"):
+        config = load_config(CONFIGS / f"{name}.toml")
+        make_model(config.model, config)
+    paper = load_config(CONFIGS / "paper.toml")
+    assert (paper.batch_transitions, paper.minibatch_size, paper.epochs) == (16384, 1024, 4)
+    assert (paper.actor_lr, paper.critic_lr, paper.gamma, paper.gae_lambda) == (1.5e-3, 1.5e-4, 0.99, 0.95)
+    with pytest.raises(ValueError, match="unknown"):
+        TrainConfig.from_dict({"learning_rate": 1.0})
+
+
+# --------------------------------------------------------------------------- learning
+def test_ppo_learns_to_fly_one_uav_through_a_short_cylinder(tmp_path):
+    """One UAV, one straight cylinder of 5-6.5 m (zeta 0.1), no NCFOs, paper rewards, no shaping, no BC:
+    ~40 iterations x 512 transitions (~24k UAV steps, ~25 s here) raise the arrival rate of the sampled
+    policy from the untrained one's (~10%) to >= 90%, both measured on the same 150+ held-out episodes."""
+    config = TrainConfig(seed=0, total_iterations=40, tensorboard=False, checkpoint_every=1000,
+                         d_model=32, n_heads=2, ffn_dim=32, embed_hidden=(32,), head_hidden=(64, 64, 64),
+                         num_envs=16, num_uavs=(1, 1), patterns=("c",), static_ncfos=0, mobile_ncfos=0,
+                         batch_transitions=512, minibatch_size=128, epochs=4, curriculum=False, zeta_start=0.1,
+                         actor_lr=3e-3, critic_lr=1e-3, ent_coef=0.0, shaping_coef=0.0)
+    evaluation = replace(config, batch_transitions=1500)
+
+    def arrival(model):
+        ro = collect_rollout(model, make_env(evaluation, 0.1), evaluation, seed=12345)
+        assert len(ro.outcomes) >= 150
+        return float(np.mean([o.status[0] == ARRIVED for o in ro.outcomes]))
+
+    torch.manual_seed(config.seed)
+    untrained = arrival(make_model(config.model, config))
+    trainer.run_training(config, tmp_path)
+    model = make_model(config.model, config)
+    model.load_state_dict(trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)["model"])
+    trained = arrival(model)
+    print(f"arrival: untrained {untrained:.3f} -> trained {trained:.3f}")
+    assert untrained < 0.5
+    assert trained >= 0.9

@@ -1,0 +1,53 @@
+"""``corridor-safe train``: the subcommand the main CLI mounts with :func:`add_train_parser`.
+
+    corridor-safe train --config configs/default.toml [--out DIR]
+    corridor-safe train --resume DIR [--config configs/default.toml]
+
+A fresh run refuses a directory that already holds a checkpoint; ``--resume DIR`` continues the run in DIR
+with the config stored in its checkpoint (``--config``, if also given, must match it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .config import TrainConfig, load_config
+
+__all__ = ["add_train_parser", "cmd_train"]
+
+
+def add_train_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("train", help="train a policy with PPO-GAE and the curriculum (needs torch)")
+    p.add_argument("--config", type=Path, help="TOML config (configs/smoke.toml, default.toml, paper.toml)")
+    p.add_argument("--out", type=Path, help="output directory (default: runs/<config name>)")
+    p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run whose checkpoint is in DIR")
+    p.set_defaults(func=cmd_train)
+    return p
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    """Run (or resume) training; user errors are ValueErrors, which the main CLI prints."""
+    from .trainer import CHECKPOINT, load_checkpoint, run_training
+
+    if args.resume is not None:
+        if args.out is not None and args.out != args.resume:
+            raise ValueError("--out and --resume name different directories; a resumed run stays in its own")
+        if not (args.resume / CHECKPOINT).exists():
+            raise ValueError(f"{args.resume} holds no {CHECKPOINT} to resume from")
+        config = TrainConfig.from_dict(load_checkpoint(args.resume / CHECKPOINT)["config"])
+        if args.config is not None and load_config(args.config) != config:
+            raise ValueError(f"{args.config} differs from the config stored in {args.resume / CHECKPOINT}")
+        out = args.resume
+    else:
+        if args.config is None:
+            raise ValueError("give --config FILE.toml (or --resume DIR)")
+        config = load_config(args.config)
+        out = args.out if args.out is not None else Path("runs") / args.config.stem
+        if (out / CHECKPOINT).exists():
+            raise ValueError(f"{out} already holds a checkpoint: resume it with --resume {out} or choose --out")
+    summary = run_training(config, out, resume=args.resume is not None)
+    print(json.dumps({"out": str(out), **summary}, indent=2))
+    if summary["interrupted"]:
+        print(f"interrupted; continue with: corridor-safe train --resume {out}")
