@@ -277,3 +277,21 @@ def test_ppo_learns_to_fly_one_uav_through_a_short_cylinder(tmp_path):
     print(f"arrival: untrained {untrained:.3f} -> trained {trained:.3f}")
     assert untrained < 0.5
     assert trained >= 0.9
+
+
+def test_rollout_with_the_shield_in_the_loop_flies_shielded_commands():
+    """An untrained policy breaches often; with the shield in the loop none of its UAVs may breach or
+    collide with another UAV, and the stored actions are the policy's own (pre-shield) samples."""
+    from corridor_safe.env import BREACHED, COLLIDED_UAV
+    from corridor_safe.shields import CBFShield
+
+    config = replace(SMOKE, num_envs=2, num_uavs=[4, 6], batch_transitions=200, intervention_penalty=10.0,
+                     static_ncfos=0, mobile_ncfos=0)
+    torch.manual_seed(0)
+    model = make_model(config.model, config)
+    plain = collect_rollout(model, make_env(config, 0.3), config, seed=3)
+    shielded = collect_rollout(model, make_env(config, 0.3), config, seed=3, shield=CBFShield())
+    status = lambda r: np.concatenate([o.status for o in r.outcomes])  # noqa: E731
+    assert (status(plain) == BREACHED).sum() > 0  # the unshielded policy does breach
+    assert (status(shielded) == BREACHED).sum() == 0 and (status(shielded) == COLLIDED_UAV).sum() == 0
+    assert np.all((shielded.actions > 0) & (shielded.actions < 1))

@@ -10,6 +10,7 @@ with the config stored in its checkpoint (``--config``, if also given, must matc
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -23,6 +24,8 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="TOML config (configs/smoke.toml, default.toml, paper.toml)")
     p.add_argument("--out", type=Path, help="output directory (default: runs/<config name>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run whose checkpoint is in DIR")
+    p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
+                   help="fly rollouts through the CBF-QP shield (overrides the config's `shield`)")
     p.set_defaults(func=cmd_train)
     return p
 
@@ -44,6 +47,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         if args.config is None:
             raise ValueError("give --config FILE.toml (or --resume DIR)")
         config = load_config(args.config)
+        if args.shield is not None:
+            config = dataclasses.replace(config, shield=args.shield)
         out = args.out if args.out is not None else Path("runs") / args.config.stem
         if (out / CHECKPOINT).exists():
             raise ValueError(f"{out} already holds a checkpoint: resume it with --resume {out} or choose --out")

@@ -62,6 +62,8 @@ class TrainConfig:
     action_eps: float = 1e-5             # stored Beta samples are clamped to [eps, 1 - eps]
     reward_scale: float = 0.01           # rewards (paper units) are multiplied by this before GAE
     shaping_coef: float = 0.0            # reward per metre of centre-line progress; 0 = off
+    shield: bool = False                 # fly rollouts through the CBF-QP shield (PPO keeps the policy's sample)
+    intervention_penalty: float = 0.0    # reward per (m/s^2)^2 of |a_shielded - a_policy|^2, with the shield
     # --- curriculum (paper Algorithm 1)
     curriculum: bool = True
     zeta_start: float = 0.1

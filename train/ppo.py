@@ -196,8 +196,12 @@ def _gae(steps: list[dict], n_slots: int, gamma: float, lam: float) -> np.ndarra
 
 
 @torch.no_grad()
-def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, seed: int) -> Rollout:
-    """Play whole episodes until at least ``batch_transitions`` UAV transitions are stored (see module doc)."""
+def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, seed: int, shield=None) -> Rollout:
+    """Play whole episodes until at least ``batch_transitions`` UAV transitions are stored (see module doc).
+
+    Shield in the loop (``shield``, a :class:`corridor_safe.shields.CBFShield`): the environment flies the
+    shielded command, PPO learns from the policy's own pre-shield sample and its log-probability, and the
+    reward gets ``-intervention_penalty * |a_safe - a_policy|^2`` (m/s^2 squared)."""
     start = time.perf_counter()
     e_n, m_n = env.num_envs, env.num_uavs
     obs = env.reset(seed=seed)
@@ -219,10 +223,15 @@ def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, see
         a_local[rows] = policy_action_to_local_accel(u.numpy().astype(float), env.scenario)
         accel = env.local_to_global(a_local.reshape(e_n, m_n, 3))
         before = remaining_route_length(env) if config.shaping_coef else None
+        penalty = 0.0
+        if shield is not None:
+            safe = shield.filter_batch(env, accel).accel
+            penalty = config.intervention_penalty * np.sum((safe - accel) ** 2, axis=-1).ravel()[rows]
+            accel = safe
         res = env.step(accel)
         reward = res.reward.ravel()[rows]
         term, trunc = res.terminated.ravel()[rows], res.truncated.ravel()[rows]
-        shaped = reward.copy()
+        shaped = reward - penalty
         if config.shaping_coef:  # progress shaping, only on steps after which the UAV is still flying
             progress = (before - remaining_route_length(env)).ravel()[rows]
             shaped += config.shaping_coef * np.where(term | trunc, 0.0, progress)

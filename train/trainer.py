@@ -154,6 +154,11 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
         writer.add_text("config", json.dumps(config.to_dict(), indent=1), counters["agent_steps"])
         writer.add_scalar("model/parameters", parameter_count(model), 0)
     env = make_env(config, curriculum.zeta)
+    shield = None
+    if config.shield:
+        from corridor_safe.shields import CBFShield
+
+        shield = CBFShield()
     bar = _progress_bar(config.total_iterations, counters["iteration"])
     first = counters["iteration"]
     interrupted = False
@@ -168,7 +173,7 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                 t0 = time.perf_counter()
                 lr_frac = set_learning_rate(optimizer, config, it)
                 env.zeta = curriculum.zeta  # applies to the episodes generated from now on
-                rollout = collect_rollout(model, env, config, iteration_seed(config, it))
+                rollout = collect_rollout(model, env, config, iteration_seed(config, it), shield)
                 losses = ppo_update(model, optimizer, rollout, config, rng)
                 curriculum.record(rollout.outcomes)
                 zeta_used = env.zeta
