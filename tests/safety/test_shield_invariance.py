@@ -1,6 +1,7 @@
 """One-step invariance of the shield's safe set, property-based: zero failures over >= 10,000 samples."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -50,23 +51,14 @@ def shielded_step(state, kind, rng):
     return res, obj_accel
 
 
+@pytest.mark.parametrize("max_objects", [0, 3], ids=["alone", "with_neighbours_and_static_objects"])
 @settings(max_examples=5000, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
-def test_one_step_invariance_single_uav(seed, kind):
+def test_one_step_invariance(max_objects, seed, kind):
+    """5,000 examples per case, 10,000 in all: a safe state has a safe shielded successor."""
     rng = np.random.default_rng(seed)
-    state = random_safe_state(SHIELD, rng, max_objects=0)
+    state = random_safe_state(SHIELD, rng, max_objects=max_objects)
     res, obj_accel = shielded_step(state, kind, rng)
-    assert not step_checks(SHIELD, state, res.accel, obj_accel), (res.status, step_checks(SHIELD, state, res.accel,
-                                                                                            obj_accel))
-
-
-@settings(max_examples=5000, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
-def test_one_step_invariance_with_neighbours_and_static_objects(seed, kind):
-    rng = np.random.default_rng(seed)
-    state = random_safe_state(SHIELD, rng, max_objects=3)
-    res, obj_accel = shielded_step(state, kind, rng)
-    assert not step_checks(SHIELD, state, res.accel, obj_accel), (res.status, step_checks(SHIELD, state, res.accel,
-                                                                                            obj_accel))
+    problems = step_checks(SHIELD, state, res.accel, obj_accel)
+    assert not problems, (res.status, problems)
