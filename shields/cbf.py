@@ -236,6 +236,8 @@ class CBFShield:
             progress, span, wall = span_and_wall(local, ra.kind[env, k], ra.length[env, k],
                                                  ra.major_radius[env, k], ra.angle[env, k], ra.tube_radius[env, k])
             inside |= (wall >= -GEOMETRY_TOL) & (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL)
+            if inside.all():
+                return inside
         if corridor + 3 >= last:
             end, tangent = ra.params[env, last, PARAM_END], _end_tangent(ra, env, last)
             rel = points - end
