@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 
 from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, TORUS, Route, RouteArrays, span_and_wall_xyz
-from .kinematics import (clip_norm, cross3, first_true, integrate, motion_rows, norm3, sample_motion,
+from .kinematics import (clip_norm, cross3, dot3, first_true, integrate, motion_rows, norm3, sample_motion,
                          segment_min_distance, time_powers)
 from .observation import (CORRIDOR_TOKENS, EncodedObservation, encode_corridors, encode_self, nearest_first,
                           object_features)
@@ -97,7 +97,7 @@ class StepResult:
     truncated: np.ndarray             # (E, M) still flying at T_max
     event: np.ndarray                 # (E, M) status set this step (FLYING where none)
     episode_done: np.ndarray          # (E,) the episode ended in this step
-    outcomes: list[EpisodeOutcome] = field(default_factory=list)  # episodes that ended this step
+    outcomes: list[EpisodeOutcome] = field(default_factory=list)  # ended this step, in np.flatnonzero(episode_done) order
     corridor_ends: np.ndarray | None = None  # (E, M) corridor end planes passed this step
 
 
@@ -335,12 +335,13 @@ class CorridorEnv:
         return (np.concatenate([self.pos, self.ncfo_pos], axis=1),
                 np.concatenate([self.vel, self.ncfo_vel], axis=1))
 
-    def _sense(self, body_pos: np.ndarray, capacity: int | None):
-        """:meth:`sensed` indices and masks, plus the squared distance (E, M, K) of each sensed body."""
+    def _sense(self, offsets: np.ndarray, capacity: int | None):
+        """:meth:`sensed` indices and masks, plus the squared distance (E, M, K) of each sensed body, from the
+        offsets (E, M, 3, M+J) from each UAV to each body (see :func:`_offsets`)."""
         flying = self.flying
         body_valid = np.concatenate([flying, np.ones((self.num_envs, self.n_ncfos), bool)], axis=1)
         valid = body_valid[:, None, :] & flying[:, :, None] & ~self._self_body
-        return nearest_first(_squared_distances(self.pos, body_pos), valid, self.scenario.sensing_radius, capacity)
+        return nearest_first(_squared_norms(offsets), valid, self.scenario.sensing_radius, capacity)
 
     def sensed(self, capacity: int | None = None):
         """For each UAV: indices into [UAVs..., NCFOs...] of the bodies it senses, nearest first.
@@ -348,7 +349,7 @@ class CorridorEnv:
         Returns (index (E, M, K), valid (E, M, K), body_pos (E, M+J, 3), body_vel, body_is_uav (M+J,)).
         """
         body_pos, body_vel = self._bodies()
-        index, ok, _ = self._sense(body_pos, capacity)
+        index, ok, _ = self._sense(_offsets(self.pos, body_pos), capacity)
         is_uav = np.arange(self.num_uavs + self.n_ncfos) < self.num_uavs
         return index, ok, body_pos, body_vel, is_uav
 
@@ -356,19 +357,23 @@ class CorridorEnv:
         """Encoded observations (E, M, ...) of every slot; rows of non-flying UAVs are meaningless."""
         origin, rot = self.current_frames()
         body_pos, body_vel = self._bodies()
-        index, ok, d2 = self._sense(body_pos, self.object_capacity)
-        # Gather each sensed object's homogeneous row [position, velocity, 1]; padding slots point at an extra
-        # all-zero row, which encodes as zeros.
-        e, b = body_pos.shape[:2]
-        table = np.zeros((e * b + 1, 7))
-        table[:-1] = np.concatenate([body_pos, body_vel, np.ones((e, b, 1))], axis=-1).reshape(-1, 7)
-        rows = table.take(np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0)
+        offsets = _offsets(self.pos, body_pos)
+        index, ok, d2 = self._sense(offsets, self.object_capacity)
+        # Gather each sensed object's offset (per UAV and body) and [velocity, 1] (per body) from float32
+        # tables with an extra all-zero row that padding slots point at (padding encodes as zeros).
+        e, m, b = offsets.shape[0], offsets.shape[1], offsets.shape[3]
+        offset_table = np.zeros((e * m * b + 1, 3), np.float32)
+        offset_table[:-1].reshape(e, m, b, 3)[:] = offsets.transpose(0, 1, 3, 2)
+        velocity_table = np.zeros((e * b + 1, 4), np.float32)
+        velocity_table[:-1] = np.concatenate([body_vel, np.ones((e, b, 1))], axis=-1).reshape(-1, 4)
+        rel_pos = offset_table.take(np.where(ok, index + b * np.arange(e * m).reshape(e, m, 1), e * m * b), axis=0)
+        velocity_rows = velocity_table.take(np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0)
         frames = self._frame_rows()
         return EncodedObservation(
             encode_self(self.pos, self.vel, origin, rot),
             self._corridor_tokens.reshape((-1,) + self._corridor_tokens.shape[2:]).take(frames, axis=0),
             self._corridor_token_valid.reshape(-1, CORRIDOR_TOKENS).take(frames, axis=0),
-            object_features(rows, np.sqrt(d2), self.pos, self.vel, rot), ok)
+            object_features(rel_pos, velocity_rows, np.sqrt(d2), self.vel, rot), ok)
 
     def local_to_global(self, accel_local: np.ndarray) -> np.ndarray:
         """Rotate local-frame vectors (E, M, 3) of each UAV's current corridor into the global frame."""
@@ -416,9 +421,9 @@ class CorridorEnv:
             xyz = np.matmul(local_rows.transpose(2, 0, 1), powers.T)
             params = [a.reshape(-1)[corridor, None] for a in (ra.kind, ra.length, ra.major_radius, ra.angle,
                                                                ra.tube_radius)]
-            progress, span, wall = (np.concatenate(parts) for parts in zip(*(
-                span_and_wall_xyz(*xyz[:, group], *(p[group] for p in params))
-                for group in (slice(None, n_cylinders), slice(n_cylinders, None)))))
+            groups = [span_and_wall_xyz(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
+                      for rows_of_kind in (slice(None, n_cylinders), slice(n_cylinders, None))]
+            progress, span, wall = (np.concatenate(parts) for parts in zip(*groups))
             in_wall = wall >= -GEOMETRY_TOL
             beyond = progress > span
             inside[rows] |= (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL) & in_wall
@@ -433,34 +438,43 @@ class CorridorEnv:
 
     def _collision_segments(self, motion: np.ndarray, ncfo_motion: np.ndarray, flying: np.ndarray):
         """Earliest segment in which each UAV collides with a UAV and with an NCFO ((E, M) each, S where
-        none), from the motion rows of the UAVs (E, M, 3, 3) and the NCFOs (E, J, 3, 3); also the distances
-        (E, M, M+J) from each UAV to each body at the step start."""
+        none), from the motion rows of the UAVs (E, M, 3, 3) and the NCFOs (E, J, 3, 3)."""
         s = self.scenario
         m, n_seg = self.num_uavs, self.substeps
         uav_at = np.full(flying.shape, n_seg)
         ncfo_at = np.full(flying.shape, n_seg)
         bodies = np.concatenate([motion, ncfo_motion], axis=1)  # (E, B, 3, 3)
-        distance = np.sqrt(_squared_distances(motion[:, :, 0], bodies[:, :, 0]))
         # A pair can meet in the step only if its distance minus its reach (|v_rel| + |a_rel| / 2) dt is within
-        # the collision distance.  The bodies' own reaches add up to a bound on the pair's (up to rounding,
-        # hence the margin), which screens all pairs cheaply before the pair's own reach is computed.
-        own_reach = (norm3(bodies[:, :, 1]) + 0.5 * norm3(bodies[:, :, 2])) * s.dt  # (E, B)
-        active = np.concatenate([flying, np.ones(ncfo_motion.shape[:2], bool)], axis=1)
+        # the collision distance.  All pairs are first screened with a bound: by the triangle inequality the
+        # bodies' reaches relative to a common motion (their environment's mean UAV motion) add up to at least
+        # the pair's, and squared distances come cheaply as |p|^2 + |q|^2 - 2 p.q (positions taken relative to
+        # one UAV of the environment), with slack for the rounding of both.  The pairs left then take the exact
+        # test with their own distance and reach.
         limit = s.collision_distance + 1e-9
+        pos = bodies[:, :, 0] - bodies[:, :1, 0]
+        sq = dot3(pos, pos)
+        sq_sum = sq[:, :m, None] + sq[:, None, :]
+        d2 = sq_sum - 2.0 * np.matmul(pos[:, :m], pos.transpose(0, 2, 1))  # (E, M, B)
+        relative = bodies[:, :, 1:] - bodies[:, :m, 1:].mean(axis=1, keepdims=True)
+        own_reach = (norm3(relative[:, :, 0]) + 0.5 * norm3(relative[:, :, 1])) * s.dt  # (E, B)
+        bound = own_reach[:, :m, None] + own_reach[:, None, :] + (limit + 1e-6)
+        active = np.concatenate([flying, np.ones(ncfo_motion.shape[:2], bool)], axis=1)
         ce, ci, cb = np.nonzero(self._pairs & flying[..., None] & active[:, None, :]
-                                & (distance - own_reach[:, :m, None] - own_reach[:, None, :] <= limit + 1e-6))
-        rel_rows = bodies[ce, ci] - bodies[ce, cb]
+                                & (d2 - 1e-12 * sq_sum <= bound * bound))
+        b = bodies.shape[1]
+        flat = bodies.reshape(-1, 3, 3)
+        rel_rows = flat.take(ce * b + ci, axis=0) - flat.take(ce * b + cb, axis=0)
         reach = (norm3(rel_rows[:, 1]) + 0.5 * norm3(rel_rows[:, 2])) * s.dt
-        close = distance[ce, ci, cb] - reach <= limit
+        close = norm3(rel_rows[:, 0]) - reach <= limit
         if not close.any():
-            return uav_at, ncfo_at, distance
+            return uav_at, ncfo_at
         ce, ci, cb = ce[close], ci[close], cb[close]
         at = first_true(self._hits(sample_motion(rel_rows[close], self.taus, s.dt), s.collision_distance))
         uav = cb < m
         np.minimum.at(uav_at, (ce[uav], ci[uav]), at[uav])
         np.minimum.at(uav_at, (ce[uav], cb[uav]), at[uav])
         np.minimum.at(ncfo_at, (ce[~uav], ci[~uav]), at[~uav])
-        return uav_at, ncfo_at, distance
+        return uav_at, ncfo_at
 
     def step(self, accel: np.ndarray) -> StepResult:
         """Advance every environment by one step with global-frame accelerations (E, M, 3) in m/s^2.
@@ -497,7 +511,7 @@ class CorridorEnv:
         seg = np.arange(n_seg)
         breach_at = first_true(outside & (seg < arrive_at[..., None]))
         # Closest approaches of UAV pairs and UAV-NCFO pairs.
-        coll_uav_at, coll_ncfo_at, distance = self._collision_segments(motion, ncfo_motion, flying)
+        coll_uav_at, coll_ncfo_at = self._collision_segments(motion, ncfo_motion, flying)
 
         # Earliest event wins; collisions before a breach or arrival in the same segment.
         coll_at = np.minimum(coll_uav_at, coll_ncfo_at)
@@ -522,7 +536,7 @@ class CorridorEnv:
         reward += np.where(collided, s.reward_collision, 0.0)
         hit = (event == COLLIDED_UAV) | (event == COLLIDED_NCFO)
         if hit.any():  # liability: sensed, at the step start, another UAV that collided during the step
-            near = distance[:, :, :self.num_uavs] <= s.sensing_radius
+            near = np.sqrt(_squared_norms(_offsets(pos0, pos0))) <= s.sensing_radius
             saw = (near & hit[:, None, :]).any(axis=-1)
             reward += np.where(flying & ~collided & saw, s.reward_liability, 0.0)
 
@@ -563,13 +577,17 @@ class CorridorEnv:
                               int(self.t[e]))
 
 
-def _squared_distances(points: np.ndarray, bodies: np.ndarray) -> np.ndarray:
-    """Squared distances (E, M, B) from points (E, M, 3) to bodies (E, B, 3) of the same environment.
+def _offsets(points: np.ndarray, bodies: np.ndarray) -> np.ndarray:
+    """Offsets (E, M, 3, B) from points (E, M, 3) to bodies (E, B, 3) of the same environment.
 
-    Component-major differences (E, M, 3, B) keep numpy's inner loops long (a last axis of 3 is slow).
+    Component-major, so numpy's inner loops run over bodies (a last axis of 3 is slow).
     """
-    rel = np.ascontiguousarray(bodies.transpose(0, 2, 1))[:, None] - points[..., None]
-    return rel[:, :, 0] ** 2 + rel[:, :, 1] ** 2 + rel[:, :, 2] ** 2
+    return np.ascontiguousarray(bodies.transpose(0, 2, 1))[:, None] - points[..., None]
+
+
+def _squared_norms(offsets: np.ndarray) -> np.ndarray:
+    """(E, M, B) squared lengths of component-major offsets (E, M, 3, B)."""
+    return offsets[:, :, 0] ** 2 + offsets[:, :, 1] ** 2 + offsets[:, :, 2] ** 2
 
 
 def _perpendicular(axes: np.ndarray, phase: np.ndarray) -> np.ndarray:

@@ -351,20 +351,30 @@ class Cylinder(_Corridor):
 
     def __init__(self, anchor, orientation, length: float, radius: float = DEFAULT_SCENARIO.tube_radius,
                  roll=None):
-        self.anchor = _finite_vector("anchor", anchor)
-        self.orientation = _unit_vector("orientation", orientation)
-        self.length = _positive("length", length)
-        self.radius = self.tube_radius = _positive("radius", radius)
+        self._set(_finite_vector("anchor", anchor), _unit_vector("orientation", orientation),
+                  _positive("length", length), _positive("radius", radius),
+                  None if roll is None else _finite_vector("roll", roll))
+
+    @classmethod
+    def _generated(cls, anchor: np.ndarray, orientation: np.ndarray, length: float, radius: float,
+                   roll: np.ndarray | None) -> "Cylinder":
+        """The constructor without its input checks, for parameters valid by construction (Route.generate)."""
+        cylinder = cls.__new__(cls)
+        cylinder._set(anchor, orientation / _norm(orientation), length, radius, roll)
+        return cylinder
+
+    def _set(self, anchor, orientation, length, radius, roll) -> None:
+        self.anchor, self.orientation, self.length = anchor, orientation, length
+        self.radius = self.tube_radius = radius
         if roll is None:
-            x_axis = _any_perpendicular(self.orientation)
+            x_axis = _any_perpendicular(orientation)
         else:
-            roll = _finite_vector("roll", roll)
-            x_axis = roll - self.orientation * float(roll @ self.orientation)
+            x_axis = roll - orientation * float(roll @ orientation)
             if _norm(x_axis) < 1e-9:
                 raise ValueError("roll must not be parallel to orientation")
             x_axis /= _norm(x_axis)
-        y_axis = cross3(self.orientation, x_axis)
-        self.frame = RigidTransform.from_axes(self.anchor, x_axis, y_axis, self.orientation)
+        y_axis = cross3(orientation, x_axis)
+        self.frame = RigidTransform.from_axes(anchor, x_axis, y_axis, orientation)
 
     def _kernel_params(self):
         return CYLINDER, self.length, 0.0, 0.0, self.radius
@@ -404,26 +414,40 @@ class Torus(_Corridor):
     kind = TORUS
 
     def __init__(self, anchor, orientation, radius: float, end_center, angle: float):
-        self.anchor = _finite_vector("anchor", anchor)
-        self.orientation = _unit_vector("orientation", orientation)
-        self.radius = self.tube_radius = _positive("radius", radius)
-        self.end_center_ = _finite_vector("end_center", end_center)
+        anchor = _finite_vector("anchor", anchor)
+        orientation = _unit_vector("orientation", orientation)
+        radius = _positive("radius", radius)
+        end_center = _finite_vector("end_center", end_center)
         angle = float(angle)
         if not math.isfinite(angle) or not (0.0 < angle < 2.0 * math.pi):
             raise ValueError(f"angle must lie in (0, 2*pi) rad, got {angle!r}")
-        self.angle = angle
-        radial = self.end_center_ - self.anchor
-        self.major_radius = _norm(radial)
-        if self.major_radius <= 0.0:
+        radial = end_center - anchor
+        major_radius = _norm(radial)
+        if major_radius <= 0.0:
             raise ValueError("end_center must differ from anchor (the ring radius would be zero)")
-        if abs(float(radial @ self.orientation)) > _PERPENDICULAR_TOL * max(1.0, self.major_radius):
+        if abs(float(radial @ orientation)) > _PERPENDICULAR_TOL * max(1.0, major_radius):
             raise ValueError("end_center - anchor must be perpendicular to orientation (the ring axis)")
-        if self.radius >= self.major_radius:
-            raise ValueError(f"radius ({self.radius}) must be smaller than the ring radius "
-                             f"|end_center - anchor| = {self.major_radius:.3f}")
+        if radius >= major_radius:
+            raise ValueError(f"radius ({radius}) must be smaller than the ring radius "
+                             f"|end_center - anchor| = {major_radius:.3f}")
+        self._set(anchor, orientation, radius, end_center, angle)
+
+    @classmethod
+    def _generated(cls, anchor: np.ndarray, orientation: np.ndarray, radius: float, end_center: np.ndarray,
+                   angle: float) -> "Torus":
+        """The constructor without its input checks, for parameters valid by construction (Route.generate)."""
+        torus = cls.__new__(cls)
+        torus._set(anchor, orientation / _norm(orientation), radius, end_center, angle)
+        return torus
+
+    def _set(self, anchor, orientation, radius, end_center, angle) -> None:
+        self.anchor, self.orientation, self.end_center_, self.angle = anchor, orientation, end_center, angle
+        self.radius = self.tube_radius = radius
+        radial = end_center - anchor
+        self.major_radius = _norm(radial)
         y_axis = radial / self.major_radius
-        x_axis = cross3(y_axis, self.orientation)
-        self.frame = RigidTransform.from_axes(self.anchor, x_axis, y_axis, self.orientation)
+        x_axis = cross3(y_axis, orientation)
+        self.frame = RigidTransform.from_axes(anchor, x_axis, y_axis, orientation)
 
     def _kernel_params(self):
         return TORUS, 0.0, self.major_radius, self.angle, self.radius
@@ -589,17 +613,17 @@ class Route:
             radial_end = -bend * math.cos(mu) + tangent * math.sin(mu)
             end = centre + major * radial_end
             new_tangent = tangent * math.cos(mu) + bend * math.sin(mu)
-            corridors.append(Torus(centre, axis, s.tube_radius, end, mu))
+            corridors.append(Torus._generated(centre, axis, s.tube_radius, end, mu))
             # Cylinders waiting for a roll take this torus's bend at its start (cylinder just before it).
             for kc, length, p0, t0 in pending_cylinders:
                 roll = bend if kc == k - 1 else (last_torus_bend if last_torus_bend is not None else bend)
-                corridors[kc] = Cylinder(p0 + t0 * 0.5 * length, t0, length, s.tube_radius, roll=roll)
+                corridors[kc] = Cylinder._generated(p0 + t0 * 0.5 * length, t0, length, s.tube_radius, roll)
             pending_cylinders = []
             pos, tangent = end, new_tangent
             last_torus_bend = (centre - end) / major  # bend at the torus's end, perpendicular to its tangent
         for kc, length, p0, t0 in pending_cylinders:
             roll = last_torus_bend if last_torus_bend is not None else None
-            corridors[kc] = Cylinder(p0 + t0 * 0.5 * length, t0, length, s.tube_radius, roll=roll)
+            corridors[kc] = Cylinder._generated(p0 + t0 * 0.5 * length, t0, length, s.tube_radius, roll)
         return cls._joined(corridors)
 
     def __repr__(self) -> str:

@@ -105,15 +105,12 @@ def encode(self_pos, self_vel, frame_origin, frame_rotation, corridor_params, co
     (..., K, 3); object_valid (..., K).
     """
     self_pos = np.asarray(self_pos, dtype=float)
-    self_vel = np.asarray(self_vel, dtype=float)
-    object_pos = np.asarray(object_pos, dtype=float)
     ovalid = np.asarray(object_valid, dtype=bool)
+    mask = ovalid[..., None]
     corridors, cvalid = encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_valid)
-    rows = np.concatenate([object_pos, np.asarray(object_vel, dtype=float), np.ones(object_pos.shape[:-1] + (1,))],
-                          axis=-1) * ovalid[..., None]
-    rel = object_pos - self_pos[..., None, :]
-    distance = np.sqrt(dot3(rel, rel)) * ovalid
-    objects = object_features(rows, distance, self_pos, self_vel, frame_rotation)
+    rel = (np.asarray(object_pos, dtype=float) - self_pos[..., None, :]) * mask
+    velocity_rows = np.concatenate([np.asarray(object_vel, dtype=float) * mask, mask], axis=-1)
+    objects = object_features(rel, velocity_rows, np.sqrt(dot3(rel, rel)), self_vel, frame_rotation)
     return EncodedObservation(encode_self(self_pos, self_vel, frame_origin, frame_rotation), corridors, cvalid,
                               objects, ovalid)
 
@@ -144,25 +141,28 @@ def encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_val
     return tokens.astype(np.float32), cvalid
 
 
-def object_features(rows, distance, self_pos, self_vel, frame_rotation) -> np.ndarray:
-    """The ``objects`` field (..., K, 10) float32 from homogeneous global rows [position, velocity, 1]
-    (..., K, 7) of the objects (all-zero rows for padding, which encode as zeros) and their distances
-    (..., K) to the UAV (zero for padding).
+def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation) -> np.ndarray:
+    """The ``objects`` field (..., K, 10) float32 from the objects' global positions relative to the UAV
+    (..., K, 3), their rows [global velocity, 1] (..., K, 4) and their distances (..., K) to the UAV; all
+    zero for padding slots, which then encode as zeros.
 
-    Every feature but the distance is affine in a row, so one batched matmul with a per-UAV (7, 10) matrix
-    (the frame rotation, the scales and the UAV's own position and velocity) encodes all objects; the
-    position difference is formed inside it in float64.
+    The features are linear in those rows: batched matmuls with per-UAV matrices (the frame rotation with
+    the scales, and the UAV's own velocity) write them straight into the output (no large temporaries).
     """
+    f32 = np.float32
     rot = np.asarray(frame_rotation, dtype=float)
-    own = np.matmul(np.stack([np.asarray(self_pos, dtype=float), np.asarray(self_vel, dtype=float)], axis=-2), rot)
-    w = np.zeros(rot.shape[:-2] + (7, OBJECT_DIM))
-    w[..., 0:3, 0:3] = rot * (1.0 / SENSING_SCALE)
-    w[..., 3:6, 3:6] = w[..., 3:6, 6:9] = rot * (1.0 / SPEED_SCALE)
-    w[..., 6, 0:3] = own[..., 0, :] * (-1.0 / SENSING_SCALE)
-    w[..., 6, 6:9] = own[..., 1, :] * (-1.0 / SPEED_SCALE)
-    objects = np.matmul(rows, w)
+    rel_pos = np.asarray(rel_pos, dtype=f32)
+    # [velocity, 1] -> [velocity, relative velocity], rotated and scaled.
+    w_vel = np.empty(rot.shape[:-2] + (4, 6), f32)
+    w_vel[..., :3, :3] = w_vel[..., :3, 3:] = rot * (1.0 / SPEED_SCALE)
+    w_vel[..., 3, :3] = 0.0
+    w_vel[..., 3, 3:] = np.matmul(np.asarray(self_vel, dtype=float)[..., None, :], rot)[..., 0, :] * (
+        -1.0 / SPEED_SCALE)
+    objects = np.empty(rel_pos.shape[:-1] + (OBJECT_DIM,), f32)
+    np.matmul(rel_pos, (rot * (1.0 / SENSING_SCALE)).astype(f32), out=objects[..., 0:3])
+    np.matmul(np.asarray(velocity_rows, dtype=f32), w_vel, out=objects[..., 3:9])
     objects[..., 9] = distance * (1.0 / SENSING_SCALE)
-    return objects.astype(np.float32)
+    return objects
 
 
 def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
@@ -189,15 +189,17 @@ def nearest_first(d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensi
     k = int(count.max(initial=0)) if capacity is None else int(capacity)
     b = d2.shape[-1]
     # Bodies not sensed get distinct keys above every sensed one, increasing with their index, so that the
-    # fast unstable sort orders all bodies like a stable sort unless two keys tie (then sort stably).
-    key = np.where(sensed, d2, 2.0 * sensing_radius ** 2 + 1.0 + np.arange(b))
+    # fast unstable sort orders all bodies as a stable sort would, except in rows where two keys tie: those
+    # are sorted again, stably.
+    key = np.where(sensed, d2, 2.0 * sensing_radius ** 2 + 1.0 + np.arange(b)).reshape(count.size, b)
     order = np.argsort(key, axis=-1)
-    rows = order + b * np.arange(order.size // max(b, 1)).reshape(order.shape[:-1] + (1,))
-    ranked = key.reshape(-1).take(rows)
-    if np.any(ranked[..., 1:] == ranked[..., :-1]):
-        order = np.argsort(key, axis=-1, kind="stable")
-        ranked = np.take_along_axis(key, order, axis=-1)
-    order, ranked = order[..., :k], ranked[..., :k]
+    ranked = key.reshape(-1).take(order + b * np.arange(len(key))[:, None])
+    tied = np.flatnonzero((ranked[:, 1:] == ranked[:, :-1]).any(axis=-1))
+    if tied.size:
+        order[tied] = np.argsort(key[tied], axis=-1, kind="stable")
+        ranked[tied] = np.take_along_axis(key[tied], order[tied], axis=-1)
+    order = order[:, :k].reshape(d2.shape[:-1] + (-1,))
+    ranked = ranked[:, :k].reshape(order.shape)
     if k > b:  # capacity larger than the number of bodies: pad
         pad = np.zeros(order.shape[:-1] + (k - b,), order.dtype)
         order, ranked = np.concatenate([order, pad], axis=-1), np.concatenate([ranked, pad], axis=-1)
