@@ -81,7 +81,6 @@ class CBFShield:
     def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp"):
         self.config = config or ShieldConfig()
         self.backend = backend
-        c = self.config
         self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
         self._solver_s = 0.0  # time spent inside the QP solver(s) during the current filter call

@@ -6,7 +6,7 @@ import numpy as np
 
 from corridor_safe import CorridorEnv
 from corridor_safe.controllers import FullThrustController, ScriptedController
-from corridor_safe.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV, FLYING
+from corridor_safe.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV
 from corridor_safe.geometry import Cylinder, Route, Torus
 from corridor_safe.shields import CBFShield
 

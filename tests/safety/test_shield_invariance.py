@@ -16,7 +16,7 @@ NOMINALS = ("random", "outward", "toward_object", "forward", "backward")
 
 def nominal(kind: str, state, rng) -> np.ndarray:
     a_max = SHIELD.config.scenario.a_max
-    pos, vel = state["pos"], state["vel"]
+    pos = state["pos"]
     if kind == "random":
         v = rng.normal(size=3)
         return v / np.linalg.norm(v) * a_max * rng.uniform(0.0, 1.5)
