@@ -29,3 +29,20 @@ def test_shielded_flight_has_no_violations(policy, uavs, path):
     assert r["collisions_ncfo"] == (r["collisions_ncfo_static"] + r["collisions_ncfo_mobile_avoidable"]
                                     + r["collisions_ncfo_mobile_unavoidable"])
     assert r["shield_interventions"] > 0
+
+
+@pytest.mark.xfail(strict=True, reason="known violation, open in the shield issue: at step 9 UAV 6's QP is "
+                   "infeasible, linear braking breaks a cooperative-pair row, and the relaxed escape collides")
+def test_known_pair_collision_episode_stays_collision_free():
+    """Episode 81 of episode_seeds(0, 300) on cttcttcttc with 12 UAVs: the first UAV-UAV collision found
+    in the 300-episode table.  Fails today; strict xfail turns into an error once it is fixed."""
+    from corridor_safe import CorridorEnv
+    from corridor_safe.env import COLLIDED_UAV
+    from corridor_safe.evaluation import episode_seeds
+
+    env = CorridorEnv(num_envs=1, num_uavs=12, patterns=("cttcttcttc",))
+    env.reset(episode_seeds=episode_seeds(0, 300)[81:82])
+    shield, controller = CBFShield(), ScriptedController()
+    for _ in range(40):
+        env.step(shield.filter_batch(env, controller(env)).accel)
+    assert not (env.status == COLLIDED_UAV).any()
