@@ -79,6 +79,7 @@ class ShieldStats:
         return {"shield_interventions": self.interventions, "shield_intervention_rate": self.interventions / steps,
                 "shield_backups": self.backups, "shield_backup_rate": self.backups / steps,
                 "shield_relaxed": self.relaxed, "shield_slack_mean": self.slack_sum / steps,
+                "shield_solve_us_mean": self.solve_us / max(self.interventions, 1),
                 "deadlocks": self.deadlocked_uavs, "agent_steps": self.agent_steps}
 
 

@@ -471,13 +471,7 @@ class BetaActor(ABC):
         """(3,) action in [0, 1]^3 for one UAV's unbatched model input."""
 
     def act(self, encoded: EncodedObservation, context: ActorContext) -> np.ndarray:
-        raw = self.beta_action(encoded)
-        try:
-            u = np.asarray(raw, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise ActorError(f"beta_action returned {type(raw).__name__}, not 3 numbers ({exc})") from None
-        if u.shape != (3,) or not np.all(np.isfinite(u)):
-            raise ActorError(f"beta_action must return 3 finite numbers in [0, 1], got {u.tolist()}")
+        u = _three_finite(self.beta_action(encoded), "beta_action", "3 finite numbers in [0, 1]")
         if np.any(u < -_BETA_TOL) or np.any(u > 1.0 + _BETA_TOL):
             raise ActorError(f"beta_action must lie in [0, 1]^3, got {u.tolist()}")
         local = policy_action_to_local_accel(np.clip(u, 0.0, 1.0), context.scenario)
@@ -707,11 +701,16 @@ class SafePolicy:
                           inference_us, 0.0, False, encode_us, objects_sensed, objects_to_model)
 
 
-def _actor_output(raw) -> np.ndarray:
+def _three_finite(raw, source: str, expected: str) -> np.ndarray:
+    """``raw`` as 3 finite floats, or ActorError saying what ``source`` returned instead of ``expected``."""
     try:
         a = np.asarray(raw, dtype=float).reshape(-1)
     except (TypeError, ValueError) as exc:
-        raise ActorError(f"actor returned {type(raw).__name__}, not a (3,) acceleration ({exc})") from None
+        raise ActorError(f"{source} returned {type(raw).__name__}, not {expected} ({exc})") from None
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ActorError(f"actor must return a finite (3,) global acceleration, got {a.tolist()}")
+        raise ActorError(f"{source} must return {expected}, got {a.tolist()}")
     return a
+
+
+def _actor_output(raw) -> np.ndarray:
+    return _three_finite(raw, "actor", "a finite (3,) global acceleration")
