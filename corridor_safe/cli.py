@@ -1,4 +1,4 @@
-"""``corridor-safe`` command line: demo, evaluate, render, train, bench."""
+"""``corridor-safe`` command line: demo, evaluate, render, train, export, quantize, bench."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ class CliError(Exception):
 
 def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     """Zero-argument factory of a fresh controller per evaluation batch."""
-    from .controllers import FullThrustController, RandomController, ScriptedController
+    from .controllers import FullThrustController, LearnedController, RandomController, ScriptedController
 
     if name == "scripted":
         return ScriptedController
@@ -36,11 +36,35 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     if name == "random":
         counter = iter(range(1 << 30))
         return lambda: RandomController(seed=np.random.SeedSequence([seed, next(counter)]))
-    if name == "default":
-        raise CliError("no shipped policy exists yet in corridor_safe/assets/ (it comes with the training "
-                       "issue); use --controller scripted")
-    raise CliError(f"cannot load controller {name!r}: loading learned policies from a file comes with the "
-                   f"training and export issues; use --controller scripted or --controller random")
+    if name == "default" or name.lower().endswith(".onnx"):
+        actor = load_onnx_actor(name)
+        return lambda: LearnedController(actor.action_mean_batch)
+    from pathlib import Path
+
+    if Path(name).exists():  # a training run directory or its checkpoint.pt (needs the train extra)
+        try:
+            from .export.exporter import load_trained, torch_action_mean
+        except ImportError as exc:
+            raise CliError(f"flying a torch checkpoint needs the train extra ({exc}); export it to ONNX "
+                           f"with 'corridor-safe export' on a machine that has torch") from None
+        model = load_trained(name).model
+        return lambda: LearnedController(lambda obs: torch_action_mean(model, obs))
+    raise CliError(f"unknown controller {name!r}: use scripted, random, full-thrust, default (the shipped "
+                   f"policy), an .onnx file, or a training run directory")
+
+
+def load_onnx_actor(name: str, threads: int = 1):
+    """The shipped int8 actor (``default``) or an ONNX file; PolicyFileError becomes a CLI error."""
+    from .errors import PolicyFileError
+    from .onnx_actor import OnnxActor
+    from .policy import SafePolicy
+
+    try:
+        if name == "default":
+            return SafePolicy.default(shield=None).actor
+        return OnnxActor(name, threads=threads)
+    except PolicyFileError as exc:
+        raise CliError(str(exc)) from None
 
 
 class _Progress:
@@ -116,22 +140,60 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_demo(args) -> None:
-    print("corridor-safe demo: the paper's test scenario, cttcttc, 12 UAVs released together, "
+    from .evaluation import SafePolicyController, evaluate_setting
+    from .errors import PolicyFileError
+    from .policy import SafePolicy
+
+    try:
+        policy = SafePolicy.default()
+    except PolicyFileError as exc:
+        raise CliError(str(exc)) from None
+    meta = policy.actor.metadata
+    print(f"corridor-safe demo: the paper's test scenario, cttcttc, 12 UAVs released together, "
           f"{args.static_ncfos} static + {args.mobile_ncfos} mobile NCFOs, {args.episodes} seeded episodes.")
-    print("Policy: the scripted corridor follower (no trained policy is shipped yet), without and with the "
-          "CBF-QP shield.")
-    records = []
+    print(f"Policy: the shipped {meta['model_family']} ({meta['precision']}, {policy.actor.path.name}), each UAV "
+          f"flown by its own SafePolicy.act() call, without and with the CBF-QP shield.")
+    records, timings = [], []
     for shield in (False, True):
-        records += _evaluate_records("scripted", ["cttcttc"], [12], args.episodes, args.seed,
-                                     args.static_ncfos, args.mobile_ncfos, "in_step", args.episodes, shield)
+        controller = SafePolicyController(SafePolicy(policy.actor, policy.shield if shield else None),
+                                          timings=timings if shield else None)
+        bar = _Progress(args.episodes, f"shipped policy{' + shield' if shield else ''}")
+        t0 = time.perf_counter()
+        record = evaluate_setting(lambda: controller, "cttcttc", 12, args.episodes, args.seed, batch=args.episodes,
+                                  progress=bar, static_ncfos=args.static_ncfos, mobile_ncfos=args.mobile_ncfos)
+        bar.close()
+        record.update(controller="default", shield=shield, precision=meta["precision"],
+                      wall_s=round(time.perf_counter() - t0, 2))
+        records.append(record)
     print(format_table(records))
+    latency = latency_table(timings)
+    print(f"SafePolicy.act() latency inside the shielded flights ({len(timings)} calls, one thread, {cpu_name()}):")
+    print(format_table(latency, columns=tuple(latency[0])))
     if args.animate:
-        _render("scripted", "cttcttc", 12, args.seed, 1.0, args.static_ncfos, args.mobile_ncfos,
-                args.animate, fps=8, max_steps=None)
-    _write_json(args.json, "demo", records)
+        controller = SafePolicyController(policy)
+        _render(lambda: (lambda env: controller(env).accel), "cttcttc", 12, args.seed, 1.0, args.static_ncfos,
+                args.mobile_ncfos, args.animate, fps=8, max_steps=None)
+    _write_json(args.json, "demo", records, latency=latency, model=str(policy.actor.path),
+                model_metadata={k: v for k, v in meta.items() if k != "config"})
 
 
-def _render(controller: str, path: str, uavs: int, seed: int, zeta: float, static: int, mobile: int,
+def latency_table(timings: list[tuple[int, float, float, float]]) -> list[dict]:
+    """p50/p99/max (us) of act()'s parts per sensed-object bucket, from (objects, encode, actor, shield)."""
+    t = np.asarray(timings, dtype=float).reshape(-1, 4)
+    rows = []
+    for label, lo, hi in (("0", 0, 0), ("1-6", 1, 6), ("7-20", 7, 20), (">20", 21, np.inf), ("all", 0, np.inf)):
+        sel = t[(t[:, 0] >= lo) & (t[:, 0] <= hi)]
+        if len(sel) == 0:
+            continue
+        for part, values in (("encode", sel[:, 1]), ("actor", sel[:, 2]), ("shield", sel[:, 3]),
+                             ("act", sel[:, 1:].sum(axis=1))):
+            rows.append({"objects": label, "part": part, "calls": len(values),
+                         "p50_us": float(np.percentile(values, 50)), "p99_us": float(np.percentile(values, 99)),
+                         "max_us": float(values.max())})
+    return rows
+
+
+def _render(factory, path: str, uavs: int, seed: int, zeta: float, static: int, mobile: int,
             out: str, fps: int, max_steps: int | None) -> None:
     from .env import CorridorEnv
     from .render import record_episode, write_animation, write_snapshot
@@ -139,7 +201,7 @@ def _render(controller: str, path: str, uavs: int, seed: int, zeta: float, stati
     env = CorridorEnv(num_envs=1, num_uavs=uavs, patterns=(path,), zeta=zeta, static_ncfos=static,
                       mobile_ncfos=mobile)
     env.reset(seed=seed)
-    recording = record_episode(env, make_controller_factory(controller, seed)(), max_steps=max_steps)
+    recording = record_episode(env, factory(), max_steps=max_steps)
     if out.lower().endswith(".png"):
         write_snapshot(recording, out)
     else:
@@ -149,7 +211,7 @@ def _render(controller: str, path: str, uavs: int, seed: int, zeta: float, stati
 
 
 def cmd_render(args) -> None:
-    _render(args.controller, args.path, args.uavs, args.seed, args.zeta, args.static_ncfos, args.mobile_ncfos,
+    _render(make_controller_factory(args.controller, args.seed), args.path, args.uavs, args.seed, args.zeta, args.static_ncfos, args.mobile_ncfos,
             args.out, args.fps, args.max_steps)
 
 
@@ -176,7 +238,66 @@ def cmd_bench(args) -> None:
             write_json_atomic(args.json, {"bench": "shield", "cpu": cpu_name(), "results": records})
             print(f"wrote {args.json}")
     else:
-        raise CliError(f"bench {args.target}: arrives with the export issue")
+        from .export.bench import bench_act
+
+        models = {"fp32": args.model_fp32, "int8": args.model} if args.model_fp32 else {"int8": args.model}
+        if args.model is None:
+            models = _shipped_models()
+        records = bench_act(models, calls=args.calls, views=args.views, threads=args.threads, seed=args.seed)
+        rows = [{k: r[k] for k in ("target", "precision", "objects", "calls", "p50_us", "p99_us", "max_us")}
+                for r in records]
+        print(f"bench act: one UAV's control period, {args.threads} thread(s), on {cpu_name()}")
+        print(format_table(rows, columns=tuple(rows[0])))
+        if args.json:
+            write_json_atomic(args.json, {"bench": "act", "cpu": cpu_name(), "threads": args.threads,
+                                          "models": models, "results": records})
+            print(f"wrote {args.json}")
+
+
+def _shipped_models() -> dict[str, str]:
+    import json
+
+    from .policy import ASSETS_DIR, MANIFEST
+
+    try:
+        entries = json.loads((ASSETS_DIR / MANIFEST).read_text())["models"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise CliError(f"no shipped policy to benchmark ({exc}); give --model FILE.onnx") from None
+    return {label: str(ASSETS_DIR / e["file"]) for label, e in entries.items()}
+
+
+def cmd_export(args) -> None:
+    try:
+        from .export.exporter import export_onnx, load_trained
+        from .export.parity import parity_report
+    except ImportError as exc:
+        raise CliError(f"export needs the export extra: pip install 'corridor-safe[export]' ({exc})") from None
+    trained = load_trained(args.checkpoint)
+    metadata = export_onnx(trained, args.out)
+    print(f"wrote {args.out}: {metadata['model_family']}, iteration {metadata['training_iteration']}, "
+          f"zeta {metadata['curriculum_zeta']}, weights sha256 {metadata['weights_sha256'][:16]}...")
+    report = parity_report(trained.model, args.out, observations=args.parity_observations)
+    print(f"parity with torch over {report['observations']} observations (objects per class "
+          f"{report['class_counts']}, batches 1 and {report['batch']}): action max |d| = "
+          f"{report['max_abs_diff_mean']:.2e}, alpha/beta max relative |d| = {report['max_rel_diff_beta']:.2e}")
+    if max(report["max_abs_diff_mean"], report["max_rel_diff_beta"]) > PARITY_TOL:
+        raise CliError(f"exported graph disagrees with torch beyond {PARITY_TOL:g}: {report}")
+    _write_json(args.json, "export", [dict(report, out=args.out, metadata=metadata)])
+
+
+PARITY_TOL = 1e-5
+
+
+def cmd_quantize(args) -> None:
+    try:
+        from .export.quantize import quantize_model
+    except ImportError as exc:
+        raise CliError(f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})") from None
+    summary = quantize_model(args.model, args.out, args.method, args.calibration_episodes)
+    print(f"wrote {args.out}: int8 ({args.method}), {summary['int8_bytes']:,} bytes (fp32 "
+          f"{summary['fp32_bytes']:,}); {summary['MatMulInteger']} MatMulInteger, {summary['float_MatMul']} "
+          f"MatMul kept in float (activation x activation); float op types left: {', '.join(summary['kept_float'])}")
+    _write_json(args.json, "quantize", [summary])
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -227,6 +348,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_parser(sub)
 
+    p = sub.add_parser("export", help="export a trained actor to ONNX and check parity with torch")
+    p.add_argument("--checkpoint", required=True, help="training run directory or its checkpoint.pt")
+    p.add_argument("--out", required=True, metavar="ACTOR.onnx")
+    p.add_argument("--parity-observations", type=int, default=1200)
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("quantize", help="int8-quantize an exported actor (onnxruntime)")
+    p.add_argument("--model", required=True, metavar="ACTOR.onnx")
+    p.add_argument("--out", required=True, metavar="ACTOR.int8.onnx")
+    p.add_argument("--method", choices=["dynamic", "static"], default="dynamic")
+    p.add_argument("--calibration-episodes", type=int, default=20, help="static: episodes flown for calibration")
+    p.add_argument("--json", metavar="FILE")
+    p.set_defaults(func=cmd_quantize)
+
     p = sub.add_parser("bench", help="throughput and latency benchmarks")
     p.add_argument("target", choices=["sim", "shield", "act"])
     p.add_argument("--envs", type=int, default=64)
@@ -235,6 +371,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step")
     p.add_argument("--samples", type=int, default=2000, help="bench shield: views per object count")
+    p.add_argument("--model", help="bench act: int8 (or any) ONNX actor; default: the shipped fp32 and int8")
+    p.add_argument("--model-fp32", help="bench act: an fp32 ONNX actor to time beside --model")
+    p.add_argument("--threads", type=int, default=1, help="bench act: onnxruntime intra-op threads")
+    p.add_argument("--calls", type=int, default=10_000, help="bench act: timed calls per row")
+    p.add_argument("--views", type=int, default=1000, help="bench act: distinct recorded views per object count")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench)
     return parser

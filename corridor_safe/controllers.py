@@ -1,21 +1,24 @@
 """Non-learned controllers: the scripted corridor follower (the baseline and fallback) and a random one.
 
 A controller is a callable ``controller(env) -> accel`` returning global-frame accelerations (E, M, 3) in
-m/s^2 for a :class:`corridor_safe.env.CorridorEnv`.
+m/s^2 for a :class:`corridor_safe.env.CorridorEnv`.  :class:`LearnedController` flies a trained policy
+(an ONNX file or a torch checkpoint) through the same interface.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from .env import CorridorEnv, policy_action_to_local_accel
 from .geometry import TORUS, RouteArrays, local_metrics, rotate_into
 from .kinematics import clip_norm, dot3, norm3
+from .observation import EncodedObservation, trim_objects
 from .scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["ScriptedController", "RandomController", "FullThrustController"]
+__all__ = ["ScriptedController", "RandomController", "FullThrustController", "LearnedController"]
 
 
 def _corridor_metrics(ra: RouteArrays, env_idx, k, points_global):
@@ -170,3 +173,33 @@ class FullThrustController:
         eidx = np.arange(env.num_envs)[:, None]
         here, rot = _corridor_metrics(env.route_arrays, eidx, env.corridor, env.pos)
         return self.scenario.a_max * _to_global(here.tangent, rot)
+
+
+@dataclass
+class LearnedController:
+    """A trained policy flown deterministically (the Beta mean) on every flying UAV in one batched call.
+
+    ``action_mean(encoded) -> (B, 3)`` maps a flat batch of encoded observations (objects trimmed to the
+    batch's largest sensed count) to Beta-domain actions in [0, 1]^3, e.g. ``OnnxActor.action_mean_batch``;
+    they become local accelerations by paper Eq. 12 and are rotated into each UAV's global frame, exactly
+    as in training and in :class:`corridor_safe.policy.BetaActor`.
+    """
+
+    action_mean: Callable[[EncodedObservation], np.ndarray]
+    scenario: Scenario = DEFAULT_SCENARIO
+    one_at_a_time: bool = False  # one call per UAV (batch 1), as on board: dynamic int8 quantizes activations
+                                 # with one scale per call, so batching UAVs together changes int8 outputs
+
+    def __call__(self, env: CorridorEnv) -> np.ndarray:
+        flying = env.flying
+        local = np.zeros(flying.shape + (3,))
+        if flying.any():
+            obs = env.observe()
+            rows = obs[flying]
+            if self.one_at_a_time:
+                u = np.concatenate([self.action_mean(trim_objects(rows[i:i + 1])) for i in range(len(rows.self_state))])
+            else:
+                u = self.action_mean(trim_objects(rows))
+            u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+            local[flying] = policy_action_to_local_accel(u, self.scenario)
+        return env.local_to_global(local)

@@ -7,7 +7,7 @@ written in :class:`corridor_safe.policy.FlightObservation`, with indices such as
 
 from __future__ import annotations
 
-__all__ = ["ObservationError", "ActorError", "ShieldError", "PolicyUnavailableError"]
+__all__ = ["ObservationError", "ActorError", "ShieldError", "PolicyUnavailableError", "PolicyFileError"]
 
 
 class ObservationError(ValueError):
@@ -41,3 +41,19 @@ class ShieldError(RuntimeError):
 
 class PolicyUnavailableError(RuntimeError):
     """No policy can be loaded: no shipped model file, or no loader for the requested file (yet)."""
+
+
+class PolicyFileError(PolicyUnavailableError):
+    """A model file cannot be used: missing, truncated, not ONNX, or mismatched with this corridor_safe
+    (observation-spec version, input or output names, metadata, SHA-256).
+
+    Attributes: ``path`` (the file) and ``reason``; ``str(err)`` reads ``"<path>: <reason>"``.
+    """
+
+    def __init__(self, path, reason: str):
+        self.path = str(path)
+        self.reason = str(reason)
+        super().__init__(f"{self.path}: {self.reason}")
+
+    def __reduce__(self):
+        return (type(self), (self.path, self.reason))

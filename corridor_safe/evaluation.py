@@ -12,7 +12,8 @@ from .env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
 from .kinematics import integrate, positions_in_step, segment_min_distance
 from .metrics import summarize
 
-__all__ = ["episode_seeds", "NcfoHits", "ShieldStats", "run_episodes", "evaluate_setting"]
+__all__ = ["episode_seeds", "NcfoHits", "ShieldStats", "SafePolicyController", "flight_observation",
+           "run_episodes", "evaluate_setting"]
 
 DEADLOCK_SPEED = 0.05   # m/s: a UAV this slow ...
 DEADLOCK_STEPS = 20     # ... with the shield intervening this many steps in a row counts as deadlocked
@@ -83,12 +84,60 @@ class ShieldStats:
                 "deadlocks": self.deadlocked_uavs, "agent_steps": self.agent_steps}
 
 
+def flight_observation(env: CorridorEnv, e: int, m: int):
+    """What flight software would hand UAV m of environment e: its state, route and current corridor, and
+    every other body in the airspace (flying UAVs flagged cooperative, NCFOs not), unfiltered."""
+    from .policy import FlightObservation
+
+    flying = env.flying[e].copy()
+    flying[m] = False
+    others = np.flatnonzero(flying)
+    obj_pos = np.concatenate([env.pos[e, others], env.ncfo_pos[e]])
+    obj_vel = np.concatenate([env.vel[e, others], env.ncfo_vel[e]])
+    coop = np.concatenate([np.ones(len(others), bool), np.zeros(env.n_ncfos, bool)])
+    return FlightObservation(env.pos[e, m], env.vel[e, m], env.routes[e], int(env.corridor[e, m]), obj_pos, obj_vel,
+                             coop)
+
+
+class SafePolicyController:
+    """Flies every UAV with its own :meth:`corridor_safe.policy.SafePolicy.act` call on the flight-software
+    view (:func:`flight_observation`), as on board.  With a shield, returns a BatchShieldResult (the
+    shield ran inside ``act``), so :func:`run_episodes` counts its interventions; without, the accelerations.
+    ``timings``: a list to which each call appends (objects sensed, encode_us, inference_us, shield_us)."""
+
+    def __init__(self, policy, timings: list | None = None):
+        self.policy = policy
+        self.timings = timings
+
+    def __call__(self, env: CorridorEnv):
+        from .shields import STATUSES, BatchShieldResult
+
+        accel = np.zeros(env.flying.shape + (3,))
+        shape = env.flying.shape
+        intervened, backup = np.zeros(shape, bool), np.zeros(shape, bool)
+        slack, status = np.zeros(shape), np.full(shape, -1, np.int8)
+        solve_us = 0.0
+        for e, m in zip(*np.nonzero(env.flying)):
+            action = self.policy.act(flight_observation(env, int(e), int(m)))
+            accel[e, m] = action.accel
+            if action.status in STATUSES:
+                status[e, m] = STATUSES.index(action.status)
+                backup[e, m] = action.status.startswith("backup")
+            intervened[e, m], slack[e, m] = action.intervened, action.slack
+            solve_us += action.shield_us
+            if self.timings is not None:
+                self.timings.append((action.objects_sensed, action.encode_us, action.inference_us, action.shield_us))
+        if self.policy.shield is None:
+            return accel
+        return BatchShieldResult(accel, intervened, backup, slack, status, solve_us)
+
+
 def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: int, batch: int = 50,
                  progress: Callable[[int], None] | None = None, shield=None,
                  **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
     """Fly ``episodes`` seeded episodes, ``batch`` at a time, with a fresh controller per batch; with a
     ``shield`` (a :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown."""
-    from .shields import STATUSES
+    from .shields import STATUSES, BatchShieldResult
 
     relaxed_code = STATUSES.index("relaxed")
     seeds = episode_seeds(seed, episodes)
@@ -107,8 +156,10 @@ def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: i
             accel = controller(env)
             flying = env.flying
             stats.agent_steps += int(flying.sum())
-            if shield is not None:
-                shielded = shield.filter_batch(env, accel)
+            shielded = shield.filter_batch(env, accel) if shield is not None else None
+            if isinstance(accel, BatchShieldResult):  # the controller shielded its own commands
+                shielded = accel
+            if shielded is not None:
                 accel = shielded.accel
                 stats.interventions += int(shielded.intervened.sum())
                 stats.backups += int(shielded.backup.sum())

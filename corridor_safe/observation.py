@@ -40,6 +40,7 @@ __all__ = [
     "object_features",
     "select_sensed",
     "nearest_first",
+    "trim_objects",
 ]
 
 OBS_SPEC_VERSION = 1
@@ -206,3 +207,11 @@ def nearest_first(d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensi
     # Sensed bodies sort before the others, so the first ``count`` slots are the valid ones.
     valid = np.arange(k) < count[..., None]
     return order, valid, np.where(valid, ranked, 0.0)
+
+
+def trim_objects(obs: EncodedObservation) -> EncodedObservation:
+    """Drop object columns beyond the batch's largest valid count (objects are nearest-first, valid first),
+    so no compute is spent on padding; the model output does not change (padding is masked)."""
+    k = int(obs.object_valid.sum(axis=-1).max(initial=0))
+    return EncodedObservation(obs.self_state, obs.corridors, obs.corridor_valid, obs.objects[..., :k, :],
+                              obs.object_valid[..., :k])

@@ -71,13 +71,19 @@ given one.
 
 * :class:`ScriptedActor` wraps :class:`corridor_safe.controllers.ScriptedController`, which works on the
   global state (context.observation, context.route_arrays, all sensed objects) and ignores ``encoded``.
-* Learned actors (a torch checkpoint: train extra; an ONNX file: export issue) subclass
-  :class:`BetaActor` and implement only ``beta_action(encoded) -> (3,)`` in [0, 1]^3 (the Beta sample or
-  mean); BetaActor maps it with :func:`corridor_safe.env.policy_action_to_local_accel` (paper Eq. 12) and
-  rotates it into the global frame with the current corridor's frame, exactly as the simulator does.
-  File formats plug into :meth:`SafePolicy.load` / :meth:`SafePolicy.default` through
-  :func:`register_actor_loader` (suffix -> ``loader(path) -> Actor``).  None is registered yet, so both
-  raise :class:`~corridor_safe.errors.PolicyUnavailableError` naming the file or the empty assets folder.
+* Learned actors subclass :class:`BetaActor` and implement only ``beta_action(encoded) -> (3,)`` in
+  [0, 1]^3 (the Beta sample or mean); BetaActor maps it with
+  :func:`corridor_safe.env.policy_action_to_local_accel` (paper Eq. 12) and rotates it into the global
+  frame with the current corridor's frame, exactly as the simulator does.
+  :class:`corridor_safe.onnx_actor.OnnxActor` runs an exported ``.onnx`` file (fp32 or int8) with
+  onnxruntime; :meth:`SafePolicy.load` reads such files, and other formats plug in through
+  :func:`register_actor_loader` (suffix -> ``loader(path) -> Actor``).
+
+The shipped policy
+------------------
+``corridor_safe/assets/policy.json`` (the manifest) names the shipped int8 ONNX file and its SHA-256;
+:meth:`SafePolicy.default` checks the hash, the observation-spec version and the model's inputs and raises
+:class:`~corridor_safe.errors.PolicyFileError` naming the file and what is wrong.
 
 Nothing here imports torch; the shield is imported lazily (the core does not depend on it at import).
 A SafePolicy (its shield holds OSQP workspaces) is not thread-safe: use one per thread or per UAV.
@@ -106,7 +112,7 @@ if TYPE_CHECKING:  # the shield is imported lazily at run time
     from .shields import CBFShield
 
 __all__ = [
-    "POSITION_LIMIT", "SPEED_LIMIT", "MODES", "ASSETS_DIR", "MODEL_SUFFIXES",
+    "POSITION_LIMIT", "SPEED_LIMIT", "MODES", "ASSETS_DIR", "MANIFEST",
     "FlightObservation", "encode_flight", "sensed_objects",
     "ActorContext", "Actor", "BetaActor", "ScriptedActor",
     "SafeAction", "SafePolicy", "register_actor_loader", "braking_command",
@@ -116,7 +122,6 @@ POSITION_LIMIT = 1.0e6   # m: |coordinate| beyond this is a sensor or data fault
 SPEED_LIMIT = 1.0e3      # m/s: speeds beyond this are a sensor fault
 MODES = ("strict", "fail_safe")
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
-MODEL_SUFFIXES = (".onnx", ".pt", ".pth", ".ckpt")
 _NOMINAL_TOL = 1e-9      # relative slack on the a_max ball when checking the shield's output
 _BETA_TOL = 1e-6         # Beta actions may exceed [0, 1] by this much (rounding); clipped
 
@@ -532,12 +537,18 @@ class SafeAction:
         return self.status[len("fault:"):] if self.status.startswith("fault:") else None
 
 
-_LOADERS: dict[str, Callable[[Path], Any]] = {}
+def _load_onnx(path: Path):
+    from .onnx_actor import OnnxActor
+    return OnnxActor(path)
+
+
+_LOADERS: dict[str, Callable[[Path], Any]] = {".onnx": _load_onnx}
+MANIFEST = "policy.json"
 
 
 def register_actor_loader(suffix: str, loader: Callable[[Path], Any]) -> None:
-    """Let :meth:`SafePolicy.load` (and :meth:`SafePolicy.default`) read files ending in ``suffix``
-    (e.g. ``".onnx"``) with ``loader(path) -> Actor``.  For the actor issues; none is registered yet."""
+    """Let :meth:`SafePolicy.load` read files ending in ``suffix`` (e.g. ``".pt"``) with
+    ``loader(path) -> Actor`` (``".onnx"`` is built in)."""
     if not suffix.startswith("."):
         raise ValueError(f"suffix must start with '.', got {suffix!r}")
     _LOADERS[suffix.lower()] = loader
@@ -607,39 +618,48 @@ class SafePolicy:
     @classmethod
     def load(cls, path, shield: Any = "default", mode: str = "strict",
              object_capacity: int | None = None) -> "SafePolicy":
-        """A policy from a model file, under ``CBFShield()`` unless ``shield`` is given (None: unshielded).
+        """A policy from a model file (``.onnx``: :class:`~corridor_safe.onnx_actor.OnnxActor`), under
+        ``CBFShield()`` unless ``shield`` is given (None: unshielded).
 
-        Raises FileNotFoundError if the file does not exist and :class:`PolicyUnavailableError` if no
-        loader for its format exists yet (no format is registered yet: see :func:`register_actor_loader`).
+        Raises :class:`~corridor_safe.errors.PolicyFileError` for a missing, unreadable or mismatched file
+        and :class:`PolicyUnavailableError` for a format without a loader.
         """
+        from .errors import PolicyFileError
+
         p = Path(path)
         if not p.is_file():
-            raise FileNotFoundError(f"policy file {str(p)!r} does not exist")
+            raise PolicyFileError(p, "does not exist")
         loader = _LOADERS.get(p.suffix.lower())
         if loader is None:
-            known = ", ".join(sorted(_LOADERS)) or "none yet"
             raise PolicyUnavailableError(
-                f"cannot load policy file {str(p)!r}: no loader for {p.suffix or 'suffix-less'!r} files exists "
-                f"yet (registered formats: {known}; the torch-checkpoint and ONNX actors are still to come). "
-                f"Use SafePolicy(actor, shield) with an Actor, e.g. SafePolicy.scripted().")
+                f"cannot load policy file {str(p)!r}: no loader for {p.suffix or 'suffix-less'!r} files "
+                f"(registered formats: {', '.join(sorted(_LOADERS))}). Export a checkpoint with "
+                f"'corridor-safe export', or use SafePolicy(actor, shield) with your own Actor.")
         return cls(loader(p), _default_shield() if shield == "default" else shield, mode, object_capacity)
 
     @classmethod
-    def default(cls, shield: Any = "default", mode: str = "strict") -> "SafePolicy":
-        """The shipped policy from ``corridor_safe/assets/`` under the shield.
+    def default(cls, shield: Any = "default", mode: str = "strict", precision: str = "int8") -> "SafePolicy":
+        """The shipped policy (``corridor_safe/assets/``, ``precision`` "int8" or "fp32") under the shield.
 
-        Raises :class:`PolicyUnavailableError` while no model file is shipped (the export issue ships one)
-        or while no loader exists for it.
+        Reads the manifest ``policy.json``, checks the model file's SHA-256 against it, then its metadata
+        and inputs (:class:`~corridor_safe.onnx_actor.OnnxActor`); raises
+        :class:`~corridor_safe.errors.PolicyFileError` naming the file and what is wrong.
         """
-        files = sorted(f for f in ASSETS_DIR.iterdir() if f.is_file() and f.suffix.lower() in MODEL_SUFFIXES) \
-            if ASSETS_DIR.is_dir() else []
-        if not files:
-            raise PolicyUnavailableError(
-                f"no shipped policy exists yet: {str(ASSETS_DIR)!r} holds no model file "
-                f"({', '.join('*' + s for s in MODEL_SUFFIXES)}). Use SafePolicy.scripted() for the scripted "
-                f"controller under the shield, or SafePolicy(actor, shield) with your own Actor.")
-        loadable = [f for f in files if f.suffix.lower() in _LOADERS]
-        return cls.load(loadable[0] if loadable else files[0], shield=shield, mode=mode)
+        import json
+
+        from .errors import PolicyFileError
+        from .onnx_actor import OnnxActor
+
+        manifest = ASSETS_DIR / MANIFEST
+        try:
+            entry = json.loads(manifest.read_text())["models"][precision]
+            file, digest = ASSETS_DIR / entry["file"], entry["sha256"]
+        except FileNotFoundError:
+            raise PolicyFileError(manifest, "does not exist: this installation ships no policy") from None
+        except (ValueError, KeyError, TypeError) as exc:
+            raise PolicyFileError(manifest, f"has no valid entry for precision {precision!r} ({exc!r})") from None
+        actor = OnnxActor(file, expected_sha256=digest)
+        return cls(actor, _default_shield() if shield == "default" else shield, mode)
 
     # ------------------------------------------------------------------ one control period
     def act(self, observation: FlightObservation) -> SafeAction:

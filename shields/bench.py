@@ -41,7 +41,7 @@ def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> lis
                 idx = idx[:objects]
                 vel = body_vel[0, idx]
                 views.append(dict(pos=env.pos[0, m].copy(), vel=env.vel[0, m].copy(), a_nom=a_nom[0, m].copy(),
-                                  route_arrays=env.route_arrays, corridor=int(env.corridor[0, m]),
+                                  route=env.routes[0], route_arrays=env.route_arrays, corridor=int(env.corridor[0, m]),
                                   obj_pos=body_pos[0, idx].copy(), obj_vel=vel.copy(), coop=is_uav[idx].copy(),
                                   mobile=~is_uav[idx] & (np.linalg.norm(vel, axis=1) > 1e-9)))
                 if len(views) >= count:

@@ -14,7 +14,7 @@ import corridor_safe
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy, encode_flight
 from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import policy_action_to_local_accel
-from corridor_safe.errors import PolicyUnavailableError
+from corridor_safe.errors import PolicyFileError, PolicyUnavailableError
 from corridor_safe.geometry import CYLINDER, TORUS, Route
 from corridor_safe.policy import (ASSETS_DIR, Actor, BetaActor, ScriptedActor, register_actor_loader,
                                   sensed_objects)
@@ -185,18 +185,13 @@ def test_observation_error_names_field_and_reason():
     assert corridor_safe.ObservationError is ObservationError
 
 
-def test_default_and_load_say_no_policy_ships_yet(tmp_path):
-    shipped = [f for f in ASSETS_DIR.iterdir() if f.suffix in (".onnx", ".pt", ".pth", ".ckpt")] \
-        if ASSETS_DIR.is_dir() else []
-    if not shipped:
-        with pytest.raises(PolicyUnavailableError, match="no shipped policy exists yet.*assets"):
-            SafePolicy.default()
-    model = tmp_path / "policy.onnx"
-    model.write_bytes(b"\x08\x01")
-    with pytest.raises(PolicyUnavailableError, match="policy.onnx.*no loader"):
-        SafePolicy.load(model)
-    with pytest.raises(FileNotFoundError, match="missing.onnx"):
+def test_load_names_missing_and_unknown_files(tmp_path):
+    with pytest.raises(PolicyFileError, match="missing.onnx.*does not exist"):
         SafePolicy.load(tmp_path / "missing.onnx")
+    model = tmp_path / "policy.xyz"
+    model.write_bytes(b"\x08\x01")
+    with pytest.raises(PolicyUnavailableError, match="policy.xyz.*no loader"):
+        SafePolicy.load(model)
 
 
 def test_loader_registry_is_the_extension_point(tmp_path, monkeypatch):

@@ -1,7 +1,7 @@
 """``corridor-safe train``: the subcommand the main CLI mounts with :func:`add_train_parser`.
 
     corridor-safe train --config configs/default.toml [--out DIR]
-    corridor-safe train --resume DIR [--config configs/default.toml]
+    corridor-safe train --resume DIR [--config configs/default.toml] [--keep-training]
 
 A fresh run refuses a directory that already holds a checkpoint; ``--resume DIR`` continues the run in DIR
 with the config stored in its checkpoint (``--config``, if also given, must match it).
@@ -26,6 +26,9 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run whose checkpoint is in DIR")
     p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
                    help="fly rollouts through the CBF-QP shield (overrides the config's `shield`)")
+    p.add_argument("--keep-training", action="store_true",
+                   help="with --resume: go on after the curriculum's last milestone (overrides the config's "
+                        "stop_at_curriculum_end) until total_iterations or Ctrl-C/SIGTERM")
     p.set_defaults(func=cmd_train)
     return p
 
@@ -46,13 +49,16 @@ def cmd_train(args: argparse.Namespace) -> None:
     else:
         if args.config is None:
             raise ValueError("give --config FILE.toml (or --resume DIR)")
+        if args.keep_training:
+            raise ValueError("--keep-training applies to --resume only")
         config = load_config(args.config)
         if args.shield is not None:
             config = dataclasses.replace(config, shield=args.shield)
         out = args.out if args.out is not None else Path("runs") / args.config.stem
         if (out / CHECKPOINT).exists():
             raise ValueError(f"{out} already holds a checkpoint: resume it with --resume {out} or choose --out")
-    summary = run_training(config, out, resume=args.resume is not None)
+    summary = run_training(config, out, resume=args.resume is not None,
+                           stop_at_curriculum_end=False if args.keep_training else None)
     print(json.dumps({"out": str(out), **summary}, indent=2))
     if summary["interrupted"]:
         print(f"interrupted; continue with: corridor-safe train --resume {out}")

@@ -40,22 +40,15 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Beta
 
-from corridor_safe.observation import CORRIDOR_DIM, CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, EncodedObservation
+from corridor_safe.observation import (CORRIDOR_DIM, CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, EncodedObservation,
+                                       trim_objects)
 
 from .config import TrainConfig
 
 __all__ = ["FAMILIES", "PolicyNet", "HTransRL", "HD", "DS", "NNO", "make_model", "to_tensors",
-           "trim_objects", "beta_distribution", "parameter_count"]
+           "beta_distribution", "parameter_count"]
 
 Tensors = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
-
-
-def trim_objects(obs: EncodedObservation) -> EncodedObservation:
-    """Drop object columns beyond the batch's largest valid count (objects are nearest-first, valid first),
-    so no compute is spent on padding."""
-    k = int(obs.object_valid.sum(axis=-1).max(initial=0))
-    return EncodedObservation(obs.self_state, obs.corridors, obs.corridor_valid, obs.objects[..., :k, :],
-                              obs.object_valid[..., :k])
 
 
 def to_tensors(obs: EncodedObservation) -> Tensors:

@@ -43,11 +43,11 @@ from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import ARRIVED, CorridorEnv, EpisodeOutcome, policy_action_to_local_accel
 from corridor_safe.geometry import rotate_into, span_and_wall
 from corridor_safe.kinematics import norm3
-from corridor_safe.observation import EncodedObservation
+from corridor_safe.observation import EncodedObservation, trim_objects
 from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 
 from .config import TrainConfig
-from .models import PolicyNet, beta_distribution, to_tensors, trim_objects
+from .models import PolicyNet, beta_distribution, to_tensors
 
 __all__ = ["beta_action_from_local_accel", "remaining_route_length", "make_env", "Curriculum", "Rollout",
            "collect_rollout", "ppo_update", "make_optimizer", "set_learning_rate", "scripted_dataset",

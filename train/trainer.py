@@ -107,14 +107,17 @@ def _progress_bar(total: int, initial: int):
 
 
 def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
-                 max_iterations: int | None = None) -> dict:
+                 max_iterations: int | None = None, stop_at_curriculum_end: bool | None = None) -> dict:
     """Train ``config.model`` into ``out_dir``; with ``resume``, continue from ``out_dir/checkpoint.pt``.
 
-    ``max_iterations`` bounds the iterations run by this call (the run can be resumed later).  Returns a
+    ``max_iterations`` bounds the iterations run by this call (the run can be resumed later);
+    ``stop_at_curriculum_end`` (None: the config's) False keeps training at zeta_max after the last
+    milestone (``--keep-training``; the config, and so the checkpoint, are unchanged).  Returns a
     summary: iteration, agent_steps, seconds, zeta, arrival_rate, curriculum_finished, interrupted.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    stop_at_end = config.stop_at_curriculum_end if stop_at_curriculum_end is None else stop_at_curriculum_end
     torch.set_num_threads(config.num_threads)
     torch.manual_seed(config.seed)  # the initial weights; a resumed run restores its RNG state below
     model = make_model(config.model, config)
@@ -167,7 +170,7 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     try:
         with _interruptible():
             while (counters["iteration"] < config.total_iterations
-                   and not (config.stop_at_curriculum_end and curriculum.finished)
+                   and not (stop_at_end and curriculum.finished)
                    and (max_iterations is None or counters["iteration"] - first < max_iterations)):
                 it = counters["iteration"]
                 t0 = time.perf_counter()

@@ -1,0 +1,93 @@
+"""Package a trained run as the shipped policy: ONNX export, int8 quantization, the asset manifest, and
+the training report (curves as PNG, figures as JSON), all under ``corridor_safe/assets/``.
+
+    python -m corridor_safe.export.ship --run training/default
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from corridor_safe.io import write_json_atomic
+from corridor_safe.onnx_actor import file_sha256
+from corridor_safe.policy import ASSETS_DIR, MANIFEST
+
+__all__ = ["write_manifest", "training_report", "ship"]
+
+
+def write_manifest(assets: Path, models: dict[str, Path], metadata: dict) -> dict:
+    """``policy.json``: for each precision the file name and SHA-256, plus the model's provenance."""
+    manifest = {"models": {label: {"file": p.name, "sha256": file_sha256(p), "bytes": p.stat().st_size}
+                           for label, p in models.items()},
+                "metadata": {k: v for k, v in metadata.items() if k != "config"}}
+    write_json_atomic(assets / MANIFEST, manifest)
+    return manifest
+
+
+def training_report(run: Path, out_png: Path, out_json: Path) -> dict:
+    """Arrival rate and zeta against agent-steps and wall-clock from ``run/progress.jsonl``; the JSON holds
+    the steps and seconds at which each zeta level was first trained on."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records = [json.loads(line) for line in (run / "progress.jsonl").read_text().splitlines() if line.strip()]
+    first: dict[str, dict] = {}
+    for r in records:
+        first.setdefault(f"{r['zeta']:.1f}", {"iteration": r["iteration"], "agent_steps": r["agent_steps"],
+                                             "seconds": r["seconds"]})
+    steps = [r["agent_steps"] / 1e6 for r in records]
+    hours = [r["seconds"] / 3600 for r in records]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharey="row")
+    for col, (x, label) in enumerate(((steps, "agent-steps (millions)"), (hours, "training wall-clock (hours, 2 cores)"))):
+        axes[0, col].plot(x, [r["arrival_rate"] for r in records], lw=0.6, alpha=0.5, label="iteration")
+        axes[0, col].plot(x, [r["window_arrival_rate"] for r in records], lw=1.4, label="last 50 episodes")
+        axes[1, col].step(x, [r["zeta"] for r in records], where="post", color="C3")
+        axes[1, col].set_xlabel(label)
+    axes[0, 0].set_ylabel("arrival rate (training routes)")
+    axes[1, 0].set_ylabel("curriculum level zeta")
+    axes[0, 0].legend(loc="lower right")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    last = records[-1]
+    fig.suptitle(f"{run.name}: {last['iteration']} iterations, {last['agent_steps'] / 1e6:.2f} M agent-steps, "
+                 f"{last['seconds'] / 3600:.2f} h")
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    summary = {"run": str(run), "iterations": last["iteration"], "agent_steps": last["agent_steps"],
+               "seconds": last["seconds"], "final_zeta": last["zeta"],
+               "final_window_arrival_rate": last["window_arrival_rate"], "first_iteration_at_zeta": first,
+               "curve": [{k: r[k] for k in ("iteration", "agent_steps", "seconds", "zeta", "arrival_rate",
+                                            "window_arrival_rate")} for r in records]}
+    write_json_atomic(out_json, summary)
+    return summary
+
+
+def ship(run: Path, assets: Path = ASSETS_DIR, name: str = "htransrl_t") -> dict:
+    from .exporter import export_onnx, load_trained
+    from .quantize import quantize_model
+
+    trained = load_trained(run)
+    fp32, int8 = assets / f"{name}.fp32.onnx", assets / f"{name}.int8.onnx"
+    metadata = export_onnx(trained, fp32)
+    quantized = quantize_model(fp32, int8, "dynamic")
+    manifest = write_manifest(assets, {"int8": int8, "fp32": fp32}, metadata)
+    report = training_report(run, assets / "training_report.png", assets / "training_report.json")
+    return {"manifest": manifest, "quantize": quantized, "training": {k: v for k, v in report.items() if k != "curve"}}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--run", type=Path, required=True, help="training run directory")
+    parser.add_argument("--assets", type=Path, default=ASSETS_DIR)
+    args = parser.parse_args(argv)
+    print(json.dumps(ship(args.run, args.assets), indent=2))
+
+
+if __name__ == "__main__":
+    main()

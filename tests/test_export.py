@@ -1,0 +1,232 @@
+"""Export to ONNX, int8 quantization, the ONNX actor's checks, the shipped policy, the demo."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+from corridor_safe.cli import main
+from corridor_safe.controllers import LearnedController
+from corridor_safe.env import CorridorEnv
+from corridor_safe.errors import PolicyFileError
+from corridor_safe.evaluation import SafePolicyController
+from corridor_safe.export.exporter import export_onnx, load_trained, set_metadata
+from corridor_safe.export.parity import parity_report, simulator_observations
+from corridor_safe.export.quantize import count_ops, quantize_model
+from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
+from corridor_safe.policy import ASSETS_DIR, MANIFEST, SafePolicy
+from corridor_safe.shields import STATUSES, CBFShield
+from corridor_safe.train import trainer
+from corridor_safe.train.config import load_config
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = load_config(REPO / "configs" / "smoke.toml")
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A smoke-trained model (one iteration), exported and dynamically quantized."""
+    run = tmp_path_factory.mktemp("run")
+    trainer.run_training(replace(SMOKE, total_iterations=1), run)
+    trained = load_trained(run)
+    fp32 = run / "actor.onnx"
+    metadata = export_onnx(trained, fp32)
+    int8 = run / "actor.int8.onnx"
+    summary = quantize_model(fp32, int8, "dynamic")
+    return trained, fp32, int8, metadata, summary
+
+
+def test_exported_graph_has_symbolic_dims_metadata_and_passes_the_checker(exported):
+    trained, fp32, _, metadata, _ = exported
+    model = onnx.load(str(fp32))
+    onnx.checker.check_model(model, full_check=True)
+    dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in model.graph.input}
+    assert list(dims) == list(INPUT_NAMES)
+    assert dims["self_state"] == ["batch", 6] and dims["objects"] == ["batch", "objects", 10]
+    assert dims["object_valid"] == ["batch", "objects"] and dims["corridors"] == ["batch", 4, 15]
+    stored = {p.key: p.value for p in model.metadata_props}
+    assert stored["model_family"] == "HTransRL-T" and stored["obs_spec_version"] == "1"
+    assert stored["weights_sha256"] == metadata["weights_sha256"] and len(stored["weights_sha256"]) == 64
+    assert stored["training_iteration"] == "1" and stored["precision"] == "fp32"
+
+
+def test_parity_with_torch_on_simulator_observations(exported):
+    trained, fp32, *_ = exported
+    report = parity_report(trained.model, fp32, observations=1000)
+    assert report["observations"] == 1000
+    assert report["class_counts"]["0-0"] > 0 and report["class_counts"]["1-1"] > 0
+    assert report["class_counts"][">=9"] > 0 and report["max_objects"] >= 9
+    assert report["max_abs_diff_mean"] <= 1e-5 and report["max_rel_diff_beta"] <= 1e-5
+
+
+def test_dynamic_int8_quantizes_every_weight_matmul(exported):
+    _, fp32, int8, _, summary = exported
+    fp32_model = onnx.load(str(fp32))
+    weights = {t.name for t in fp32_model.graph.initializer}
+    nodes = fp32_model.graph.node
+    weight_matmuls = sum(1 for n in nodes if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input))
+    activation_matmuls = sum(1 for n in nodes if n.op_type == "MatMul" and not any(i in weights for i in n.input))
+    ops = count_ops(int8)
+    # every Linear (Gemm for 2-D inputs, which pre-processing turns into MatMul + Add) becomes MatMulInteger
+    assert weight_matmuls > 0 and ops.get("MatMulInteger", 0) == weight_matmuls == summary["MatMulInteger"]
+    assert ops.get("MatMul", 0) == activation_matmuls  # attention scores and values stay float
+    assert summary["int8_bytes"] < summary["fp32_bytes"]
+
+
+def test_int8_actor_acts_inside_the_action_domain(exported):
+    actor = OnnxActor(exported[2])
+    assert actor.precision == "int8-dynamic"
+    obs = simulator_observations(200, seed=1)
+    mean = actor.action_mean_batch(obs)
+    alpha, beta, _ = actor.outputs_batch(obs)
+    assert mean.shape == (200, 3) and np.all((mean >= 0) & (mean <= 1)) and np.all(alpha >= 1) and np.all(beta >= 1)
+    fp32 = OnnxActor(exported[1]).action_mean_batch(obs)
+    assert np.abs(mean - fp32).max() < 0.1  # a coarse sanity bound; closed-loop figures decide
+
+
+def _rewrite(src: Path, dst: Path, edit) -> Path:
+    model = onnx.load(str(src))
+    edit(model)
+    dst.write_bytes(model.SerializeToString())
+    return dst
+
+
+def test_wrong_truncated_and_mismatched_files_are_rejected_by_name(exported, tmp_path):
+    fp32 = exported[1]
+    with pytest.raises(PolicyFileError, match="nothing.onnx: does not exist"):
+        OnnxActor(tmp_path / "nothing.onnx")
+    cut = tmp_path / "cut.onnx"
+    cut.write_bytes(fp32.read_bytes()[:5000])
+    with pytest.raises(PolicyFileError, match="cut.onnx: is not a loadable ONNX model"):
+        OnnxActor(cut)
+    with pytest.raises(PolicyFileError, match="SHA-256"):
+        OnnxActor(fp32, expected_sha256="0" * 64)
+
+    def old_spec(m):
+        meta = {p.key: p.value for p in m.metadata_props}
+        set_metadata(m, dict(meta, obs_spec_version="0"))
+
+    with pytest.raises(PolicyFileError, match="spec version 0"):
+        OnnxActor(_rewrite(fp32, tmp_path / "old.onnx", old_spec))
+    with pytest.raises(PolicyFileError, match="lacks the corridor_safe metadata"):
+        OnnxActor(_rewrite(fp32, tmp_path / "bare.onnx", lambda m: set_metadata(m, {})))
+
+    def rename_input(m):
+        old = m.graph.input[0].name
+        m.graph.input[0].name = "state"
+        for node in m.graph.node:
+            node.input[:] = ["state" if i == old else i for i in node.input]
+
+    with pytest.raises(PolicyFileError, match="has inputs.*'state'"):
+        OnnxActor(_rewrite(fp32, tmp_path / "renamed.onnx", rename_input))
+
+
+@pytest.mark.parametrize("which", ["fp32", "int8"])
+def test_learned_controller_and_safe_policy_fly_the_same_commands(exported, which):
+    """On the same states, the batched evaluation path (LearnedController + filter_batch) and per-UAV
+    SafePolicy.act() give the same commands up to rounding and solver tolerance, and the same shield statuses (polished or
+    not aside; int8:
+    one call per UAV, since dynamic quantization scales activations per call).  Whole episodes are not
+    compared: rounding differences grow along a trajectory."""
+    actor = OnnxActor(exported[1] if which == "fp32" else exported[2])
+    batched = LearnedController(actor.action_mean_batch, one_at_a_time=which == "int8")
+    shield = CBFShield()
+    per_uav = SafePolicyController(SafePolicy(actor, CBFShield()))
+    env = CorridorEnv(num_envs=2, num_uavs=6, patterns=("cttct",), static_ncfos=2, mobile_ncfos=1)
+    env.reset(seed=3)
+    compared = 0
+    for _ in range(60):
+        flying = env.flying
+        if not flying.any():
+            break
+        reference = shield.filter_batch(env, batched(env))
+        onboard = per_uav(env)
+        # float32 rounding in the actor, then OSQP's own tolerance (its warm starts differ between the two)
+        assert np.abs(reference.accel - onboard.accel)[flying].max() < 1e-4
+        same_kind = lambda status: np.where(status == STATUSES.index("solved_polished"), STATUSES.index("solved"), status)
+        assert np.array_equal(same_kind(reference.status[flying]), same_kind(onboard.status[flying]))
+        compared += int(flying.sum())
+        env.step(reference.accel)
+    assert compared > 300
+
+
+def test_export_and_quantize_commands(exported, tmp_path, capsys):
+    run = exported[0].source.parent
+    out = tmp_path / "cli.onnx"
+    assert main(["export", "--checkpoint", str(run), "--out", str(out), "--parity-observations", "100"]) == 0
+    assert "parity with torch" in capsys.readouterr().out
+    report = tmp_path / "q.json"
+    assert main(["quantize", "--model", str(out), "--out", str(tmp_path / "cli.int8.onnx"), "--json", str(report)]) == 0
+    assert json.loads(report.read_text())["results"][0]["MatMulInteger"] > 0
+    assert main(["quantize", "--model", str(tmp_path / "cli.int8.onnx"), "--out", str(tmp_path / "x.onnx")]) == 2
+    assert "already quantized" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- the shipped policy
+def test_shipped_manifest_matches_the_files():
+    manifest = json.loads((ASSETS_DIR / MANIFEST).read_text())
+    for label in ("int8", "fp32"):
+        entry = manifest["models"][label]
+        assert file_sha256(ASSETS_DIR / entry["file"]) == entry["sha256"], label
+    actor = SafePolicy.default().actor
+    assert actor.precision == "int8-dynamic" and actor.family == "HTransRL-T"
+    assert actor.metadata["curriculum_zeta"] == "1" and actor.metadata["curriculum_finished"] == "true"
+    assert (ASSETS_DIR / "training_report.png").is_file() and (ASSETS_DIR / "training_report.json").is_file()
+
+
+DEFAULT_NO_TORCH = textwrap.dedent("""
+    import importlib.abc, sys
+
+    class BlockTorch(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "torch" or name.startswith("torch."):
+                raise ImportError("torch is blocked in this test")
+            return None
+
+    sys.meta_path.insert(0, BlockTorch())
+    import numpy as np
+    from corridor_safe import FlightObservation, SafePolicy
+    from corridor_safe.geometry import Route
+
+    route = Route.generate("cttcttc", 1.0, np.random.default_rng(0))
+    point, tangent = route[0].point_at(2.0)
+    policy = SafePolicy.default()
+    action = policy.act(FlightObservation(point, 0.5 * tangent, route, 0, point + [[0.3, 0.2, 2.0]],
+                                          [[0.0, 0.0, -0.5]], [True]))
+    assert np.all(np.isfinite(action.accel)) and np.linalg.norm(action.accel) <= 0.3 + 1e-9
+    assert action.objects_to_model == 1 and action.inference_us > 0
+    assert not [m for m in sys.modules if m == "torch" or m.startswith("torch.")]
+    print("DEFAULT-NO-TORCH-OK", action.status, policy.actor.precision)
+""")
+
+
+def test_shipped_policy_acts_without_torch():
+    proc = subprocess.run([sys.executable, "-c", DEFAULT_NO_TORCH], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "DEFAULT-NO-TORCH-OK" in proc.stdout and "int8-dynamic" in proc.stdout
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo.json"
+    assert main(["demo", "--episodes", "2", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "SafePolicy.act() latency" in text
+    data = json.loads(out.read_text())
+    shields = [r["shield"] for r in data["results"]]
+    assert shields == [False, True] and all(r["episodes"] == 2 and r["uavs"] == 12 for r in data["results"])
+    assert data["results"][1]["shield_interventions"] >= 0 and data["latency"]
+    assert data["model_metadata"]["precision"] == "int8-dynamic"
+
+
+def test_evaluate_flies_the_default_policy(capsys):
+    assert main(["evaluate", "--controller", "default", "--path", "cttcttc", "--uavs", "6", "--episodes", "2"]) == 0
+    assert "cttcttc" in capsys.readouterr().out
