@@ -37,8 +37,8 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
         counter = iter(range(1 << 30))
         return lambda: RandomController(seed=np.random.SeedSequence([seed, next(counter)]))
     if name == "default" or name.lower().endswith(".onnx"):
-        actor = load_onnx_actor(name)
-        return lambda: LearnedController(actor.action_mean_batch)
+        actor = load_onnx_actor(name)  # one call per UAV, as on board (see LearnedController.one_at_a_time)
+        return lambda: LearnedController(actor.action_mean_batch, one_at_a_time=True)
     from pathlib import Path
 
     if Path(name).exists():  # a training run directory or its checkpoint.pt (needs the train extra)

@@ -27,8 +27,10 @@ and handled by soft rows: no guarantee is claimed for them.
 
 Speed: ``v_hat . v+ <= sqrt(v_cap^2 - a_max^2)`` (v_hat = v / |v|) bounds |v+| by v_cap for every
 |a| <= a_max, since |v+|^2 = (v_hat . v+)^2 + |a_perp|^2.  With ``sensing_guarantee`` v_cap is chosen so
-that the stop segment plus D fits inside the sensing radius: an object first sensed at the edge of the
-sensing sphere is never already on the segment.
+that one step of travel plus the next stop segment plus D fits inside the sensing radius: a static object
+(or a UAV closing at no more than v_cap, as in one-way traffic) that was not sensed before this step is
+never within D of the new stop segment when it is first sensed.  Two UAVs closing head-on faster than
+v_cap from beyond the sensing radius are not covered (see ``cbf-notes``: braking alone needs 7.9 m there).
 """
 
 from __future__ import annotations
@@ -97,11 +99,14 @@ class ShieldConfig:
         normals, circum = ball_polytope(self.accel_faces)
         h_a = s.a_max / circum  # the polytope's inradius: every |a| <= h_a is admissible
         if self.sensing_guarantee:
-            # v_cap = h_a / kappa and T_b(kappa) * v_cap = L  =>  L kappa^2 + (h_a dt / 2) kappa - h_a = 0.
-            reach = s.sensing_radius - self.sensing_margin - self.collision_distance
-            b = 0.5 * h_a * s.dt
-            kappa = (-b + math.sqrt(b * b + 4.0 * reach * h_a * s.dt)) / (2.0 * reach * s.dt) * s.dt
-            v_cap = min(s.v_max, h_a / kappa)
+            # An object unsensed now is farther than R_s; after one step the UAV has moved up to
+            # v_cap dt + a_max dt^2 / 2 and its new stop segment reaches T_b v_cap beyond that, so
+            # (dt + T_b) v_cap <= R_s - margin - D - a_max dt^2 / 2 keeps it >= D from the new segment.
+            # With kappa = h_a / v_cap, T_b = v_cap / h_a - dt / 2:  v_cap^2 / h_a + v_cap dt / 2 = reach.
+            reach = (s.sensing_radius - self.sensing_margin - self.collision_distance
+                     - 0.5 * s.a_max * s.dt * s.dt)
+            half = 0.5 * s.dt
+            v_cap = min(s.v_max, 0.5 * h_a * (-half + math.sqrt(half * half + 4.0 * reach / h_a)))
         else:
             v_cap = s.v_max
         kappa = h_a / v_cap  # the strongest linear braking the polytope admits at v_cap

@@ -31,11 +31,11 @@ def test_shielded_flight_has_no_violations(policy, uavs, path):
     assert r["shield_interventions"] > 0
 
 
-@pytest.mark.xfail(strict=True, reason="known violation, open in the shield issue: at step 9 UAV 6's QP is "
-                   "infeasible, linear braking breaks a cooperative-pair row, and the relaxed escape collides")
 def test_known_pair_collision_episode_stays_collision_free():
-    """Episode 81 of episode_seeds(0, 300) on cttcttcttc with 12 UAVs: the first UAV-UAV collision found
-    in the 300-episode table.  Fails today; strict xfail turns into an error once it is fixed."""
+    """Episode 81 of episode_seeds(0, 300) on cttcttcttc with 12 UAVs, the first UAV-UAV collision found
+    in the 300-episode table: a static object first sensed at step 9 already lay within D of UAV 6's stop
+    segment (the speed cap ignored one step of travel toward it), its relaxed escape broke a pair row and
+    UAVs 3 and 6 collided at step 10.  The speed cap now includes that step."""
     from corridor_safe import CorridorEnv
     from corridor_safe.env import COLLIDED_UAV
     from corridor_safe.evaluation import episode_seeds

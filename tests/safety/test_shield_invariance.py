@@ -62,3 +62,29 @@ def test_one_step_invariance(max_objects, seed, kind):
     res, obj_accel = shielded_step(state, kind, rng)
     problems = step_checks(SHIELD, state, res.accel, obj_accel)
     assert not problems, (res.status, problems)
+
+
+@settings(max_examples=2000, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
+def test_an_object_first_sensed_after_a_step_is_clear_of_the_new_stop_segment(seed, kind):
+    """The sensing horizon: a static object just beyond the sensing radius (unseen by the shield) in any
+    direction, most often ahead; after one shielded step it is sensed, and the new state must already be
+    in the safe set with respect to it (its relative stop segment at least D away)."""
+    rng = np.random.default_rng(seed)
+    state = random_safe_state(SHIELD, rng, max_objects=0)
+    cfg = SHIELD.config
+    pos, vel = state["pos"], state["vel"]
+    ahead = vel / max(np.linalg.norm(vel), 1e-9) if rng.uniform() < 0.7 else rng.normal(size=3)
+    ahead = ahead + rng.normal(scale=0.2, size=3)
+    ahead /= max(np.linalg.norm(ahead), 1e-9)
+    obstacle = pos + ahead * (cfg.scenario.sensing_radius + 1e-6)
+    res, _ = shielded_step(state, kind, rng)  # no objects sensed yet
+    p1 = pos + vel * cfg.scenario.dt + 0.5 * res.accel * cfg.scenario.dt ** 2
+    v1 = vel + res.accel * cfg.scenario.dt
+    sensed = np.linalg.norm(obstacle - p1) <= cfg.scenario.sensing_radius
+    rel_start, rel_end = p1 - obstacle, p1 - obstacle + cfg.t_stop * v1
+    w = rel_end - rel_start
+    t = np.clip(-(rel_start @ w) / max(w @ w, 1e-300), 0.0, 1.0)
+    clearance = float(np.linalg.norm(rel_start + t * w))
+    assert not sensed or clearance >= cfg.collision_distance - 1e-9, (clearance, res.status)
