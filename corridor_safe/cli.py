@@ -295,8 +295,13 @@ def cmd_quantize(args) -> None:
         raise CliError(f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})") from None
     summary = quantize_model(args.model, args.out, args.method, args.calibration_episodes)
     print(f"wrote {args.out}: int8 ({args.method}), {summary['int8_bytes']:,} bytes (fp32 "
-          f"{summary['fp32_bytes']:,}); {summary['MatMulInteger']} MatMulInteger, {summary['float_MatMul']} "
-          f"MatMul kept in float (activation x activation); float op types left: {', '.join(summary['kept_float'])}")
+          f"{summary['fp32_bytes']:,}); {summary['weight_linears'] - summary['float_linears']} of "
+          f"{summary['weight_linears']} linear layers int8, {summary['float_linears']} kept in float "
+          f"({', '.join(summary['float_layers'])}); attention's activation x activation products "
+          f"{'stay float' if args.method == 'dynamic' else 'are QDQ-quantized too'}")
+    err = summary["action_error_vs_fp32"]
+    print(f"action error vs fp32 over {err['observations']} simulator observations (batch 1, [0, 1] scale): "
+          f"p50 {err['p50']:.2e}, p99 {err['p99']:.2e}, max {err['max']:.2e}")
     _write_json(args.json, "quantize", [summary])
 
 

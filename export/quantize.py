@@ -5,11 +5,12 @@
   are quantized per call, so no calibration); LayerNorm, Softmax, the attention's activation x activation
   MatMuls and the Beta output (softplus, division) stay in float.
 * ``static``: QDQ format, calibrated (MinMax) on observations from the policy's own rollouts
-  (:func:`calibration_observations`), with only MatMul/Gemm quantized (quantizing every op cost accuracy and
-  time in the measurements of ``export-notes.md``).
+  (:func:`calibration_observations`), with only MatMul/Gemm quantized - the attention's activation products
+  included (quantizing every op cost accuracy and time in the measurements of ``export-notes.md``).
 
-The metadata of the source file is carried over, with ``precision`` set to ``int8-dynamic`` or
-``int8-static`` and the op types kept in float listed in ``kept_float``.
+Kept in float in both: the token-embedding layers (:data:`FLOAT_SCOPES`), whose inputs are the raw
+mixed-scale features.  The metadata of the source file is carried over, with ``precision`` set to
+``int8-dynamic`` or ``int8-static`` and the float layers listed in ``float_layers``.
 """
 
 from __future__ import annotations
@@ -27,9 +28,13 @@ from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor
 
 from .exporter import save_model, set_metadata
 
-__all__ = ["METHODS", "quantize_model", "count_ops", "calibration_observations"]
+__all__ = ["METHODS", "quantize_model", "count_ops", "calibration_observations", "action_error"]
 
 METHODS = ("dynamic", "static")
+# Layers kept in float: the corridor- and object-token embeddings see the raw, mixed-scale encoder features
+# of many tokens under one int8 activation scale; quantizing them cost ~2.7x in action error (measured on
+# the shipped model, 1000 observations: p99 0.039 -> 0.015).
+FLOAT_SCOPES = ("model.corridor_embed", "model.object_embed")
 CALIBRATION_SEED = 1_000_003  # calibration episodes are seeded apart from evaluation seeds (0, 1, ...)
 
 
@@ -67,6 +72,20 @@ def calibration_observations(model: str | Path, episodes: int, uavs: int = 12, p
     return batches
 
 
+def action_error(reference: str | Path, candidate: str | Path, observations: int = 1000, seed: int = 2) -> dict:
+    """|difference| of the deterministic action (Beta domain, [0, 1]) between two ONNX actors on simulator
+    observations, one call per observation (batch 1, as on board): p50 / p99 / max over observations of
+    the largest component difference."""
+    from .observations import simulator_observations
+
+    obs = simulator_observations(observations, seed)
+    a, b = OnnxActor(reference, warmup=1), OnnxActor(candidate, warmup=1)
+    diffs = np.array([np.abs(a.action_mean_batch(trim_objects(obs[i:i + 1]))
+                             - b.action_mean_batch(trim_objects(obs[i:i + 1]))).max() for i in range(len(obs.self_state))])
+    return {"observations": len(diffs), "p50": float(np.percentile(diffs, 50)), "p99": float(np.percentile(diffs, 99)),
+            "max": float(diffs.max())}
+
+
 class _Reader:
     """onnxruntime CalibrationDataReader over recorded observation batches."""
 
@@ -82,8 +101,49 @@ class _Reader:
         return dict(zip(INPUT_NAMES, arrays))
 
 
+def weight_linears(model: str | Path) -> int:
+    """MatMul/Gemm nodes with a weight (initializer) operand: the model's linear layers."""
+    import onnx
+
+    proto = onnx.load(str(model))
+    weights = {t.name for t in proto.graph.initializer}
+    return sum(1 for n in proto.graph.node if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input))
+
+
+def float_weight_linears(model: str | Path) -> list[str]:
+    """Names of the MatMul/Gemm nodes that still multiply by a float32 weight (not quantized)."""
+    import onnx
+
+    proto = onnx.load(str(model))
+    float_weights = {t.name for t in proto.graph.initializer if t.data_type == onnx.TensorProto.FLOAT}
+    return [n.name for n in proto.graph.node if n.op_type in ("MatMul", "Gemm")
+            and any(i in float_weights for i in n.input)]
+
+
+def nodes_in_scopes(model: str | Path, scopes) -> list[str]:
+    """Names of the weight MatMul/Gemm nodes that the torch exporter placed under any of ``scopes``."""
+    import json as _json
+
+    import onnx
+
+    proto = onnx.load(str(model))
+    weights = {t.name for t in proto.graph.initializer}
+    names = []
+    for node in proto.graph.node:
+        if node.op_type not in ("MatMul", "Gemm") or not any(i in weights for i in node.input):
+            continue
+        meta = {p.key: p.value for p in node.metadata_props}
+        try:
+            node_scopes = _json.loads(meta.get("pkg.torch.onnx.name_scopes", "[]").replace("'", '"'))
+        except ValueError:
+            node_scopes = []
+        if any(sc in scopes for sc in node_scopes):
+            names.append(node.name)
+    return names
+
+
 def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
-                   calibration_episodes: int = 20) -> dict:
+                   calibration_episodes: int = 20, float_scopes=FLOAT_SCOPES) -> dict:
     """Write the int8 version of the fp32 ONNX actor ``model`` to ``out`` (atomically); returns a summary
     (method, sizes, MatMulInteger / QuantizeLinear counts, op types kept in float)."""
     import onnx
@@ -97,31 +157,31 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
     source = OnnxActor(model, warmup=1)  # checks the file first: clear errors for wrong input
     if source.precision != "fp32":
         raise ValueError(f"{model} is already quantized (precision {source.precision}); quantize the fp32 export")
+    keep_float = nodes_in_scopes(model, float_scopes)
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(model), str(pre), skip_symbolic_shape=False)
         raw = Path(tmp) / "int8.onnx"
         if method == "dynamic":
             quantize_dynamic(str(pre), str(raw), per_channel=True, weight_type=QuantType.QInt8,
-                             op_types_to_quantize=["MatMul"])
+                             op_types_to_quantize=["MatMul"], nodes_to_exclude=keep_float)
         else:
             if calibration_episodes < 1:
                 raise ValueError("--calibration-episodes must be >= 1 for static quantization")
             reader = _Reader(calibration_observations(model, calibration_episodes))
             quantize_static(str(pre), str(raw), reader, quant_format=QuantFormat.QDQ, per_channel=True,
                             activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
-                            op_types_to_quantize=["MatMul", "Gemm"], calibrate_method=CalibrationMethod.MinMax)
+                            op_types_to_quantize=["MatMul", "Gemm"], calibrate_method=CalibrationMethod.MinMax,
+                            nodes_to_exclude=keep_float)
         proto = onnx.load(str(raw))
-    ops = {}
+    ops: dict[str, int] = {}
     for node in proto.graph.node:
         ops[node.op_type] = ops.get(node.op_type, 0) + 1
-    float_ops = sorted(op for op in ops if op in ("LayerNormalization", "Softmax", "Softplus", "Div", "MatMul",
-                                                  "Gemm", "Add", "Mul", "Relu", "Where"))
-    metadata = dict(source.metadata, precision=f"int8-{method}", kept_float=",".join(float_ops),
+    metadata = dict(source.metadata, precision=f"int8-{method}", float_layers=",".join(float_scopes),
                     quantized_from=source.metadata.get("weights_sha256", ""))
     set_metadata(proto, metadata)
     save_model(proto, out)
     return {"method": method, "model": str(model), "out": str(out), "fp32_bytes": model.stat().st_size,
-            "int8_bytes": Path(out).stat().st_size, "MatMulInteger": ops.get("MatMulInteger", 0),
-            "QuantizeLinear": ops.get("QuantizeLinear", 0) + ops.get("DynamicQuantizeLinear", 0),
-            "float_MatMul": ops.get("MatMul", 0), "kept_float": float_ops}
+            "int8_bytes": Path(out).stat().st_size, "weight_linears": weight_linears(model),
+            "float_linears": len(float_weight_linears(out)), "float_layers": list(float_scopes),
+            "MatMulInteger": ops.get("MatMulInteger", 0), "action_error_vs_fp32": action_error(model, out)}

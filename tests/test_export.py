@@ -19,8 +19,9 @@ from corridor_safe.env import CorridorEnv
 from corridor_safe.errors import PolicyFileError
 from corridor_safe.evaluation import SafePolicyController
 from corridor_safe.export.exporter import export_onnx, load_trained, set_metadata
-from corridor_safe.export.parity import parity_report, simulator_observations
-from corridor_safe.export.quantize import count_ops, quantize_model
+from corridor_safe.export.observations import simulator_observations
+from corridor_safe.export.parity import parity_report
+from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
 from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
 from corridor_safe.policy import ASSETS_DIR, MANIFEST, SafePolicy
 from corridor_safe.shields import STATUSES, CBFShield
@@ -67,18 +68,23 @@ def test_parity_with_torch_on_simulator_observations(exported):
     assert report["max_abs_diff_mean"] <= 1e-5 and report["max_rel_diff_beta"] <= 1e-5
 
 
-def test_dynamic_int8_quantizes_every_weight_matmul(exported):
+def test_dynamic_int8_quantizes_every_linear_layer_but_the_token_embeddings(exported):
     _, fp32, int8, _, summary = exported
     fp32_model = onnx.load(str(fp32))
     weights = {t.name for t in fp32_model.graph.initializer}
     nodes = fp32_model.graph.node
-    weight_matmuls = sum(1 for n in nodes if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input))
+    linears = sum(1 for n in nodes if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input))
     activation_matmuls = sum(1 for n in nodes if n.op_type == "MatMul" and not any(i in weights for i in n.input))
+    kept = float_weight_linears(int8)
+    # corridor and object embeddings: 2 Linear layers each (embed_hidden has one hidden layer)
+    assert len(kept) == 2 * len(FLOAT_SCOPES) == summary["float_linears"]
     ops = count_ops(int8)
-    # every Linear (Gemm for 2-D inputs, which pre-processing turns into MatMul + Add) becomes MatMulInteger
-    assert weight_matmuls > 0 and ops.get("MatMulInteger", 0) == weight_matmuls == summary["MatMulInteger"]
-    assert ops.get("MatMul", 0) == activation_matmuls  # attention scores and values stay float
+    # every other Linear (Gemm for 2-D inputs, which pre-processing turns into MatMul + Add) is MatMulInteger
+    assert linears == summary["weight_linears"] > len(kept)
+    assert ops.get("MatMulInteger", 0) == linears - len(kept) == summary["MatMulInteger"]
+    assert ops.get("MatMul", 0) == activation_matmuls + sum(1 for k in kept if "MatMul" in k)
     assert summary["int8_bytes"] < summary["fp32_bytes"]
+    assert summary["action_error_vs_fp32"]["max"] < 0.2
 
 
 def test_int8_actor_acts_inside_the_action_domain(exported):
