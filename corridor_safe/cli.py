@@ -1,4 +1,4 @@
-"""``corridor-safe`` command line: demo, evaluate, render, train, export, quantize, bench."""
+"""``corridor-safe`` command line: demo, evaluate, render, train, export, quantize, report, bench."""
 
 from __future__ import annotations
 
@@ -288,6 +288,23 @@ def cmd_export(args) -> None:
 PARITY_TOL = 1e-5
 
 
+def cmd_report(args) -> None:
+    from pathlib import Path
+
+    from .export.ship import training_report
+
+    run = Path(args.run)
+    if not (run / "progress.jsonl").is_file():
+        raise CliError(f"{run} holds no progress.jsonl (not a training run directory)")
+    out = Path(args.out)
+    summary = training_report(run, out / "training_report.png", out / "training_report.json")
+    levels = ", ".join(f"{z}: {v['agent_steps'] / 1e6:.2f} M steps / {v['seconds'] / 60:.0f} min"
+                       for z, v in summary["first_iteration_at_zeta"].items())
+    print(f"{run}: {summary['iterations']} iterations, {summary['agent_steps'] / 1e6:.2f} M agent-steps, "
+          f"{summary['seconds'] / 3600:.2f} h; first trained at zeta {levels}")
+    print(f"wrote {out / 'training_report.png'} and {out / 'training_report.json'}")
+
+
 def cmd_quantize(args) -> None:
     try:
         from .export.quantize import quantize_model
@@ -367,6 +384,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-episodes", type=int, default=20, help="static: episodes flown for calibration")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_quantize)
+
+    p = sub.add_parser("report", help="training report of a run: curves (PNG) and steps to each zeta (JSON)")
+    p.add_argument("--run", required=True, help="training run directory")
+    p.add_argument("--out", default="reports", help="output directory")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="throughput and latency benchmarks")
     p.add_argument("target", choices=["sim", "shield", "act"])

@@ -42,7 +42,7 @@ def training_report(run: Path, out_png: Path, out_json: Path) -> dict:
     steps = [r["agent_steps"] / 1e6 for r in records]
     hours = [r["seconds"] / 3600 for r in records]
     fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharey="row")
-    for col, (x, label) in enumerate(((steps, "agent-steps (millions)"), (hours, "training wall-clock (hours, 2 cores)"))):
+    for col, (x, label) in enumerate(((steps, "agent-steps (millions)"), (hours, "training wall-clock (hours, one torch thread)"))):
         axes[0, col].plot(x, [r["arrival_rate"] for r in records], lw=0.6, alpha=0.5, label="iteration")
         axes[0, col].plot(x, [r["window_arrival_rate"] for r in records], lw=1.4, label="last 50 episodes")
         axes[1, col].step(x, [r["zeta"] for r in records], where="post", color="C3")

@@ -236,3 +236,12 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
 def test_evaluate_flies_the_default_policy(capsys):
     assert main(["evaluate", "--controller", "default", "--path", "cttcttc", "--uavs", "6", "--episodes", "2"]) == 0
     assert "cttcttc" in capsys.readouterr().out
+
+
+def test_report_command_writes_curves_and_steps_to_each_zeta(exported, tmp_path, capsys):
+    run = exported[0].source.parent
+    assert main(["report", "--run", str(run), "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "training_report.json").read_text())
+    assert data["iterations"] == 1 and "0.1" in data["first_iteration_at_zeta"]
+    assert (tmp_path / "training_report.png").stat().st_size > 10_000
+    assert main(["report", "--run", str(tmp_path / "nothing")]) == 2
