@@ -1,7 +1,10 @@
 """Package a trained run as the shipped policy: ONNX export, int8 quantization, the asset manifest, and
 the training report (curves as PNG, figures as JSON), all under ``corridor_safe/assets/``.
 
-    python -m corridor_safe.export.ship --run training/default
+    python -m corridor_safe.export.ship --run training/default [--checkpoint training/default/selected]
+
+``--checkpoint`` ships another checkpoint of the run (e.g. the one selected on validation seeds) and marks
+its iteration in the report; by default the run's latest checkpoint ships.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ def write_manifest(assets: Path, models: dict[str, Path], metadata: dict) -> dic
     return manifest
 
 
-def training_report(run: Path, out_png: Path, out_json: Path) -> dict:
+def training_report(run: Path, out_png: Path, out_json: Path, shipped_iteration: int | None = None) -> dict:
     """Arrival rate and zeta against agent-steps and wall-clock from ``run/progress.jsonl``; the JSON holds
     the steps and seconds at which each zeta level was first trained on."""
     import matplotlib
@@ -47,6 +50,12 @@ def training_report(run: Path, out_png: Path, out_json: Path) -> dict:
         axes[0, col].plot(x, [r["window_arrival_rate"] for r in records], lw=1.4, label="last 50 episodes")
         axes[1, col].step(x, [r["zeta"] for r in records], where="post", color="C3")
         axes[1, col].set_xlabel(label)
+    if shipped_iteration is not None:
+        at = next((r for r in records if r["iteration"] == shipped_iteration), None)
+        if at is not None:
+            for col, x in enumerate((at["agent_steps"] / 1e6, at["seconds"] / 3600)):
+                for row in range(2):
+                    axes[row, col].axvline(x, color="k", ls=":", lw=1, label="shipped" if row + col == 0 else None)
     axes[0, 0].set_ylabel("arrival rate (training routes)")
     axes[1, 0].set_ylabel("curriculum level zeta")
     axes[0, 0].legend(loc="lower right")
@@ -62,31 +71,34 @@ def training_report(run: Path, out_png: Path, out_json: Path) -> dict:
     summary = {"run": str(run), "iterations": last["iteration"], "agent_steps": last["agent_steps"],
                "seconds": last["seconds"], "final_zeta": last["zeta"],
                "final_window_arrival_rate": last["window_arrival_rate"], "first_iteration_at_zeta": first,
+               "shipped_iteration": shipped_iteration,
                "curve": [{k: r[k] for k in ("iteration", "agent_steps", "seconds", "zeta", "arrival_rate",
                                             "window_arrival_rate")} for r in records]}
     write_json_atomic(out_json, summary)
     return summary
 
 
-def ship(run: Path, assets: Path = ASSETS_DIR, name: str = "htransrl_t") -> dict:
+def ship(run: Path, assets: Path = ASSETS_DIR, name: str = "htransrl_t", checkpoint: Path | None = None) -> dict:
     from .exporter import export_onnx, load_trained
     from .quantize import quantize_model
 
-    trained = load_trained(run)
+    trained = load_trained(checkpoint if checkpoint is not None else run)
     fp32, int8 = assets / f"{name}.fp32.onnx", assets / f"{name}.int8.onnx"
     metadata = export_onnx(trained, fp32)
     quantized = quantize_model(fp32, int8, "dynamic")
     manifest = write_manifest(assets, {"int8": int8, "fp32": fp32}, metadata)
-    report = training_report(run, assets / "training_report.png", assets / "training_report.json")
+    report = training_report(run, assets / "training_report.png", assets / "training_report.json",
+                             shipped_iteration=trained.iteration)
     return {"manifest": manifest, "quantize": quantized, "training": {k: v for k, v in report.items() if k != "curve"}}
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--run", type=Path, required=True, help="training run directory")
+    parser.add_argument("--checkpoint", type=Path, help="a checkpoint of the run to ship (default: its latest)")
     parser.add_argument("--assets", type=Path, default=ASSETS_DIR)
     args = parser.parse_args(argv)
-    print(json.dumps(ship(args.run, args.assets), indent=2))
+    print(json.dumps(ship(args.run, args.assets, checkpoint=args.checkpoint), indent=2))
 
 
 if __name__ == "__main__":
