@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from typing import Callable
@@ -39,8 +40,6 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     if name == "default" or name.lower().endswith(".onnx"):
         actor = load_onnx_actor(name)  # one call per UAV, as on board (see LearnedController.one_at_a_time)
         return lambda: LearnedController(actor.action_mean_batch, one_at_a_time=True)
-    from pathlib import Path
-
     if Path(name).exists():  # a training run directory or its checkpoint.pt (needs the train extra)
         try:
             from .export.exporter import load_trained, torch_action_mean
@@ -240,9 +239,7 @@ def cmd_bench(args) -> None:
     else:
         from .export.bench import bench_act
 
-        models = {"fp32": args.model_fp32, "int8": args.model} if args.model_fp32 else {"int8": args.model}
-        if args.model is None:
-            models = _shipped_models()
+        models = _shipped_models() if not args.model else dict(_labelled(m) for m in args.model)
         records = bench_act(models, calls=args.calls, views=args.views, threads=args.threads, seed=args.seed)
         rows = [{k: r[k] for k in ("target", "precision", "objects", "calls", "p50_us", "p99_us", "max_us")}
                 for r in records]
@@ -252,6 +249,12 @@ def cmd_bench(args) -> None:
             write_json_atomic(args.json, {"bench": "act", "cpu": cpu_name(), "threads": args.threads,
                                           "models": models, "results": records})
             print(f"wrote {args.json}")
+
+
+def _labelled(text: str) -> tuple[str, str]:
+    """``LABEL=FILE.onnx`` or ``FILE.onnx`` (labelled by its file name)."""
+    label, sep, path = text.partition("=")
+    return (label, path) if sep else (Path(text).name, text)
 
 
 def _shipped_models() -> dict[str, str]:
@@ -289,8 +292,6 @@ PARITY_TOL = 1e-5
 
 
 def cmd_report(args) -> None:
-    from pathlib import Path
-
     from .export.ship import training_report
 
     run = Path(args.run)
@@ -398,8 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step")
     p.add_argument("--samples", type=int, default=2000, help="bench shield: views per object count")
-    p.add_argument("--model", help="bench act: int8 (or any) ONNX actor; default: the shipped fp32 and int8")
-    p.add_argument("--model-fp32", help="bench act: an fp32 ONNX actor to time beside --model")
+    p.add_argument("--model", action="append", metavar="[LABEL=]FILE.onnx",
+                   help="bench act: an ONNX actor to time (repeatable); default: the shipped fp32 and int8")
     p.add_argument("--threads", type=int, default=1, help="bench act: onnxruntime intra-op threads")
     p.add_argument("--calls", type=int, default=10_000, help="bench act: timed calls per row")
     p.add_argument("--views", type=int, default=1000, help="bench act: distinct recorded views per object count")

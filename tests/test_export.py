@@ -245,3 +245,14 @@ def test_report_command_writes_curves_and_steps_to_each_zeta(exported, tmp_path,
     assert data["iterations"] == 1 and "0.1" in data["first_iteration_at_zeta"]
     assert (tmp_path / "training_report.png").stat().st_size > 10_000
     assert main(["report", "--run", str(tmp_path / "nothing")]) == 2
+
+
+def test_bench_act_writes_one_record_per_target_precision_and_object_count(tmp_path, capsys):
+    out = tmp_path / "act.json"
+    assert main(["bench", "act", "--calls", "30", "--views", "5", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    rows = {(r["target"], r["precision"], r["objects"]) for r in data["results"]}
+    for k in (0, 6, 20):
+        assert {("actor", "int8", k), ("actor", "fp32", k), ("shield", "-", k), ("act", "int8", k)} <= rows
+    assert all(r["p50_us"] <= r["p99_us"] <= r["max_us"] and r["calls"] == 30 for r in data["results"])
+    assert data["cpu"] and data["threads"] == 1
