@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The 300-episode evaluation tables quoted in the issues' closing notes; one JSON per setting under
 # reports/tables/ (a setting already there is skipped, so an interrupted run continues where it stopped).
-#   reports/run_tables.sh [scripted|shield|policy|precision]...   (default: all, in this order)
+#   reports/run_tables.sh [scripted|shield|policy|precision12|precision36]...   (default: all, in this order)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 E=${EPISODES:-300}
@@ -11,7 +11,7 @@ run() {  # name controller shield-flag path uavs
   [ -f "$out" ] && return 0
   corridor-safe evaluate --controller "$2" "--$3" --path "$4" --uavs "$5" --episodes "$E" --seed 0 --json "$out"
 }
-sections=${*:-scripted shield policy precision}
+sections=${*:-scripted shield policy precision12 precision36}
 for section in $sections; do case $section in
   scripted)   # the scripted controller without the shield, every UAV count
     for p in cttcttc cttcttcttc; do for n in 6 12 24 36; do run scripted scripted no-shield "$p" "$n"; done; done ;;
@@ -21,10 +21,11 @@ for section in $sections; do case $section in
     done; done; done ;;
   policy)     # the shipped policy (int8, one call per UAV as on board) without the shield, every UAV count
     for p in cttcttc cttcttcttc; do for n in 6 12 24 36; do run default-int8 default no-shield "$p" "$n"; done; done ;;
-  precision)  # int8 vs fp32 on the same seeded episodes, with and without the shield
-    for n in 12 36; do for p in cttcttc cttcttcttc; do for s in no-shield shield; do
+  precision12|precision36)  # int8 vs fp32 on the same seeded episodes, with and without the shield
+    n=${section#precision}
+    for p in cttcttc cttcttcttc; do for s in no-shield shield; do
       run default-int8 default "$s" "$p" "$n"
       run default-fp32 corridor_safe/assets/htransrl_t.fp32.onnx "$s" "$p" "$n"
-    done; done; done ;;
+    done; done ;;
   *) echo "unknown section $section" >&2; exit 2 ;;
 esac; done
