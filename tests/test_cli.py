@@ -21,6 +21,10 @@ def test_demo_runs_end_to_end_and_writes_the_json(tmp_path, capsys):
     assert (plain["shield"], shielded["shield"]) == (False, True)
     assert plain["shield_interventions"] == 0 and shielded["shield_interventions"] > 0
     assert shielded["breaches"] == 0 and shielded["collisions_uav"] == 0
+    assert "SafePolicy.act() latency" in printed
+    data = json.loads(out.read_text())
+    assert data["model_metadata"]["precision"] == "int8-dynamic" and data["latency"]
+    assert {row["part"] for row in data["latency"]} == {"encode", "actor", "shield", "act"}
 
 
 def test_evaluate_writes_one_record_per_setting(tmp_path):
@@ -47,10 +51,11 @@ def test_evaluate_is_reproducible_and_endpoint_check_is_selectable(tmp_path):
     assert rc["incident_check"] == "endpoint"
 
 
-@pytest.mark.parametrize("controller", ["default", "missing.onnx"])
-def test_unavailable_controllers_fail_clearly(controller, capsys):
+@pytest.mark.parametrize("controller, message", [("missing.onnx", "missing.onnx: does not exist"),
+                                                 ("nonsense", "unknown controller 'nonsense'")])
+def test_unavailable_controllers_fail_clearly(controller, message, capsys):
     assert main(["evaluate", "--controller", controller, "--uavs", "2", "--episodes", "1"]) == 2
-    assert "--controller scripted" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
 
 
 def test_bench_sim_reports_agent_steps_per_s(tmp_path):

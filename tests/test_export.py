@@ -221,18 +221,6 @@ def test_shipped_policy_acts_without_torch():
     assert "DEFAULT-NO-TORCH-OK" in proc.stdout and "int8-dynamic" in proc.stdout
 
 
-def test_demo_runs_end_to_end(tmp_path, capsys):
-    out = tmp_path / "demo.json"
-    assert main(["demo", "--episodes", "2", "--json", str(out)]) == 0
-    text = capsys.readouterr().out
-    assert "SafePolicy.act() latency" in text
-    data = json.loads(out.read_text())
-    shields = [r["shield"] for r in data["results"]]
-    assert shields == [False, True] and all(r["episodes"] == 2 and r["uavs"] == 12 for r in data["results"])
-    assert data["results"][1]["shield_interventions"] >= 0 and data["latency"]
-    assert data["model_metadata"]["precision"] == "int8-dynamic"
-
-
 def test_evaluate_flies_the_default_policy(capsys):
     assert main(["evaluate", "--controller", "default", "--path", "cttcttc", "--uavs", "6", "--episodes", "2"]) == 0
     assert "cttcttc" in capsys.readouterr().out
