@@ -32,8 +32,8 @@ __all__ = ["METHODS", "quantize_model", "count_ops", "calibration_observations",
 
 METHODS = ("dynamic", "static")
 # Layers kept in float: the corridor- and object-token embeddings see the raw, mixed-scale encoder features
-# of many tokens under one int8 activation scale; quantizing them cost ~2.7x in action error (measured on
-# the shipped model, 1000 observations: p99 0.039 -> 0.015).
+# of many tokens under one int8 activation scale.  Quantizing them too (measured on the shipped model, 1000
+# observations, dynamic): action error p99 0.052 and max 0.236, against 0.030 and 0.062 with them in float.
 FLOAT_SCOPES = ("model.corridor_embed", "model.object_embed")
 CALIBRATION_SEED = 1_000_003  # calibration episodes are seeded apart from evaluation seeds (0, 1, ...)
 
