@@ -464,9 +464,8 @@ class BetaActor(ABC):
     (a sample or the Beta mean); this class turns it into the global-frame acceleration exactly as the
     simulator does (paper Eq. 12 in the current corridor's frame, then rotated to global).
 
-    The extension point for the torch-checkpoint actor (train extra) and the ONNX actor (export issue):
-    implement :meth:`beta_action` and, for a file format, register a loader with
-    :func:`register_actor_loader`.
+    :class:`corridor_safe.onnx_actor.OnnxActor` is one; others implement :meth:`beta_action` and, for a
+    file format, register a loader with :func:`register_actor_loader`.
     """
 
     object_capacity: int | None = None
