@@ -19,8 +19,8 @@ def main(prefixes: list[str]) -> None:
     print("| setting | path | UAVs | " + " | ".join(SHORT) + " |")
     print("|" + "---|" * (3 + len(SHORT)))
     for f in files:
-        if prefixes and not any(f.stem.startswith(p) for p in prefixes):
-            continue
+        if (prefixes and not any(f.stem.startswith(p) for p in prefixes)) or f.stat().st_size == 0:
+            continue  # (an empty file is a setting being evaluated right now)
         r = json.loads(f.read_text())["results"][0]
         name = f.stem.rsplit("_", 2)[0]
         cells = [f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in COLUMNS]
