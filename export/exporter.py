@@ -97,14 +97,14 @@ class ActorGraph(nn.Module):
 
     def forward(self, self_state, corridors, corridor_valid, objects, object_valid):
         alpha, beta, _ = self.model(self_state, corridors, corridor_valid, objects, object_valid)
-        return alpha, beta, alpha / (alpha + beta)
+        return alpha, beta, self.model.deterministic(alpha, beta)
 
 
 def torch_action_mean(model: PolicyNet, obs: EncodedObservation) -> np.ndarray:
     """The torch model's deterministic action (B, 3) of a flat batch (the reference for parity checks)."""
     with torch.no_grad():
         alpha, beta, _ = model(*to_tensors(obs))
-        return (alpha / (alpha + beta)).numpy()
+        return model.deterministic(alpha, beta).numpy()
 
 
 def _example_inputs(batch: int = 3, objects: int = 4):

@@ -11,7 +11,7 @@ import numpy as np
 
 from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import CorridorEnv
-from corridor_safe.observation import EncodedObservation
+from corridor_safe.observation import EncodedObservation, trim_objects
 
 __all__ = ["CLASSES", "simulator_observations"]
 
@@ -39,9 +39,7 @@ def simulator_observations(count: int, seed: int = 0) -> EncodedObservation:
                     n = int(obs.object_valid[0, m].sum())
                     c = next(i for i, (lo, hi) in enumerate(CLASSES) if lo <= n <= hi)
                     if len(rows[c]) < per_class:
-                        rows[c].append(EncodedObservation(obs.self_state[0, m], obs.corridors[0, m],
-                                                          obs.corridor_valid[0, m], obs.objects[0, m, :n],
-                                                          obs.object_valid[0, m, :n]))
+                        rows[c].append(trim_objects(obs[0, m]))  # sensed objects come first
             env.step(ctrl(env))
             step += 1
     chosen = [o for r in rows for o in r]

@@ -7,18 +7,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from corridor_safe.observation import EncodedObservation, trim_objects
+from corridor_safe.observation import trim_objects
 from corridor_safe.onnx_actor import OnnxActor
 from corridor_safe.train.models import PolicyNet, to_tensors
 
 from .observations import CLASSES, simulator_observations
 
 __all__ = ["parity_report"]
-
-def _rows(obs: EncodedObservation, sel) -> EncodedObservation:
-    return trim_objects(EncodedObservation(obs.self_state[sel], obs.corridors[sel], obs.corridor_valid[sel],
-                                           obs.objects[sel], obs.object_valid[sel]))
-
 
 def parity_report(model: PolicyNet, onnx_path, observations: int = 1200, batch: int = 64, seed: int = 0) -> dict:
     """Differences between torch and onnxruntime, each observation alone and in batches of ``batch``:
@@ -37,12 +32,12 @@ def parity_report(model: PolicyNet, onnx_path, observations: int = 1200, batch: 
 
     with torch.no_grad():
         for start in range(0, n, batch):
-            part = _rows(obs, slice(start, start + batch))
+            part = trim_objects(obs[start:start + batch])
             alpha, beta, _ = model(*to_tensors(part))
-            ref_ab, ref_mean = torch.cat([alpha, beta], 1).numpy(), (alpha / (alpha + beta)).numpy()
+            ref_ab, ref_mean = torch.cat([alpha, beta], 1).numpy(), model.deterministic(alpha, beta).numpy()
             compare(ref_ab, ref_mean, actor.outputs_batch(part))
             for i in range(len(part.self_state)):
-                compare(ref_ab[i:i + 1], ref_mean[i:i + 1], actor.outputs_batch(_rows(part, slice(i, i + 1))))
+                compare(ref_ab[i:i + 1], ref_mean[i:i + 1], actor.outputs_batch(trim_objects(part[i:i + 1])))
     counts = obs.object_valid.sum(axis=1)
     return {"observations": n, "batch": batch, "max_objects": int(counts.max()),
             "class_counts": {f"{lo}-{hi}" if hi < 10_000 else f">={lo}": int(((counts >= lo) & (counts <= hi)).sum())

@@ -63,10 +63,7 @@ def calibration_observations(model: str | Path, episodes: int, uavs: int = 12, p
         while env.flying.any():
             if step % every == 0:
                 obs = env.observe()
-                f = env.flying
-                batches.append(trim_objects(EncodedObservation(obs.self_state[f], obs.corridors[f],
-                                                               obs.corridor_valid[f], obs.objects[f],
-                                                               obs.object_valid[f])))
+                batches.append(trim_objects(obs[env.flying]))
             env.step(controller(env))
             step += 1
     return batches
