@@ -15,6 +15,7 @@ mixed-scale features.  The metadata of the source file is carried over, with ``p
 
 from __future__ import annotations
 
+import ast
 import tempfile
 from pathlib import Path
 
@@ -38,14 +39,51 @@ FLOAT_SCOPES = ("model.corridor_embed", "model.object_embed")
 CALIBRATION_SEED = 1_000_003  # calibration episodes are seeded apart from evaluation seeds (0, 1, ...)
 
 
-def count_ops(path: str | Path) -> dict[str, int]:
-    """Node count per op type of an ONNX file (e.g. ``count_ops(p)["MatMulInteger"]``)."""
+def _load(path: str | Path):
     import onnx
 
+    return onnx.load(str(path))
+
+
+def count_ops(model) -> dict[str, int]:
+    """Node count per op type of an ONNX file or loaded model (e.g. ``count_ops(p)["MatMulInteger"]``)."""
+    proto = _load(model) if isinstance(model, (str, Path)) else model
     counts: dict[str, int] = {}
-    for node in onnx.load(str(path)).graph.node:
+    for node in proto.graph.node:
         counts[node.op_type] = counts.get(node.op_type, 0) + 1
     return counts
+
+
+def _linear_layers(proto, weights: set[str] | None = None) -> list:
+    """MatMul/Gemm nodes with an operand in ``weights`` (default: any initializer): the linear layers."""
+    if weights is None:
+        weights = {t.name for t in proto.graph.initializer}
+    return [n for n in proto.graph.node if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input)]
+
+
+def float_weight_linears(model) -> list[str]:
+    """Names of the linear layers of an ONNX file or loaded model that still multiply by a float32 weight
+    (not quantized)."""
+    import onnx
+
+    proto = _load(model) if isinstance(model, (str, Path)) else model
+    float_weights = {t.name for t in proto.graph.initializer if t.data_type == onnx.TensorProto.FLOAT}
+    return [n.name for n in _linear_layers(proto, float_weights)]
+
+
+def _nodes_in_scopes(proto, scopes) -> list[str]:
+    """Names of the linear layers that the torch exporter placed under any of ``scopes`` (its
+    ``pkg.torch.onnx.name_scopes`` node metadata holds a Python list literal)."""
+    names = []
+    for node in _linear_layers(proto):
+        meta = {p.key: p.value for p in node.metadata_props}
+        try:
+            node_scopes = ast.literal_eval(meta.get("pkg.torch.onnx.name_scopes", "[]"))
+        except (ValueError, SyntaxError):
+            node_scopes = []
+        if any(sc in scopes for sc in node_scopes):
+            names.append(node.name)
+    return names
 
 
 def calibration_observations(model: str | Path, episodes: int, uavs: int = 12, paths=("cttcttc", "cttcttcttc"),
@@ -77,8 +115,8 @@ def action_error(reference: str | Path, candidate: str | Path, observations: int
 
     obs = simulator_observations(observations, seed)
     a, b = OnnxActor(reference, warmup=1), OnnxActor(candidate, warmup=1)
-    diffs = np.array([np.abs(a.action_mean_batch(trim_objects(obs[i:i + 1]))
-                             - b.action_mean_batch(trim_objects(obs[i:i + 1]))).max() for i in range(len(obs.self_state))])
+    singles = [trim_objects(obs[i:i + 1]) for i in range(len(obs.self_state))]
+    diffs = np.array([np.abs(a.action_mean_batch(x) - b.action_mean_batch(x)).max() for x in singles])
     return {"observations": len(diffs), "p50": float(np.percentile(diffs, 50)), "p99": float(np.percentile(diffs, 99)),
             "max": float(diffs.max())}
 
@@ -98,52 +136,10 @@ class _Reader:
         return dict(zip(INPUT_NAMES, arrays))
 
 
-def weight_linears(model: str | Path) -> int:
-    """MatMul/Gemm nodes with a weight (initializer) operand: the model's linear layers."""
-    import onnx
-
-    proto = onnx.load(str(model))
-    weights = {t.name for t in proto.graph.initializer}
-    return sum(1 for n in proto.graph.node if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input))
-
-
-def float_weight_linears(model: str | Path) -> list[str]:
-    """Names of the MatMul/Gemm nodes that still multiply by a float32 weight (not quantized)."""
-    import onnx
-
-    proto = onnx.load(str(model))
-    float_weights = {t.name for t in proto.graph.initializer if t.data_type == onnx.TensorProto.FLOAT}
-    return [n.name for n in proto.graph.node if n.op_type in ("MatMul", "Gemm")
-            and any(i in float_weights for i in n.input)]
-
-
-def nodes_in_scopes(model: str | Path, scopes) -> list[str]:
-    """Names of the weight MatMul/Gemm nodes that the torch exporter placed under any of ``scopes``."""
-    import json as _json
-
-    import onnx
-
-    proto = onnx.load(str(model))
-    weights = {t.name for t in proto.graph.initializer}
-    names = []
-    for node in proto.graph.node:
-        if node.op_type not in ("MatMul", "Gemm") or not any(i in weights for i in node.input):
-            continue
-        meta = {p.key: p.value for p in node.metadata_props}
-        try:
-            node_scopes = _json.loads(meta.get("pkg.torch.onnx.name_scopes", "[]").replace("'", '"'))
-        except ValueError:
-            node_scopes = []
-        if any(sc in scopes for sc in node_scopes):
-            names.append(node.name)
-    return names
-
-
 def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
                    calibration_episodes: int = 20, float_scopes=FLOAT_SCOPES) -> dict:
     """Write the int8 version of the fp32 ONNX actor ``model`` to ``out`` (atomically); returns a summary
-    (method, sizes, MatMulInteger / QuantizeLinear counts, op types kept in float)."""
-    import onnx
+    (method, sizes, linear layers in all and kept in float, MatMulInteger count, action error vs fp32)."""
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType, quantize_dynamic,
                                           quantize_static)
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -154,7 +150,8 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
     source = OnnxActor(model, warmup=1)  # checks the file first: clear errors for wrong input
     if source.precision != "fp32":
         raise ValueError(f"{model} is already quantized (precision {source.precision}); quantize the fp32 export")
-    keep_float = nodes_in_scopes(model, float_scopes)
+    fp32_proto = _load(model)
+    keep_float = _nodes_in_scopes(fp32_proto, float_scopes)
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(model), str(pre), skip_symbolic_shape=False)
@@ -170,15 +167,13 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
                             activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
                             op_types_to_quantize=["MatMul", "Gemm"], calibrate_method=CalibrationMethod.MinMax,
                             nodes_to_exclude=keep_float)
-        proto = onnx.load(str(raw))
-    ops: dict[str, int] = {}
-    for node in proto.graph.node:
-        ops[node.op_type] = ops.get(node.op_type, 0) + 1
+        proto = _load(raw)
+    ops = count_ops(proto)
     metadata = dict(source.metadata, precision=f"int8-{method}", float_layers=",".join(float_scopes),
                     quantized_from=source.metadata.get("weights_sha256", ""))
     set_metadata(proto, metadata)
     save_model(proto, out)
     return {"method": method, "model": str(model), "out": str(out), "fp32_bytes": model.stat().st_size,
-            "int8_bytes": Path(out).stat().st_size, "weight_linears": weight_linears(model),
-            "float_linears": len(float_weight_linears(out)), "float_layers": list(float_scopes),
+            "int8_bytes": Path(out).stat().st_size, "weight_linears": len(_linear_layers(fp32_proto)),
+            "float_linears": len(float_weight_linears(proto)), "float_layers": list(float_scopes),
             "MatMulInteger": ops.get("MatMulInteger", 0), "action_error_vs_fp32": action_error(model, out)}
