@@ -52,7 +52,7 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
                    f"policy), an .onnx file, or a training run directory")
 
 
-def load_onnx_actor(name: str, threads: int = 1):
+def load_onnx_actor(name: str):
     """The shipped int8 actor (``default``) or an ONNX file; PolicyFileError becomes a CLI error."""
     from .errors import PolicyFileError
     from .onnx_actor import OnnxActor
@@ -61,7 +61,7 @@ def load_onnx_actor(name: str, threads: int = 1):
     try:
         if name == "default":
             return SafePolicy.default(shield=None).actor
-        return OnnxActor(name, threads=threads)
+        return OnnxActor(name)
     except PolicyFileError as exc:
         raise CliError(str(exc)) from None
 
@@ -258,15 +258,16 @@ def _labelled(text: str) -> tuple[str, str]:
 
 
 def _shipped_models() -> dict[str, str]:
-    import json
-
-    from .policy import ASSETS_DIR, MANIFEST
+    from .errors import PolicyFileError
+    from .policy import shipped_models
 
     try:
-        entries = json.loads((ASSETS_DIR / MANIFEST).read_text())["models"]
-    except (OSError, ValueError, KeyError) as exc:
+        return {label: str(file) for label, (file, _) in shipped_models().items()}
+    except PolicyFileError as exc:
         raise CliError(f"no shipped policy to benchmark ({exc}); give --model FILE.onnx") from None
-    return {label: str(ASSETS_DIR / e["file"]) for label, e in entries.items()}
+
+
+PARITY_TOL = 1e-5  # export: largest action |difference| and alpha/beta relative difference vs torch
 
 
 def cmd_export(args) -> None:
@@ -286,9 +287,6 @@ def cmd_export(args) -> None:
     if max(report["max_abs_diff_mean"], report["max_rel_diff_beta"]) > PARITY_TOL:
         raise CliError(f"exported graph disagrees with torch beyond {PARITY_TOL:g}: {report}")
     _write_json(args.json, "export", [dict(report, out=args.out, metadata=metadata)])
-
-
-PARITY_TOL = 1e-5
 
 
 def cmd_report(args) -> None:

@@ -110,7 +110,7 @@ class SafePolicyController:
         self.timings = timings
 
     def __call__(self, env: CorridorEnv):
-        from .shields import STATUSES, BatchShieldResult
+        from .shields import BACKUP_STATUSES, STATUSES, BatchShieldResult
 
         accel = np.zeros(env.flying.shape + (3,))
         shape = env.flying.shape
@@ -122,9 +122,9 @@ class SafePolicyController:
             accel[e, m] = action.accel
             if action.status in STATUSES:
                 status[e, m] = STATUSES.index(action.status)
-                backup[e, m] = action.status.startswith("backup")
+                backup[e, m] = action.status in BACKUP_STATUSES
             intervened[e, m], slack[e, m] = action.intervened, action.slack
-            solve_us += action.shield_us
+            solve_us += action.solve_us
             if self.timings is not None:
                 self.timings.append((action.objects_sensed, action.encode_us, action.inference_us, action.shield_us))
         if self.policy.shield is None:
@@ -156,9 +156,10 @@ def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: i
             accel = controller(env)
             flying = env.flying
             stats.agent_steps += int(flying.sum())
-            shielded = shield.filter_batch(env, accel) if shield is not None else None
             if isinstance(accel, BatchShieldResult):  # the controller shielded its own commands
                 shielded = accel
+            else:
+                shielded = shield.filter_batch(env, accel) if shield is not None else None
             if shielded is not None:
                 accel = shielded.accel
                 stats.interventions += int(shielded.intervened.sum())

@@ -115,7 +115,7 @@ __all__ = [
     "POSITION_LIMIT", "SPEED_LIMIT", "MODES", "ASSETS_DIR", "MANIFEST",
     "FlightObservation", "encode_flight", "sensed_objects",
     "ActorContext", "Actor", "BetaActor", "ScriptedActor",
-    "SafeAction", "SafePolicy", "register_actor_loader", "braking_command",
+    "SafeAction", "SafePolicy", "register_actor_loader", "shipped_models", "braking_command",
 ]
 
 POSITION_LIMIT = 1.0e6   # m: |coordinate| beyond this is a sensor or data fault
@@ -516,6 +516,7 @@ class SafeAction:
                   encode_us: validation and encoding.
     state_safe:   the shield found the current state in its safe set (None without a shield).
     objects_sensed / objects_to_model: sensed objects (all go to the shield) / those given to the model.
+    solve_us:     time inside the QP solver(s), part of shield_us.
     """
 
     accel: np.ndarray
@@ -529,6 +530,7 @@ class SafeAction:
     encode_us: float = 0.0
     objects_sensed: int = 0
     objects_to_model: int = 0
+    solve_us: float = 0.0
 
     @property
     def fault(self) -> str | None:
@@ -543,6 +545,23 @@ def _load_onnx(path: Path):
 
 _LOADERS: dict[str, Callable[[Path], Any]] = {".onnx": _load_onnx}
 MANIFEST = "policy.json"
+
+
+def shipped_models() -> dict[str, tuple[Path, str]]:
+    """The shipped model files from the manifest ``assets/policy.json``: precision label -> (file, SHA-256).
+    Raises :class:`~corridor_safe.errors.PolicyFileError` naming the manifest when it is missing or bad."""
+    import json
+
+    from .errors import PolicyFileError
+
+    manifest = ASSETS_DIR / MANIFEST
+    try:
+        entries = json.loads(manifest.read_text())["models"]
+        return {label: (ASSETS_DIR / e["file"], str(e["sha256"])) for label, e in entries.items()}
+    except FileNotFoundError:
+        raise PolicyFileError(manifest, "does not exist: this installation ships no policy") from None
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise PolicyFileError(manifest, f"is not a valid manifest ({exc!r})") from None
 
 
 def register_actor_loader(suffix: str, loader: Callable[[Path], Any]) -> None:
@@ -572,7 +591,10 @@ def braking_command(velocity, accel_limit: float, dt: float = DEFAULT_SCENARIO.d
     return -direction * min(float(accel_limit), speed / dt)
 
 
-def _default_shield():
+def _shield_argument(shield):
+    """``"default"`` -> a fresh ``CBFShield()``; anything else (a shield, or None) as given."""
+    if shield != "default":
+        return shield
     from .shields import CBFShield
     return CBFShield()
 
@@ -612,7 +634,7 @@ class SafePolicy:
     @classmethod
     def scripted(cls, shield: Any = "default", mode: str = "strict") -> "SafePolicy":
         """The scripted controller under the shield (``shield="default"``: ``CBFShield()``)."""
-        return cls(ScriptedActor(), _default_shield() if shield == "default" else shield, mode)
+        return cls(ScriptedActor(), _shield_argument(shield), mode)
 
     @classmethod
     def load(cls, path, shield: Any = "default", mode: str = "strict",
@@ -634,7 +656,7 @@ class SafePolicy:
                 f"cannot load policy file {str(p)!r}: no loader for {p.suffix or 'suffix-less'!r} files "
                 f"(registered formats: {', '.join(sorted(_LOADERS))}). Export a checkpoint with "
                 f"'corridor-safe export', or use SafePolicy(actor, shield) with your own Actor.")
-        return cls(loader(p), _default_shield() if shield == "default" else shield, mode, object_capacity)
+        return cls(loader(p), _shield_argument(shield), mode, object_capacity)
 
     @classmethod
     def default(cls, shield: Any = "default", mode: str = "strict", precision: str = "int8") -> "SafePolicy":
@@ -644,21 +666,16 @@ class SafePolicy:
         and inputs (:class:`~corridor_safe.onnx_actor.OnnxActor`); raises
         :class:`~corridor_safe.errors.PolicyFileError` naming the file and what is wrong.
         """
-        import json
-
         from .errors import PolicyFileError
         from .onnx_actor import OnnxActor
 
-        manifest = ASSETS_DIR / MANIFEST
-        try:
-            entry = json.loads(manifest.read_text())["models"][precision]
-            file, digest = ASSETS_DIR / entry["file"], entry["sha256"]
-        except FileNotFoundError:
-            raise PolicyFileError(manifest, "does not exist: this installation ships no policy") from None
-        except (ValueError, KeyError, TypeError) as exc:
-            raise PolicyFileError(manifest, f"has no valid entry for precision {precision!r} ({exc!r})") from None
+        models = shipped_models()
+        if precision not in models:
+            raise PolicyFileError(ASSETS_DIR / MANIFEST, f"has no entry for precision {precision!r} "
+                                                         f"(shipped: {', '.join(models)})")
+        file, digest = models[precision]
         actor = OnnxActor(file, expected_sha256=digest)
-        return cls(actor, _default_shield() if shield == "default" else shield, mode)
+        return cls(actor, _shield_argument(shield), mode)
 
     # ------------------------------------------------------------------ one control period
     def act(self, observation: FlightObservation) -> SafeAction:
@@ -692,10 +709,11 @@ class SafePolicy:
         idx = prepared.sensed
         obj_vel = obs.objects_velocity[idx]
         coop = obs.objects_cooperative[idx]
-        mobile = ~coop & (np.linalg.norm(obj_vel, axis=1) > 1e-9)  # as CBFShield.filter_batch flags them
+        from .shields import mobile_flags  # (the core does not import the shield at import time)
+
         try:
             result = self.shield.filter(obs.position, obs.velocity, nominal, obs.route, obs.corridor_index,
-                                        obs.objects_position[idx], obj_vel, coop, mobile)
+                                        obs.objects_position[idx], obj_vel, coop, mobile_flags(obj_vel, coop))
             accel = np.asarray(result.accel, dtype=float).reshape(-1)
             if accel.shape != (3,) or not np.all(np.isfinite(accel)) or \
                     float(np.linalg.norm(accel)) > a_max * (1.0 + _NOMINAL_TOL):
@@ -708,7 +726,8 @@ class SafePolicy:
                                inference_us=inference_us, **counts)
         shield_us = (time.perf_counter() - t2) * 1e6
         return SafeAction(accel, nominal, bool(result.intervened), float(result.slack), str(result.status),
-                          inference_us, shield_us, bool(result.state_safe), encode_us, **counts)
+                          inference_us, shield_us, bool(result.state_safe), encode_us, **counts,
+                          solve_us=float(getattr(result, "solve_us", 0.0)))
 
     def _fault(self, observation, name: str, t0: float, nominal=None, encode_us: float | None = None,
                inference_us: float = 0.0, objects_sensed: int = 0, objects_to_model: int = 0) -> SafeAction:

@@ -21,7 +21,7 @@ import numpy as np
 from corridor_safe.bench import cpu_name
 from corridor_safe.onnx_actor import OnnxActor
 from corridor_safe.policy import FlightObservation, SafePolicy, encode_flight
-from corridor_safe.shields import CBFShield
+from corridor_safe.shields import CBFShield, mobile_flags
 from corridor_safe.shields.bench import record_views
 
 __all__ = ["bench_act", "view_observation"]
@@ -76,9 +76,8 @@ def bench_act(models: dict[str, str], objects=(0, 6, 20), calls: int = 10_000, v
 
         def shield_call(item, shield=shield):
             o, a = item
-            mobile = ~o.objects_cooperative & (np.linalg.norm(o.objects_velocity, axis=1) > 1e-9)
             shield.filter(o.position, o.velocity, a, o.route, o.corridor_index, o.objects_position, o.objects_velocity,
-                          o.objects_cooperative, mobile)
+                          o.objects_cooperative, mobile_flags(o.objects_velocity, o.objects_cooperative))
 
         records.append({"target": "shield", "precision": "-", "model": "-", **_stats(_timed(shield_call, items, calls)),
                         **base})

@@ -16,6 +16,7 @@ from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import CorridorEnv
 
 from .cbf import CBFShield
+from .constraints import mobile_flags
 
 __all__ = ["record_views", "bench_shield"]
 
@@ -43,7 +44,7 @@ def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> lis
                 views.append(dict(pos=env.pos[0, m].copy(), vel=env.vel[0, m].copy(), a_nom=a_nom[0, m].copy(),
                                   route=env.routes[0], route_arrays=env.route_arrays, corridor=int(env.corridor[0, m]),
                                   obj_pos=body_pos[0, idx].copy(), obj_vel=vel.copy(), coop=is_uav[idx].copy(),
-                                  mobile=~is_uav[idx] & (np.linalg.norm(vel, axis=1) > 1e-9)))
+                                  mobile=mobile_flags(vel, is_uav[idx])))
                 if len(views) >= count:
                     break
             env.step(shield.filter_batch(env, a_nom).accel)

@@ -28,8 +28,8 @@ from corridor_safe.geometry import PARAM_END, TORUS, Route, RouteArrays, local_m
 from corridor_safe.env import GEOMETRY_TOL
 from corridor_safe.kinematics import clip_norm, norm3, positions_in_step, segment_min_distance
 
-from .constraints import (ShieldConfig, corridor_rows, object_rows, prune_redundant, segment_closest_to_origin,
-                          stop_segment)
+from .constraints import (ShieldConfig, corridor_rows, mobile_flags, object_rows, prune_redundant,
+                          segment_closest_to_origin, stop_segment)
 from .qp import OsqpQP, QPProblem, QPSolution, solve_qpsolvers, solve_spec
 
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
@@ -290,9 +290,8 @@ class CBFShield:
             idx = index[e, m][valid[e, m]]
             obj_pos, obj_vel = body_pos[e, idx], body_vel[e, idx]
             coop = is_uav[idx]
-            mobile = ~coop & (np.linalg.norm(obj_vel, axis=1) > 1e-9)
             r = self._filter_one(env.pos[e, m], env.vel[e, m], out[e, m], env.route_arrays, e,
-                                 int(env.corridor[e, m]), obj_pos, obj_vel, coop, mobile)
+                                 int(env.corridor[e, m]), obj_pos, obj_vel, coop, mobile_flags(obj_vel, coop))
             out[e, m] = r.accel
             intervened[e, m], backup[e, m], slack[e, m] = r.intervened, r.backup, r.slack
             status[e, m] = STATUSES.index(r.status)

@@ -45,7 +45,7 @@ from corridor_safe.geometry import PARAM_END, TORUS, RouteArrays, rotate_into, s
 from corridor_safe.kinematics import dot3, norm3
 from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["ShieldConfig", "ball_polytope", "stop_segment", "segment_closest_to_origin", "corridor_rows",
+__all__ = ["ShieldConfig", "mobile_flags", "ball_polytope", "stop_segment", "segment_closest_to_origin", "corridor_rows",
            "object_rows", "prune_redundant"]
 
 
@@ -144,6 +144,12 @@ class ShieldConfig:
         v_hat = vel / speed
         bound = max(math.sqrt(self.v_cap ** 2 - s.a_max ** 2) - speed, -0.5 * self.accel_offset * s.dt)
         return v_hat * s.dt, bound
+
+
+def mobile_flags(obj_vel: np.ndarray, cooperative: np.ndarray) -> np.ndarray:
+    """Which sensed objects get the soft rows of moving non-cooperative objects: not cooperative and
+    moving (|v| > 1e-9 m/s); the others are cooperative UAVs or static objects."""
+    return ~np.asarray(cooperative, bool) & (norm3(np.asarray(obj_vel, float)) > 1e-9)
 
 
 def stop_segment(pos, vel, config: ShieldConfig):
