@@ -10,7 +10,7 @@ import numpy as np
 from .controllers import ScriptedController
 from .env import CorridorEnv
 
-__all__ = ["cpu_name", "bench_sim"]
+__all__ = ["cpu_name", "machine_speed", "bench_sim"]
 
 
 def cpu_name() -> str:
@@ -22,6 +22,25 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def machine_speed() -> dict:
+    """Two fixed probes, so latency figures taken on different days (or machines) can be compared: the
+    best of 5 runs of a pure-Python loop of 10^6 additions, and of one small numpy call (3-vector add)."""
+    loop, ufunc = [], []
+    x = np.ones(3)
+    for _ in range(5):
+        t0 = time.perf_counter()
+        total = 0
+        for i in range(1_000_000):
+            total += i
+        t1 = time.perf_counter()
+        for _ in range(10_000):
+            np.add(x, x)
+        t2 = time.perf_counter()
+        loop.append(t1 - t0)
+        ufunc.append((t2 - t1) / 10_000)
+    return {"python_loop_1e6_ms": round(1e3 * min(loop), 1), "numpy_small_add_us": round(1e6 * min(ufunc), 2)}
 
 
 def bench_sim(envs: int = 64, uavs: int = 12, steps: int = 300, seed: int = 0, warmup: int = 20,

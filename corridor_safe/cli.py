@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 import time
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 from typing import Callable
 
 from . import __version__
-from .bench import bench_sim, cpu_name
+from .bench import bench_sim, cpu_name, machine_speed
 from .env import INCIDENT_CHECKS
 from .geometry import PATTERNS_EVALUATION
 from .io import write_json_atomic
@@ -102,25 +103,38 @@ def _uav_list(text: str) -> list[int]:
 
 
 def _evaluate_records(controller: str, paths: list[str], uavs: list[int], episodes: int, seed: int,
-                      static: int, mobile: int, incident_check: str, batch: int, shield: bool) -> list[dict]:
-    from .evaluation import evaluate_setting
+                      static: int, mobile: int, incident_check: str, batch: int, shield: bool,
+                      batch_dir: str | None = None) -> tuple[list[dict], list]:
+    """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
+    by a rerun of the same command (returns the stores, to be cleared once the results are written)."""
+    from .evaluation import BatchStore, evaluate_setting
     from .shields import CBFShield
 
     factory = make_controller_factory(controller, seed)
-    records = []
+    model = Path(controller)
+    model_sha = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
+    records, stores = [], []
     for path in paths:
         for n in uavs:
             label = f"{controller}{' + shield' if shield else ''} {path} {n} UAVs"
+            store = None
+            if batch_dir:
+                store = BatchStore(batch_dir, dict(version=__version__, controller=controller, model_sha256=model_sha,
+                                                   path=path, uavs=n, episodes=episodes, seed=seed, batch=batch,
+                                                   static=static, mobile=mobile, incident_check=incident_check,
+                                                   shield=shield))
+                stores.append(store)
             bar = _Progress(episodes, label)
             t0 = time.perf_counter()
             record = evaluate_setting(factory, path, n, episodes, seed, batch=batch, progress=bar,
-                                      shield=CBFShield() if shield else None, static_ncfos=static,
+                                      shield=CBFShield() if shield else None, store=store, static_ncfos=static,
                                       mobile_ncfos=mobile, incident_check=incident_check)
             bar.close()
             record.update(controller=controller, static_ncfos=static, mobile_ncfos=mobile,
-                          incident_check=incident_check, wall_s=round(time.perf_counter() - t0, 2))
+                          incident_check=incident_check, wall_s=round(time.perf_counter() - t0, 2),
+                          batches_resumed=store.loaded if store else 0)
             records.append(record)
-    return records
+    return records, stores
 
 
 def _write_json(path: str | None, command: str, records: list[dict], **meta) -> None:
@@ -131,11 +145,14 @@ def _write_json(path: str | None, command: str, records: list[dict], **meta) -> 
 
 
 def cmd_evaluate(args) -> None:
-    records = _evaluate_records(args.controller, args.path, args.uavs, args.episodes, args.seed,
-                                args.static_ncfos, args.mobile_ncfos, args.incident_check, args.batch,
-                                args.shield)
+    batch_dir = f"{args.json}.batches" if args.json else None
+    records, stores = _evaluate_records(args.controller, args.path, args.uavs, args.episodes, args.seed,
+                                        args.static_ncfos, args.mobile_ncfos, args.incident_check, args.batch,
+                                        args.shield, batch_dir)
     print(format_table(records))
     _write_json(args.json, "evaluate", records)
+    for store in stores:
+        store.clear()
 
 
 def cmd_demo(args) -> None:
@@ -234,7 +251,8 @@ def cmd_bench(args) -> None:
         print(f"bench shield: per-UAV time (whole filter call, and the solver alone) on {cpu_name()}")
         print(format_table(rows, columns=tuple(rows[0])))
         if args.json:
-            write_json_atomic(args.json, {"bench": "shield", "cpu": cpu_name(), "results": records})
+            write_json_atomic(args.json, {"bench": "shield", "cpu": cpu_name(), "machine_speed": machine_speed(),
+                                          "results": records})
             print(f"wrote {args.json}")
     else:
         from .export.bench import bench_act
@@ -246,8 +264,8 @@ def cmd_bench(args) -> None:
         print(f"bench act: one UAV's control period, {args.threads} thread(s), on {cpu_name()}")
         print(format_table(rows, columns=tuple(rows[0])))
         if args.json:
-            write_json_atomic(args.json, {"bench": "act", "cpu": cpu_name(), "threads": args.threads,
-                                          "models": models, "results": records})
+            write_json_atomic(args.json, {"bench": "act", "cpu": cpu_name(), "machine_speed": machine_speed(),
+                                          "threads": args.threads, "models": models, "results": records})
             print(f"wrote {args.json}")
 
 
@@ -350,7 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="in_step: closest approach inside each step (default); endpoint: the paper's rule")
     p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=False,
                    help="filter every command through the CBF-QP shield")
-    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--json", metavar="FILE", help="write the table here; finished batches are kept in "
+                   "FILE.batches/ until then, so rerunning an interrupted command resumes it")
     _add_scenario_args(p)
     p.set_defaults(func=cmd_evaluate)
 

@@ -3,17 +3,23 @@ optionally flown through the CBF shield."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import contextlib
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from .env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
+from .io import write_json_atomic
 from .kinematics import integrate, positions_in_step, segment_min_distance
 from .metrics import summarize
 
 __all__ = ["episode_seeds", "NcfoHits", "ShieldStats", "SafePolicyController", "flight_observation",
-           "run_episodes", "evaluate_setting"]
+           "run_batch", "run_episodes", "BatchStore", "evaluate_setting"]
 
 DEADLOCK_SPEED = 0.05   # m/s: a UAV this slow ...
 DEADLOCK_STEPS = 20     # ... with the shield intervening this many steps in a row counts as deadlocked
@@ -35,6 +41,10 @@ class NcfoHits:
     static: int = 0
     mobile_avoidable: int = 0
     mobile_unavoidable: int = 0
+
+    def add(self, other: "NcfoHits") -> None:
+        for name in self.__dataclass_fields__:
+            setattr(self, name, getattr(self, name) + getattr(other, name))
 
     def as_record(self) -> dict:
         return {"collisions_ncfo_static": self.static, "collisions_ncfo_mobile_avoidable": self.mobile_avoidable,
@@ -132,62 +142,118 @@ class SafePolicyController:
         return BatchShieldResult(accel, intervened, backup, slack, status, solve_us)
 
 
-def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: int, batch: int = 50,
-                 progress: Callable[[int], None] | None = None, shield=None,
-                 **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
-    """Fly ``episodes`` seeded episodes, ``batch`` at a time, with a fresh controller per batch; with a
-    ``shield`` (a :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown."""
+def run_batch(make_controller: Callable[[], Callable], seeds: list[int], shield=None,
+              **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
+    """Fly the episodes of ``seeds`` together with a fresh controller; with a ``shield`` (a
+    :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown."""
     from .shields import STATUSES, BatchShieldResult
 
     relaxed_code = STATUSES.index("relaxed")
+    stats, hits = ShieldStats(), NcfoHits()
+    env = CorridorEnv(num_envs=len(seeds), **env_kwargs)
+    env.reset(episode_seeds=seeds)
+    controller = make_controller()
+    finished: dict[int, EpisodeOutcome] = {}
+    stuck = np.zeros(env.flying.shape, np.int64)
+    deadlocked = np.zeros(env.flying.shape, bool)
+    first_sensed = np.full(env.flying.shape + (env.n_ncfos,), np.iinfo(np.int64).max)
+    while len(finished) < len(seeds):
+        accel = controller(env)
+        flying = env.flying
+        stats.agent_steps += int(flying.sum())
+        if isinstance(accel, BatchShieldResult):  # the controller shielded its own commands
+            shielded = accel
+        else:
+            shielded = shield.filter_batch(env, accel) if shield is not None else None
+        if shielded is not None:
+            accel = shielded.accel
+            stats.interventions += int(shielded.intervened.sum())
+            stats.backups += int(shielded.backup.sum())
+            stats.relaxed += int((shielded.status == relaxed_code).sum())
+            stats.slack_sum += float(shielded.slack.sum())
+            stats.solve_us += shielded.solve_us
+            slow = flying & shielded.intervened & (np.linalg.norm(env.vel, axis=-1) < DEADLOCK_SPEED)
+            stuck = np.where(slow, stuck + 1, 0)
+            deadlocked |= stuck >= DEADLOCK_STEPS
+        sensed = np.linalg.norm(env.pos[:, :, None] - env.ncfo_pos[:, None], axis=-1) <= env.scenario.sensing_radius
+        first_sensed = np.where(sensed, np.minimum(first_sensed, env.t[:, None, None]), first_sensed)
+        before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_vel.copy())
+        result = env.step(accel)
+        _classify_ncfo_hits(env, before[0], before[1], accel, before[2], before[3], result.event, first_sensed,
+                            hits)
+        for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
+            finished[int(e)] = outcome
+    stats.deadlocked_uavs += int(deadlocked.sum())
+    return [finished[e] for e in range(len(seeds))], stats, hits
+
+
+def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: int, batch: int = 50,
+                 progress: Callable[[int], None] | None = None, shield=None, store: BatchStore | None = None,
+                 **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
+    """Fly ``episodes`` seeded episodes, ``batch`` at a time (see :func:`run_batch`).  With a ``store``
+    each finished batch is saved, and batches already in it are read back instead of flown again: an
+    interrupted evaluation resumes with the same result as an uninterrupted one."""
     seeds = episode_seeds(seed, episodes)
     outcomes: list[EpisodeOutcome] = []
     stats, hits = ShieldStats(), NcfoHits()
     for start in range(0, episodes, batch):
         chunk = seeds[start:start + batch]
-        env = CorridorEnv(num_envs=len(chunk), **env_kwargs)
-        env.reset(episode_seeds=chunk)
-        controller = make_controller()
-        finished: dict[int, EpisodeOutcome] = {}
-        stuck = np.zeros(env.flying.shape, np.int64)
-        deadlocked = np.zeros(env.flying.shape, bool)
-        first_sensed = np.full(env.flying.shape + (env.n_ncfos,), np.iinfo(np.int64).max)
-        while len(finished) < len(chunk):
-            accel = controller(env)
-            flying = env.flying
-            stats.agent_steps += int(flying.sum())
-            if isinstance(accel, BatchShieldResult):  # the controller shielded its own commands
-                shielded = accel
-            else:
-                shielded = shield.filter_batch(env, accel) if shield is not None else None
-            if shielded is not None:
-                accel = shielded.accel
-                stats.interventions += int(shielded.intervened.sum())
-                stats.backups += int(shielded.backup.sum())
-                stats.relaxed += int((shielded.status == relaxed_code).sum())
-                stats.slack_sum += float(shielded.slack.sum())
-                stats.solve_us += shielded.solve_us
-                slow = flying & shielded.intervened & (np.linalg.norm(env.vel, axis=-1) < DEADLOCK_SPEED)
-                stuck = np.where(slow, stuck + 1, 0)
-                deadlocked |= stuck >= DEADLOCK_STEPS
-            sensed = np.linalg.norm(env.pos[:, :, None] - env.ncfo_pos[:, None], axis=-1) <= env.scenario.sensing_radius
-            first_sensed = np.where(sensed, np.minimum(first_sensed, env.t[:, None, None]), first_sensed)
-            before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_vel.copy())
-            result = env.step(accel)
-            _classify_ncfo_hits(env, before[0], before[1], accel, before[2], before[3], result.event, first_sensed,
-                                hits)
-            for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
-                finished[int(e)] = outcome
-        stats.deadlocked_uavs += int(deadlocked.sum())
-        outcomes.extend(finished[e] for e in range(len(chunk)))
+        done = store.load(start, len(chunk)) if store is not None else None
+        if done is None:
+            done = run_batch(make_controller, chunk, shield, **env_kwargs)
+            if store is not None:
+                store.save(start, *done)
+        outcomes.extend(done[0])
+        stats.add(done[1])
+        hits.add(done[2])
         if progress is not None:
             progress(len(chunk))
     return outcomes, stats, hits
 
 
+class BatchStore:
+    """Finished evaluation batches of one setting, one JSON file each in ``directory``, written
+    atomically.  ``setting`` (any JSON-able description: controller, path, UAVs, seed, ...) is hashed into
+    the file names, so batches of another setting are never mixed in."""
+
+    def __init__(self, directory: str | os.PathLike, setting: dict):
+        self.directory = Path(directory)
+        self.setting = setting
+        self.key = hashlib.sha256(json.dumps(setting, sort_keys=True).encode()).hexdigest()[:16]
+        self.loaded = 0  # batches read back instead of flown
+
+    def _file(self, start: int) -> Path:
+        return self.directory / f"{self.key}_{start:06d}.json"
+
+    def save(self, start: int, outcomes: list[EpisodeOutcome], stats: "ShieldStats", hits: "NcfoHits") -> None:
+        write_json_atomic(self._file(start), {
+            "setting": self.setting, "start": start, "stats": asdict(stats), "hits": asdict(hits),
+            "outcomes": [{"pattern": o.pattern, "status": o.status.tolist(), "travel_time": o.travel_time.tolist(),
+                          "path_length": o.path_length.tolist(), "steps": o.steps} for o in outcomes]})
+
+    def load(self, start: int, count: int):
+        """(outcomes, stats, hits) of the batch starting at episode ``start``, or None if not stored."""
+        f = self._file(start)
+        if not f.exists():
+            return None
+        data = json.loads(f.read_text())
+        if data["setting"] != self.setting or len(data["outcomes"]) != count:
+            raise ValueError(f"{f}: stored batch does not match this evaluation; delete {self.directory}")
+        self.loaded += 1
+        outcomes = [EpisodeOutcome(o["pattern"], np.array(o["status"], dtype=np.int8), np.array(o["travel_time"]),
+                                   np.array(o["path_length"]), int(o["steps"])) for o in data["outcomes"]]
+        return outcomes, ShieldStats(**data["stats"]), NcfoHits(**data["hits"])
+
+    def clear(self) -> None:
+        for f in self.directory.glob(f"{self.key}_*.json"):
+            f.unlink()
+        with contextlib.suppress(OSError):
+            self.directory.rmdir()  # only when no other setting's batches are left in it
+
+
 def evaluate_setting(make_controller, path: str, uavs: int, episodes: int, seed: int, batch: int = 50,
-                     progress=None, shield=None, **env_kwargs) -> dict:
-    outcomes, stats, hits = run_episodes(make_controller, episodes, seed, batch, progress, shield,
+                     progress=None, shield=None, store: BatchStore | None = None, **env_kwargs) -> dict:
+    outcomes, stats, hits = run_episodes(make_controller, episodes, seed, batch, progress, shield, store,
                                          patterns=(path,), num_uavs=uavs, **env_kwargs)
     record = summarize(outcomes, path=path, uavs=uavs, seed=seed, shield=shield is not None)
     record.update(hits.as_record())

@@ -41,6 +41,7 @@ __all__ = [
     "select_sensed",
     "nearest_first",
     "trim_objects",
+    "concat_observations",
 ]
 
 OBS_SPEC_VERSION = 1
@@ -215,3 +216,17 @@ def trim_objects(obs: EncodedObservation) -> EncodedObservation:
     k = int(obs.object_valid.sum(axis=-1).max(initial=0))
     return EncodedObservation(obs.self_state, obs.corridors, obs.corridor_valid, obs.objects[..., :k, :],
                               obs.object_valid[..., :k])
+
+
+def concat_observations(parts: list[EncodedObservation]) -> EncodedObservation:
+    """Concatenate flat batches (N_i, ...) into one, padding object columns (invalid) to the largest K."""
+    k = max(p.objects.shape[1] for p in parts)
+
+    def pad(a, fill):
+        return np.pad(a, [(0, 0), (0, k - a.shape[1])] + [(0, 0)] * (a.ndim - 2), constant_values=fill)
+
+    return EncodedObservation(np.concatenate([p.self_state for p in parts]),
+                              np.concatenate([p.corridors for p in parts]),
+                              np.concatenate([p.corridor_valid for p in parts]),
+                              np.concatenate([pad(p.objects, 0.0) for p in parts]),
+                              np.concatenate([pad(p.object_valid, False) for p in parts]))

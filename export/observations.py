@@ -11,7 +11,7 @@ import numpy as np
 
 from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import CorridorEnv
-from corridor_safe.observation import EncodedObservation, trim_objects
+from corridor_safe.observation import EncodedObservation, concat_observations, trim_objects
 
 __all__ = ["CLASSES", "simulator_observations"]
 
@@ -44,15 +44,4 @@ def simulator_observations(count: int, seed: int = 0) -> EncodedObservation:
             step += 1
     chosen = [o for r in rows for o in r]
     order = rng.permutation(len(chosen))[:count]
-    return _stack([chosen[i] for i in order])
-
-
-def _stack(items: list[EncodedObservation]) -> EncodedObservation:
-    k = max(o.objects.shape[0] for o in items)
-    objects = np.zeros((len(items), k, items[0].objects.shape[-1]), np.float32)
-    valid = np.zeros((len(items), k), bool)
-    for i, o in enumerate(items):
-        objects[i, :len(o.objects)] = o.objects
-        valid[i, :len(o.objects)] = o.object_valid
-    return EncodedObservation(np.stack([o.self_state for o in items]), np.stack([o.corridors for o in items]),
-                              np.stack([o.corridor_valid for o in items]), objects, valid)
+    return concat_observations([chosen[i][None] for i in order])

@@ -1,15 +1,23 @@
 #!/usr/bin/env bash
 # The 300-episode evaluation tables quoted in the issues' closing notes; one JSON per setting under
-# reports/tables/ (a setting already there is skipped, so an interrupted run continues where it stopped).
+# reports/tables/ (a setting already there is skipped, and `evaluate` resumes a setting from its finished
+# batches, so an interrupted run continues where it stopped).  Several runners may share the work: each
+# setting is claimed with a lock directory, so two runners never evaluate the same one.
 #   reports/run_tables.sh [scripted|shield|policy|precision12|precision36]...   (default: all, in this order)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 E=${EPISODES:-300}
 mkdir -p reports/tables
+LOCKS=${TMPDIR:-/tmp}/corridor-safe-tables
+mkdir -p "$LOCKS"
 run() {  # name controller shield-flag path uavs
-  local out="reports/tables/$1_$3_$4_$5.json"
+  local out="reports/tables/$1_$3_$4_$5.json" lock="$LOCKS/$1_$3_$4_$5.lock"
   [ -f "$out" ] && return 0
-  corridor-safe evaluate --controller "$2" "--$3" --path "$4" --uavs "$5" --episodes "$E" --seed 0 --json "$out"
+  mkdir "$lock" 2>/dev/null || { echo "skipping $out: another runner holds $lock" >&2; return 0; }
+  local rc=0
+  corridor-safe evaluate --controller "$2" "--$3" --path "$4" --uavs "$5" --episodes "$E" --seed 0 --json "$out" || rc=$?
+  rmdir "$lock"
+  return $rc
 }
 sections=${*:-scripted shield policy precision12 precision36}
 for section in $sections; do case $section in

@@ -3,7 +3,9 @@
 Views (one UAV's position, velocity, nominal command and sensed objects) are recorded from seeded
 simulated flights of 36 UAVs with NCFOs under the scripted controller and the shield; each view is
 trimmed to its k nearest sensed objects.  Two times per call: the whole ``filter`` (rows, solve, checks:
-what a flight loop pays) and the solver alone.
+what a flight loop pays) and the solver alone.  Backend labels: ``osqp`` is the default shield (the exact
+single-row closed form first, then OSQP); ``osqp-only`` sends every problem to OSQP; the others are
+qpsolvers solvers, and ``cvxpy`` the specification.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> lis
     return views
 
 
-def bench_shield(backends=("osqp", "daqp", "clarabel", "cvxpy"), objects=(0, 6, 20), count: int = 2000,
+def bench_shield(backends=("osqp", "osqp-only", "daqp", "clarabel", "cvxpy"), objects=(0, 6, 20), count: int = 2000,
                  slow_count: int = 200, seed: int = 0) -> list[dict]:
     """One record per (backend, objects): p50/p99/max of the whole per-UAV ``filter`` call and of the
     solver alone (``solve_*``), in microseconds.  ``slow_count`` views for cvxpy."""
@@ -61,7 +63,7 @@ def bench_shield(backends=("osqp", "daqp", "clarabel", "cvxpy"), objects=(0, 6, 
     for k in objects:
         views = record_views(k, count, seed)
         for backend in backends:
-            shield = CBFShield(backend=backend)
+            shield = CBFShield(backend=backend.removesuffix("-only"), closed_form=not backend.endswith("-only"))
             sample = views if backend != "cvxpy" else views[:slow_count]
             for v in sample[:20]:  # warm-up: solver set-up, caches
                 shield._filter_one(v["pos"], v["vel"], v["a_nom"], v["route_arrays"], 0, v["corridor"], v["obj_pos"],

@@ -5,7 +5,9 @@ Order of decisions for one UAV (every result carries its ``status``):
 1. ``recovery``: the UAV is already outside its corridor - a bounded acceleration back toward the centre
    line, flagged.
 2. ``nominal``: the policy's acceleration satisfies every row - flown unchanged.
-3. ``solved``: the QP solution, accepted only with OSQP's *solved* status, every row holding to
+3. ``solved_closed_form``: a single row binds and the closed-form optimum of :func:`.qp.solve_one_row`
+   satisfies every row - exact, no solver call (about 60% of the solves; ``closed_form=False`` skips it).
+   ``solved``: the QP solution, accepted only with OSQP's *solved* status, every row holding to
    ``accept_tol`` and a re-check of the true next state (in-step samples inside the route, in-step
    distances, speed and acceleration balls); ``solved_polished``: the same after a polished re-solve
    (C-level stdout silenced).  Mobile-NCFO rows are soft from the start (one slack).
@@ -19,6 +21,7 @@ Order of decisions for one UAV (every result carries its ``status``):
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -26,11 +29,11 @@ import numpy as np
 
 from corridor_safe.geometry import PARAM_END, TORUS, Route, RouteArrays, local_metrics, rotate_into, span_and_wall
 from corridor_safe.env import GEOMETRY_TOL
-from corridor_safe.kinematics import clip_norm, norm3, positions_in_step, segment_min_distance
+from corridor_safe.kinematics import clip_norm, motion_rows, norm3, segment_min_distance, time_powers
 
 from .constraints import (ShieldConfig, corridor_rows, mobile_flags, object_rows, prune_redundant,
                           segment_closest_to_origin, stop_segment)
-from .qp import OsqpQP, QPProblem, QPSolution, solve_qpsolvers, solve_spec
+from .qp import OsqpQP, QPProblem, QPSolution, solve_one_row, solve_qpsolvers, solve_spec
 
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
 
@@ -40,8 +43,10 @@ def _end_tangent(ra: RouteArrays, env: int, k: int) -> np.ndarray:
     rot = ra.rotation[env, k]
     return -rot[:, 0] if ra.kind[env, k] == TORUS else rot[:, 2]
 
-STATUSES = ("nominal", "solved", "solved_polished", "relaxed", "backup_braking", "backup_emergency",
-            "recovery")
+IN_STEP_SAMPLES = 9  # positions per step at which the re-check tests the route and the distances
+
+STATUSES = ("nominal", "solved_closed_form", "solved", "solved_polished", "relaxed", "backup_braking",
+            "backup_emergency", "recovery")
 BACKUP_STATUSES = ("backup_braking", "backup_emergency")
 
 
@@ -76,14 +81,18 @@ class BatchShieldResult:
 
 class CBFShield:
     """Filter a nominal acceleration into a safe one.  ``backend``: "osqp" (default), "cvxpy" (the
-    specification) or any qpsolvers solver name ("daqp", "quadprog", ...)."""
+    specification) or any qpsolvers solver name ("daqp", "quadprog", ...).  ``closed_form``: try the exact
+    single-binding-row optimum before the solver (never with the cvxpy specification)."""
 
-    def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp"):
+    def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp", closed_form: bool = True):
         self.config = config or ShieldConfig()
         self.backend = backend
+        self.closed_form = closed_form and backend != "cvxpy"
         self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
         self._solver_s = 0.0  # time spent inside the QP solver(s) during the current filter call
+        # [1, t, t^2/2] at the in-step sample times: samples = powers @ motion rows (kinematics.sample_motion)
+        self._step_powers = time_powers(np.linspace(0.0, 1.0, IN_STEP_SAMPLES), self.config.scenario.dt)
 
     # ------------------------------------------------------------------ problem
     def build_problem(self, pos, vel, accel_nominal, ra: RouteArrays, env: int, corridor: int,
@@ -140,8 +149,15 @@ class CBFShield:
 
     def solve_accepted(self, problem: QPProblem) -> tuple[QPSolution | None, bool]:
         """Solve; accept only a *solved* status with every row holding to ``accept_tol``, re-solving once
-        with polishing (OSQP) when the first answer misses.  Returns (solution or None, polished)."""
+        with polishing (OSQP) when the first answer misses.  Returns (solution or None, polished).  With
+        ``closed_form`` the exact single-row optimum is returned when it exists (``status`` "closed_form")."""
         tol = self.config.accept_tol
+        if self.closed_form:
+            t0 = time.perf_counter()
+            sol = solve_one_row(problem)
+            self._solver_s += time.perf_counter() - t0
+            if sol is not None:
+                return sol, False
         for polish in ((False, True) if self.backend == "osqp" else (False,)):
             sol = self._solve(problem, polish=polish)
             if sol.ok and problem.violation(sol.a, sol.sigma) <= tol:
@@ -186,8 +202,9 @@ class CBFShield:
         self._solver_s = 0.0
         sol, polished = self.solve_accepted(problem)
         if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative):
-            return ShieldResult(sol.a, a_nom, True, sol.sigma, "solved_polished" if polished else "solved",
-                                True, rows, self._solver_s * 1e6)
+            status = ("solved_closed_form" if sol.status == "closed_form" else
+                      "solved_polished" if polished else "solved")
+            return ShieldResult(sol.a, a_nom, True, sol.sigma, status, True, rows, self._solver_s * 1e6)
         if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
             return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, self._solver_s * 1e6)
         # Already outside the safe set: the best escape that keeps the corridor rows, re-checked against
@@ -248,17 +265,17 @@ class CBFShield:
     def _recheck(self, pos, vel, a, ra, env, corridor, obj_pos, obj_vel, cooperative) -> bool:
         """The true next state: |a| and |v+| balls, in-step samples inside the route, in-step distances."""
         s = self.config.scenario
-        if np.linalg.norm(a) > s.a_max + 1e-9 or np.linalg.norm(vel + a * s.dt) > s.v_max + 1e-9:
+        v_next = vel + a * s.dt
+        if math.sqrt(a @ a) > s.a_max + 1e-9 or math.sqrt(v_next @ v_next) > s.v_max + 1e-9:
             return False
-        taus = np.linspace(0.0, 1.0, 9)
-        samples = positions_in_step(pos, vel, a, taus, s.dt)
-        if not np.all(self._inside_route(samples[1:], ra, env, corridor)):
+        samples = self._step_powers @ motion_rows(pos, vel, a)
+        if not self._inside_route(samples[1:], ra, env, corridor).all():
             return False
         if len(obj_pos):
             # Cooperative UAVs brake at least as hard as their backup; other objects keep their velocity.
             obj_a = np.where(cooperative[:, None], -self.config.kappa * obj_vel, 0.0)
-            obj_samples = positions_in_step(obj_pos, obj_vel, obj_a, taus, s.dt)
-            if np.min(segment_min_distance(samples[None] - obj_samples)) <= s.collision_distance:
+            obj_samples = self._step_powers @ motion_rows(obj_pos, obj_vel, obj_a)
+            if segment_min_distance(samples[None] - obj_samples).min() <= s.collision_distance:
                 return False
         return True
 

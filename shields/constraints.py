@@ -35,6 +35,7 @@ v_cap from beyond the sensing radius are not covered (see ``cbf-notes``: braking
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -178,9 +179,13 @@ def _points_and_coeffs(pos, vel, config):
     return q0, np.array([c_pos, c_stop])
 
 
+@functools.lru_cache(maxsize=8)
 def _polygon_normals(n: int) -> np.ndarray:
+    """Unit outward normals (n, 2) of the regular n-gon's facets (read-only, cached)."""
     ang = 2.0 * np.pi * (np.arange(n) + 0.5) / n
-    return np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    normals = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    normals.flags.writeable = False
+    return normals
 
 
 def _cylinder_rows(q0, c, origin, rot, config):
@@ -191,6 +196,9 @@ def _cylinder_rows(q0, c, origin, rot, config):
     g = (c[:, None, None] * normals[None]).reshape(-1, 3)
     h = (bound - (q0 - origin) @ normals.T).reshape(-1)
     return g, h
+
+
+_SEGMENT_FRACTIONS = np.linspace(0.0, 1.0, 9)  # where the inner-half cones are probed along the stop segment
 
 
 def _torus_rows(q0, c, origin, rot, major_radius, angle, segment, config):
@@ -230,7 +238,7 @@ def _torus_rows(q0, c, origin, rot, major_radius, angle, segment, config):
     al, be = alpha[alpha < 0], beta[alpha < 0]
     c0 = major_radius - b / np.abs(al)
     k = be / np.abs(al)
-    samples = segment[0] + np.linspace(0.0, 1.0, 9)[:, None] * (segment[1] - segment[0]) - origin  # (9, 3)
+    samples = segment[0] + _SEGMENT_FRACTIONS[:, None] * (segment[1] - segment[0]) - origin  # (9, 3)
     sx, sy, sz = samples @ ex, samples @ ey, samples @ ez
     rho = np.hypot(sx, sy)
     closest = np.argmin(rho[:, None] - k[None, :] * sz[:, None], axis=0)                 # (F,)
@@ -327,30 +335,28 @@ def object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, config: ShieldC
     """
     d = config.collision_distance
     dt = config.scenario.dt
-    c_pos, c_stop = config.point_coefficients
     kappa = config.kappa
     share = np.where(cooperative, 0.5, 1.0)
     # Objects assumed to follow: cooperative UAVs their own linear braking (relative motion stays on the
     # relative stop segment), static objects nothing, mobile NCFOs their constant velocity.
     rel_p = pos - obj_pos
-    rel_v = vel - np.where(mobile[:, None], obj_vel, np.where(cooperative[:, None], obj_vel, 0.0))
-    seg_a, seg_b = rel_p, rel_p + config.t_stop * rel_v
-    closest = segment_closest_to_origin(seg_a, seg_b)
+    rel_v = vel - np.where((mobile | cooperative)[:, None], obj_vel, 0.0)
+    closest = segment_closest_to_origin(rel_p, rel_p + config.t_stop * rel_v)
     dist = norm3(closest)
     # Degenerate geometry (segment through the object, or the object on the UAV): a fixed direction.
     gap = norm3(rel_p)
     fallback = np.where((gap > 1e-9)[:, None], rel_p / np.maximum(gap, 1e-9)[:, None], np.array([1.0, 0.0, 0.0]))
     n = np.where((dist > 1e-9)[:, None], closest / np.maximum(dist, 1e-9)[:, None], fallback)
     margin_now = dist - d
-    gs, hs = [], []
-    for c, t in ((c_pos, dt), (c_stop, dt + config.t_stop)):
-        # Relative point under the pair's backup, then the UAV's deviation delta = a + kappa v covers
-        # ``share`` of the remaining margin: -c n . a <= share * g_B + c kappa n . v.
-        q_backup = rel_p + rel_v * t - c * kappa * np.where(mobile[:, None], vel, rel_v)
-        g_b = np.sum(n * q_backup, axis=1) - d
-        gs.append(-c * n)
-        hs.append(share * g_b + c * kappa * np.sum(n * vel, axis=1))
-    g = np.stack(gs, axis=1).reshape(-1, 3)
-    h = np.stack(hs, axis=1).reshape(-1)
+    # One row per point of the next state (next position, next stop point: coefficient c of a, time t):
+    # the relative point under the pair's backup, q = rel_p + rel_v t - c kappa w (w: the UAV's own
+    # velocity for a mobile NCFO, else rel_v), and the UAV's deviation delta = a + kappa v covers
+    # ``share`` of the remaining margin:  -c n . a <= share (n . q - d) + c kappa n . v.
+    c = np.array(config.point_coefficients)[:, None]         # (2, 1)
+    t = np.array([dt, dt + config.t_stop])[:, None]           # (2, 1)
+    n_w = dot3(n, np.where(mobile[:, None], vel, rel_v))
+    h = share * (dot3(n, rel_p) + t * dot3(n, rel_v) - c * kappa * n_w - d) + c * kappa * (n @ vel)  # (2, K)
+    g = (-c[:, :, None] * n[None]).transpose(1, 0, 2).reshape(-1, 3)                            # (2K, 3)
+    h = h.T.reshape(-1)
     soft = np.repeat(mobile, 2)
     return g, h, soft, margin_now

@@ -70,3 +70,39 @@ def test_render_writes_a_png(tmp_path):
     assert main(["render", "--path", "ct", "--uavs", "3", "--max-steps", "5", "--zeta", "0.3",
                  "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_an_interrupted_evaluation_resumes_from_its_finished_batches(tmp_path):
+    from corridor_safe.controllers import ScriptedController
+    from corridor_safe.evaluation import BatchStore, evaluate_setting
+
+    setting = dict(controller="scripted", path="cttcttc", uavs=6, episodes=6, seed=4, batch=2)
+    kwargs = dict(path="cttcttc", uavs=6, episodes=6, seed=4, batch=2)
+    calls = []
+
+    def interrupted_factory():
+        calls.append(1)
+        if len(calls) == 3:  # the third batch is cut off, as by Ctrl-C
+            raise KeyboardInterrupt
+        return ScriptedController()
+
+    store = BatchStore(tmp_path / "batches", setting)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_setting(interrupted_factory, store=store, **kwargs)
+    assert len(list((tmp_path / "batches").glob("*.json"))) == 2
+    resumed_store = BatchStore(tmp_path / "batches", setting)
+    resumed = evaluate_setting(ScriptedController, store=resumed_store, **kwargs)
+    assert resumed_store.loaded == 2
+    assert resumed == evaluate_setting(ScriptedController, **kwargs)  # the same as never interrupted
+    # Another setting never reads these batches.
+    other = BatchStore(tmp_path / "batches", dict(setting, seed=5))
+    assert other.load(0, 2) is None
+    resumed_store.clear()
+    assert not (tmp_path / "batches").exists()
+
+
+def test_evaluate_removes_its_batches_once_the_table_is_written(tmp_path):
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--uavs", "3", "--episodes", "4", "--batch", "2", "--json", str(out)]) == 0
+    assert out.exists() and not (tmp_path / "eval.json.batches").exists()
+    assert json.loads(out.read_text())["results"][0]["batches_resumed"] == 0

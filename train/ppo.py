@@ -43,7 +43,7 @@ from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import ARRIVED, CorridorEnv, EpisodeOutcome, policy_action_to_local_accel
 from corridor_safe.geometry import rotate_into, span_and_wall
 from corridor_safe.kinematics import norm3
-from corridor_safe.observation import EncodedObservation, trim_objects
+from corridor_safe.observation import EncodedObservation, concat_observations, trim_objects
 from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 
 from .config import TrainConfig
@@ -89,17 +89,6 @@ def make_env(config: TrainConfig, zeta: float) -> CorridorEnv:
 def iteration_seed(config: TrainConfig, iteration: int) -> int:
     """Seed of the simulator episodes of one iteration: a function of (config.seed, iteration) only."""
     return int(np.random.SeedSequence([config.seed, iteration]).generate_state(1)[0])
-
-
-def _concat(parts: list[EncodedObservation]) -> EncodedObservation:
-    """Concatenate flat observation batches, padding object columns to the largest K."""
-    k = max(p.objects.shape[1] for p in parts)
-    pad = lambda a, fill: np.pad(a, [(0, 0), (0, k - a.shape[1])] + [(0, 0)] * (a.ndim - 2), constant_values=fill)
-    return EncodedObservation(np.concatenate([p.self_state for p in parts]),
-                              np.concatenate([p.corridors for p in parts]),
-                              np.concatenate([p.corridor_valid for p in parts]),
-                              np.concatenate([pad(p.objects, 0.0) for p in parts]),
-                              np.concatenate([pad(p.object_valid, False) for p in parts]))
 
 
 # ----------------------------------------------------------------------------- curriculum
@@ -251,7 +240,7 @@ def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, see
 
     values = np.concatenate([s["value"] for s in steps])
     advantages = _gae(steps, e_n * m_n, config.gamma, config.gae_lambda).astype(np.float32)
-    return Rollout(obs=_concat([s["obs"] for s in steps]),
+    return Rollout(obs=concat_observations([s["obs"] for s in steps]),
                    actions=np.concatenate([s["action"] for s in steps]),
                    log_probs=np.concatenate([s["log_prob"] for s in steps]),
                    values=values, advantages=advantages, returns=advantages + values,
@@ -349,7 +338,7 @@ def scripted_dataset(config: TrainConfig, transitions: int, seed: int) -> tuple[
         targets.append(beta_action_from_local_accel(local, env.scenario).reshape(-1, 3)[flat])
         n += int(flat.sum())
         obs = env.step(accel).observation
-    return _concat(parts), np.concatenate(targets).astype(np.float32)
+    return concat_observations(parts), np.concatenate(targets).astype(np.float32)
 
 
 def behaviour_cloning(model: PolicyNet, config: TrainConfig, rng: np.random.Generator) -> dict[str, float]:

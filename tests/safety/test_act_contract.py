@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy
 from corridor_safe.controllers import ScriptedController
 from corridor_safe.errors import ActorError, ShieldError
+from corridor_safe.evaluation import flight_observation
 from corridor_safe.geometry import Cylinder, Route, Torus
 from corridor_safe.policy import ScriptedActor, braking_command
 from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
@@ -70,20 +71,14 @@ def test_simulator_states_mid_flight_under_both_modes():
     ctrl = ScriptedController()
     for _ in range(15):
         env.step(ctrl(env))
-    body_pos = np.concatenate([env.pos[0], env.ncfo_pos[0]])
-    body_vel = np.concatenate([env.vel[0], env.ncfo_vel[0]])
-    is_uav = np.arange(len(body_pos)) < env.num_uavs
     seen = set()
     for m in np.flatnonzero(env.flying[0]):
-        keep = np.concatenate([env.flying[0], np.ones(env.n_ncfos, bool)])
-        keep[m] = False
-        obs = FlightObservation(env.pos[0, m], env.vel[0, m], env.routes[0], int(env.corridor[0, m]),
-                                body_pos[keep], body_vel[keep], is_uav[keep])
+        obs = flight_observation(env, 0, int(m))
         a, b = STRICT.act(obs), FAIL_SAFE.act(obs)
         assert within_ball(a.accel) and a.status in STATUSES
         # Same shield (OSQP warm-started from the previous call): equal to the solver's tolerance.
         np.testing.assert_allclose(a.accel, b.accel, atol=1e-5)
-        assert a.status == b.status or {a.status, b.status} <= {"solved", "solved_polished"}
+        assert a.status == b.status or {a.status, b.status} <= {"solved_closed_form", "solved", "solved_polished"}
         seen.add(a.status)
     assert seen  # statuses flow through from the shield
 
@@ -107,8 +102,8 @@ def test_shield_statuses_flow_through():
     outward /= np.linalg.norm(outward)
     near_wall = FlightObservation(point + 1.7 * outward, 0.6 * outward + 0.5 * tangent, route, 0)
     action = SafePolicy(FullThrust(outward), CBFShield()).act(near_wall)
-    assert action.intervened and action.status in ("solved", "solved_polished", "relaxed", "backup_braking",
-                                                   "backup_emergency")
+    assert action.intervened and action.status in ("solved_closed_form", "solved", "solved_polished", "relaxed",
+                                                   "backup_braking", "backup_emergency")
     assert within_ball(action.accel) and np.allclose(action.nominal, A_MAX * outward)
     # Gently speeding up down the centre line (inside the acceleration polytope): nothing to do.
     calm = FlightObservation(point, 0.5 * tangent, route, 0)

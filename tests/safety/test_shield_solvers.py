@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 
 from corridor_safe.shields import CBFShield
-from corridor_safe.shields.qp import QPProblem, solve_qpsolvers, solve_spec
+from corridor_safe.shields.qp import QPProblem, solve_one_row, solve_qpsolvers, solve_spec
 
 from helpers import random_safe_state
 
 SHIELD = CBFShield()
+OSQP_ONLY = CBFShield(closed_form=False)
 
 
 def random_problems(n, seed=0):
@@ -36,11 +37,12 @@ def random_problems(n, seed=0):
 PROBLEMS = random_problems(1000)
 
 
-def test_osqp_agrees_with_the_cvxpy_specification():
+@pytest.mark.parametrize("shield", [OSQP_ONLY, SHIELD], ids=["osqp", "closed-form-then-osqp"])
+def test_osqp_agrees_with_the_cvxpy_specification(shield):
     checked = 0
     for p in PROBLEMS:
         spec = solve_spec(p)
-        fast, _ = SHIELD.solve_accepted(p)  # the shield's OSQP path, polishing re-solve included
+        fast, _ = shield.solve_accepted(p)  # the shield's solver path, polishing re-solve included
         if not spec.ok:
             # The specification calls it infeasible: the exact active-set solver agrees, and the shield
             # accepts no OSQP answer.
@@ -53,6 +55,20 @@ def test_osqp_agrees_with_the_cvxpy_specification():
         assert p.violation(fast.a, fast.sigma) <= 1e-6
         checked += 1
     assert checked >= 900
+
+
+def test_the_single_row_closed_form_is_the_optimum_or_declines():
+    answered = 0
+    for p in PROBLEMS:
+        one = solve_one_row(p)
+        if one is None:
+            continue
+        answered += 1
+        spec = solve_spec(p)
+        assert spec.ok and np.max(np.abs(one.a - spec.a)) <= 1e-4, (one.a, spec.a)
+        assert p.violation(one.a, one.sigma) <= 1e-9  # rounding only
+    # It must answer often (one binding row is the common case) and decline the rest.
+    assert 200 <= answered < len(PROBLEMS)
 
 
 @pytest.mark.parametrize("solver", ["daqp", "clarabel"])
