@@ -26,6 +26,9 @@ __all__ = ["QPProblem", "QPSolution", "solve_one_row", "OsqpQP", "solve_spec", "
            "c_stdout_silenced"]
 
 
+RHO_INITIAL = 0.1  # OSQP's ADMM step size at the start of every solve (OSQP's default; it adapts within a solve)
+
+
 @dataclass
 class QPProblem:
     a_nominal: np.ndarray     # (3,)
@@ -116,7 +119,7 @@ class OsqpQP:
         self._l = np.full(self.n, -np.inf)
         self._u = np.full(self.n, np.inf)
         self._l[-1], self._u[-1] = 0.0, np.inf
-        self._settings = dict(verbose=False, polishing=False, warm_starting=True, eps_abs=eps, eps_rel=eps,
+        self._settings = dict(rho=RHO_INITIAL, verbose=False, polishing=False, warm_starting=True, eps_abs=eps, eps_rel=eps,
                               max_iter=4000)
         self.model = osqp.OSQP()
         self.model.setup(p, np.zeros(4), a, self._l, self._u, **self._settings)
@@ -135,9 +138,11 @@ class OsqpQP:
         u[m:-1] = np.inf
         q = np.concatenate([-2.0 * problem.a_nominal, [0.0]])
         self.model.update(q=q, Ax=dense[self._rows_of_data, self._cols_of_data], l=self._l, u=u)
-        # Warm start from the nominal command, never from the previous call's (another UAV's) solution:
-        # the answer must depend on this problem alone (same inputs, same command, in any order).
+        # Warm start from the nominal command and the initial rho, never from the previous call's (another
+        # UAV's) solution or adapted rho: the answer must depend on this problem alone (same inputs, same
+        # command, in any order).
         self.model.warm_start(x=np.concatenate([problem.a_nominal, [0.0]]), y=np.zeros(self.n))
+        self.model.update_settings(rho=RHO_INITIAL)
         if polish != self._polishing:
             self.model.update_settings(polishing=polish)
             self._polishing = polish

@@ -138,9 +138,9 @@ def test_wrong_truncated_and_mismatched_files_are_rejected_by_name(exported, tmp
 @pytest.mark.parametrize("which", ["fp32", "int8"])
 def test_learned_controller_and_safe_policy_fly_the_same_commands(exported, which):
     """On the same states, the batched evaluation path (LearnedController + filter_batch) and per-UAV
-    SafePolicy.act() give the same commands up to rounding and solver tolerance, and the same shield statuses (polished or
-    not aside; int8:
-    one call per UAV, since dynamic quantization scales activations per call).  Whole episodes are not
+    SafePolicy.act() give the same commands up to rounding and solver tolerance, and the same shield statuses (how
+    the QP optimum was reached aside; int8: one call per UAV, since dynamic quantization scales activations per
+    call).  Whole episodes are not
     compared: rounding differences grow along a trajectory."""
     actor = OnnxActor(exported[1] if which == "fp32" else exported[2])
     batched = LearnedController(actor.action_mean_batch, one_at_a_time=which == "int8")
@@ -157,7 +157,9 @@ def test_learned_controller_and_safe_policy_fly_the_same_commands(exported, whic
         onboard = per_uav(env)
         # float32 rounding in the actor, then OSQP's own tolerance (its warm starts differ between the two)
         assert np.abs(reference.accel - onboard.accel)[flying].max() < 1e-4
-        same_kind = lambda status: np.where(status == STATUSES.index("solved_polished"), STATUSES.index("solved"), status)
+        # The QP optimum, however reached (closed form, OSQP, OSQP polished), is one kind of answer.
+        solved = [STATUSES.index(s) for s in ("solved_closed_form", "solved_polished")]
+        same_kind = lambda status: np.where(np.isin(status, solved), STATUSES.index("solved"), status)
         assert np.array_equal(same_kind(reference.status[flying]), same_kind(onboard.status[flying]))
         compared += int(flying.sum())
         env.step(reference.accel)
