@@ -295,3 +295,32 @@ def test_rollout_with_the_shield_in_the_loop_flies_shielded_commands():
     assert (status(plain) == BREACHED).sum() > 0  # the unshielded policy does breach
     assert (status(shielded) == BREACHED).sum() == 0 and (status(shielded) == COLLIDED_UAV).sum() == 0
     assert np.all((shielded.actions > 0) & (shielded.actions < 1))
+
+
+# --------------------------------------------------------------------------- config variants and budget
+def test_a_config_can_name_a_base_and_override_it(tmp_path):
+    (tmp_path / "base.toml").write_text('seed = 3\nepochs = 2\nmodel = "DS-F"\n')
+    (tmp_path / "variant.toml").write_text('base = "base.toml"\nepochs = 5\n')
+    config = load_config(tmp_path / "variant.toml")
+    assert (config.seed, config.epochs, config.model) == (3, 5, "DS-F")
+    (tmp_path / "loop.toml").write_text('base = "loop.toml"\n')
+    with pytest.raises(ValueError, match="loops"):
+        load_config(tmp_path / "loop.toml")
+
+
+def test_each_ablation_turns_off_one_lever_of_the_default_recipe_under_one_budget():
+    default = load_config(CONFIGS / "default.toml")
+    baseline = load_config(CONFIGS / "ablations" / "baseline.toml")
+    assert baseline == replace(default, max_seconds=baseline.max_seconds) and baseline.max_seconds > 0
+    levers = {"no-shaping": {"shaping_coef"}, "no-bc": {"bc_steps"}, "paper-width": {"d_model", "embed_hidden"},
+              "no-bucketing": {"bucket_by_objects"}}
+    for name, changed in levers.items():
+        variant = load_config(CONFIGS / "ablations" / f"{name}.toml")
+        differs = {k for k, v in baseline.to_dict().items() if variant.to_dict()[k] != v}
+        assert differs == changed, name
+
+
+def test_training_stops_at_its_wall_clock_budget(tmp_path):
+    summary = trainer.run_training(replace(SMOKE, bc_steps=0, total_iterations=3, max_seconds=1e-9), tmp_path)
+    assert summary["iteration"] == 1 and not summary["interrupted"]  # the first iteration spends the budget
+    assert summary["seconds"] >= 1e-9

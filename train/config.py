@@ -23,6 +23,7 @@ class TrainConfig:
     total_iterations: int = 2000         # PPO iterations; the learning rate anneals linearly over them
     stop_at_curriculum_end: bool = True  # stop once the milestone at zeta_max is reached
     checkpoint_every: int = 10           # iterations between checkpoints (also written on SIGINT/SIGTERM)
+    max_seconds: float = 0.0             # training wall-clock budget, BC warm start included; 0 = none
     num_threads: int = 1                 # torch intra-op threads (one was faster than two on 2 cores)
     tensorboard: bool = True
     # --- model (see models.py)
@@ -106,6 +107,19 @@ class TrainConfig:
 
 
 def load_config(path: str | Path) -> TrainConfig:
-    """Read a flat TOML file of TrainConfig fields (missing keys keep their defaults)."""
+    """Read a flat TOML file of TrainConfig fields (missing keys keep their defaults).  A ``base = "FILE"``
+    key (relative to this file) reads that config first and overrides it with this file's keys, so a
+    variant (e.g. an ablation) states only what it changes."""
+    return TrainConfig.from_dict(_read_toml(Path(path), ()))
+
+
+def _read_toml(path: Path, chain: tuple[Path, ...]) -> dict:
+    path = path.resolve()
+    if path in chain:
+        raise ValueError(f"config base chain loops: {' -> '.join(map(str, chain + (path,)))}")
     with open(path, "rb") as f:
-        return TrainConfig.from_dict(tomllib.load(f))
+        data = tomllib.load(f)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    return {**_read_toml(path.parent / base, chain + (path,)), **data}

@@ -171,6 +171,7 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
         with _interruptible():
             while (counters["iteration"] < config.total_iterations
                    and not (stop_at_end and curriculum.finished)
+                   and not (config.max_seconds and counters["seconds"] >= config.max_seconds)
                    and (max_iterations is None or counters["iteration"] - first < max_iterations)):
                 it = counters["iteration"]
                 t0 = time.perf_counter()
