@@ -6,7 +6,8 @@ Order of decisions for one UAV (every result carries its ``status``):
    line, flagged.
 2. ``nominal``: the policy's acceleration satisfies every row - flown unchanged.
 3. ``solved_closed_form``: a single row binds and the closed-form optimum of :func:`.qp.solve_one_row`
-   satisfies every row - exact, no solver call (about 60% of the solves; ``closed_form=False`` skips it).
+   satisfies every row - exact, no solver call (45-76% of the solves in ``bench shield``; ``closed_form=False``
+   skips it).
    ``solved``: the QP solution, accepted only with OSQP's *solved* status, every row holding to
    ``accept_tol`` and a re-check of the true next state (in-step samples inside the route, in-step
    distances, speed and acceleration balls); ``solved_polished``: the same after a polished re-solve

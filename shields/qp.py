@@ -59,7 +59,7 @@ def solve_one_row(problem: QPProblem, tol: float = 1e-9) -> QPSolution | None:
     full feasible set lies inside each single-row set, so a candidate that satisfies every row is the
     optimum of the full problem (unique: the objective is strictly convex).  ``tol`` (m/s^2) absorbs
     rounding on the rows that pass through the candidate; the shield's rows are tightened by far more.
-    In the shield's problems one row binds in about 60% of the solves.
+    In the views of ``corridor-safe bench shield`` it answers 45-76% of the solves.
     """
     excess = problem.g @ problem.a_nominal - problem.h
     violated = np.flatnonzero(excess > 0.0)
