@@ -33,6 +33,12 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [int(np.random.SeedSequence([seed, i]).generate_state(1)[0]) for i in range(episodes)]
 
 
+def _add_fields(self, other) -> None:
+    """Add ``other``'s counters into this dataclass of counters, field by field."""
+    for name in self.__dataclass_fields__:
+        setattr(self, name, getattr(self, name) + getattr(other, name))
+
+
 @dataclass
 class NcfoHits:
     """UAV-NCFO collisions split by the object hit: static, or mobile (avoidable / unavoidable by the
@@ -42,9 +48,7 @@ class NcfoHits:
     mobile_avoidable: int = 0
     mobile_unavoidable: int = 0
 
-    def add(self, other: "NcfoHits") -> None:
-        for name in self.__dataclass_fields__:
-            setattr(self, name, getattr(self, name) + getattr(other, name))
+    add = _add_fields
 
     def as_record(self) -> dict:
         return {"collisions_ncfo_static": self.static, "collisions_ncfo_mobile_avoidable": self.mobile_avoidable,
@@ -81,9 +85,7 @@ class ShieldStats:
     deadlocked_uavs: int = 0
     solve_us: float = 0.0
 
-    def add(self, other: "ShieldStats") -> None:
-        for name in self.__dataclass_fields__:
-            setattr(self, name, getattr(self, name) + getattr(other, name))
+    add = _add_fields
 
     def as_record(self) -> dict:
         steps = max(self.agent_steps, 1)
