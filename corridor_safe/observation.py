@@ -187,7 +187,7 @@ def nearest_first(d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensi
     squared distance of each selected body (..., K) (0 in invalid slots)."""
     d2 = np.asarray(d2, dtype=float)
     sensed = np.asarray(body_valid, dtype=bool) & (d2 <= sensing_radius ** 2)
-    count = np.count_nonzero(sensed, axis=-1)
+    count = sensed.sum(axis=-1)  # (np.count_nonzero with an axis is several times slower)
     k = int(count.max(initial=0)) if capacity is None else int(capacity)
     b = d2.shape[-1]
     # Bodies not sensed get distinct keys above every sensed one, increasing with their index, so that the

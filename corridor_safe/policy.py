@@ -91,6 +91,8 @@ A SafePolicy (its shield holds OSQP workspaces) is not thread-safe: use one per 
 
 from __future__ import annotations
 
+import functools
+import math
 import re
 import time
 from abc import ABC, abstractmethod
@@ -154,7 +156,7 @@ class FlightObservation:
 class _RouteInfo:
     """A validated route with the arrays the encoder and the scripted controller need."""
 
-    __slots__ = ("route", "arrays", "params")
+    __slots__ = ("route", "arrays", "params", "_tokens")
 
     def __init__(self, route: Route):
         self.route = route
@@ -162,6 +164,21 @@ class _RouteInfo:
         for name in self.arrays.__dataclass_fields__:  # shared by every call: actors get it read-only
             getattr(self.arrays, name).setflags(write=False)
         self.params = self.arrays.params[0]  # (n, 15) global rows, as the simulator's RouteArrays
+        self._tokens: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def corridor_tokens(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (4, 15) and validity (4,) of the corridor tokens pre, cur, next, next2 in corridor k, as
+        CorridorEnv._set_route builds them (read-only, computed once per k)."""
+        tokens = self._tokens.get(k)
+        if tokens is None:
+            n = len(self.route)
+            slots = k + np.arange(-1, CORRIDOR_TOKENS - 1)
+            valid = (slots >= 0) & (slots < n)
+            rows = self.params[np.clip(slots, 0, n - 1)]
+            rows.setflags(write=False)
+            valid.setflags(write=False)
+            tokens = self._tokens[k] = (rows, valid)
+        return tokens
 
 
 _ROUTE_MEMO: dict = {}
@@ -176,20 +193,9 @@ def _validate(obs: FlightObservation) -> tuple[FlightObservation, _RouteInfo]:
     velocity = _vector3("velocity", obs.velocity, SPEED_LIMIT, "m/s", speed=True)
     info = _validate_route(obs.route)
     index = _corridor_index(obs.corridor_index, len(info.route))
-    obj_pos = _rows3("objects_position", obs.objects_position, None)
+    obj_pos = _rows3("objects_position", obs.objects_position, None, POSITION_LIMIT)
+    obj_vel = _rows3("objects_velocity", obs.objects_velocity, len(obj_pos), SPEED_LIMIT, speed=True)
     k = len(obj_pos)
-    if np.any(np.abs(obj_pos) > POSITION_LIMIT):
-        i = int(np.flatnonzero(np.any(np.abs(obj_pos) > POSITION_LIMIT, axis=1))[0])
-        raise ObservationError(f"objects_position[{i}]", f"coordinate beyond the plausibility limit "
-                                                         f"+-{POSITION_LIMIT:.0e} m")
-    obj_vel = _rows3("objects_velocity", obs.objects_velocity, k)
-    fast = np.any(np.abs(obj_vel) > SPEED_LIMIT, axis=1)  # checked first: no overflow in the squares
-    tame = np.where(fast[:, None], 0.0, obj_vel)
-    fast |= np.einsum("ij,ij->i", tame, tame) > SPEED_LIMIT ** 2
-    if fast.any():
-        i = int(np.flatnonzero(fast)[0])
-        raise ObservationError(f"objects_velocity[{i}]", f"speed beyond the plausibility limit "
-                                                         f"{SPEED_LIMIT:.0e} m/s")
     coop = _flags("objects_cooperative", obs.objects_cooperative, k)
     return FlightObservation(position, velocity, info.route, index, obj_pos, obj_vel, coop), info
 
@@ -218,17 +224,18 @@ def _vector3(name: str, value, limit: float, unit: str, speed: bool = False) -> 
     arr = _numeric(name, value)
     if arr.shape != (3,):
         raise ObservationError(name, f"must have shape (3,), got {arr.shape}")
-    _check_finite(name, arr, rows=False)
-    size = float(np.max(np.abs(arr)))
-    if speed and size <= limit:  # (beyond the limit already otherwise; no overflow in the square)
-        size = float(np.sqrt(arr @ arr))
-    if size > limit:
+    size = float(np.abs(arr).max())  # NaN or infinity fail the comparison below
+    if speed and size <= limit:  # (no overflow in the square)
+        size = math.sqrt(arr @ arr)
+    if not size <= limit:
+        _check_finite(name, arr, rows=False)
         what = "speed" if speed else "coordinate"
         raise ObservationError(name, f"{what} {size:.3g} {unit} is beyond the plausibility limit {limit:.0e} {unit}")
     return arr
 
 
-def _rows3(name: str, value, k: int | None) -> np.ndarray:
+def _rows3(name: str, value, k: int | None, limit: float, speed: bool = False) -> np.ndarray:
+    """(K, 3) finite rows, each coordinate (or, with ``speed``, each row's norm) within ``limit``."""
     arr = _numeric(name, value)
     if arr.size == 0 and arr.shape in ((0,), (0, 3)):
         arr = arr.reshape(0, 3)
@@ -236,7 +243,18 @@ def _rows3(name: str, value, k: int | None) -> np.ndarray:
         raise ObservationError(name, f"must have shape (K, 3), got {arr.shape}")
     if k is not None and len(arr) != k:
         raise ObservationError(name, f"has {len(arr)} rows but objects_position has {k}")
-    _check_finite(name, arr, rows=True)
+    # Fast path: every coordinate within limit / sqrt(3) bounds every norm by the limit.
+    if not float(np.abs(arr).max(initial=0.0)) <= (limit / math.sqrt(3.0) if speed else limit):
+        _check_finite(name, arr, rows=True)
+        beyond = np.any(np.abs(arr) > limit, axis=1)  # checked first: no overflow in the squares
+        if speed:
+            tame = np.where(beyond[:, None], 0.0, arr)
+            beyond |= np.einsum("ij,ij->i", tame, tame) > limit ** 2
+        if beyond.any():
+            i = int(np.flatnonzero(beyond)[0])
+            what = f"speed beyond the plausibility limit {limit:.0e} m/s" if speed else \
+                f"coordinate beyond the plausibility limit +-{limit:.0e} m"
+            raise ObservationError(f"{name}[{i}]", what)
     return arr
 
 
@@ -268,23 +286,26 @@ def _corridor_index(value, n: int) -> int:
     return index
 
 
-def _fingerprint(c) -> tuple | None:
-    """Bytes of everything the encoder and the shield read from a corridor (None: not fingerprintable)."""
+def _route_fingerprint(corridors) -> tuple | None:
+    """Everything the encoder and the shield read from the corridors, as one hashable value (None: not
+    fingerprintable).  Scalars as floats, arrays as the bytes of one concatenation."""
     try:
-        if type(c) is Cylinder:
-            scalars = np.array([c.length, c.radius, c.tube_radius], float)
-            arrays = (c.anchor, c.orientation)
-        elif type(c) is Torus:
-            scalars = np.array([c.radius, c.tube_radius, c.angle, c.major_radius], float)
-            arrays = (c.anchor, c.orientation, c.end_center_)
-        else:
-            return None
-        parts = [type(c).__name__, scalars.tobytes(), c.frame.origin.tobytes(), c.frame.rotation.tobytes()]
+        kinds, scalars, arrays = [], [], []
+        for c in corridors:
+            t = type(c)
+            kinds.append(t)
+            if t is Cylinder:
+                scalars += (float(c.length), float(c.radius), float(c.tube_radius))
+                arrays += (c.anchor, c.orientation, c.frame.origin, c.frame.rotation)
+            elif t is Torus:
+                scalars += (float(c.radius), float(c.tube_radius), float(c.angle), float(c.major_radius))
+                arrays += (c.anchor, c.orientation, c.end_center_, c.frame.origin, c.frame.rotation)
+            else:
+                return None
         for a in arrays:
             if type(a) is not np.ndarray or a.dtype != float:
                 return None
-            parts.append(a.tobytes())
-        return tuple(parts)
+        return tuple(kinds), tuple(scalars), np.concatenate([a.reshape(-1) for a in arrays]).tobytes()
     except Exception:  # attributes replaced by something odd: validate the slow way
         return None
 
@@ -299,9 +320,9 @@ def _validate_route(route) -> _RouteInfo:
                                         f"{type(route).__name__}")
     if not isinstance(corridors, (list, tuple)) or len(corridors) == 0:
         raise ObservationError("route", "is empty (at least the current corridor is needed)")
-    prints = tuple(_fingerprint(c) for c in corridors)
+    prints = _route_fingerprint(corridors)
     key = None
-    if None not in prints:
+    if prints is not None:
         key = (id(given) if given is not None else None, tuple(map(id, corridors)), prints)
         hit = _ROUTE_MEMO.get(key)
         if hit is not None and (given is None or hit.route is given):
@@ -376,13 +397,10 @@ class _Prepared:
 
 
 def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, scenario: Scenario) -> _Prepared:
-    k, n = obs.corridor_index, len(info.route)
+    k = obs.corridor_index
     ra = info.arrays
     origin, rot = ra.origin[0, k], ra.rotation[0, k]
-    # Corridor tokens pre, cur, next, next2 with validity, as CorridorEnv._set_route builds them.
-    slots = k + np.arange(-1, CORRIDOR_TOKENS - 1)
-    cvalid = (slots >= 0) & (slots < n)
-    params = info.params[np.clip(slots, 0, n - 1)]
+    params, cvalid = info.corridor_tokens(k)
     # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
     n_obj = len(obs.objects_position)
     present = np.ones(n_obj, bool)
@@ -476,7 +494,7 @@ class BetaActor(ABC):
 
     def act(self, encoded: EncodedObservation, context: ActorContext) -> np.ndarray:
         u = _three_finite(self.beta_action(encoded), "beta_action", "3 finite numbers in [0, 1]")
-        if np.any(u < -_BETA_TOL) or np.any(u > 1.0 + _BETA_TOL):
+        if not (u.min() >= -_BETA_TOL and u.max() <= 1.0 + _BETA_TOL):
             raise ActorError(f"beta_action must lie in [0, 1]^3, got {u.tolist()}")
         local = policy_action_to_local_accel(np.clip(u, 0.0, 1.0), context.scenario)
         return context.frame_rotation @ local
@@ -709,14 +727,11 @@ class SafePolicy:
         idx = prepared.sensed
         obj_vel = obs.objects_velocity[idx]
         coop = obs.objects_cooperative[idx]
-        from .shields import mobile_flags  # (the core does not import the shield at import time)
-
         try:
             result = self.shield.filter(obs.position, obs.velocity, nominal, obs.route, obs.corridor_index,
-                                        obs.objects_position[idx], obj_vel, coop, mobile_flags(obj_vel, coop))
+                                        obs.objects_position[idx], obj_vel, coop, _mobile_flags()(obj_vel, coop))
             accel = np.asarray(result.accel, dtype=float).reshape(-1)
-            if accel.shape != (3,) or not np.all(np.isfinite(accel)) or \
-                    float(np.linalg.norm(accel)) > a_max * (1.0 + _NOMINAL_TOL):
+            if accel.shape != (3,) or not math.sqrt(accel @ accel) <= a_max * (1.0 + _NOMINAL_TOL):  # (NaN fails)
                 raise ShieldError(f"shield returned {accel.tolist()} (status {result.status!r}): not a finite "
                                   f"acceleration within |a| <= a_max = {a_max}")
         except Exception:
@@ -737,6 +752,13 @@ class SafePolicy:
             encode_us = (time.perf_counter() - t0) * 1e6
         return SafeAction(accel, np.zeros(3) if nominal is None else nominal, True, 0.0, f"fault:{name}",
                           inference_us, 0.0, False, encode_us, objects_sensed, objects_to_model)
+
+
+@functools.cache
+def _mobile_flags():
+    """:func:`corridor_safe.shields.mobile_flags` (the core does not import the shield at import time)."""
+    from .shields import mobile_flags
+    return mobile_flags
 
 
 def _three_finite(raw, source: str, expected: str) -> np.ndarray:

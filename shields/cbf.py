@@ -5,9 +5,9 @@ Order of decisions for one UAV (every result carries its ``status``):
 1. ``recovery``: the UAV is already outside its corridor - a bounded acceleration back toward the centre
    line, flagged.
 2. ``nominal``: the policy's acceleration satisfies every row - flown unchanged.
-3. ``solved_closed_form``: a single row binds and the closed-form optimum of :func:`.qp.solve_one_row`
-   satisfies every row - exact, no solver call (45-76% of the solves in ``bench shield``; ``closed_form=False``
-   skips it).
+3. ``solved_closed_form``: at most three rows bind and the closed-form KKT point of
+   :func:`.qp.solve_closed_form` satisfies every row with non-negative multipliers - exact, no solver call
+   (``closed_form=False`` skips it).
    ``solved``: the QP solution, accepted only with OSQP's *solved* status, every row holding to
    ``accept_tol`` and a re-check of the true next state (in-step samples inside the route, in-step
    distances, speed and acceleration balls); ``solved_polished``: the same after a polished re-solve
@@ -34,7 +34,7 @@ from corridor_safe.kinematics import clip_norm, motion_rows, norm3, segment_min_
 
 from .constraints import (ShieldConfig, corridor_rows, mobile_flags, object_rows, prune_redundant,
                           segment_closest_to_origin, stop_segment)
-from .qp import OsqpQP, QPProblem, QPSolution, solve_one_row, solve_qpsolvers, solve_spec
+from .qp import OsqpQP, QPProblem, QPSolution, solve_closed_form, solve_qpsolvers, solve_spec
 
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
 
@@ -83,7 +83,7 @@ class BatchShieldResult:
 class CBFShield:
     """Filter a nominal acceleration into a safe one.  ``backend``: "osqp" (default), "cvxpy" (the
     specification) or any qpsolvers solver name ("daqp", "quadprog", ...).  ``closed_form``: try the exact
-    single-binding-row optimum before the solver (never with the cvxpy specification)."""
+    optimum with at most three binding rows before the solver (never with the cvxpy specification)."""
 
     def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp", closed_form: bool = True):
         self.config = config or ShieldConfig()
@@ -151,11 +151,11 @@ class CBFShield:
     def solve_accepted(self, problem: QPProblem) -> tuple[QPSolution | None, bool]:
         """Solve; accept only a *solved* status with every row holding to ``accept_tol``, re-solving once
         with polishing (OSQP) when the first answer misses.  Returns (solution or None, polished).  With
-        ``closed_form`` the exact single-row optimum is returned when it exists (``status`` "closed_form")."""
+        ``closed_form`` the exact optimum with at most three binding rows is returned when it exists (``status`` "closed_form")."""
         tol = self.config.accept_tol
         if self.closed_form:
             t0 = time.perf_counter()
-            sol = solve_one_row(problem)
+            sol = solve_closed_form(problem)
             self._solver_s += time.perf_counter() - t0
             if sol is not None:
                 return sol, False

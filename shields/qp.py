@@ -3,10 +3,9 @@
     minimise  |a - a_nom|^2 + w sigma^2
     s.t.      G_hard a <= h_hard,   G_soft a - sigma <= h_soft,   sigma >= 0
 
-``a`` is the acceleration (3), ``sigma`` one slack shared by the soft (mobile-NCFO) rows.  ``solve_one_row``
-is the closed-form optimum for the common case that a single row binds (it proves itself by a feasibility
-check, else returns None).  ``OsqpQP`` sets
-OSQP up once with a fixed sparsity pattern (every row pre-allocated, unused rows with infinite bounds) and
+``a`` is the acceleration (3), ``sigma`` one slack shared by the soft (mobile-NCFO) rows.
+``solve_closed_form`` is the exact optimum for the common case that at most three rows bind (it proves
+itself by the KKT conditions, else returns None).  ``OsqpQP`` sets OSQP up once with a fixed sparsity pattern (every row pre-allocated, unused rows with infinite bounds) and
 then only calls ``update`` and ``solve`` with a warm start; ``solve_spec`` states the very same problem in
 cvxpy (the readable specification tests compare against); ``solve_qpsolvers`` runs it through qpsolvers.
 """
@@ -14,15 +13,15 @@ cvxpy (the readable specification tests compare against); ``solve_qpsolvers`` ru
 from __future__ import annotations
 
 import contextlib
+import functools
+import itertools
 import os
 import sys
 from dataclasses import dataclass
 
 import numpy as np
 
-from corridor_safe.kinematics import dot3
-
-__all__ = ["QPProblem", "QPSolution", "solve_one_row", "OsqpQP", "solve_spec", "solve_qpsolvers",
+__all__ = ["QPProblem", "QPSolution", "solve_closed_form", "OsqpQP", "solve_spec", "solve_qpsolvers",
            "c_stdout_silenced"]
 
 
@@ -51,31 +50,97 @@ class QPSolution:
     status: str
 
 
-def solve_one_row(problem: QPProblem, tol: float = 1e-9) -> QPSolution | None:
-    """The exact optimum when one row alone binds, or None.
+MAX_CANDIDATE_ROWS = 10  # rows the closed form combines into active sets (more go to the solver)
 
-    For each violated row i the minimiser subject to row i only is closed-form: a = a_nom - lam g_i / 2,
-    sigma = lam / (2 w) on a soft row, lam = 2 excess_i / (|g_i|^2 + 1/w) (no 1/w term on a hard row).  The
-    full feasible set lies inside each single-row set, so a candidate that satisfies every row is the
-    optimum of the full problem (unique: the objective is strictly convex).  ``tol`` (m/s^2) absorbs
-    rounding on the rows that pass through the candidate; the shield's rows are tightened by far more.
-    In the views of ``corridor-safe bench shield`` it answers 45-76% of the solves.
+
+@functools.lru_cache(maxsize=None)
+def _subsets(n: int, k: int) -> np.ndarray:
+    """All k-subsets of range(n) as columns of a (k, C(n, k)) index array."""
+    return np.array(list(itertools.combinations(range(n), k)), dtype=np.intp).reshape(-1, k).T
+
+
+def _multipliers(gram: np.ndarray, excess: np.ndarray, sets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve (A_S W^-1 A_S') mu = excess_S for every set S (columns of ``sets``, 1 to 3 rows) with the
+    explicit inverse of the symmetric k x k Gram block.  Returns mu (k, P) and the sets whose rows are
+    independent enough for unique multipliers (determinant > 1e-9; the Gram rows are about unit)."""
+    if len(sets) == 1:
+        (i,) = sets
+        det = gram[i, i]
+        regular = det > 1e-9
+        return (excess[i] / np.where(regular, det, 1.0))[None], regular
+    if len(sets) == 2:
+        i, j = sets
+        a, b, d = gram[i, i], gram[j, j], gram[i, j]
+        det = a * b - d * d
+        regular = det > 1e-9
+        mu = np.stack([b * excess[i] - d * excess[j], a * excess[j] - d * excess[i]]) / np.where(regular, det, 1.0)
+        return mu, regular
+    i, j, k = sets
+    a, b, c = gram[i, i], gram[j, j], gram[k, k]
+    d, e, f = gram[i, j], gram[i, k], gram[j, k]
+    c11, c12, c13 = b * c - f * f, e * f - d * c, d * f - b * e   # cofactors (symmetric)
+    c22, c23, c33 = a * c - e * e, d * e - a * f, a * b - d * d
+    det = a * c11 + d * c12 + e * c13
+    regular = det > 1e-9
+    r1, r2, r3 = excess[i], excess[j], excess[k]
+    mu = np.stack([c11 * r1 + c12 * r2 + c13 * r3, c12 * r1 + c22 * r2 + c23 * r3,
+                   c13 * r1 + c23 * r2 + c33 * r3]) / np.where(regular, det, 1.0)
+    return mu, regular
+
+
+def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9) -> QPSolution | None:
+    """The exact optimum when at most ``max_active`` (<= 3) rows bind at it, or None.
+
+    Over x = (a, sigma) the rows are A x <= b (soft rows carry -sigma, and -sigma <= 0 is one more row;
+    without soft rows x = a) and the objective is (x - x0)' W (x - x0), x0 = (a_nom, 0), W = diag(1, 1, 1, w).
+    For a set S of rows taken as equalities the minimiser is x = x0 - W^-1 A_S' mu with
+    (A_S W^-1 A_S') mu = A_S x0 - b_S.  If mu >= 0 and x satisfies every row, x is a KKT point of the full
+    problem, hence its unique optimum (the objective is strictly convex): the check proves the answer,
+    however S was guessed.  Sets of 1, 2, 3 rows are tried in turn, drawn from the rows the nominal violates
+    and, for larger sets, the rows the previous size's candidates violate (at most ``MAX_CANDIDATE_ROWS``).
+    ``tol`` (m/s^2) absorbs rounding on the rows that pass through the candidate; the shield's rows are
+    tightened by far more.
     """
-    excess = problem.g @ problem.a_nominal - problem.h
-    violated = np.flatnonzero(excess > 0.0)
-    if len(violated) == 0:
+    with_slack = bool(problem.soft.any())
+    if with_slack:
+        n = len(problem.h)
+        rows = np.empty((n + 1, 4))
+        rows[:n, :3] = problem.g
+        rows[:n, 3] = np.where(problem.soft, -1.0, 0.0)
+        rows[n] = (0.0, 0.0, 0.0, -1.0)
+        x0 = np.concatenate([problem.a_nominal, [0.0]])
+        bounds = np.concatenate([problem.h, [0.0]])
+        weighted = rows * np.array([1.0, 1.0, 1.0, 1.0 / problem.slack_weight])  # rows of A W^-1
+    else:
+        rows = weighted = problem.g
+        x0, bounds = problem.a_nominal, problem.h
+    excess = rows @ x0 - bounds
+    pool = np.flatnonzero(excess > 0.0)
+    if len(pool) == 0:
         return QPSolution(True, problem.a_nominal.copy(), 0.0, "closed_form")
-    g_v = problem.g[violated]
-    soft_v = problem.soft[violated]
-    lam = 2.0 * excess[violated] / (dot3(g_v, g_v) + np.where(soft_v, 1.0 / problem.slack_weight, 0.0))
-    candidates = problem.a_nominal - 0.5 * lam[:, None] * g_v                       # (V, 3)
-    sigmas = np.where(soft_v, 0.5 * lam / problem.slack_weight, 0.0)                # (V,)
-    lhs = problem.g @ candidates.T - np.where(problem.soft[:, None], sigmas[None], 0.0)
-    feasible = np.flatnonzero(np.all(lhs <= problem.h[:, None] + tol, axis=0))
-    if len(feasible) == 0:
-        return None
-    i = feasible[0]
-    return QPSolution(True, candidates[i], float(sigmas[i]), "closed_form")
+    for k in range(1, min(max_active, 3) + 1):
+        if k == 2 and with_slack and n not in pool:
+            pool = np.concatenate([pool, [n]])  # with soft rows active, sigma >= 0 may bind too
+        if len(pool) < k:
+            return None
+        cross = rows @ weighted[pool].T                         # (rows, c): a_r . W^-1 a_p
+        sets = _subsets(len(pool), k)                           # (k, P), positions in the pool
+        mu, feasible = _multipliers(cross[pool], excess[pool], sets)
+        slack = excess[:, None] - cross[:, sets[0]] * mu[0]     # (rows, P): A x - b
+        for s in range(1, k):
+            slack -= cross[:, sets[s]] * mu[s]
+        if k > 1:  # (single violated rows have mu > 0)
+            feasible &= (mu >= 0.0).all(axis=0)
+        kkt = np.flatnonzero(feasible & (slack.max(axis=0) <= tol))
+        if len(kkt):
+            x = x0 - mu[:, kkt[0]] @ weighted[pool[sets[:, kkt[0]]]]
+            return QPSolution(True, x[:3], max(float(x[3]), 0.0) if with_slack else 0.0, "closed_form")
+        # Grow the pool with the rows that the dual-feasible candidates violate, most violated first.
+        worst = np.where(feasible, slack, -np.inf).max(axis=1)
+        worst[pool] = -np.inf
+        extra = np.flatnonzero(worst > tol)
+        pool = np.concatenate([pool, extra[np.argsort(-worst[extra])]])[:MAX_CANDIDATE_ROWS]
+    return None
 
 
 @contextlib.contextmanager

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from corridor_safe.shields import CBFShield
-from corridor_safe.shields.qp import QPProblem, solve_one_row, solve_qpsolvers, solve_spec
+from corridor_safe.shields.qp import QPProblem, solve_closed_form, solve_qpsolvers, solve_spec
 
 from helpers import random_safe_state
 
@@ -57,18 +57,31 @@ def test_osqp_agrees_with_the_cvxpy_specification(shield):
     assert checked >= 900
 
 
-def test_the_single_row_closed_form_is_the_optimum_or_declines():
-    answered = 0
+def test_the_closed_form_is_the_optimum_or_declines():
+    answered = {1: 0, 3: 0}
     for p in PROBLEMS:
-        one = solve_one_row(p)
-        if one is None:
-            continue
-        answered += 1
-        spec = solve_spec(p)
-        assert spec.ok and np.max(np.abs(one.a - spec.a)) <= 1e-4, (one.a, spec.a)
-        assert p.violation(one.a, one.sigma) <= 1e-9  # rounding only
-    # It must answer often (one binding row is the common case) and decline the rest.
-    assert 200 <= answered < len(PROBLEMS)
+        spec = None
+        for max_active in answered:
+            sol = solve_closed_form(p, max_active=max_active)
+            if sol is None:
+                continue
+            answered[max_active] += 1
+            spec = spec or solve_spec(p)
+            assert spec.ok and np.max(np.abs(sol.a - spec.a)) <= 1e-4, (max_active, sol.a, spec.a)
+            assert p.violation(sol.a, sol.sigma) <= 1e-9  # rounding only
+    # One binding row is the common case, but not the only one; up to three answers strictly more.
+    assert 200 <= answered[1] < answered[3] <= len(PROBLEMS)
+
+
+def test_the_closed_form_declines_four_binding_rows():
+    # a >= (1, 1, 1) (hard) and a_x + a_y + a_z <= sigma (soft): all four rows bind at the optimum.
+    g = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0], [1.0, 1.0, 1.0]]) / np.array([1, 1, 1, np.sqrt(3)])[:, None]
+    p = QPProblem(np.zeros(3), g, np.array([-1.0, -1.0, -1.0, 0.0]), np.array([False, False, False, True]), 10.0)
+    assert solve_closed_form(p) is None
+    spec = solve_spec(p)
+    assert spec.ok and np.allclose(spec.a, 1.0, atol=1e-6) and spec.sigma > 1.0
+    fast, _ = SHIELD.solve_accepted(p)  # OSQP takes it
+    assert fast is not None and np.max(np.abs(fast.a - spec.a)) <= 1e-4
 
 
 @pytest.mark.parametrize("solver", ["daqp", "clarabel"])
