@@ -318,6 +318,24 @@ def test_absurd_but_finite_values_are_faults():
         STRICT.act(FlightObservation([1e12, 0, 0], tangent, route, 0))
 
 
+def test_object_speed_limit_is_on_the_norm_not_the_components():
+    # Validation takes a fast path when every component is below limit / sqrt(3); just above it the norm
+    # decides: (700, 700, 0) m/s is 990 m/s (plausible), (800, 800, 0) is 1131 m/s (a fault).
+    route = ROUTES[0]
+    point, tangent = route[0].point_at(2.0)
+    far = point + np.array([[50.0, 0.0, 0.0], [60.0, 0.0, 0.0]])  # beyond the sensing range
+
+    def observe(v):
+        return FlightObservation(point, tangent, route, 0, far, np.array([[0.0, 0.0, 0.0], v]), [False, False])
+
+    assert STRICT.act(observe([700.0, 700.0, 0.0])).status in ("nominal", "solved_closed_form", "solved")
+    with pytest.raises(ObservationError, match=r"observation.objects_velocity\[1\]: speed beyond"):
+        STRICT.act(observe([800.0, 800.0, 0.0]))
+    with pytest.raises(ObservationError, match=r"observation.objects_position\[1\]: coordinate beyond"):
+        STRICT.act(FlightObservation(point, tangent, route, 0, np.array([[0.0, 0, 0], [0, 2e6, 0]]),
+                                     np.zeros((2, 3)), [False, False]))
+
+
 def test_corridor_changed_after_construction_is_caught():
     corridors = list(ROUTES[2].corridors)
     route = Route(corridors)
