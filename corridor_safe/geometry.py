@@ -196,6 +196,14 @@ def span_and_wall(p_local, kind, length, major_radius, angle, tube_radius):
 def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
     """:func:`span_and_wall` of local coordinates given as separate arrays (contiguous ones keep numpy's
     loops fast).  Only the formulas of the kinds present are evaluated."""
+    if np.ndim(kind) == 0:  # one corridor (the shield's case): plain branching, no selects
+        rho = np.hypot(x, y)
+        if kind == TORUS:
+            progress, span = major_radius * _torus_polar(x, y, angle), major_radius * angle
+            centre_distance = np.hypot(rho - major_radius, z)
+        else:
+            progress, span, centre_distance = z + 0.5 * length, length, rho
+        return progress, np.full_like(progress, span), tube_radius - centre_distance
     is_torus = np.asarray(kind) == TORUS
     has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
     rho = np.hypot(x, y)

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from corridor_safe.geometry import (PATTERNS_EVALUATION, PATTERNS_TRAINING, Cylinder, Route, Torus,
-                                    TORUS)
+from corridor_safe.geometry import (PATTERNS_EVALUATION, PATTERNS_TRAINING, CYLINDER, Cylinder, Route, Torus,
+                                    TORUS, span_and_wall)
 from corridor_safe.scenario import DEFAULT_SCENARIO
 
 
@@ -169,3 +169,16 @@ def test_route_rejects_disjoint_corridors():
 def test_invalid_parameters_name_the_parameter(make, name):
     with pytest.raises(ValueError, match=name):
         make()
+
+
+@pytest.mark.parametrize("kind", [CYLINDER, TORUS])
+def test_span_and_wall_of_one_corridor_equals_the_batched_formulas(kind):
+    # The scalar-kind fast path (the shield's) and the mixed-batch selects are the same formulas.
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(50, 3)) * 4.0
+    one = span_and_wall(p, kind, 7.0, 5.0, 1.2, 1.0)
+    kinds = np.where(np.arange(50) % 2 == 0, kind, 1 - kind)  # a mixed batch around the same rows
+    batch = span_and_wall(p, kinds, np.full(50, 7.0), np.full(50, 5.0), np.full(50, 1.2), 1.0)
+    same = kinds == kind
+    for a, b in zip(one, batch):
+        np.testing.assert_array_equal(a[same], b[same])
