@@ -50,7 +50,8 @@ class QPSolution:
     status: str
 
 
-MAX_CANDIDATE_ROWS = 10  # rows the closed form combines into active sets (more go to the solver)
+MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets (more go to the solver)
+INITIAL_POOL_ROWS = 6    # of them, rows violated by the nominal (the rest: rows its candidates violate)
 
 
 @functools.lru_cache(maxsize=None)
@@ -96,8 +97,9 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
     For a set S of rows taken as equalities the minimiser is x = x0 - W^-1 A_S' mu with
     (A_S W^-1 A_S') mu = A_S x0 - b_S.  If mu >= 0 and x satisfies every row, x is a KKT point of the full
     problem, hence its unique optimum (the objective is strictly convex): the check proves the answer,
-    however S was guessed.  Sets of 1, 2, 3 rows are tried in turn, drawn from the rows the nominal violates
-    and, for larger sets, the rows the previous size's candidates violate (at most ``MAX_CANDIDATE_ROWS``).
+    however S was guessed.  Sets of 1, 2, 3 rows are tried in turn, drawn from the ``INITIAL_POOL_ROWS``
+    rows the nominal violates most and, for larger sets, the rows the previous size's candidates violate
+    (at most ``MAX_CANDIDATE_ROWS`` in all).
     ``tol`` (m/s^2) absorbs rounding on the rows that pass through the candidate; the shield's rows are
     tightened by far more.
     """
@@ -118,6 +120,8 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
     pool = np.flatnonzero(excess > 0.0)
     if len(pool) == 0:
         return QPSolution(True, problem.a_nominal.copy(), 0.0, "closed_form")
+    if len(pool) > INITIAL_POOL_ROWS:  # the most violated rows first: they are the likeliest to bind
+        pool = pool[np.argsort(-excess[pool])[:INITIAL_POOL_ROWS]]
     for k in range(1, min(max_active, 3) + 1):
         if k == 2 and with_slack and n not in pool:
             pool = np.concatenate([pool, [n]])  # with soft rows active, sigma >= 0 may bind too
