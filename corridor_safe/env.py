@@ -32,8 +32,8 @@ import numpy as np
 from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, TORUS, Route, RouteArrays, span_and_wall_xyz
 from .kinematics import (clip_norm, cross3, dot3, first_true, integrate, motion_rows, norm3, sample_motion,
                          segment_min_distance, time_powers)
-from .observation import (CORRIDOR_TOKENS, EncodedObservation, encode_corridors, encode_self, nearest_first,
-                          object_features)
+from .observation import (CORRIDOR_TOKENS, EncodedObservation, corridor_token_slots, encode_corridors, encode_self,
+                          nearest_first, object_features)
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
@@ -234,11 +234,9 @@ class CorridorEnv:
         its corridors (a UAV's tokens depend only on its current corridor)."""
         ra = self.route_arrays
         ra.set_route(e, route)
-        k = ra.kind.shape[1]
-        slots = np.arange(k)[:, None] + np.arange(-1, CORRIDOR_TOKENS - 1)
-        valid = (slots >= 0) & (slots < ra.n_corridors[e])
+        index, valid = corridor_token_slots(np.arange(ra.kind.shape[1]), int(ra.n_corridors[e]))
         self._corridor_tokens[e], self._corridor_token_valid[e] = encode_corridors(
-            ra.origin[e], ra.rotation[e], ra.params[e, np.clip(slots, 0, k - 1)], valid)
+            ra.origin[e], ra.rotation[e], ra.params[e, index], valid)
 
     def _place_ncfos(self, e: int, route: Route, rng: np.random.Generator) -> None:
         """Static NCFOs inside the corridors (clear of the release plane); mobile ones on random waypoints

@@ -193,32 +193,36 @@ def span_and_wall(p_local, kind, length, major_radius, angle, tube_radius):
     return span_and_wall_xyz(p[..., 0], p[..., 1], p[..., 2], kind, length, major_radius, angle, tube_radius)
 
 
+def _torus_span(x, y, z, rho, big_r, mu):
+    """(progress, span length, centre-line distance) by the torus formulas."""
+    return big_r * _torus_polar(x, y, mu), big_r * mu, np.hypot(rho - big_r, z)
+
+
+def _cylinder_span(z, rho, length):
+    """(progress, span length, centre-line distance) by the cylinder formulas."""
+    return z + 0.5 * np.asarray(length), length, rho
+
+
 def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
     """:func:`span_and_wall` of local coordinates given as separate arrays (contiguous ones keep numpy's
     loops fast).  Only the formulas of the kinds present are evaluated."""
-    if np.ndim(kind) == 0:  # one corridor (the shield's case): plain branching, no selects
-        rho = np.hypot(x, y)
-        if kind == TORUS:
-            progress, span = major_radius * _torus_polar(x, y, angle), major_radius * angle
-            centre_distance = np.hypot(rho - major_radius, z)
-        else:
-            progress, span, centre_distance = z + 0.5 * length, length, rho
-        return progress, np.full_like(progress, span), tube_radius - centre_distance
-    is_torus = np.asarray(kind) == TORUS
-    has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
     rho = np.hypot(x, y)
-    if has_torus:
-        big_r = np.where(is_torus, major_radius, 1.0)  # avoid 0-division on cylinder rows
-        mu = np.where(is_torus, angle, 1.0)
-        torus = (big_r * _torus_polar(x, y, mu), big_r * mu, np.hypot(rho - big_r, z))
-    if has_cylinder or not has_torus:  # (an empty batch takes the cylinder formulas)
-        cylinder = (z + 0.5 * np.asarray(length), length, rho)
-    if not has_torus:
-        progress, span, centre_distance = cylinder
-    elif not has_cylinder:
-        progress, span, centre_distance = torus
+    if np.ndim(kind) == 0:  # one corridor (the shield's case): plain branching, no selects
+        progress, span, centre_distance = (_torus_span(x, y, z, rho, major_radius, angle) if kind == TORUS
+                                           else _cylinder_span(z, rho, length))
     else:
-        progress, span, centre_distance = (np.where(is_torus, t, c) for t, c in zip(torus, cylinder))
+        is_torus = np.asarray(kind) == TORUS
+        has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
+        if has_torus:  # (1.0 on cylinder rows avoids 0-division)
+            torus = _torus_span(x, y, z, rho, np.where(is_torus, major_radius, 1.0), np.where(is_torus, angle, 1.0))
+        if has_cylinder or not has_torus:  # (an empty batch takes the cylinder formulas)
+            cylinder = _cylinder_span(z, rho, length)
+        if not has_torus:
+            progress, span, centre_distance = cylinder
+        elif not has_cylinder:
+            progress, span, centre_distance = torus
+        else:
+            progress, span, centre_distance = (np.where(is_torus, t, c) for t, c in zip(torus, cylinder))
     return progress, span + np.zeros_like(x), tube_radius - centre_distance
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "encode",
     "encode_self",
     "encode_corridors",
+    "corridor_token_slots",
     "object_features",
     "select_sensed",
     "nearest_first",
@@ -141,6 +142,14 @@ def encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_val
     tokens[..., PARAM_ORIENTATION] = local[..., 2 * n:, :]
     tokens *= _INV_PARAM_SCALE * cvalid[..., None]
     return tokens.astype(np.float32), cvalid
+
+
+def corridor_token_slots(current, n_corridors):
+    """Route indices (..., 4) of the corridor tokens pre, cur, next, next2 seen from corridor(s) ``current``,
+    clipped into the route, and their validity (..., 4) (False where the slot lies before the first or
+    after the last of the route's ``n_corridors``)."""
+    slots = np.asarray(current)[..., None] + np.arange(-1, CORRIDOR_TOKENS - 1)
+    return np.clip(slots, 0, n_corridors - 1), (slots >= 0) & (slots < n_corridors)
 
 
 def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation) -> np.ndarray:

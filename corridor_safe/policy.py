@@ -107,7 +107,7 @@ from .env import policy_action_to_local_accel
 from .errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
 from .geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
 from .kinematics import clip_norm
-from .observation import CORRIDOR_TOKENS, EncodedObservation, encode, select_sensed
+from .observation import EncodedObservation, corridor_token_slots, encode, select_sensed
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 if TYPE_CHECKING:  # the shield is imported lazily at run time
@@ -167,14 +167,12 @@ class _RouteInfo:
         self._tokens: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def corridor_tokens(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Rows (4, 15) and validity (4,) of the corridor tokens pre, cur, next, next2 in corridor k, as
-        CorridorEnv._set_route builds them (read-only, computed once per k)."""
+        """Rows (4, 15) and validity (4,) of the corridor tokens pre, cur, next, next2 in corridor k, chosen
+        as CorridorEnv._set_route chooses them (read-only, computed once per k)."""
         tokens = self._tokens.get(k)
         if tokens is None:
-            n = len(self.route)
-            slots = k + np.arange(-1, CORRIDOR_TOKENS - 1)
-            valid = (slots >= 0) & (slots < n)
-            rows = self.params[np.clip(slots, 0, n - 1)]
+            index, valid = corridor_token_slots(k, len(self.route))
+            rows = self.params[index]
             rows.setflags(write=False)
             valid.setflags(write=False)
             tokens = self._tokens[k] = (rows, valid)

@@ -4,8 +4,9 @@ Views (one UAV's position, velocity, nominal command and sensed objects) are rec
 simulated flights of 36 UAVs with NCFOs under the scripted controller and the shield; each view is
 trimmed to its k nearest sensed objects.  Two times per call: the whole ``filter`` (rows, solve, checks:
 what a flight loop pays) and the solver alone.  Backend labels: ``osqp`` is the default shield (the exact
-closed form (at most three binding rows) first, then OSQP); ``osqp-only`` sends every problem to OSQP; the qpsolvers
-solvers (``daqp``, ``clarabel``) also come after the closed form; ``cvxpy`` is the specification alone.
+closed form for at most three binding rows first, then OSQP); ``osqp-only`` sends every problem to OSQP;
+the qpsolvers solvers (``daqp``, ``clarabel``) also come after the closed form; ``cvxpy`` is the
+specification alone.
 """
 
 from __future__ import annotations

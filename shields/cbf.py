@@ -151,7 +151,8 @@ class CBFShield:
     def solve_accepted(self, problem: QPProblem) -> tuple[QPSolution | None, bool]:
         """Solve; accept only a *solved* status with every row holding to ``accept_tol``, re-solving once
         with polishing (OSQP) when the first answer misses.  Returns (solution or None, polished).  With
-        ``closed_form`` the exact optimum with at most three binding rows is returned when it exists (``status`` "closed_form")."""
+        ``closed_form`` the exact optimum with at most three binding rows is returned when it exists
+        (``status`` "closed_form")."""
         tol = self.config.accept_tol
         if self.closed_form:
             t0 = time.perf_counter()

@@ -5,9 +5,10 @@
 
 ``a`` is the acceleration (3), ``sigma`` one slack shared by the soft (mobile-NCFO) rows.
 ``solve_closed_form`` is the exact optimum for the common case that at most three rows bind (it proves
-itself by the KKT conditions, else returns None).  ``OsqpQP`` sets OSQP up once with a fixed sparsity pattern (every row pre-allocated, unused rows with infinite bounds) and
-then only calls ``update`` and ``solve`` with a warm start; ``solve_spec`` states the very same problem in
-cvxpy (the readable specification tests compare against); ``solve_qpsolvers`` runs it through qpsolvers.
+itself by the KKT conditions, else returns None).  ``OsqpQP`` sets OSQP up once with a fixed sparsity
+pattern (every row pre-allocated, unused rows with infinite bounds) and then only calls ``update`` and
+``solve`` with a warm start; ``solve_spec`` states the very same problem in cvxpy (the readable
+specification tests compare against); ``solve_qpsolvers`` runs it through qpsolvers.
 """
 
 from __future__ import annotations
