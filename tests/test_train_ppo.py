@@ -121,6 +121,17 @@ def test_actor_and_critic_learning_rates_and_annealing():
     assert groups["actor"]["lr"] == pytest.approx(0.25e-3) and groups["critic"]["lr"] == pytest.approx(0.25e-4)
 
 
+def test_fine_tuning_decays_the_rate_at_the_curriculum_end_to_zero():
+    config = replace(SMOKE, actor_lr=1e-3, critic_lr=1e-4, total_iterations=100, finetune_iterations=4)
+    opt = make_optimizer(make_model(config.model, config), config)
+    assert set_learning_rate(opt, config, 20) == pytest.approx(0.8)        # curriculum running: plain annealing
+    fracs = [set_learning_rate(opt, config, i, curriculum_finished_at=20) for i in range(20, 25)]
+    assert fracs == pytest.approx([0.8, 0.6, 0.4, 0.2, 0.0])
+    assert {g["name"]: g["lr"] for g in opt.param_groups} == {"actor": 0.0, "critic": 0.0}
+    plain = replace(config, finetune_iterations=0)                         # off: the finish changes nothing
+    assert set_learning_rate(opt, plain, 22, curriculum_finished_at=20) == pytest.approx(0.78)
+
+
 # --------------------------------------------------------------------------- curriculum and shaping
 def outcome(arrived, n=4):
     return EpisodeOutcome("c", np.array([ARRIVED] * arrived + [4] * (n - arrived)), np.ones(n), np.ones(n), 10)
@@ -142,9 +153,10 @@ def test_curriculum_follows_algorithm_1():
         assert c.advance()
     assert c.zeta == 1.0 and not c.finished     # 0.3 -> 1.0 in 7 milestones
     c.record([outcome(4)] * 3)
-    assert c.advance() and c.zeta == 1.0 and c.finished  # the milestone at zeta = 1 ends the curriculum
+    assert c.advance(42) and c.zeta == 1.0 and c.finished  # the milestone at zeta = 1 ends the curriculum
+    assert c.finished_at == 42
     c.record([outcome(4)] * 3)
-    assert not c.advance()
+    assert not c.advance(43) and c.finished_at == 42
     restored = Curriculum(c.config)
     restored.load_state_dict(json.loads(json.dumps(c.state_dict())))
     assert restored.state_dict() == c.state_dict()
@@ -238,6 +250,25 @@ def test_train_subcommand(tmp_path, capsys):
     args = parser.parse_args(["train", "--resume", str(out), "--config", str(CONFIGS / "paper.toml")])
     with pytest.raises(ValueError, match="differs"):
         args.func(args)
+
+
+def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():
+    config = replace(SMOKE, finetune_iterations=3)
+    curriculum = Curriculum(config)
+    curriculum.finished, curriculum.finished_at = True, 5
+    assert [trainer._curriculum_done(config, curriculum, i, True) for i in (5, 7, 8)] == [False, False, True]
+    assert not trainer._curriculum_done(config, curriculum, 7, False)   # --keep-training cannot outlast it
+    plain = replace(config, finetune_iterations=0)
+    assert trainer._curriculum_done(plain, curriculum, 5, True) and not trainer._curriculum_done(plain, curriculum, 5, False)
+    curriculum.finished = False
+    assert not trainer._curriculum_done(config, curriculum, 100, True)
+
+
+def test_the_candidate_recipe_changes_only_the_warm_start_and_the_fine_tuning():
+    default = load_config(CONFIGS / "default.toml")
+    candidate = load_config(CONFIGS / "candidates" / "no-bc-finetune.toml")
+    differs = {k for k, v in default.to_dict().items() if candidate.to_dict()[k] != v}
+    assert differs == {"bc_steps", "finetune_iterations"} and candidate.bc_steps == 0
 
 
 def test_shipped_configs_load():

@@ -28,7 +28,8 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    help="fly rollouts through the CBF-QP shield (overrides the config's `shield`)")
     p.add_argument("--keep-training", action="store_true",
                    help="with --resume: go on after the curriculum's last milestone (overrides the config's "
-                        "stop_at_curriculum_end) until total_iterations or Ctrl-C/SIGTERM")
+                        "stop_at_curriculum_end) until total_iterations or Ctrl-C/SIGTERM; a config with "
+                        "finetune_iterations still ends when its fine-tuning does")
     p.set_defaults(func=cmd_train)
     return p
 

@@ -22,6 +22,8 @@ class TrainConfig:
     seed: int = 0
     total_iterations: int = 2000         # PPO iterations; the learning rate anneals linearly over them
     stop_at_curriculum_end: bool = True  # stop once the milestone at zeta_max is reached
+    finetune_iterations: int = 0         # > 0: after that milestone, this many iterations at zeta_max with the
+                                         # learning rate decaying linearly to 0, then stop (either way)
     checkpoint_every: int = 10           # iterations between checkpoints (also written on SIGINT/SIGTERM)
     max_seconds: float = 0.0             # training wall-clock budget, BC warm start included; 0 = none
     num_threads: int = 1                 # torch intra-op threads (one was faster than two on 2 cores)

@@ -102,6 +102,7 @@ class Curriculum:
         self.config = config
         self.level = 0
         self.finished = False
+        self.finished_at: int | None = None  # iterations completed when the last milestone was passed
         self.window: deque[float] = deque(maxlen=config.milestone_episodes)
 
     @property
@@ -116,8 +117,9 @@ class Curriculum:
     def record(self, outcomes: list[EpisodeOutcome]) -> None:
         self.window.extend(float(np.mean(o.status == ARRIVED)) for o in outcomes)
 
-    def advance(self) -> bool:
-        """Apply the milestone test at the end of an iteration; True if zeta changed or the curriculum ended."""
+    def advance(self, iterations_done: int | None = None) -> bool:
+        """Apply the milestone test at the end of an iteration (``iterations_done`` counts it); True if zeta
+        changed or the curriculum ended."""
         c = self.config
         if not c.curriculum or self.finished or len(self.window) < c.milestone_episodes:
             return False
@@ -125,16 +127,19 @@ class Curriculum:
             return False
         if self.zeta >= c.zeta_max - 1e-9:
             self.finished = True
+            self.finished_at = iterations_done
         else:
             self.level += 1
         self.window.clear()
         return True
 
     def state_dict(self) -> dict:
-        return {"level": self.level, "finished": self.finished, "window": list(self.window)}
+        return {"level": self.level, "finished": self.finished, "finished_at": self.finished_at,
+                "window": list(self.window)}
 
     def load_state_dict(self, state: dict) -> None:
         self.level, self.finished = int(state["level"]), bool(state["finished"])
+        self.finished_at = state.get("finished_at")  # absent in checkpoints written before fine-tuning existed
         self.window.clear()
         self.window.extend(float(v) for v in state["window"])
 
@@ -259,9 +264,18 @@ def make_optimizer(model: PolicyNet, config: TrainConfig) -> torch.optim.Adam:
                              {"params": critic, "lr": config.critic_lr, "name": "critic"}], eps=config.adam_eps)
 
 
-def set_learning_rate(optimizer: torch.optim.Optimizer, config: TrainConfig, iteration: int) -> float:
-    """Linear annealing: base rate x (1 - iteration / total_iterations); returns the fraction used."""
-    frac = 1.0 - iteration / config.total_iterations if config.anneal_lr else 1.0
+def set_learning_rate(optimizer: torch.optim.Optimizer, config: TrainConfig, iteration: int,
+                      curriculum_finished_at: int | None = None) -> float:
+    """Linear annealing: base rate x (1 - iteration / total_iterations); once the curriculum has finished
+    (after ``curriculum_finished_at`` iterations) and ``finetune_iterations`` > 0, that fraction at the
+    finish decays linearly to zero over the fine-tuning iterations.  Returns the fraction used."""
+    def annealed(i: int) -> float:
+        return 1.0 - i / config.total_iterations if config.anneal_lr else 1.0
+
+    frac = annealed(iteration)
+    if config.finetune_iterations and curriculum_finished_at is not None:
+        done = iteration - curriculum_finished_at
+        frac = annealed(curriculum_finished_at) * max(0.0, 1.0 - done / config.finetune_iterations)
     base = {"actor": config.actor_lr, "critic": config.critic_lr}
     for group in optimizer.param_groups:
         group["lr"] = base[group["name"]] * frac

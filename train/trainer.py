@@ -106,6 +106,16 @@ def _progress_bar(total: int, initial: int):
     return tqdm(total=total, initial=initial, unit="it", file=sys.stderr, dynamic_ncols=True)
 
 
+def _curriculum_done(config: TrainConfig, curriculum: Curriculum, iterations_done: int, stop_at_end: bool) -> bool:
+    """Whether the run ends here: with fine-tuning, once its iterations after the last milestone are done;
+    otherwise at the milestone itself if ``stop_at_end``."""
+    if not curriculum.finished:
+        return False
+    if config.finetune_iterations and curriculum.finished_at is not None:
+        return iterations_done >= curriculum.finished_at + config.finetune_iterations
+    return stop_at_end
+
+
 def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                  max_iterations: int | None = None, stop_at_curriculum_end: bool | None = None) -> dict:
     """Train ``config.model`` into ``out_dir``; with ``resume``, continue from ``out_dir/checkpoint.pt``.
@@ -170,18 +180,18 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     try:
         with _interruptible():
             while (counters["iteration"] < config.total_iterations
-                   and not (stop_at_end and curriculum.finished)
+                   and not _curriculum_done(config, curriculum, counters["iteration"], stop_at_end)
                    and not (config.max_seconds and counters["seconds"] >= config.max_seconds)
                    and (max_iterations is None or counters["iteration"] - first < max_iterations)):
                 it = counters["iteration"]
                 t0 = time.perf_counter()
-                lr_frac = set_learning_rate(optimizer, config, it)
+                lr_frac = set_learning_rate(optimizer, config, it, curriculum.finished_at)
                 env.zeta = curriculum.zeta  # applies to the episodes generated from now on
                 rollout = collect_rollout(model, env, config, iteration_seed(config, it), shield)
                 losses = ppo_update(model, optimizer, rollout, config, rng)
                 curriculum.record(rollout.outcomes)
                 zeta_used = env.zeta
-                curriculum.advance()
+                curriculum.advance(it + 1)
                 dt = time.perf_counter() - t0
                 n = len(rollout.actions)
                 counters = {"iteration": it + 1, "agent_steps": counters["agent_steps"] + n,
