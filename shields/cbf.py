@@ -150,7 +150,7 @@ class CBFShield:
 
     def solve_accepted(self, problem: QPProblem) -> tuple[QPSolution | None, bool]:
         """Solve; accept only a *solved* status with every row holding to ``accept_tol``, re-solving once
-        with polishing (OSQP) when the first answer misses.  Returns (solution or None, polished).  With
+        with polishing (OSQP) when a solved first answer misses.  Returns (solution or None, polished).  With
         ``closed_form`` the exact optimum with at most three binding rows is returned when it exists
         (``status`` "closed_form")."""
         tol = self.config.accept_tol
@@ -164,6 +164,8 @@ class CBFShield:
             sol = self._solve(problem, polish=polish)
             if sol.ok and problem.violation(sol.a, sol.sigma) <= tol:
                 return sol, polish
+            if not sol.ok:  # infeasible or out of iterations: OSQP polishes only a solved problem, so a
+                break       # re-solve with polishing (same warm start, same rho) would end the same way
         return None, False
 
     # ------------------------------------------------------------------ one UAV

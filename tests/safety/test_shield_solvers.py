@@ -84,6 +84,17 @@ def test_the_closed_form_declines_four_binding_rows():
     assert fast is not None and np.max(np.abs(fast.a - spec.a)) <= 1e-4
 
 
+def test_an_infeasible_problem_costs_one_osqp_solve_and_is_declined(monkeypatch):
+    # a_x >= 1 and a_x <= -1 (hard): no solution; OSQP says so, and polishing could not change that.
+    p = QPProblem(np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0)
+    shield = CBFShield()
+    calls = []
+    solve = shield._solve
+    monkeypatch.setattr(shield, "_solve", lambda problem, polish: calls.append(polish) or solve(problem, polish))
+    assert shield.solve_accepted(p) == (None, False)
+    assert calls == [False]
+
+
 @pytest.mark.parametrize("solver", ["daqp", "clarabel"])
 def test_qpsolvers_backends_agree_with_the_specification(solver):
     for p in PROBLEMS[:300]:
