@@ -25,10 +25,13 @@ def cpu_name() -> str:
 
 
 def machine_speed() -> dict:
-    """Two fixed probes, so latency figures taken on different days (or machines) can be compared: the
-    best of 5 runs of a pure-Python loop of 10^6 additions, and of one small numpy call (3-vector add)."""
-    loop, ufunc = [], []
+    """Three fixed probes, so latency figures taken on different days (or machines) can be compared: the
+    best of 5 runs of a pure-Python loop of 10^6 additions, of one small numpy call (3-vector add), and of
+    one small BLAS product (8 x 128 by 128 x 128, float32: the size of the actor's token projections; hosts
+    have differed 5x here while the Python loop read the same)."""
+    loop, ufunc, matmul = [], [], []
     x = np.ones(3)
+    tokens, weights = np.ones((8, 128), np.float32), np.ones((128, 128), np.float32)
     for _ in range(5):
         t0 = time.perf_counter()
         total = 0
@@ -38,9 +41,14 @@ def machine_speed() -> dict:
         for _ in range(10_000):
             np.add(x, x)
         t2 = time.perf_counter()
+        for _ in range(2_000):
+            np.matmul(tokens, weights)
+        t3 = time.perf_counter()
         loop.append(t1 - t0)
         ufunc.append((t2 - t1) / 10_000)
-    return {"python_loop_1e6_ms": round(1e3 * min(loop), 1), "numpy_small_add_us": round(1e6 * min(ufunc), 2)}
+        matmul.append((t3 - t2) / 2_000)
+    return {"python_loop_1e6_ms": round(1e3 * min(loop), 1), "numpy_small_add_us": round(1e6 * min(ufunc), 2),
+            "numpy_matmul_8x128x128_us": round(1e6 * min(matmul), 2)}
 
 
 def bench_sim(envs: int = 64, uavs: int = 12, steps: int = 300, seed: int = 0, warmup: int = 20,
