@@ -252,6 +252,17 @@ def test_train_subcommand(tmp_path, capsys):
         args.func(args)
 
 
+def test_snapshots_keep_the_state_after_every_nth_iteration(tmp_path):
+    config = replace(SMOKE, bc_steps=0, total_iterations=4)
+    trainer.run_training(config, tmp_path, snapshot_every=2)
+    kept = sorted(p.name for p in (tmp_path / "snapshots").iterdir())
+    assert kept == ["iter_2.pt", "iter_4.pt"]
+    last = trainer.load_checkpoint(tmp_path / "snapshots" / "iter_4.pt")
+    final = trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)
+    assert last["iteration"] == 2 * trainer.load_checkpoint(tmp_path / "snapshots" / "iter_2.pt")["iteration"] == 4
+    assert all(torch.equal(last["model"][k], v) for k, v in final["model"].items())
+
+
 def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():
     config = replace(SMOKE, finetune_iterations=3)
     curriculum = Curriculum(config)

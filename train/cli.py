@@ -1,7 +1,7 @@
 """``corridor-safe train``: the subcommand the main CLI mounts with :func:`add_train_parser`.
 
     corridor-safe train --config configs/default.toml [--out DIR]
-    corridor-safe train --resume DIR [--config configs/default.toml] [--keep-training]
+    corridor-safe train --resume DIR [--config configs/default.toml] [--keep-training] [--snapshot-every N]
 
 A fresh run refuses a directory that already holds a checkpoint; ``--resume DIR`` continues the run in DIR
 with the config stored in its checkpoint (``--config``, if also given, must match it).
@@ -30,6 +30,9 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    help="with --resume: go on after the curriculum's last milestone (overrides the config's "
                         "stop_at_curriculum_end) until total_iterations or Ctrl-C/SIGTERM; a config with "
                         "finetune_iterations still ends when its fine-tuning does")
+    p.add_argument("--snapshot-every", type=int, default=0, metavar="N",
+                   help="also keep the training state after every N-th iteration as DIR/snapshots/iter_<i>.pt "
+                        "(checkpoints to pick the shipped one from on validation episodes; not a hyperparameter)")
     p.set_defaults(func=cmd_train)
     return p
 
@@ -58,8 +61,11 @@ def cmd_train(args: argparse.Namespace) -> None:
         out = args.out if args.out is not None else Path("runs") / args.config.stem
         if (out / CHECKPOINT).exists():
             raise ValueError(f"{out} already holds a checkpoint: resume it with --resume {out} or choose --out")
+    if args.snapshot_every < 0:
+        raise ValueError("--snapshot-every must be a positive number of iterations (or 0: none)")
     summary = run_training(config, out, resume=args.resume is not None,
-                           stop_at_curriculum_end=False if args.keep_training else None)
+                           stop_at_curriculum_end=False if args.keep_training else None,
+                           snapshot_every=args.snapshot_every)
     print(json.dumps({"out": str(out), **summary}, indent=2))
     if summary["interrupted"]:
         print(f"interrupted; continue with: corridor-safe train --resume {out}")

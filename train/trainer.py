@@ -12,6 +12,7 @@ Output directory layout:
   ``OBS_SPEC_VERSION`` in the safetensors metadata and in the JSON beside it.
 * ``progress.jsonl``: one record per iteration (iteration, agent steps, seconds, zeta, arrival rate, ...).
 * ``tb/``: TensorBoard scalars.
+* ``snapshots/iter_<i>.pt`` (with ``snapshot_every``): the checkpoint after every N-th iteration, kept.
 
 Resuming restores every RNG stream, and an iteration's episodes depend only on (seed, iteration), so k
 iterations + resume + j iterations give the same parameters as k + j iterations in one run.
@@ -117,12 +118,14 @@ def _curriculum_done(config: TrainConfig, curriculum: Curriculum, iterations_don
 
 
 def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
-                 max_iterations: int | None = None, stop_at_curriculum_end: bool | None = None) -> dict:
+                 max_iterations: int | None = None, stop_at_curriculum_end: bool | None = None,
+                 snapshot_every: int = 0) -> dict:
     """Train ``config.model`` into ``out_dir``; with ``resume``, continue from ``out_dir/checkpoint.pt``.
 
     ``max_iterations`` bounds the iterations run by this call (the run can be resumed later);
     ``stop_at_curriculum_end`` (None: the config's) False keeps training at zeta_max after the last
-    milestone (``--keep-training``; the config, and so the checkpoint, are unchanged).  Returns a
+    milestone (``--keep-training``; the config, and so the checkpoint, are unchanged); ``snapshot_every``
+    > 0 keeps a copy of the state after every N-th iteration under ``snapshots/``.  Returns a
     summary: iteration, agent_steps, seconds, zeta, arrival_rate, curriculum_finished, interrupted.
     """
     out = Path(out_dir)
@@ -203,6 +206,10 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                 if counters["iteration"] % config.checkpoint_every == 0:
                     _write(out, snapshot, config)
                     written = counters["iteration"]
+                if snapshot_every and counters["iteration"] % snapshot_every == 0:
+                    (out / "snapshots").mkdir(exist_ok=True)
+                    with atomic_path(out / "snapshots" / f"iter_{counters['iteration']}.pt") as tmp:
+                        torch.save(dict(snapshot, config=config.to_dict()), tmp)
     except TrainingInterrupted as exc:
         interrupted = True
         print(f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
