@@ -261,6 +261,7 @@ def test_snapshots_keep_the_state_after_every_nth_iteration(tmp_path):
     final = trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)
     assert last["iteration"] == 2 * trainer.load_checkpoint(tmp_path / "snapshots" / "iter_2.pt")["iteration"] == 4
     assert all(torch.equal(last["model"][k], v) for k, v in final["model"].items())
+    assert "optimizer" not in last and last["curriculum"] == final["curriculum"]
 
 
 def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():

@@ -12,7 +12,8 @@ Output directory layout:
   ``OBS_SPEC_VERSION`` in the safetensors metadata and in the JSON beside it.
 * ``progress.jsonl``: one record per iteration (iteration, agent steps, seconds, zeta, arrival rate, ...).
 * ``tb/``: TensorBoard scalars.
-* ``snapshots/iter_<i>.pt`` (with ``snapshot_every``): the checkpoint after every N-th iteration, kept.
+* ``snapshots/iter_<i>.pt`` (with ``snapshot_every``): the weights, curriculum state and counters after
+  every N-th iteration, kept (a checkpoint without the optimizer and RNG states: exportable, not resumable).
 
 Resuming restores every RNG stream, and an iteration's episodes depend only on (seed, iteration), so k
 iterations + resume + j iterations give the same parameters as k + j iterations in one run.
@@ -79,6 +80,9 @@ def load_checkpoint(path: str | Path) -> dict:
         raise ValueError(f"{path}: observation spec version {state['obs_spec_version']} != current "
                          f"{OBS_SPEC_VERSION}; the policy was trained on a different observation")
     return state
+
+
+_RESUME_ONLY = ("optimizer", "torch_rng", "numpy_rng")  # checkpoint entries a snapshot leaves out
 
 
 def _capture(model, optimizer, rng, curriculum, counters) -> dict:
@@ -209,7 +213,8 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                 if snapshot_every and counters["iteration"] % snapshot_every == 0:
                     (out / "snapshots").mkdir(exist_ok=True)
                     with atomic_path(out / "snapshots" / f"iter_{counters['iteration']}.pt") as tmp:
-                        torch.save(dict(snapshot, config=config.to_dict()), tmp)
+                        torch.save({k: v for k, v in snapshot.items() if k not in _RESUME_ONLY}
+                                   | {"config": config.to_dict()}, tmp)
     except TrainingInterrupted as exc:
         interrupted = True
         print(f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
