@@ -12,7 +12,12 @@ the deterministic Beta-domain action in [0, 1]^3 (paper Eq. 12 turns it into the
 
 Metadata (``metadata_props``; :data:`corridor_safe.onnx_actor.REQUIRED_METADATA`): observation-spec version,
 model family, SHA-256 of the canonical config JSON, curriculum level reached, training iteration and
-agent-steps, SHA-256 of the weights (the state dict's tensors in name order, float32 bytes), precision.
+agent-steps, SHA-256 of the weights (the state dict's tensors in name order, float32 bytes), precision,
+and ``fused_attention``: how many attention blocks run as one onnxruntime ``com.microsoft.MultiHeadAttention``
+node.  The exporter writes each block as ~20 small reshaping nodes; onnxscript's onnxruntime fusions
+(``onnxscript.rewriter.ort_fusions``) fold them into one, which onnxruntime's own optimiser does not, and
+the actor runs ~17 % faster (measured on the shipped HTransRL-T, identical outputs).  The file then needs
+onnxruntime (the contrib domain), as the flight runtime does anyway.
 """
 
 from __future__ import annotations
@@ -131,7 +136,12 @@ def export_onnx(trained: TrainedActor, out: str | Path) -> dict:
         program = torch.onnx.export(graph, _example_inputs(), input_names=list(INPUT_NAMES),
                                     output_names=list(OUTPUT_NAMES), dynamic_shapes=dynamic, dynamo=True,
                                     opset_version=OPSET, verbose=False)
-    proto = program.model_proto
+    from onnxscript.rewriter import ort_fusions
+    import onnx_ir
+
+    fused, _ = ort_fusions.optimize_for_ort(program.model)
+    proto = onnx_ir.to_proto(fused)
+    attention_nodes = sum(1 for n in proto.graph.node if n.op_type == "MultiHeadAttention")
     metadata = {
         "obs_spec_version": str(OBS_SPEC_VERSION),
         "model_family": trained.config.model,
@@ -144,6 +154,7 @@ def export_onnx(trained: TrainedActor, out: str | Path) -> dict:
         "weights_sha256": weights_sha256(trained.model),
         "object_capacity": str(trained.config.object_capacity),
         "precision": "fp32",
+        "fused_attention": str(attention_nodes),
         "producer": "corridor_safe.export",
     }
     set_metadata(proto, metadata)

@@ -12,13 +12,14 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+import torch
 
 from corridor_safe.cli import main
 from corridor_safe.controllers import LearnedController
 from corridor_safe.env import CorridorEnv
 from corridor_safe.errors import PolicyFileError
 from corridor_safe.evaluation import SafePolicyController
-from corridor_safe.export.exporter import export_onnx, load_trained, set_metadata
+from corridor_safe.export.exporter import TrainedActor, export_onnx, load_trained, set_metadata
 from corridor_safe.export.observations import simulator_observations
 from corridor_safe.export.parity import parity_report
 from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
@@ -27,6 +28,7 @@ from corridor_safe.policy import ASSETS_DIR, MANIFEST, SafePolicy
 from corridor_safe.shields import STATUSES, CBFShield
 from corridor_safe.train import trainer
 from corridor_safe.train.config import load_config
+from corridor_safe.train.models import make_model
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = load_config(REPO / "configs" / "smoke.toml")
@@ -57,6 +59,10 @@ def test_exported_graph_has_symbolic_dims_metadata_and_passes_the_checker(export
     assert stored["model_family"] == "HTransRL-T" and stored["obs_spec_version"] == "1"
     assert stored["weights_sha256"] == metadata["weights_sha256"] and len(stored["weights_sha256"]) == 64
     assert stored["training_iteration"] == "1" and stored["precision"] == "fp32"
+    # every encoder and decoder attention block is one onnxruntime MultiHeadAttention node
+    blocks = trained.config.n_encoders + trained.config.n_decoders
+    assert sum(n.op_type == "MultiHeadAttention" for n in model.graph.node) == blocks > 0
+    assert stored["fused_attention"] == str(blocks)
 
 
 def test_parity_with_torch_on_simulator_observations(exported):
@@ -66,6 +72,17 @@ def test_parity_with_torch_on_simulator_observations(exported):
     assert report["class_counts"]["0-0"] > 0 and report["class_counts"]["1-1"] > 0
     assert report["class_counts"][">=9"] > 0 and report["max_objects"] >= 9
     assert report["max_abs_diff_mean"] <= 1e-5 and report["max_rel_diff_beta"] <= 1e-5
+
+
+@pytest.mark.parametrize("family, attention_blocks", [("HD-F", SMOKE.hd_decoders), ("DS-T", 0), ("NNO-F", 0)])
+def test_every_baseline_family_exports_with_parity(family, attention_blocks, tmp_path):
+    config = replace(SMOKE, model=family)
+    torch.manual_seed(0)
+    model = make_model(family, config).eval()
+    metadata = export_onnx(TrainedActor(model, config, tmp_path, 0, 0, 0.1, False), tmp_path / "actor.onnx")
+    assert metadata["model_family"] == family and metadata["fused_attention"] == str(attention_blocks)
+    report = parity_report(model, tmp_path / "actor.onnx", observations=200)
+    assert report["class_counts"][">=9"] > 0 and report["max_abs_diff_mean"] <= 1e-5
 
 
 def test_dynamic_int8_quantizes_every_linear_layer_but_the_token_embeddings(exported):

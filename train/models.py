@@ -268,9 +268,15 @@ class NNO(PolicyNet):
             objects = torch.cat([objects, objects.new_zeros(b, self.n - k, OBJECT_DIM)], dim=1)
             object_valid = torch.cat([object_valid, object_valid.new_zeros(b, self.n - k)], dim=1)
         dist = objects[..., self.DISTANCE].masked_fill(~object_valid, float("inf"))
-        nearest = dist.sort(dim=1, stable=True).indices[:, :self.n]  # ties keep the encoder's order
-        objects = objects.gather(1, nearest[..., None].expand(-1, -1, OBJECT_DIM))
-        object_valid = object_valid.gather(1, nearest)
+        # Each object's rank in a stable nearest-first sort (ties keep the encoder's order), by pairwise
+        # comparison: the same selection as torch.sort(stable=True), and it exports to ONNX (sort does not).
+        k = dist.shape[1]
+        before = torch.ones(k, k, dtype=torch.bool, device=dist.device).tril(-1)  # [i, j]: j precedes i
+        closer = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None]) & before)
+        rank = closer.sum(dim=2)                                                     # (B, K)
+        pick = (rank[:, None, :] == torch.arange(self.n, device=dist.device)[None, :, None]).to(objects.dtype)
+        objects = pick @ objects                                                     # (B, n, OBJECT_DIM)
+        object_valid = (pick @ object_valid.to(objects.dtype)[..., None])[..., 0] > 0.5
         x, pad = self.tokens(self_state, corridors, corridor_valid, objects, object_valid)
         return self.rho((x * (~pad)[..., None]).flatten(1))
 
