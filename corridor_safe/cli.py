@@ -327,7 +327,8 @@ def cmd_quantize(args) -> None:
         from .export.quantize import quantize_model
     except ImportError as exc:
         raise CliError(f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})") from None
-    summary = quantize_model(args.model, args.out, args.method, args.calibration_episodes)
+    summary = quantize_model(args.model, args.out, args.method, args.calibration_episodes,
+                             reduce_range=args.reduce_range)
     print(f"wrote {args.out}: int8 ({args.method}), {summary['int8_bytes']:,} bytes (fp32 "
           f"{summary['fp32_bytes']:,}); {summary['weight_linears'] - summary['float_linears']} of "
           f"{summary['weight_linears']} linear layers int8, {summary['float_linears']} kept in float "
@@ -400,6 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="ACTOR.int8.onnx")
     p.add_argument("--method", choices=["dynamic", "static"], default="dynamic")
     p.add_argument("--calibration-episodes", type=int, default=20, help="static: episodes flown for calibration")
+    p.add_argument("--reduce-range", action=argparse.BooleanOptionalAction, default=True,
+                   help="dynamic: 7-bit weights, so x86 CPUs without VNNI do not saturate (default: on)")
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_quantize)
 

@@ -3,14 +3,21 @@
 * ``dynamic`` (default): ``quant_pre_process`` (shape inference + graph clean-up), then
   ``quantize_dynamic`` with per-channel int8 weights.  Weight MatMuls become ``MatMulInteger`` (activations
   are quantized per call, so no calibration); LayerNorm, Softmax, the attention's activation x activation
-  MatMuls and the Beta output (softplus, division) stay in float.
+  MatMuls and the Beta output (softplus, division) stay in float.  Weights use 7 of the 8 bits
+  (``reduce_range``, on by default): on x86 CPUs without VNNI onnxruntime multiplies uint8 activations by
+  int8 weights with ``VPMADDUBSW``, whose int16 pair sums saturate with full-range weights.  Measured on
+  the shipped model, 1000 observations: on such a CPU (AVX-512 without VNNI) the full-range file's action
+  error against fp32 was p50 0.032 / p99 0.29 / max 0.44 and its closed-loop arrival 1.1 points below
+  fp32; with 7-bit weights p50 0.0054 / p99 0.036 / max 0.067 and arrival within 0.6 points.  The
+  full-range file had p50 0.0037 / p99 0.030 / max 0.062 on the 2026-12-14 host.
 * ``static``: QDQ format, calibrated (MinMax) on observations from the policy's own rollouts
   (:func:`calibration_observations`), with only MatMul/Gemm quantized - the attention's activation products
   included (quantizing every op cost accuracy and time in the measurements of ``export-notes.md``).
 
 Kept in float in both: the token-embedding layers (:data:`FLOAT_SCOPES`), whose inputs are the raw
 mixed-scale features.  The metadata of the source file is carried over, with ``precision`` set to
-``int8-dynamic`` or ``int8-static`` and the float layers listed in ``float_layers``.
+``int8-dynamic`` or ``int8-static``, the float layers listed in ``float_layers`` and ``reduce_range``
+("true"/"false").
 """
 
 from __future__ import annotations
@@ -137,7 +144,7 @@ class _Reader:
 
 
 def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
-                   calibration_episodes: int = 20, float_scopes=FLOAT_SCOPES) -> dict:
+                   calibration_episodes: int = 20, float_scopes=FLOAT_SCOPES, reduce_range: bool = True) -> dict:
     """Write the int8 version of the fp32 ONNX actor ``model`` to ``out`` (atomically); returns a summary
     (method, sizes, linear layers in all and kept in float, MatMulInteger count, action error vs fp32)."""
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType, quantize_dynamic,
@@ -158,7 +165,7 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
         raw = Path(tmp) / "int8.onnx"
         if method == "dynamic":
             quantize_dynamic(str(pre), str(raw), per_channel=True, weight_type=QuantType.QInt8,
-                             op_types_to_quantize=["MatMul"], nodes_to_exclude=keep_float)
+                             op_types_to_quantize=["MatMul"], nodes_to_exclude=keep_float, reduce_range=reduce_range)
         else:
             if calibration_episodes < 1:
                 raise ValueError("--calibration-episodes must be >= 1 for static quantization")
@@ -170,10 +177,12 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
         proto = _load(raw)
     ops = count_ops(proto)
     metadata = dict(source.metadata, precision=f"int8-{method}", float_layers=",".join(float_scopes),
-                    quantized_from=source.metadata.get("weights_sha256", ""))
+                    quantized_from=source.metadata.get("weights_sha256", ""),
+                    reduce_range=str(reduce_range and method == "dynamic").lower())
     set_metadata(proto, metadata)
     save_model(proto, out)
-    return {"method": method, "model": str(model), "out": str(out), "fp32_bytes": model.stat().st_size,
+    return {"method": method, "reduce_range": reduce_range and method == "dynamic", "model": str(model),
+            "out": str(out), "fp32_bytes": model.stat().st_size,
             "int8_bytes": Path(out).stat().st_size, "weight_linears": len(_linear_layers(fp32_proto)),
             "float_linears": len(float_weight_linears(proto)), "float_layers": list(float_scopes),
             "MatMulInteger": ops.get("MatMulInteger", 0), "action_error_vs_fp32": action_error(model, out)}

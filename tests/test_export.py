@@ -191,6 +191,9 @@ def test_export_and_quantize_commands(exported, tmp_path, capsys):
     report = tmp_path / "q.json"
     assert main(["quantize", "--model", str(out), "--out", str(tmp_path / "cli.int8.onnx"), "--json", str(report)]) == 0
     assert json.loads(report.read_text())["results"][0]["MatMulInteger"] > 0
+    assert OnnxActor(tmp_path / "cli.int8.onnx").metadata["reduce_range"] == "true"   # 7-bit weights by default
+    assert main(["quantize", "--model", str(out), "--out", str(tmp_path / "full.int8.onnx"), "--no-reduce-range"]) == 0
+    assert OnnxActor(tmp_path / "full.int8.onnx").metadata["reduce_range"] == "false"
     assert main(["quantize", "--model", str(tmp_path / "cli.int8.onnx"), "--out", str(tmp_path / "x.onnx")]) == 2
     assert "already quantized" in capsys.readouterr().err
 
