@@ -176,12 +176,12 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
                             nodes_to_exclude=keep_float)
         proto = _load(raw)
     ops = count_ops(proto)
+    reduced = reduce_range and method == "dynamic"  # static QDQ keeps full-range weights
     metadata = dict(source.metadata, precision=f"int8-{method}", float_layers=",".join(float_scopes),
-                    quantized_from=source.metadata.get("weights_sha256", ""),
-                    reduce_range=str(reduce_range and method == "dynamic").lower())
+                    quantized_from=source.metadata.get("weights_sha256", ""), reduce_range=str(reduced).lower())
     set_metadata(proto, metadata)
     save_model(proto, out)
-    return {"method": method, "reduce_range": reduce_range and method == "dynamic", "model": str(model),
+    return {"method": method, "reduce_range": reduced, "model": str(model),
             "out": str(out), "fp32_bytes": model.stat().st_size,
             "int8_bytes": Path(out).stat().st_size, "weight_linears": len(_linear_layers(fp32_proto)),
             "float_linears": len(float_weight_linears(proto)), "float_layers": list(float_scopes),

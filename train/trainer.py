@@ -94,10 +94,21 @@ def _capture(model, optimizer, rng, curriculum, counters) -> dict:
             "curriculum": curriculum.state_dict(), **counters}
 
 
+def _save_state(path: Path, state: dict, config: TrainConfig) -> None:
+    """``state`` with the config beside it, written atomically to ``path`` (read by :func:`load_checkpoint`)."""
+    with atomic_path(path) as tmp:
+        torch.save(dict(state, config=config.to_dict()), tmp)
+
+
+def _write_snapshot(out: Path, state: dict, config: TrainConfig) -> None:
+    """``snapshots/iter_<i>.pt``: :func:`_save_state` of ``state`` less its resume-only entries."""
+    (out / "snapshots").mkdir(exist_ok=True)
+    _save_state(out / "snapshots" / f"iter_{state['iteration']}.pt",
+                {k: v for k, v in state.items() if k not in _RESUME_ONLY}, config)
+
+
 def _write(out: Path, state: dict, config: TrainConfig) -> None:
-    state = dict(state, config=config.to_dict())
-    with atomic_path(out / CHECKPOINT) as tmp:
-        torch.save(state, tmp)
+    _save_state(out / CHECKPOINT, state, config)
     meta = {"model": config.model, "obs_spec_version": str(OBS_SPEC_VERSION), "iteration": str(state["iteration"]),
             "config": json.dumps(config.to_dict())}
     with atomic_path(out / "model.safetensors") as tmp:
@@ -211,10 +222,7 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                     _write(out, snapshot, config)
                     written = counters["iteration"]
                 if snapshot_every and counters["iteration"] % snapshot_every == 0:
-                    (out / "snapshots").mkdir(exist_ok=True)
-                    with atomic_path(out / "snapshots" / f"iter_{counters['iteration']}.pt") as tmp:
-                        torch.save({k: v for k, v in snapshot.items() if k not in _RESUME_ONLY}
-                                   | {"config": config.to_dict()}, tmp)
+                    _write_snapshot(out, snapshot, config)
     except TrainingInterrupted as exc:
         interrupted = True
         print(f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
