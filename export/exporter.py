@@ -90,7 +90,11 @@ def weights_sha256(model: nn.Module) -> str:
 
 
 def config_sha256(config: TrainConfig) -> str:
-    return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()
+    """SHA-256 of the config's fields that differ from TrainConfig's defaults, so that a field added to
+    TrainConfig later (with a default that keeps the old behaviour) leaves the hash of a recipe unchanged."""
+    default = TrainConfig().to_dict()
+    changed = {k: v for k, v in config.to_dict().items() if v != default[k]}
+    return hashlib.sha256(json.dumps(changed, sort_keys=True).encode()).hexdigest()
 
 
 class ActorGraph(nn.Module):

@@ -19,7 +19,7 @@ from corridor_safe.controllers import LearnedController
 from corridor_safe.env import CorridorEnv
 from corridor_safe.errors import PolicyFileError
 from corridor_safe.evaluation import SafePolicyController
-from corridor_safe.export.exporter import TrainedActor, export_onnx, load_trained, set_metadata
+from corridor_safe.export.exporter import TrainedActor, config_sha256, export_onnx, load_trained, set_metadata
 from corridor_safe.export.observations import simulator_observations
 from corridor_safe.export.parity import parity_report
 from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
@@ -27,7 +27,7 @@ from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
 from corridor_safe.policy import ASSETS_DIR, MANIFEST, SafePolicy
 from corridor_safe.shields import STATUSES, CBFShield
 from corridor_safe.train import trainer
-from corridor_safe.train.config import load_config
+from corridor_safe.train.config import TrainConfig, load_config
 from corridor_safe.train.models import make_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -266,3 +266,12 @@ def test_bench_act_writes_one_record_per_target_precision_and_object_count(tmp_p
         assert {("actor", "int8", k), ("actor", "fp32", k), ("shield", "-", k), ("act", "int8", k)} <= rows
     assert all(r["p50_us"] <= r["p99_us"] <= r["max_us"] and r["calls"] == 30 for r in data["results"])
     assert data["cpu"] and data["threads"] == 1
+
+
+def test_the_config_hash_survives_a_new_config_field_and_tracks_every_change():
+    shipped = load_config(ASSETS_DIR.parents[1] / "configs" / "default.toml")
+    older = TrainConfig.from_dict({k: v for k, v in shipped.to_dict().items() if k != "init_from"})
+    assert config_sha256(older) == config_sha256(shipped)  # as read from a checkpoint written before the field
+    assert config_sha256(replace(shipped, epochs=shipped.epochs + 1)) != config_sha256(shipped)
+    stored = json.loads((ASSETS_DIR / MANIFEST).read_text())["metadata"]["config_sha256"]
+    assert stored == config_sha256(shipped)  # the shipped policy was trained with configs/default.toml

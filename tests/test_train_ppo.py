@@ -276,11 +276,11 @@ def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():
     assert not trainer._curriculum_done(config, curriculum, 100, True)
 
 
-def test_the_candidate_recipe_changes_only_the_warm_start_and_the_fine_tuning():
+def test_the_shipped_recipe_changes_only_the_warm_start_and_the_fine_tuning_of_the_first():
+    first = load_config(CONFIGS / "recipe-2026-12-14.toml")
     default = load_config(CONFIGS / "default.toml")
-    candidate = load_config(CONFIGS / "candidates" / "no-bc-finetune.toml")
-    differs = {k for k, v in default.to_dict().items() if candidate.to_dict()[k] != v}
-    assert differs == {"bc_steps", "finetune_iterations"} and candidate.bc_steps == 0
+    differs = {k for k, v in first.to_dict().items() if default.to_dict()[k] != v}
+    assert differs == {"bc_steps", "finetune_iterations"} and default.bc_steps == 0
 
 
 def test_shipped_configs_load():
@@ -351,8 +351,8 @@ def test_a_config_can_name_a_base_and_override_it(tmp_path):
         load_config(tmp_path / "loop.toml")
 
 
-def test_each_ablation_turns_off_one_lever_of_the_default_recipe_under_one_budget():
-    default = load_config(CONFIGS / "default.toml")
+def test_each_ablation_turns_off_one_lever_of_the_first_recipe_under_one_budget():
+    default = load_config(CONFIGS / "recipe-2026-12-14.toml")
     baseline = load_config(CONFIGS / "ablations" / "baseline.toml")
     assert baseline == replace(default, max_seconds=baseline.max_seconds) and baseline.max_seconds > 0
     levers = {"no-shaping": {"shaping_coef"}, "no-bc": {"bc_steps"}, "paper-width": {"d_model", "embed_hidden"},
@@ -367,3 +367,27 @@ def test_training_stops_at_its_wall_clock_budget(tmp_path):
     summary = trainer.run_training(replace(SMOKE, bc_steps=0, total_iterations=3, max_seconds=1e-9), tmp_path)
     assert summary["iteration"] == 1 and not summary["interrupted"]  # the first iteration spends the budget
     assert summary["seconds"] >= 1e-9
+
+
+def test_init_from_starts_a_run_from_another_runs_weights(tmp_path):
+    source = replace(SMOKE, bc_steps=0, total_iterations=1)
+    trainer.run_training(source, tmp_path / "source")
+    trained = trainer.load_checkpoint(tmp_path / "source" / trainer.CHECKPOINT)["model"]
+    warm = replace(source, init_from=str(tmp_path / "source" / trainer.CHECKPOINT))
+    trainer.run_training(warm, tmp_path / "warm", max_iterations=0)
+    assert_same_state(trainer.load_checkpoint(tmp_path / "warm" / trainer.CHECKPOINT)["model"], trained)
+    trainer.run_training(source, tmp_path / "cold", max_iterations=0)  # same seed, no warm start
+    cold = trainer.load_checkpoint(tmp_path / "cold" / trainer.CHECKPOINT)["model"]
+    assert not all(torch.equal(cold[k], v) for k, v in trained.items())
+    with pytest.raises(ValueError, match="do not fit"):
+        trainer.run_training(replace(warm, head_hidden=(32,)), tmp_path / "misfit", max_iterations=0)
+    with pytest.raises(ValueError, match="two warm starts"):
+        replace(warm, bc_steps=10)
+
+
+def test_a_missing_or_broken_config_file_is_named(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        load_config(tmp_path / "nope.toml")
+    (tmp_path / "bad.toml").write_text("seed = = 1\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_config(tmp_path / "bad.toml")

@@ -81,6 +81,8 @@ class TrainConfig:
     bc_lr: float = 1e-3
     bc_minibatch: int = 1024
     bc_margin: float = 0.02              # scripted targets are clamped to [margin, 1 - margin]
+    # --- warm start from a trained run instead (fine-tuning); the path is relative to the working directory
+    init_from: str = ""                  # a checkpoint.pt whose model weights start this run; "" = off
 
     def __post_init__(self):
         for name in ("embed_hidden", "head_hidden", "num_uavs", "patterns"):
@@ -94,6 +96,8 @@ class TrainConfig:
         if min(self.total_iterations, self.checkpoint_every, self.batch_transitions, self.minibatch_size,
                self.epochs, self.num_envs, self.num_threads) < 1:
             raise ValueError("iterations, batch sizes, epochs, envs and threads must be >= 1")
+        if self.init_from and self.bc_steps:
+            raise ValueError("init_from and bc_steps are two warm starts; set one of them")
 
     def to_dict(self) -> dict:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
@@ -119,8 +123,13 @@ def _read_toml(path: Path, chain: tuple[Path, ...]) -> dict:
     path = path.resolve()
     if path in chain:
         raise ValueError(f"config base chain loops: {' -> '.join(map(str, chain + (path,)))}")
-    with open(path, "rb") as f:
-        data = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"training config {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"training config {path} is not valid TOML: {exc}") from None
     base = data.pop("base", None)
     if base is None:
         return data

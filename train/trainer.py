@@ -82,6 +82,17 @@ def load_checkpoint(path: str | Path) -> dict:
     return state
 
 
+def _warm_start(model, path: str) -> None:
+    """Load the model weights of the checkpoint at ``path`` (a run's checkpoint.pt or a snapshot)."""
+    init = load_checkpoint(path)
+    try:
+        model.load_state_dict(init["model"])
+    except RuntimeError as exc:
+        raise ValueError(f"init_from {path}: its weights do not fit this config's model ({exc})") from None
+    print(f"warm start: model weights of {path} (iteration {init['iteration']}, "
+          f"{init['agent_steps']} agent-steps)", file=sys.stderr)
+
+
 _RESUME_ONLY = ("optimizer", "torch_rng", "numpy_rng")  # checkpoint entries a snapshot leaves out
 
 
@@ -165,6 +176,8 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     else:
         rng = np.random.default_rng(config.seed)
         counters = {"iteration": 0, "agent_steps": 0, "seconds": 0.0}
+        if config.init_from:
+            _warm_start(model, config.init_from)
         if config.bc_steps:
             t0 = time.perf_counter()
             bc = behaviour_cloning(model, config, rng)
