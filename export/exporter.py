@@ -53,9 +53,10 @@ class TrainedActor:
     config: TrainConfig
     source: Path
     iteration: int
-    agent_steps: int
+    agent_steps: int           # of the whole lineage: a warm-started run adds those of its init_from run
     zeta: float
-    curriculum_finished: bool
+    curriculum_finished: bool  # here or in the run it was warm-started from
+    warm_start: str = ""       # "CHECKPOINT (iteration N)" of init_from, or ""
 
 
 def load_trained(path: str | Path) -> TrainedActor:
@@ -76,8 +77,17 @@ def load_trained(path: str | Path) -> TrainedActor:
     model = make_model(config.model, config)
     model.load_state_dict(state["model"])
     model.eval()
-    return TrainedActor(model, config, p, int(state["iteration"]), int(state.get("agent_steps", -1)),
-                        curriculum.zeta, curriculum.finished)
+    agent_steps, finished, warm_start = int(state.get("agent_steps", -1)), curriculum.finished, ""
+    if config.init_from:
+        try:
+            parent = load_trained(config.init_from)
+        except ValueError as exc:
+            raise ValueError(f"{p} was warm-started from {config.init_from}, which cannot be read: {exc}") from None
+        agent_steps += parent.agent_steps
+        finished = finished or parent.curriculum_finished
+        warm_start = f"{config.init_from} (iteration {parent.iteration})"
+    return TrainedActor(model, config, p, int(state["iteration"]), agent_steps, curriculum.zeta, finished,
+                        warm_start)
 
 
 def weights_sha256(model: nn.Module) -> str:
@@ -155,6 +165,7 @@ def export_onnx(trained: TrainedActor, out: str | Path) -> dict:
         "curriculum_finished": str(trained.curriculum_finished).lower(),
         "training_iteration": str(trained.iteration),
         "training_agent_steps": str(trained.agent_steps),
+        "warm_start": trained.warm_start,
         "weights_sha256": weights_sha256(trained.model),
         "object_capacity": str(trained.config.object_capacity),
         "precision": "fp32",

@@ -29,15 +29,45 @@ def write_manifest(assets: Path, models: dict[str, Path], metadata: dict) -> dic
     return manifest
 
 
+def lineage(run: Path) -> list[dict]:
+    """``run/progress.jsonl``, preceded, if the run was warm-started (``init_from``), by the records of the
+    run it started from up to that checkpoint's iteration; the warm-started run's iterations, agent-steps
+    and seconds continue from there, so the curve and the totals cover all the training the weights had.
+    Each record gains ``run`` (the directory it comes from)."""
+    records = [dict(json.loads(line), run=str(run))
+               for line in (run / "progress.jsonl").read_text().splitlines() if line.strip()]
+    init_from = json.loads((run / "config.json").read_text())["config"].get("init_from", "")
+    if not init_from:
+        return records
+    from corridor_safe.train.trainer import load_checkpoint
+
+    start = Path(init_from)
+    parent = next((d for d in (start.parent, start.parent.parent) if (d / "progress.jsonl").is_file()), None)
+    if parent is None:
+        raise ValueError(f"{run} was warm-started from {init_from}, but no progress.jsonl of its run was found")
+    cut = int(load_checkpoint(start)["iteration"])
+    before = [r for r in lineage(parent) if r["iteration"] <= cut]
+    base = before[-1] if before else {"iteration": 0, "agent_steps": 0, "seconds": 0.0}
+    for r in records:
+        r.update(iteration=r["iteration"] + base["iteration"], agent_steps=r["agent_steps"] + base["agent_steps"],
+                 seconds=r["seconds"] + base["seconds"])
+    return before + records
+
+
 def training_report(run: Path, out_png: Path, out_json: Path, shipped_iteration: int | None = None) -> dict:
-    """Arrival rate and zeta against agent-steps and wall-clock from ``run/progress.jsonl``; the JSON holds
-    the steps and seconds at which each zeta level was first trained on."""
+    """Arrival rate and zeta against agent-steps and wall-clock from the run's :func:`lineage`; the JSON
+    holds the steps and seconds at which each zeta level was first trained on.  ``shipped_iteration``
+    counts the run's own iterations."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    records = [json.loads(line) for line in (run / "progress.jsonl").read_text().splitlines() if line.strip()]
+    records = lineage(run)
+    own = [r for r in records if r["run"] == str(run)]
+    offset = own[0]["iteration"] - 1 if own else 0
+    phases = [{"run": name, "first_iteration": next(r["iteration"] for r in records if r["run"] == name)}
+              for name in dict.fromkeys(r["run"] for r in records)]
     first: dict[str, dict] = {}
     for r in records:
         first.setdefault(f"{r['zeta']:.1f}", {"iteration": r["iteration"], "agent_steps": r["agent_steps"],
@@ -50,8 +80,13 @@ def training_report(run: Path, out_png: Path, out_json: Path, shipped_iteration:
         axes[0, col].plot(x, [r["window_arrival_rate"] for r in records], lw=1.4, label="last 50 episodes")
         axes[1, col].step(x, [r["zeta"] for r in records], where="post", color="C3")
         axes[1, col].set_xlabel(label)
+    for phase in phases[1:]:  # where a warm-started run took over
+        at = next(r for r in records if r["iteration"] == phase["first_iteration"])
+        for col, x in enumerate((at["agent_steps"] / 1e6, at["seconds"] / 3600)):
+            for row in range(2):
+                axes[row, col].axvline(x, color="C2", ls="--", lw=1, label="warm start" if row + col == 0 else None)
     if shipped_iteration is not None:
-        at = next((r for r in records if r["iteration"] == shipped_iteration), None)
+        at = next((r for r in records if r["iteration"] == shipped_iteration + offset), None)
         if at is not None:
             for col, x in enumerate((at["agent_steps"] / 1e6, at["seconds"] / 3600)):
                 for row in range(2):
@@ -62,7 +97,7 @@ def training_report(run: Path, out_png: Path, out_json: Path, shipped_iteration:
     for ax in axes.flat:
         ax.grid(alpha=0.3)
     last = records[-1]
-    fig.suptitle(f"{run.name}: {last['iteration']} iterations, {last['agent_steps'] / 1e6:.2f} M agent-steps, "
+    fig.suptitle(f"{' + '.join(Path(p['run']).name for p in phases)}: {last['iteration']} iterations, {last['agent_steps'] / 1e6:.2f} M agent-steps, "
                  f"{last['seconds'] / 3600:.2f} h")
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
@@ -71,7 +106,9 @@ def training_report(run: Path, out_png: Path, out_json: Path, shipped_iteration:
     summary = {"run": str(run), "iterations": last["iteration"], "agent_steps": last["agent_steps"],
                "seconds": last["seconds"], "final_zeta": last["zeta"],
                "final_window_arrival_rate": last["window_arrival_rate"], "first_iteration_at_zeta": first,
-               "shipped_iteration": shipped_iteration,
+               "shipped_iteration": shipped_iteration, "phases": phases,
+               "shipped_at": next(({k: r[k] for k in ("iteration", "agent_steps", "seconds")} for r in records
+                                   if r["iteration"] == (shipped_iteration or -1) + offset), None),
                "curve": [{k: r[k] for k in ("iteration", "agent_steps", "seconds", "zeta", "arrival_rate",
                                             "window_arrival_rate")} for r in records]}
     write_json_atomic(out_json, summary)

@@ -257,6 +257,33 @@ def test_report_command_writes_curves_and_steps_to_each_zeta(exported, tmp_path,
     assert main(["report", "--run", str(tmp_path / "nothing")]) == 2
 
 
+def test_a_warm_started_run_reports_and_exports_its_whole_lineage(exported, tmp_path):
+    from corridor_safe.export.ship import lineage, training_report
+
+    source = exported[0].source  # RUN/checkpoint.pt after one smoke iteration
+    warm = replace(SMOKE, bc_steps=0, total_iterations=1, init_from=str(source))
+    trainer.run_training(warm, tmp_path / "warm")
+    records = lineage(tmp_path / "warm")
+    assert [r["iteration"] for r in records] == [1, 2]
+    assert [r["run"] for r in records] == [str(source.parent), str(tmp_path / "warm")]
+    assert records[1]["agent_steps"] > records[0]["agent_steps"] and records[1]["seconds"] > records[0]["seconds"]
+    trained = load_trained(tmp_path / "warm")
+    assert trained.agent_steps == records[1]["agent_steps"] and trained.iteration == 1
+    assert trained.warm_start == f"{source} (iteration 1)"
+    report = training_report(tmp_path / "warm", tmp_path / "r.png", tmp_path / "r.json", shipped_iteration=1)
+    assert [p["first_iteration"] for p in report["phases"]] == [1, 2] and report["shipped_at"]["iteration"] == 2
+    config = json.loads((tmp_path / "warm" / "config.json").read_text())
+    config["config"]["init_from"] = str(tmp_path / "gone.pt")
+    (tmp_path / "warm" / "config.json").write_text(json.dumps(config))
+    state = trainer.load_checkpoint(tmp_path / "warm" / trainer.CHECKPOINT)
+    state["config"]["init_from"] = str(tmp_path / "gone.pt")
+    torch.save(state, tmp_path / "orphan.pt")
+    with pytest.raises(ValueError, match="warm-started from .*gone.pt"):
+        load_trained(tmp_path / "orphan.pt")
+    with pytest.raises(ValueError, match="no progress.jsonl"):
+        lineage(tmp_path / "warm")
+
+
 def test_bench_act_writes_one_record_per_target_precision_and_object_count(tmp_path, capsys):
     out = tmp_path / "act.json"
     assert main(["bench", "act", "--calls", "30", "--views", "5", "--json", str(out)]) == 0
@@ -270,8 +297,10 @@ def test_bench_act_writes_one_record_per_target_precision_and_object_count(tmp_p
 
 def test_the_config_hash_survives_a_new_config_field_and_tracks_every_change():
     shipped = load_config(ASSETS_DIR.parents[1] / "configs" / "default.toml")
-    older = TrainConfig.from_dict({k: v for k, v in shipped.to_dict().items() if k != "init_from"})
-    assert config_sha256(older) == config_sha256(shipped)  # as read from a checkpoint written before the field
+    defaults = TrainConfig().to_dict()
+    for field in (k for k, v in shipped.to_dict().items() if v == defaults[k]):
+        older = TrainConfig.from_dict({k: v for k, v in shipped.to_dict().items() if k != field})
+        assert config_sha256(older) == config_sha256(shipped), field  # a checkpoint written before the field
     assert config_sha256(replace(shipped, epochs=shipped.epochs + 1)) != config_sha256(shipped)
     stored = json.loads((ASSETS_DIR / MANIFEST).read_text())["metadata"]["config_sha256"]
     assert stored == config_sha256(shipped)  # the shipped policy was trained with configs/default.toml

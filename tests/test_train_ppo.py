@@ -276,11 +276,17 @@ def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():
     assert not trainer._curriculum_done(config, curriculum, 100, True)
 
 
-def test_the_shipped_recipe_changes_only_the_warm_start_and_the_fine_tuning_of_the_first():
+def test_the_shipped_recipe_is_the_first_one_less_bc_plus_fine_tuning_then_a_warm_started_phase():
     first = load_config(CONFIGS / "recipe-2026-12-14.toml")
+    curriculum = load_config(CONFIGS / "default-curriculum.toml")
+    differs = {k for k, v in first.to_dict().items() if curriculum.to_dict()[k] != v}
+    assert differs == {"bc_steps", "finetune_iterations"} and curriculum.bc_steps == 0
     default = load_config(CONFIGS / "default.toml")
-    differs = {k for k, v in first.to_dict().items() if default.to_dict()[k] != v}
-    assert differs == {"bc_steps", "finetune_iterations"} and default.bc_steps == 0
+    differs = {k for k, v in curriculum.to_dict().items() if default.to_dict()[k] != v}
+    assert differs == {"init_from", "curriculum", "zeta_start", "total_iterations", "finetune_iterations",
+                       "actor_lr", "critic_lr", "num_uavs"}
+    start = trainer.load_checkpoint(CONFIGS.parent / default.init_from)  # committed with the repository
+    assert TrainConfig.from_dict(start["config"]) == curriculum and start["curriculum"]["finished"]
 
 
 def test_shipped_configs_load():
