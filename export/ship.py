@@ -1,7 +1,7 @@
 """Package a trained run as the shipped policy: ONNX export, int8 quantization, the asset manifest, and
 the training report (curves as PNG, figures as JSON), all under ``corridor_safe/assets/``.
 
-    python -m corridor_safe.export.ship --run training/default [--checkpoint training/default/selected]
+    python -m corridor_safe.export.ship --run training/finetune-dense [--checkpoint training/finetune-dense/selected/checkpoint.pt]
 
 ``--checkpoint`` ships another checkpoint of the run (e.g. the one selected on validation seeds) and marks
 its iteration in the report; by default the run's latest checkpoint ships.
