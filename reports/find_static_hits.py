@@ -1,0 +1,57 @@
+"""Re-fly one 50-episode batch of a shielded evaluation table and print every step in which a UAV hits a
+static NCFO: episode, episode seed, UAV, step, the shield's status for that command, and the distances
+and speeds of all NCFOs before the step (JSON lines).  Same controller factory, shield and episode seeds
+as ``corridor-safe evaluate --shield --seed 0 --batch 50``.
+
+    python reports/find_static_hits.py --controller default --path cttcttcttc --uavs 36 --start 150
+"""
+
+import argparse
+import json
+
+import numpy as np
+
+import corridor_safe.evaluation as evaluation
+from corridor_safe.cli import make_controller_factory
+from corridor_safe.shields import STATUSES, CBFShield
+
+parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+parser.add_argument("--controller", default="default")
+parser.add_argument("--path", default="cttcttcttc")
+parser.add_argument("--uavs", type=int, default=36)
+parser.add_argument("--episodes", type=int, default=300, help="episodes of the table (seeds depend on it)")
+parser.add_argument("--start", type=int, required=True, help="first episode of the batch (a multiple of 50)")
+args = parser.parse_args()
+
+seeds = evaluation.episode_seeds(0, args.episodes)[args.start:args.start + 50]
+shield = CBFShield()
+last = {}
+shield_batch = shield.filter_batch
+
+
+def recording_filter_batch(env, accel):
+    last["result"] = shield_batch(env, accel)
+    return last["result"]
+
+
+shield.filter_batch = recording_filter_batch
+classify = evaluation._classify_ncfo_hits
+
+
+def reporting_classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed, hits):
+    before = hits.static
+    classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed, hits)
+    if hits.static == before:
+        return
+    for e, m in zip(*np.nonzero(event == evaluation.COLLIDED_NCFO)):  # every NCFO hit of this step
+        print(json.dumps({"episode": args.start + int(e), "episode_seed": int(seeds[e]), "uav": int(m),
+                          "t": int(env.t[e]), "status": STATUSES[int(last["result"].status[e, m])],
+                          "speed": round(float(np.linalg.norm(vel0[e, m])), 3),
+                          "ncfo_distance_before": np.linalg.norm(ncfo_pos0[e] - pos0[e, m], axis=-1).round(3).tolist(),
+                          "ncfo_speed": np.linalg.norm(ncfo_vel0[e], axis=-1).round(3).tolist()}), flush=True)
+
+
+evaluation._classify_ncfo_hits = reporting_classify
+_, _, hits = evaluation.run_batch(make_controller_factory(args.controller, 0), seeds, shield, patterns=(args.path,),
+                                  num_uavs=args.uavs, static_ncfos=4, mobile_ncfos=3, incident_check="in_step")
+print(json.dumps({"batch_start": args.start, **hits.as_record()}))
