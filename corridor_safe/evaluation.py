@@ -18,8 +18,8 @@ from .io import write_json_atomic
 from .kinematics import integrate, positions_in_step, segment_min_distance
 from .metrics import summarize
 
-__all__ = ["episode_seeds", "NcfoHits", "ShieldStats", "SafePolicyController", "flight_observation",
-           "run_batch", "run_episodes", "BatchStore", "evaluate_setting"]
+__all__ = ["episode_seeds", "NcfoHits", "ncfo_in_step_distances", "ShieldStats", "SafePolicyController",
+           "flight_observation", "run_batch", "run_episodes", "BatchStore", "evaluate_setting"]
 
 DEADLOCK_SPEED = 0.05   # m/s: a UAV this slow ...
 DEADLOCK_STEPS = 20     # ... with the shield intervening this many steps in a row counts as deadlocked
@@ -55,16 +55,22 @@ class NcfoHits:
                 "collisions_ncfo_mobile_unavoidable": self.mobile_unavoidable}
 
 
+def ncfo_in_step_distances(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e: int, m: int) -> np.ndarray:
+    """Closest approach (m) of UAV ``m`` of environment ``e`` to each NCFO during the step from the state
+    before it (global frame), the NCFOs at their constant velocity: the rule that attributes a hit."""
+    s = env.scenario
+    taus = np.linspace(0.0, 1.0, 9)
+    _, _, a_eff = integrate(pos0[e, m], vel0[e, m], np.asarray(accel[e, m], float), s)
+    uav = positions_in_step(pos0[e, m], vel0[e, m], a_eff, taus, s.dt)
+    obj = ncfo_pos0[e][:, None, :] + ncfo_vel0[e][:, None, :] * (taus[:, None] * s.dt)
+    return segment_min_distance(uav[None] - obj).min(axis=1)
+
+
 def _classify_ncfo_hits(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed,
                         hits: NcfoHits) -> None:
     """Attribute this step's NCFO collisions to the NCFO with the smallest in-step distance."""
-    s = env.scenario
-    taus = np.linspace(0.0, 1.0, 9)
     for e, m in zip(*np.nonzero(event == COLLIDED_NCFO)):
-        _, _, a_eff = integrate(pos0[e, m], vel0[e, m], np.asarray(accel[e, m], float), s)
-        uav = positions_in_step(pos0[e, m], vel0[e, m], a_eff, taus, s.dt)
-        obj = ncfo_pos0[e][:, None, :] + ncfo_vel0[e][:, None, :] * (taus[:, None] * s.dt)
-        j = int(np.argmin(segment_min_distance(uav[None] - obj).min(axis=1)))
+        j = int(np.argmin(ncfo_in_step_distances(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e, m)))
         if np.linalg.norm(ncfo_vel0[e, j]) == 0.0:
             hits.static += 1
         elif env.t[e] - 1 - first_sensed[e, m, j] < UNAVOIDABLE_STEPS:

@@ -13,7 +13,6 @@ import numpy as np
 
 import corridor_safe.evaluation as evaluation
 from corridor_safe.cli import make_controller_factory
-from corridor_safe.kinematics import integrate, positions_in_step, segment_min_distance
 from corridor_safe.shields import STATUSES, CBFShield
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -50,18 +49,8 @@ def reporting_classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, firs
                           "speed": round(float(np.linalg.norm(vel0[e, m])), 3),
                           "ncfo_distance_before": np.linalg.norm(ncfo_pos0[e] - pos0[e, m], axis=-1).round(3).tolist(),
                           "ncfo_speed": np.linalg.norm(ncfo_vel0[e], axis=-1).round(3).tolist(),
-                          "in_step_distance_constant_velocity": _in_step(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0,
-                                                                          e, m).round(3).tolist()}), flush=True)
-
-
-def _in_step(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e, m):
-    """Closest approach within the step to each NCFO, NCFOs at constant velocity (the attribution rule)."""
-    s = env.scenario
-    taus = np.linspace(0.0, 1.0, 9)
-    _, _, a_eff = integrate(pos0[e, m], vel0[e, m], np.asarray(accel[e, m], float), s)
-    uav = positions_in_step(pos0[e, m], vel0[e, m], a_eff, taus, s.dt)
-    obj = ncfo_pos0[e][:, None, :] + ncfo_vel0[e][:, None, :] * (taus[:, None] * s.dt)
-    return segment_min_distance(uav[None] - obj).min(axis=1)
+                          "in_step_distance_constant_velocity": evaluation.ncfo_in_step_distances(
+                              env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e, m).round(3).tolist()}), flush=True)
 
 
 evaluation._classify_ncfo_hits = reporting_classify
