@@ -311,6 +311,18 @@ class CorridorEnv:
             self.ncfo_target.shape)
         return self.ncfo_waypoints.reshape(-1, 3).take(rows, axis=0)
 
+    def _ncfo_step(self) -> tuple[np.ndarray, np.ndarray]:
+        """Displacement (E, J, 3) (m, global) of each NCFO over the next step, and whether it reaches its
+        waypoint in it: constant velocity toward the current waypoint, stopping on it."""
+        ncfo_step = self.ncfo_vel * self.scenario.dt
+        to_target = self._ncfo_targets() - self.ncfo_pos
+        reach = self.ncfo_mobile & (norm3(to_target) <= norm3(ncfo_step))
+        return np.where(reach[..., None], to_target, ncfo_step), reach
+
+    def ncfo_step_displacement(self) -> np.ndarray:
+        """Where each NCFO moves (E, J, 3) (m, global) during the next :meth:`step`."""
+        return self._ncfo_step()[0]
+
     def _aim_ncfo(self, e, j) -> None:
         """Point NCFOs (e, j) (arrays or scalars) at their current target waypoint at their speed."""
         target = self.ncfo_waypoints[e, j, self.ncfo_target[e, j] % NCFO_WAYPOINTS]
@@ -492,11 +504,7 @@ class CorridorEnv:
         pos1, vel1, a_eff = integrate(pos0, vel0, accel, s)
         motion = motion_rows(pos0, vel0, a_eff)
 
-        # NCFOs: constant velocity toward the current waypoint, stopping on it.
-        ncfo_step = self.ncfo_vel * s.dt
-        to_target = self._ncfo_targets() - self.ncfo_pos
-        reach = self.ncfo_mobile & (norm3(to_target) <= norm3(ncfo_step))
-        ncfo_step = np.where(reach[..., None], to_target, ncfo_step)
+        ncfo_step, reach = self._ncfo_step()
         ncfo_motion = motion_rows(self.ncfo_pos, ncfo_step / s.dt, np.zeros_like(ncfo_step))
 
         n_seg = self.substeps

@@ -55,22 +55,23 @@ class NcfoHits:
                 "collisions_ncfo_mobile_unavoidable": self.mobile_unavoidable}
 
 
-def ncfo_in_step_distances(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e: int, m: int) -> np.ndarray:
+def ncfo_in_step_distances(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, e: int, m: int) -> np.ndarray:
     """Closest approach (m) of UAV ``m`` of environment ``e`` to each NCFO during the step from the state
-    before it (global frame), the NCFOs at their constant velocity: the rule that attributes a hit."""
+    before it (global frame), each NCFO moving by its displacement ``ncfo_step`` over the step, as the
+    simulator moves it (:meth:`CorridorEnv.ncfo_step_displacement`): the rule that attributes a hit."""
     s = env.scenario
-    taus = np.linspace(0.0, 1.0, 9)
+    taus = env.taus
     _, _, a_eff = integrate(pos0[e, m], vel0[e, m], np.asarray(accel[e, m], float), s)
     uav = positions_in_step(pos0[e, m], vel0[e, m], a_eff, taus, s.dt)
-    obj = ncfo_pos0[e][:, None, :] + ncfo_vel0[e][:, None, :] * (taus[:, None] * s.dt)
+    obj = ncfo_pos0[e][:, None, :] + ncfo_step[e][:, None, :] * taus[:, None]
     return segment_min_distance(uav[None] - obj).min(axis=1)
 
 
-def _classify_ncfo_hits(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed,
+def _classify_ncfo_hits(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed,
                         hits: NcfoHits) -> None:
     """Attribute this step's NCFO collisions to the NCFO with the smallest in-step distance."""
     for e, m in zip(*np.nonzero(event == COLLIDED_NCFO)):
-        j = int(np.argmin(ncfo_in_step_distances(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e, m)))
+        j = int(np.argmin(ncfo_in_step_distances(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, e, m)))
         if np.linalg.norm(ncfo_vel0[e, j]) == 0.0:
             hits.static += 1
         elif env.t[e] - 1 - first_sensed[e, m, j] < UNAVOIDABLE_STEPS:
@@ -185,10 +186,10 @@ def run_batch(make_controller: Callable[[], Callable], seeds: list[int], shield=
             deadlocked |= stuck >= DEADLOCK_STEPS
         sensed = np.linalg.norm(env.pos[:, :, None] - env.ncfo_pos[:, None], axis=-1) <= env.scenario.sensing_radius
         first_sensed = np.where(sensed, np.minimum(first_sensed, env.t[:, None, None]), first_sensed)
-        before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_vel.copy())
+        before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_step_displacement(),
+                  env.ncfo_vel.copy())
         result = env.step(accel)
-        _classify_ncfo_hits(env, before[0], before[1], accel, before[2], before[3], result.event, first_sensed,
-                            hits)
+        _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, first_sensed, hits)
         for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
             finished[int(e)] = outcome
     stats.deadlocked_uavs += int(deadlocked.sum())

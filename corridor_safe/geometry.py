@@ -203,26 +203,34 @@ def _cylinder_span(z, rho, length):
     return z + 0.5 * np.asarray(length), length, rho
 
 
+def span_and_wall_one(x, y, z, kind: int, length: float, major_radius: float, angle: float, tube_radius: float):
+    """:func:`span_and_wall_xyz` of one corridor (scalar parameters), the span length as a scalar: the
+    shield's case, a few points at a time, where every numpy call counts."""
+    rho = np.hypot(x, y)
+    progress, span, centre_distance = (_torus_span(x, y, z, rho, major_radius, angle) if kind == TORUS
+                                       else _cylinder_span(z, rho, length))
+    return progress, span, tube_radius - centre_distance
+
+
 def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
     """:func:`span_and_wall` of local coordinates given as separate arrays (contiguous ones keep numpy's
     loops fast).  Only the formulas of the kinds present are evaluated."""
+    if np.ndim(kind) == 0:  # one corridor: plain branching, no selects
+        progress, span, wall = span_and_wall_one(x, y, z, kind, length, major_radius, angle, tube_radius)
+        return progress, span + np.zeros_like(x), wall
     rho = np.hypot(x, y)
-    if np.ndim(kind) == 0:  # one corridor (the shield's case): plain branching, no selects
-        progress, span, centre_distance = (_torus_span(x, y, z, rho, major_radius, angle) if kind == TORUS
-                                           else _cylinder_span(z, rho, length))
+    is_torus = np.asarray(kind) == TORUS
+    has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
+    if has_torus:  # (1.0 on cylinder rows avoids 0-division)
+        torus = _torus_span(x, y, z, rho, np.where(is_torus, major_radius, 1.0), np.where(is_torus, angle, 1.0))
+    if has_cylinder or not has_torus:  # (an empty batch takes the cylinder formulas)
+        cylinder = _cylinder_span(z, rho, length)
+    if not has_torus:
+        progress, span, centre_distance = cylinder
+    elif not has_cylinder:
+        progress, span, centre_distance = torus
     else:
-        is_torus = np.asarray(kind) == TORUS
-        has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
-        if has_torus:  # (1.0 on cylinder rows avoids 0-division)
-            torus = _torus_span(x, y, z, rho, np.where(is_torus, major_radius, 1.0), np.where(is_torus, angle, 1.0))
-        if has_cylinder or not has_torus:  # (an empty batch takes the cylinder formulas)
-            cylinder = _cylinder_span(z, rho, length)
-        if not has_torus:
-            progress, span, centre_distance = cylinder
-        elif not has_cylinder:
-            progress, span, centre_distance = torus
-        else:
-            progress, span, centre_distance = (np.where(is_torus, t, c) for t, c in zip(torus, cylinder))
+        progress, span, centre_distance = (np.where(is_torus, t, c) for t, c in zip(torus, cylinder))
     return progress, span + np.zeros_like(x), tube_radius - centre_distance
 
 

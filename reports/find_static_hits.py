@@ -1,7 +1,8 @@
 """Re-fly one 50-episode batch of a shielded evaluation table and print every step in which a UAV hits a
-static NCFO: episode, episode seed, UAV, step, the shield's status for that command, and the distances
-and speeds of all NCFOs before the step (JSON lines).  Same controller factory, shield and episode seeds
-as ``corridor-safe evaluate --shield --seed 0 --batch 50``.
+static NCFO: episode, episode seed, UAV, step, the shield's status for that command, the distances and
+speeds of all NCFOs before the step, their in-step distances (the attribution rule's) and the raw state
+(JSON lines).  Same controller factory, shield and episode seeds as
+``corridor-safe evaluate --shield --seed 0 --batch 50``.
 
     python reports/find_static_hits.py --controller default --path cttcttcttc --uavs 36 --start 150
 """
@@ -38,9 +39,9 @@ shield.filter_batch = recording_filter_batch
 classify = evaluation._classify_ncfo_hits
 
 
-def reporting_classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed, hits):
+def reporting_classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits):
     before = hits.static
-    classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, first_sensed, hits)
+    classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits)
     if hits.static == before:
         return
     for e, m in zip(*np.nonzero(event == evaluation.COLLIDED_NCFO)):  # every NCFO hit of this step
@@ -49,8 +50,12 @@ def reporting_classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, event, firs
                           "speed": round(float(np.linalg.norm(vel0[e, m])), 3),
                           "ncfo_distance_before": np.linalg.norm(ncfo_pos0[e] - pos0[e, m], axis=-1).round(3).tolist(),
                           "ncfo_speed": np.linalg.norm(ncfo_vel0[e], axis=-1).round(3).tolist(),
-                          "in_step_distance_constant_velocity": evaluation.ncfo_in_step_distances(
-                              env, pos0, vel0, accel, ncfo_pos0, ncfo_vel0, e, m).round(3).tolist()}), flush=True)
+                          "ncfo_in_step_distance": evaluation.ncfo_in_step_distances(
+                              env, pos0, vel0, accel, ncfo_pos0, ncfo_step, e, m).round(3).tolist(),
+                          "state_before": {"uav_pos": pos0[e, m].tolist(), "uav_vel": vel0[e, m].tolist(),
+                                           "accel": np.asarray(accel[e, m]).tolist(),
+                                           "ncfo_pos": ncfo_pos0[e].tolist(), "ncfo_step": ncfo_step[e].tolist()}}),
+              flush=True)
 
 
 evaluation._classify_ncfo_hits = reporting_classify

@@ -28,21 +28,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.geometry import PARAM_END, TORUS, Route, RouteArrays, local_metrics, rotate_into, span_and_wall
+from corridor_safe.geometry import Route, RouteArrays, local_metrics, rotate_into
 from corridor_safe.env import GEOMETRY_TOL
-from corridor_safe.kinematics import clip_norm, motion_rows, norm3, segment_min_distance, time_powers
+from corridor_safe.kinematics import clip_norm, norm3, segment_min_distance, time_powers
 
-from .constraints import (ShieldConfig, corridor_rows, mobile_flags, object_rows, prune_redundant,
+from .constraints import (CorridorShapes, ShieldConfig, corridor_rows, mobile_flags, object_rows,
                           segment_closest_to_origin, stop_segment)
 from .qp import OsqpQP, QPProblem, QPSolution, solve_closed_form, solve_qpsolvers, solve_spec
 
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
 
-
-def _end_tangent(ra: RouteArrays, env: int, k: int) -> np.ndarray:
-    """Unit flight tangent at the end plane of corridor k (global): a cylinder's axis, a torus's -x."""
-    rot = ra.rotation[env, k]
-    return -rot[:, 0] if ra.kind[env, k] == TORUS else rot[:, 2]
 
 IN_STEP_SAMPLES = 9  # positions per step at which the re-check tests the route and the distances
 
@@ -91,6 +86,7 @@ class CBFShield:
         self.closed_form = closed_form and backend != "cvxpy"
         self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
+        self._shapes = CorridorShapes(self.config)
         self._solver_s = 0.0  # time spent inside the QP solver(s) during the current filter call
         # [1, t, t^2/2] at the in-step sample times: samples = powers @ motion rows (kinematics.sample_motion)
         self._step_powers = time_powers(np.linspace(0.0, 1.0, IN_STEP_SAMPLES), self.config.scenario.dt)
@@ -100,32 +96,33 @@ class CBFShield:
                       obj_pos, obj_vel, cooperative, mobile) -> tuple[QPProblem, np.ndarray]:
         """The pruned QP for one UAV, and the mask of its object rows (softened when relaxing)."""
         c = self.config
-        gs, hs = [c.accel_normals], [np.full(len(c.accel_normals), c.accel_offset)]
+        g, h, _ = corridor_rows(pos, vel, ra, env, corridor, c, self._shapes)
+        n_corridor = len(h)
+        soft = np.zeros(n_corridor, bool)
+        if len(obj_pos):
+            g_obj, h_obj, soft_obj = object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, c)
+            g, h = np.concatenate([g, g_obj]), np.concatenate([h, h_obj])
+            soft = np.concatenate([soft, soft_obj])
+        # Unit rows: residuals and tolerances in m/s^2 of acceleration.  A row that no |a| <= a_max can
+        # violate cannot bind, and is dropped.
+        norms = np.sqrt((g * g).sum(1))
+        keep = np.flatnonzero(norms * c.scenario.a_max > h)
+        inv = 1.0 / norms[keep]
+        g, h, soft = g[keep] * inv[:, None], h[keep] * inv, soft[keep]
+        is_object = keep >= n_corridor
+        # The input bounds first: the acceleration polytope's unit rows, and the speed row.
         speed = c.speed_row(vel)
         if speed is not None:
-            gs.append(speed[0][None])
-            hs.append(np.array([speed[1]]))
-        g, h, _ = corridor_rows(pos, vel, ra, env, corridor, c)
-        keep = prune_redundant(g, h, c.scenario.a_max)
-        gs.append(g[keep])
-        hs.append(h[keep])
-        n_fixed = sum(len(x) for x in hs)
-        soft = np.zeros(0, bool)
-        if len(obj_pos):
-            g, h, soft, _ = object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, c)
-            keep = prune_redundant(g, h, c.scenario.a_max)
-            gs.append(g[keep])
-            hs.append(h[keep])
-            soft = soft[keep]
-        g_all, h_all = np.concatenate(gs), np.concatenate(hs)
-        scale = 1.0 / norm3(g_all)  # unit rows: residuals and tolerances in m/s^2 of acceleration
-        is_object = np.arange(len(h_all)) >= n_fixed
-        soft_all = np.zeros(len(h_all), bool)
-        soft_all[is_object] = soft
+            dt = c.scenario.dt
+            g, h = np.concatenate([speed[0][None] / dt, g]), np.concatenate([[speed[1] / dt], h])
+            soft, is_object = np.concatenate([[False], soft]), np.concatenate([[False], is_object])
+        n_accel = len(c.accel_normals)
+        g, h = np.concatenate([c.accel_normals, g]), np.concatenate([np.full(n_accel, c.accel_offset), h])
+        soft = np.concatenate([np.zeros(n_accel, bool), soft])
+        is_object = np.concatenate([np.zeros(n_accel, bool), is_object])
         # Rows are tightened by twice the acceptance tolerance, so a solution accepted within it still
         # satisfies the untightened rows exactly.
-        problem = QPProblem(np.asarray(accel_nominal, dtype=float), g_all * scale[:, None],
-                            h_all * scale - 2.0 * c.accept_tol, soft_all, c.slack_weight)
+        problem = QPProblem(np.asarray(accel_nominal, dtype=float), g, h - 2.0 * c.accept_tol, soft, c.slack_weight)
         return problem, is_object
 
     def _solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
@@ -252,18 +249,16 @@ class CBFShield:
         inside = np.zeros(len(points), bool)
         last = int(ra.n_corridors[env]) - 1
         for k in range(corridor, min(corridor + 4, last + 1)):
-            local = rotate_into(points - ra.origin[env, k], ra.rotation[env, k])
-            progress, span, wall = span_and_wall(local, ra.kind[env, k], ra.length[env, k],
-                                                 ra.major_radius[env, k], ra.angle[env, k], ra.tube_radius[env, k])
+            progress, span, wall = self._shapes(ra, env, k).span_and_wall(points)
             inside |= (wall >= -GEOMETRY_TOL) & (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL)
             if inside.all():
                 return inside
         if corridor + 3 >= last:
-            end, tangent = ra.params[env, last, PARAM_END], _end_tangent(ra, env, last)
-            rel = points - end
-            along = rel @ tangent
-            lateral = np.linalg.norm(rel - along[:, None] * tangent, axis=1)
-            inside |= (along > 0.0) & (lateral <= ra.tube_radius[env, last])
+            shape = self._shapes(ra, env, last)
+            rel = points - shape.end_center
+            along = rel @ shape.end_tangent
+            lateral = norm3(rel - along[:, None] * shape.end_tangent)
+            inside |= (along > 0.0) & (lateral <= shape.tube_radius)
         return inside
 
     def _recheck(self, pos, vel, a, ra, env, corridor, obj_pos, obj_vel, cooperative) -> bool:
@@ -272,14 +267,17 @@ class CBFShield:
         v_next = vel + a * s.dt
         if math.sqrt(a @ a) > s.a_max + 1e-9 or math.sqrt(v_next @ v_next) > s.v_max + 1e-9:
             return False
-        samples = self._step_powers @ motion_rows(pos, vel, a)
+        samples = self._step_powers @ np.array([pos, vel, a])  # (kinematics.motion_rows)
         if not self._inside_route(samples[1:], ra, env, corridor).all():
             return False
         if len(obj_pos):
-            # Cooperative UAVs brake at least as hard as their backup; other objects keep their velocity.
-            obj_a = np.where(cooperative[:, None], -self.config.kappa * obj_vel, 0.0)
-            obj_samples = self._step_powers @ motion_rows(obj_pos, obj_vel, obj_a)
-            if segment_min_distance(samples[None] - obj_samples).min() <= s.collision_distance:
+            # Relative motion rows (K, 3, 3): cooperative UAVs brake at least as hard as their backup
+            # (a = -kappa v); other objects keep their velocity.
+            rel = np.empty((len(obj_pos), 3, 3))
+            rel[:, 0] = pos - obj_pos
+            rel[:, 1] = vel - obj_vel
+            rel[:, 2] = a + self.config.kappa * obj_vel * cooperative[:, None]
+            if segment_min_distance(self._step_powers @ rel).min() <= s.collision_distance:
                 return False
         return True
 

@@ -42,12 +42,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.geometry import PARAM_END, TORUS, RouteArrays, rotate_into, span_and_wall
+from corridor_safe.geometry import PARAM_END, TORUS, RouteArrays, span_and_wall_one
 from corridor_safe.kinematics import dot3, norm3
 from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["ShieldConfig", "mobile_flags", "ball_polytope", "stop_segment", "segment_closest_to_origin", "corridor_rows",
-           "object_rows", "prune_redundant"]
+__all__ = ["ShieldConfig", "mobile_flags", "ball_polytope", "stop_segment", "segment_closest_to_origin", "CorridorShape",
+           "corridor_shape", "CorridorShapes", "corridor_rows",
+           "object_rows"]
 
 
 def ball_polytope(faces: int) -> tuple[np.ndarray, float]:
@@ -165,17 +166,12 @@ def segment_closest_to_origin(start: np.ndarray, end: np.ndarray) -> np.ndarray:
     return start + t[..., None] * w
 
 
-def prune_redundant(g: np.ndarray, h: np.ndarray, a_reach: float) -> np.ndarray:
-    """Mask of rows that some |a| <= a_reach could violate (the others cannot bind)."""
-    return norm3(g) * a_reach > h
-
-
 # --------------------------------------------------------------------------- corridor rows
 def _points_and_coeffs(pos, vel, config):
     """Fixed parts q0 (2, 3) and coefficients c (2,) of the next position and next stop point."""
     dt = config.scenario.dt
     c_pos, c_stop = config.point_coefficients
-    q0 = np.stack([pos + vel * dt, pos + vel * (dt + config.t_stop)])
+    q0 = np.array([pos + vel * dt, pos + vel * (dt + config.t_stop)])
     return q0, np.array([c_pos, c_stop])
 
 
@@ -188,31 +184,64 @@ def _polygon_normals(n: int) -> np.ndarray:
     return normals
 
 
-def _cylinder_rows(q0, c, origin, rot, config):
-    """Rows keeping points q0 + c a inside the infinite tube of a cylinder (inscribed polygon)."""
-    n2 = _polygon_normals(config.tube_facets)
-    normals = n2 @ rot[:, :2].T  # lateral facet normals, global (F, 3)
-    bound = config.tube_inner_radius * math.cos(math.pi / config.tube_facets)
-    g = (c[:, None, None] * normals[None]).reshape(-1, 3)
-    h = (bound - (q0 - origin) @ normals.T).reshape(-1)
-    return g, h
+@dataclass(frozen=True)
+class CorridorShape:
+    """The constant part of one corridor's rows (global frame), computed once per corridor.
 
-
-_SEGMENT_FRACTIONS = np.linspace(0.0, 1.0, 9)  # where the inner-half cones are probed along the stop segment
-
-
-def _torus_rows(q0, c, origin, rot, major_radius, angle, segment, config):
-    """Rows keeping points q0 + c a inside a convex subset of a torus and its straight continuations.
-
-    Cross-section: the inscribed polygon of the tube disc in (s, z), s = rho - R, with facets
-    alpha s + beta z <= b.
-    * alpha > 0 (outer half): rho is bounded above by w_k . x / cos(psi) over angular facets w_k at most
-      2 psi apart covering the arc [start, end]; the facets at both ends are the tangent lines there, so
-      the set also holds the straight tubes continuing the arc at both ends (the neighbouring cylinders).
-    * alpha < 0 (inner half): each facet excludes a cone around the ring axis, rho < c0 + k z; the row is
-      the cone's tangent plane along the meridian of the current stop ``segment`` closest to the cone
-      (a plane that never admits a point of the cone, wherever it is taken).
+    ``wall_g . q <= wall_h`` are the planes that hold a point q in the corridor's convex approximation:
+    a cylinder's infinite tube (inscribed polygon), or a torus's outer half (angular facets, see
+    :func:`_torus_rows`).  A torus's inner half depends on where the UAV is and is built per call from
+    ``ring_axes`` (its frame's x, y, z columns), ``cone_c0`` and ``cone_k``.  ``straight_g``,
+    ``straight_h``: the straight tube continuing the corridor beyond its end plane (tori; the final
+    corridor's extension after arrival).
     """
+
+    kind: int
+    origin: np.ndarray
+    rotation: np.ndarray
+    length: float
+    major_radius: float
+    angle: float
+    tube_radius: float
+    stretch: float             # arc length per distance on the inner side of a torus (1 for a cylinder)
+    start_center: np.ndarray
+    start_tangent: np.ndarray
+    end_center: np.ndarray
+    end_tangent: np.ndarray
+    wall_g: np.ndarray
+    wall_h: np.ndarray
+    ring_axes: np.ndarray | None = None
+    cone_c0: np.ndarray | None = None
+    cone_k: np.ndarray | None = None
+    straight_g: np.ndarray | None = None
+    straight_h: np.ndarray | None = None
+
+    def span_and_wall(self, points: np.ndarray):
+        """(progress (n,), span length (scalar), wall distance (n,)) of global points (n, 3): the
+        simulator's membership formulas (geometry.span_and_wall_one)."""
+        x, y, z = self.rotation.T @ (points - self.origin).T
+        return span_and_wall_one(x, y, z, self.kind, self.length, self.major_radius, self.angle, self.tube_radius)
+
+
+def _tube_planes(origin, rot, config) -> tuple[np.ndarray, np.ndarray]:
+    """Planes (g, h) of the inscribed polygon of the infinite tube along rot's z axis through origin."""
+    normals = _polygon_normals(config.tube_facets) @ rot[:, :2].T  # lateral facet normals, global (F, 3)
+    bound = config.tube_inner_radius * math.cos(math.pi / config.tube_facets)
+    return normals, bound + normals @ origin
+
+
+def corridor_shape(ra: RouteArrays, env: int, k: int, config: ShieldConfig) -> CorridorShape:
+    """The :class:`CorridorShape` of corridor k of environment env."""
+    kind = int(ra.kind[env, k])
+    origin, rot = ra.origin[env, k].copy(), ra.rotation[env, k].copy()
+    big_r, angle = float(ra.major_radius[env, k]), float(ra.angle[env, k])
+    end_center = ra.params[env, k, PARAM_END].copy()
+    if kind != TORUS:
+        wall_g, wall_h = _tube_planes(origin, rot, config)
+        tangent = rot[:, 2]
+        return CorridorShape(kind, origin, rot, float(ra.length[env, k]), big_r, angle, float(ra.tube_radius[env, k]),
+                             1.0, origin - 0.5 * float(ra.length[env, k]) * tangent, tangent, end_center, tangent,
+                             wall_g, wall_h)
     r_in = config.tube_inner_radius
     nf = config.tube_facets
     theta = 2.0 * np.pi * (np.arange(nf) + 0.5) / nf
@@ -224,105 +253,123 @@ def _torus_rows(q0, c, origin, rot, major_radius, angle, segment, config):
     n_ang = max(1, int(math.ceil(angle / (2.0 * psi))))
     phis = a0 + np.linspace(0.0, angle, n_ang + 1)  # spacing <= 2 psi, both ends included
     w = np.cos(phis)[:, None] * ex + np.sin(phis)[:, None] * ey  # (W, 3)
-    rel = q0 - origin                                              # (2, 3)
-    z0 = rel @ ez
-    gs, hs = [], []
-    # Outer half: al * (w . (q0 + c a) / cos(psi) - R) + be * ez . (q0 + c a) <= b.
+    # Outer half: al * (w . (q - origin) / cos(psi) - R) + be * ez . (q - origin) <= b.
     al, be = alpha[alpha > 0], beta[alpha > 0]
-    coef = al[None, :, None] / math.cos(psi) * w[:, None, :] + be[None, :, None] * ez      # (W, F, 3)
-    lhs0 = al[None, None, :] * ((rel @ w.T)[:, :, None] / math.cos(psi) - major_radius) \
-        + be[None, None, :] * z0[:, None, None]                                           # (2, W, F)
-    gs.append((c[:, None, None, None] * coef[None]).reshape(-1, 3))
-    hs.append((b - lhs0).reshape(-1))
-    # Inner half: cones rho < c0 + k z; meridian u of the segment sample that comes closest to each.
+    wall_g = (al[None, :, None] / math.cos(psi) * w[:, None, :] + be[None, :, None] * ez).reshape(-1, 3)  # (W F, 3)
+    wall_h = np.tile(b + al * big_r, len(w)) + wall_g @ origin
+    # Inner half: cones rho < c0 + k z about the ring axis.
     al, be = alpha[alpha < 0], beta[alpha < 0]
-    c0 = major_radius - b / np.abs(al)
-    k = be / np.abs(al)
-    samples = segment[0] + _SEGMENT_FRACTIONS[:, None] * (segment[1] - segment[0]) - origin  # (9, 3)
-    sx, sy, sz = samples @ ex, samples @ ey, samples @ ez
+    straight = np.column_stack([ey, ez, -ex])  # radial, ring axis, end tangent (the frame of the end plane)
+    straight_g, straight_h = _tube_planes(end_center, straight, config)
+    tube_radius = float(ra.tube_radius[env, k])
+    return CorridorShape(kind, origin, rot, 0.0, big_r, angle, tube_radius, big_r / (big_r - tube_radius), origin + rot @ np.array([big_r * math.cos(a0), big_r * math.sin(a0), 0.0]),
+                         rot @ np.array([-math.sin(a0), math.cos(a0), 0.0]), end_center, -ex, wall_g, wall_h,
+                         np.stack([ex, ey, ez]), big_r - b / np.abs(al), be / np.abs(al), straight_g, straight_h)
+
+
+class CorridorShapes:
+    """:func:`corridor_shape` with a bounded cache.  Keyed by the corridor's numbers in the RouteArrays
+    (not by the array's identity), so arrays rewritten in place - a simulator resetting an environment -
+    are never served a stale shape."""
+
+    def __init__(self, config: ShieldConfig, capacity: int = 4096):
+        self.config = config
+        self.capacity = capacity
+        self._shapes: dict[bytes, CorridorShape] = {}
+
+    def __call__(self, ra: RouteArrays, env: int, k: int) -> CorridorShape:
+        key = ra.params[env, k].tobytes() + ra.rotation[env, k].tobytes() + ra.origin[env, k].tobytes()
+        shape = self._shapes.get(key)
+        if shape is None:
+            if len(self._shapes) >= self.capacity:
+                self._shapes.clear()
+            shape = self._shapes[key] = corridor_shape(ra, env, k, self.config)
+        return shape
+
+
+_SEGMENT_FRACTIONS = np.linspace(0.0, 1.0, 9)  # where the inner-half cones are probed along the stop segment
+
+
+def _torus_inner_rows(q0, c, shape: CorridorShape, segment):
+    """Rows keeping points q0 + c a out of the cones around a torus's ring axis (the inner half).
+
+    The convex subset of a torus and its straight continuations: the cross-section is the inscribed
+    polygon of the tube disc in (s, z), s = rho - R, with facets alpha s + beta z <= b.
+    * alpha > 0 (outer half, ``shape.wall_*``): rho is bounded above by w_k . x / cos(psi) over angular
+      facets w_k at most 2 psi apart covering the arc [start, end]; the facets at both ends are the tangent
+      lines there, so the set also holds the straight tubes continuing the arc at both ends (the
+      neighbouring cylinders).
+    * alpha < 0 (inner half, here): each facet excludes a cone around the ring axis, rho < c0 + k z; the
+      row is the cone's tangent plane along the meridian of the current stop ``segment`` closest to the
+      cone (a plane that never admits a point of the cone, wherever it is taken).
+    """
+    ex, ey, ez = shape.ring_axes
+    c0, k = shape.cone_c0, shape.cone_k
+    samples = segment[0] + _SEGMENT_FRACTIONS[:, None] * (segment[1] - segment[0]) - shape.origin  # (9, 3)
+    sx, sy, sz = shape.ring_axes @ samples.T
     rho = np.hypot(sx, sy)
     closest = np.argmin(rho[:, None] - k[None, :] * sz[:, None], axis=0)                 # (F,)
     u = (sx[closest, None] * ex + sy[closest, None] * ey) / np.maximum(rho[closest], 1e-9)[:, None]
     normal = u - k[:, None] * ez                                                           # (F, 3)
     # row: -(normal . (q0 + c a)) <= -c0   (relative to the ring centre)
-    gs.append((-c[:, None, None] * normal[None]).reshape(-1, 3))
-    hs.append((rel @ normal.T - c0[None, :]).reshape(-1))
-    return np.concatenate(gs), np.concatenate(hs)
+    g = (-c[:, None, None] * normal[None]).reshape(-1, 3)
+    h = ((q0 - shape.origin) @ normal.T - c0[None, :]).reshape(-1)
+    return g, h
 
 
-def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: ShieldConfig):
+def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: ShieldConfig,
+                  shapes: CorridorShapes | None = None):
     """Rows keeping the next position and next stop point inside the route (global frame).
 
     The convex set is the intersection of the convex approximations of every corridor the next stop
-    segment may reach (a cylinder: its infinite tube; a torus: see :func:`_torus_rows`), and the current
-    corridor's start plane (never back out).  Returns (g (n, 3), h (n,), spanned corridor indices).
+    segment may reach (a cylinder: its infinite tube; a torus: see :class:`CorridorShape`), and the current
+    corridor's start plane (never back out).  ``shapes``: a cache of corridor shapes (one is made for
+    this call when None).  Returns (g (n, 3), h (n,), spanned corridor indices).
     """
+    shapes = shapes or CorridorShapes(config)
     q0, c = _points_and_coeffs(pos, vel, config)
-    segment = np.stack(stop_segment(pos, vel, config))
+    segment = np.array(stop_segment(pos, vel, config))
     dilation = c[1] * config.scenario.a_max  # how far one step can move the stop point
     n_corr = int(ra.n_corridors[env])
-    spanned = [corridor]
+    spanned = [shapes(ra, env, corridor)]
     beyond_last = False  # the next stop segment may pass the final end plane
     while True:
-        k = spanned[-1]
-        local = rotate_into(segment - ra.origin[env, k], ra.rotation[env, k])
-        progress, span, _ = span_and_wall(local, ra.kind[env, k], ra.length[env, k], ra.major_radius[env, k],
-                                          ra.angle[env, k], ra.tube_radius[env, k])
+        shape = spanned[-1]
+        progress, span, _ = shape.span_and_wall(segment)
         # Arc length grows faster than distance on the inner side of a torus: scale the dilation.
-        stretch = 1.0
-        if ra.kind[env, k] == TORUS:
-            stretch = float(ra.major_radius[env, k] / (ra.major_radius[env, k] - ra.tube_radius[env, k]))
-        if np.max(progress) + dilation * stretch <= span[0]:
+        if progress.max() + dilation * shape.stretch <= span:
             break
-        if k + 1 == n_corr:
+        if corridor + len(spanned) == n_corr:
             beyond_last = True
             break
-        spanned.append(k + 1)
-    gs, hs = [], []
-    for k in spanned:
-        origin, rot = ra.origin[env, k], ra.rotation[env, k]
-        if ra.kind[env, k] == TORUS:
-            g, h = _torus_rows(q0, c, origin, rot, float(ra.major_radius[env, k]), float(ra.angle[env, k]),
-                               segment, config)
-        else:
-            g, h = _cylinder_rows(q0, c, origin, rot, config)
-        gs.append(g)
-        hs.append(h)
-    last = n_corr - 1
-    if beyond_last and ra.kind[env, last] == TORUS:
+        spanned.append(shapes(ra, env, corridor + len(spanned)))
+    wall_g = [s.wall_g for s in spanned]
+    wall_h = [s.wall_h for s in spanned]
+    if beyond_last and spanned[-1].kind == TORUS:
         # Past the final end plane the UAV has arrived; the set continues as the straight tube there
         # (the torus rows alone would also admit the ring curving on beyond its end).
-        rot = ra.rotation[env, last]
-        straight = np.column_stack([rot[:, 1], rot[:, 2], -rot[:, 0]])  # radial, ring axis, end tangent
-        g, h = _cylinder_rows(q0, c, ra.params[env, last, PARAM_END], straight, config)
-        gs.append(g)
-        hs.append(h)
+        wall_g.append(spanned[-1].straight_g)
+        wall_h.append(spanned[-1].straight_h)
+    # Every plane for both points: (c_i n) . a <= h - n . q0_i.
+    wall_g, wall_h = np.concatenate(wall_g), np.concatenate(wall_h)
+    gs = [(c[:, None, None] * wall_g[None]).reshape(-1, 3)]
+    hs = [(wall_h[None, :] - q0 @ wall_g.T).reshape(-1)]
+    for shape in spanned:
+        if shape.kind == TORUS:
+            g, h = _torus_inner_rows(q0, c, shape, segment)
+            gs.append(g)
+            hs.append(h)
     # Start plane of the current corridor: t_s . (q - start_centre) >= 0.
-    start_center, start_tangent = _start_plane(ra, env, corridor)
-    gs.append(-c[:, None] * start_tangent[None])
-    hs.append((q0 - start_center) @ start_tangent)
+    first = spanned[0]
+    gs.append(-c[:, None] * first.start_tangent[None])
+    hs.append((q0 - first.start_center) @ first.start_tangent)
     # Near a junction the next velocity may not point back across it (t_j . v+ >= 0): a UAV handed over
     # to the next corridor then never backs out through that corridor's start plane.
-    dt = config.scenario.dt
-    for k in spanned[1:]:
-        _, tangent = _start_plane(ra, env, k)
-        gs.append(-dt * tangent[None])
-        hs.append(np.array([tangent @ vel]))
-    return np.concatenate(gs), np.concatenate(hs), spanned
-
-
-def _start_plane(ra: RouteArrays, env: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Centre and unit flight tangent of the start plane of corridor k (global)."""
-    rot, origin = ra.rotation[env, k], ra.origin[env, k]
-    if ra.kind[env, k] == TORUS:
-        a0 = 0.5 * math.pi - float(ra.angle[env, k])
-        big_r = float(ra.major_radius[env, k])
-        centre = origin + rot @ np.array([big_r * math.cos(a0), big_r * math.sin(a0), 0.0])
-        tangent = rot @ np.array([-math.sin(a0), math.cos(a0), 0.0])
-    else:
-        centre = origin - 0.5 * float(ra.length[env, k]) * rot[:, 2]
-        tangent = rot[:, 2]
-    return centre, tangent
+    if len(spanned) > 1:
+        tangents = np.array([s.start_tangent for s in spanned[1:]])
+        gs.append(-config.scenario.dt * tangents)
+        hs.append(tangents @ vel)
+    return np.concatenate(gs), np.concatenate(hs), list(range(corridor, corridor + len(spanned)))
 
 
 # --------------------------------------------------------------------------- object rows
@@ -330,33 +377,35 @@ def object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, config: ShieldC
     """Rows for sensed objects (K, 3) arrays; ``cooperative`` (K,) UAVs running the same shield,
     ``mobile`` (K,) non-cooperative objects that move (soft rows).  Static: neither flag.
 
-    Returns (g (2K, 3), h (2K,), soft (2K,) bool, margin_now (K,)) where ``margin_now`` is the distance
-    of the current relative stop segment from the D-ball (< 0: the state is not safe w.r.t. that object).
+    Returns (g (2K, 3), h (2K,), soft (2K,) bool): first the next position's row of every object, then
+    its next stop point's.
     """
     d = config.collision_distance
     dt = config.scenario.dt
     kappa = config.kappa
-    share = np.where(cooperative, 0.5, 1.0)
+    share = 1.0 - 0.5 * cooperative
     # Objects assumed to follow: cooperative UAVs their own linear braking (relative motion stays on the
     # relative stop segment), static objects nothing, mobile NCFOs their constant velocity.
     rel_p = pos - obj_pos
-    rel_v = vel - np.where((mobile | cooperative)[:, None], obj_vel, 0.0)
-    closest = segment_closest_to_origin(rel_p, rel_p + config.t_stop * rel_v)
-    dist = norm3(closest)
-    # Degenerate geometry (segment through the object, or the object on the UAV): a fixed direction.
-    gap = norm3(rel_p)
-    fallback = np.where((gap > 1e-9)[:, None], rel_p / np.maximum(gap, 1e-9)[:, None], np.array([1.0, 0.0, 0.0]))
-    n = np.where((dist > 1e-9)[:, None], closest / np.maximum(dist, 1e-9)[:, None], fallback)
-    margin_now = dist - d
+    rel_v = vel - obj_vel * (mobile | cooperative)[:, None]
+    reach = config.t_stop * rel_v
+    along = np.clip(-(rel_p * reach).sum(1) / np.maximum((reach * reach).sum(1), 1e-300), 0.0, 1.0)
+    closest = rel_p + along[:, None] * reach  # closest point of the relative stop segment to the object
+    dist = np.sqrt((closest * closest).sum(1))
+    n = closest / np.maximum(dist, 1e-9)[:, None]
+    degenerate = dist <= 1e-9
+    if degenerate.any():  # the segment passes through the object: away from it, else a fixed direction
+        gap = np.sqrt((rel_p * rel_p).sum(1))
+        n[degenerate] = np.where((gap > 1e-9)[:, None], rel_p / np.maximum(gap, 1e-9)[:, None],
+                                 np.array([1.0, 0.0, 0.0]))[degenerate]
     # One row per point of the next state (next position, next stop point: coefficient c of a, time t):
     # the relative point under the pair's backup, q = rel_p + rel_v t - c kappa w (w: the UAV's own
     # velocity for a mobile NCFO, else rel_v), and the UAV's deviation delta = a + kappa v covers
     # ``share`` of the remaining margin:  -c n . a <= share (n . q - d) + c kappa n . v.
     c = np.array(config.point_coefficients)[:, None]         # (2, 1)
     t = np.array([dt, dt + config.t_stop])[:, None]           # (2, 1)
-    n_w = dot3(n, np.where(mobile[:, None], vel, rel_v))
-    h = share * (dot3(n, rel_p) + t * dot3(n, rel_v) - c * kappa * n_w - d) + c * kappa * (n @ vel)  # (2, K)
-    g = (-c[:, :, None] * n[None]).transpose(1, 0, 2).reshape(-1, 3)                            # (2K, 3)
-    h = h.T.reshape(-1)
-    soft = np.repeat(mobile, 2)
-    return g, h, soft, margin_now
+    n_rel_v, n_vel = (n * rel_v).sum(1), n @ vel
+    n_w = np.where(mobile, n_vel, n_rel_v)
+    h = share * ((n * rel_p).sum(1) + t * n_rel_v - c * kappa * n_w - d) + c * kappa * n_vel  # (2, K)
+    g = (-c[:, :, None] * n[None]).reshape(-1, 3)                                            # (2K, 3)
+    return g, h.reshape(-1), np.concatenate([mobile, mobile])

@@ -75,7 +75,7 @@ def _multipliers(gram: np.ndarray, excess: np.ndarray, sets: np.ndarray) -> tupl
         a, b, d = gram[i, i], gram[j, j], gram[i, j]
         det = a * b - d * d
         regular = det > 1e-9
-        mu = np.stack([b * excess[i] - d * excess[j], a * excess[j] - d * excess[i]]) / np.where(regular, det, 1.0)
+        mu = np.array([b * excess[i] - d * excess[j], a * excess[j] - d * excess[i]]) / np.where(regular, det, 1.0)
         return mu, regular
     i, j, k = sets
     a, b, c = gram[i, i], gram[j, j], gram[k, k]
@@ -85,7 +85,7 @@ def _multipliers(gram: np.ndarray, excess: np.ndarray, sets: np.ndarray) -> tupl
     det = a * c11 + d * c12 + e * c13
     regular = det > 1e-9
     r1, r2, r3 = excess[i], excess[j], excess[k]
-    mu = np.stack([c11 * r1 + c12 * r2 + c13 * r3, c12 * r1 + c22 * r2 + c23 * r3,
+    mu = np.array([c11 * r1 + c12 * r2 + c13 * r3, c12 * r1 + c22 * r2 + c23 * r3,
                    c13 * r1 + c23 * r2 + c33 * r3]) / np.where(regular, det, 1.0)
     return mu, regular
 
@@ -189,8 +189,14 @@ class OsqpQP:
         self._l = np.full(self.n, -np.inf)
         self._u = np.full(self.n, np.inf)
         self._l[-1], self._u[-1] = 0.0, np.inf
+        # A fixed rho-adaptation interval: OSQP's default (0) times it from the set-up time, so iterates -
+        # and answers - would depend on the machine's load.  Every 25 iterations also converges faster on
+        # the shield's problems (the 48 of 2,000 bench views at 20 objects that reach OSQP: mean iterations
+        # of the solved ones 556 -> 372, worst 4000 -> 675).  Infeasibility is declared at 1e-3 (OSQP:
+        # 1e-4): that verdict only sends the UAV down the fallback order (braking backup or relaxation),
+        # and it comes after 109 instead of 179 iterations on average.
         self._settings = dict(rho=RHO_INITIAL, verbose=False, polishing=False, warm_starting=True, eps_abs=eps, eps_rel=eps,
-                              max_iter=4000)
+                              eps_prim_inf=1e-3, adaptive_rho_interval=25, max_iter=4000)
         self.model = osqp.OSQP()
         self.model.setup(p, np.zeros(4), a, self._l, self._u, **self._settings)
         self._polishing = False

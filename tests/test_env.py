@@ -203,3 +203,26 @@ def test_scripted_controller_flies_cttcttc_with_12_uavs():
     record = evaluate_setting(ScriptedController, "cttcttc", 12, episodes=50, seed=2026,
                               static_ncfos=0, mobile_ncfos=0)
     assert record["arrival_rate"] >= 0.95, record
+
+
+def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav():
+    # A mobile NCFO ahead of the UAV reaches its waypoint within the step, so the simulator moves it only
+    # 0.3 m (at 0.3 m/s over the step) and the UAV, at 1.5 m/s, runs into it.  At its constant 1.8 m/s it
+    # would have stayed 0.9 m ahead, and a static object 0.6 m from the UAV's path would look closest.
+    from corridor_safe.evaluation import NcfoHits, _classify_ncfo_hits, ncfo_in_step_distances
+
+    env = CorridorEnv(num_envs=1, num_uavs=1, static_ncfos=1, mobile_ncfos=1, patterns=("c",))
+    env.load_episode(0, straight_route(30), [[0, 0, 5]], [[0, 0, 1.5]],
+                     ncfo_pos=[[0.6, 0, 5.75], [0, 0, 5.9]], ncfo_vel=[[0, 0, 0], [0, 0, 1.8]])
+    env.ncfo_waypoints[0, 1] = [0, 0, 6.2]
+    assert np.allclose(env.ncfo_step_displacement()[0], [[0, 0, 0], [0, 0, 0.3]])
+    before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_step_displacement(),
+              env.ncfo_vel.copy())
+    accel = zero(env)
+    result = env.step(accel)
+    assert result.event[0, 0] == COLLIDED_NCFO
+    distances = ncfo_in_step_distances(env, *before[:2], accel, *before[2:4], 0, 0)
+    assert distances[1] <= S.collision_distance < distances[0]
+    hits = NcfoHits()
+    _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, np.zeros((1, 1, 2), np.int64), hits)
+    assert (hits.static, hits.mobile_avoidable + hits.mobile_unavoidable) == (0, 1)
