@@ -18,7 +18,9 @@ UAV and every static object stays at least D = 0.4 m + margin away, and |v| <= v
 state safe (the next stop segment is a sub-segment of the current one), so a safe state always has a safe
 successor with |a| <= a_max.  The shield asks for the next stop segment to lie in a *convex* polyhedron P
 built around the current one inside the route; the in-step positions p(tau) lie in the convex hull of p,
-p + v dt / 2 (both on the current stop segment) and p+, so they are in P as well - no tunnelling.
+p + v dt / 2 (both on the current stop segment) and p+, so they are in P as well - no tunnelling.  Where
+the stop segment reaches past a torus into the next corridor, that corridor's rows bound the stop point
+only (the route's union is not convex there; :func:`corridor_rows` says why the segment stays inside).
 
 Cooperative UAVs share the avoidance: the separating plane comes from the closest point of the relative
 stop segment to the origin, the same for both UAVs, and each UAV covers half of the margin that B would
@@ -323,7 +325,7 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
 
     The convex set is the intersection of the convex approximations of every corridor the next stop
     segment may reach (a cylinder: its infinite tube; a torus: see :class:`CorridorShape`), and the current
-    corridor's start plane (never back out).  ``shapes``: a cache of corridor shapes (one is made for
+    corridor's start plane (never back out); a cylinder entered from a torus bounds the stop point only.  ``shapes``: a cache of corridor shapes (one is made for
     this call when None).  Returns (g (n, 3), h (n,), spanned corridor indices).
     """
     shapes = shapes or CorridorShapes(config)
@@ -343,20 +345,34 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
             beyond_last = True
             break
         spanned.append(shapes(ra, env, corridor + len(spanned)))
-    wall_g = [s.wall_g for s in spanned]
-    wall_h = [s.wall_h for s in spanned]
+    # A corridor entered from a torus bounds the next stop point only.  Its set need not hold the torus's
+    # curve before the junction plane J, where the UAV still is (asking that of the next position made
+    # braking itself infeasible at 1.4% of bench views at 20 objects), and it is not needed: the next stop
+    # segment lies in the torus's set, so it crosses J inside the torus's end disc (radius r_in), and
+    # beyond J it runs from there to the stop point inside the next corridor's set.  A cylinder's: both
+    # ends in its straight tube of radius r_in, so all of it.  A torus's: both ends in the set built for
+    # radius r_in / cos(pi / facets) (the disc's circumscribed polygon), so all of it, within that
+    # radius (1.7 cm more at r_in = 0.9 m) and the facets' cos(psi) of the wall margin.
+    # (The argument needs the torus's rows on both points: after a stop-only corridor, both again.)
+    stop_only = [False]
+    for previous in spanned[:-1]:
+        stop_only.append(previous.kind == TORUS and not stop_only[-1])
+    walls = [(s.wall_g, s.wall_h, only) for s, only in zip(spanned, stop_only)]
     if beyond_last and spanned[-1].kind == TORUS:
         # Past the final end plane the UAV has arrived; the set continues as the straight tube there
         # (the torus rows alone would also admit the ring curving on beyond its end).
-        wall_g.append(spanned[-1].straight_g)
-        wall_h.append(spanned[-1].straight_h)
-    # Every plane for both points: (c_i n) . a <= h - n . q0_i.
-    wall_g, wall_h = np.concatenate(wall_g), np.concatenate(wall_h)
-    gs = [(c[:, None, None] * wall_g[None]).reshape(-1, 3)]
-    hs = [(wall_h[None, :] - q0 @ wall_g.T).reshape(-1)]
-    for shape in spanned:
+        walls.append((spanned[-1].straight_g, spanned[-1].straight_h, False))
+    # Every plane for the stop point, and all but the stop-only ones for the next position:
+    # (c_i n) . a <= h - n . q0_i.
+    gs, hs = [], []
+    for point, (q, coef) in enumerate(zip(q0, c)):
+        wall_g = np.concatenate([g for g, _, only in walls if point == 1 or not only])
+        wall_h = np.concatenate([h for _, h, only in walls if point == 1 or not only])
+        gs.append(coef * wall_g)
+        hs.append(wall_h - wall_g @ q)
+    for shape, only in zip(spanned, stop_only):
         if shape.kind == TORUS:
-            g, h = _torus_inner_rows(q0, c, shape, segment)
+            g, h = _torus_inner_rows(q0[1:], c[1:], shape, segment) if only else _torus_inner_rows(q0, c, shape, segment)
             gs.append(g)
             hs.append(h)
     # Start plane of the current corridor: t_s . (q - start_centre) >= 0.
