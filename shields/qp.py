@@ -53,6 +53,7 @@ class QPSolution:
 
 MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets (more go to the solver)
 INITIAL_POOL_ROWS = 6    # of them, rows violated by the nominal (the rest: rows its candidates violate)
+SEARCH_STEPS = 6         # local-search steps after the enumeration (each adds the most violated row)
 
 
 @functools.lru_cache(maxsize=None)
@@ -90,6 +91,21 @@ def _multipliers(gram: np.ndarray, excess: np.ndarray, sets: np.ndarray) -> tupl
     return mu, regular
 
 
+def _candidates(rows, weighted, excess, pool, k):
+    """Every k-subset S of the rows ``pool`` taken as equalities: multipliers mu (k, P), dual feasibility
+    (independent rows, mu >= 0) (P,), the row residuals A x - b of each candidate x (rows, P), and the
+    subsets as row indices (k, P)."""
+    sets = _subsets(len(pool), k)                               # (k, P), positions in the pool
+    cross = rows @ weighted[pool].T                             # (rows, c): a_r . W^-1 a_p
+    mu, feasible = _multipliers(cross[pool], excess[pool], sets)
+    slack = excess[:, None] - cross[:, sets[0]] * mu[0]         # (rows, P): A x - b
+    for s in range(1, k):
+        slack -= cross[:, sets[s]] * mu[s]
+    if k > 1:  # (single violated rows have mu > 0)
+        feasible &= (mu >= 0.0).all(axis=0)
+    return mu, feasible, slack, pool[sets]
+
+
 def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9) -> QPSolution | None:
     """The exact optimum when at most ``max_active`` (<= 3) rows bind at it, or None.
 
@@ -100,7 +116,9 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
     problem, hence its unique optimum (the objective is strictly convex): the check proves the answer,
     however S was guessed.  Sets of 1, 2, 3 rows are tried in turn, drawn from the ``INITIAL_POOL_ROWS``
     rows the nominal violates most and, for larger sets, the rows the previous size's candidates violate
-    (at most ``MAX_CANDIDATE_ROWS`` in all).
+    (at most ``MAX_CANDIDATE_ROWS`` in all).  Then, for at most ``SEARCH_STEPS`` steps, a local search:
+    the row that the best dual-feasible candidate so far (the least violating) violates most joins its
+    set, and the subsets of that union which keep the new row are tried.
     ``tol`` (m/s^2) absorbs rounding on the rows that pass through the candidate; the shield's rows are
     tightened by far more.
     """
@@ -121,30 +139,50 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
     pool = np.flatnonzero(excess > 0.0)
     if len(pool) == 0:
         return QPSolution(True, problem.a_nominal.copy(), 0.0, "closed_form")
+
+    def answer(mu, members):
+        x = x0 - mu @ weighted[members]
+        return QPSolution(True, x[:3], max(float(x[3]), 0.0) if with_slack else 0.0, "closed_form")
+
+    max_active = min(max_active, 3)
+    no_candidate = (np.inf, None, None)  # (largest residual, rows of the set, the row it violates most)
+
+    def least_violating(best, feasible, slack, members, allowed=True):
+        """The better of ``best`` and the least violating dual-feasible candidate (among ``allowed``)."""
+        worst = np.where(feasible & allowed, slack.max(axis=0), np.inf)
+        c = int(np.argmin(worst))
+        return (worst[c], members[:, c], int(np.argmax(slack[:, c]))) if worst[c] < best[0] else best
+
+    best = no_candidate
     if len(pool) > INITIAL_POOL_ROWS:  # the most violated rows first: they are the likeliest to bind
         pool = pool[np.argsort(-excess[pool])[:INITIAL_POOL_ROWS]]
-    for k in range(1, min(max_active, 3) + 1):
+    for k in range(1, max_active + 1):
         if k == 2 and with_slack and n not in pool:
             pool = np.concatenate([pool, [n]])  # with soft rows active, sigma >= 0 may bind too
         if len(pool) < k:
-            return None
-        cross = rows @ weighted[pool].T                         # (rows, c): a_r . W^-1 a_p
-        sets = _subsets(len(pool), k)                           # (k, P), positions in the pool
-        mu, feasible = _multipliers(cross[pool], excess[pool], sets)
-        slack = excess[:, None] - cross[:, sets[0]] * mu[0]     # (rows, P): A x - b
-        for s in range(1, k):
-            slack -= cross[:, sets[s]] * mu[s]
-        if k > 1:  # (single violated rows have mu > 0)
-            feasible &= (mu >= 0.0).all(axis=0)
+            break
+        mu, feasible, slack, members = _candidates(rows, weighted, excess, pool, k)
         kkt = np.flatnonzero(feasible & (slack.max(axis=0) <= tol))
         if len(kkt):
-            x = x0 - mu[:, kkt[0]] @ weighted[pool[sets[:, kkt[0]]]]
-            return QPSolution(True, x[:3], max(float(x[3]), 0.0) if with_slack else 0.0, "closed_form")
+            return answer(mu[:, kkt[0]], members[:, kkt[0]])
+        best = least_violating(best, feasible, slack, members)
         # Grow the pool with the rows that the dual-feasible candidates violate, most violated first.
         worst = np.where(feasible, slack, -np.inf).max(axis=1)
         worst[pool] = -np.inf
         extra = np.flatnonzero(worst > tol)
         pool = np.concatenate([pool, extra[np.argsort(-worst[extra])]])[:MAX_CANDIDATE_ROWS]
+    for _ in range(SEARCH_STEPS):
+        if best[1] is None:
+            return None
+        union, new_row = np.append(best[1], best[2]), best[2]
+        best = no_candidate
+        for k in range(1, min(max_active, len(union)) + 1):
+            mu, feasible, slack, members = _candidates(rows, weighted, excess, union, k)
+            with_new = (members == new_row).any(axis=0)
+            kkt = np.flatnonzero(feasible & with_new & (slack.max(axis=0) <= tol))
+            if len(kkt):
+                return answer(mu[:, kkt[0]], members[:, kkt[0]])
+            best = least_violating(best, feasible, slack, members, with_new)
     return None
 
 
