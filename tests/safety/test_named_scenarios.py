@@ -87,3 +87,25 @@ def test_ncfo_crossing_the_corridor():
     _, status = fly(env, ScriptedController())
     assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}
     assert (status == ARRIVED).sum() == 3
+
+
+def test_junctions_after_a_torus_never_force_the_braking_backup():
+    # Where the stop segment reaches past a torus into the next corridor, the UAV is still on the torus's
+    # curve: the next corridor's rows bound the stop point only, so braking stays row-feasible and the QP
+    # always has an answer (when they also bounded the next position, this flight fell back to braking
+    # 43 times and needed OSQP 19 times).
+    shield, controller = CBFShield(), ScriptedController()
+    env = CorridorEnv(num_envs=4, num_uavs=12, patterns=("cttcttc",), static_ncfos=0, mobile_ncfos=0)
+    env.reset(seed=11)
+    counts = {}
+    for _ in range(400):
+        if not env.flying.any():
+            break
+        result = shield.filter_batch(env, controller(env))
+        for status, n in result.counts.items():
+            counts[status] = counts.get(status, 0) + n
+        env.step(result.accel)
+    assert not env.flying.any()
+    assert violations(env.status) == {"breaches": 0, "uav": 0, "ncfo": 0}
+    assert counts["backup_braking"] + counts["backup_emergency"] + counts["relaxed"] == 0, counts
+    assert counts["solved_closed_form"] > 1000, counts

@@ -73,6 +73,21 @@ def test_the_closed_form_is_the_optimum_or_declines():
     assert 200 <= answered[1] < answered[3] <= len(PROBLEMS)
 
 
+def test_the_closed_form_answers_every_problem_whose_optimum_binds_at_most_three_rows():
+    # Counted at the exact active-set solution; the sigma >= 0 row counts where it binds.
+    required = 0
+    for p in PROBLEMS:
+        exact = solve_qpsolvers(p, "daqp")
+        if not exact.ok:
+            continue
+        lhs = p.g @ exact.a - np.where(p.soft, exact.sigma, 0.0)
+        binding = int(np.sum(lhs > p.h - 1e-7)) + int(bool(p.soft.any()) and exact.sigma <= 1e-9)
+        if binding <= 3:
+            required += 1
+            assert solve_closed_form(p) is not None, binding
+    assert required >= 900
+
+
 def test_the_closed_form_declines_four_binding_rows():
     # a >= (1, 1, 1) (hard) and a_x + a_y + a_z <= sigma (soft): all four rows bind at the optimum.
     g = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0], [1.0, 1.0, 1.0]]) / np.array([1, 1, 1, np.sqrt(3)])[:, None]
