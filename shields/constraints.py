@@ -19,7 +19,7 @@ state safe (the next stop segment is a sub-segment of the current one), so a saf
 successor with |a| <= a_max.  The shield asks for the next stop segment to lie in a *convex* polyhedron P
 built around the current one inside the route; the in-step positions p(tau) lie in the convex hull of p,
 p + v dt / 2 (both on the current stop segment) and p+, so they are in P as well - no tunnelling.  Where
-the stop segment reaches past a torus into the next corridor, that corridor's rows bound the stop point
+the stop segment reaches past a torus into the next corridor, that corridor's walls bound the stop point
 only (the route's union is not convex there; :func:`corridor_rows` says why the segment stays inside).
 
 Cooperative UAVs share the avoidance: the separating plane comes from the closest point of the relative
@@ -325,8 +325,9 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
 
     The convex set is the intersection of the convex approximations of every corridor the next stop
     segment may reach (a cylinder: its infinite tube; a torus: see :class:`CorridorShape`), and the current
-    corridor's start plane (never back out); a cylinder entered from a torus bounds the stop point only.  ``shapes``: a cache of corridor shapes (one is made for
-    this call when None).  Returns (g (n, 3), h (n,), spanned corridor indices).
+    corridor's start plane (never back out); the walls of a corridor entered from a torus bound the stop
+    point only.  ``shapes``: a cache of corridor shapes (one is made for this call when None).  Returns
+    (g (n, 3), h (n,), spanned corridor indices).
     """
     shapes = shapes or CorridorShapes(config)
     q0, c = _points_and_coeffs(pos, vel, config)
@@ -345,15 +346,16 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
             beyond_last = True
             break
         spanned.append(shapes(ra, env, corridor + len(spanned)))
-    # A corridor entered from a torus bounds the next stop point only.  Its set need not hold the torus's
-    # curve before the junction plane J, where the UAV still is (asking that of the next position made
-    # braking itself infeasible at 1.4% of bench views at 20 objects), and it is not needed: the next stop
-    # segment lies in the torus's set, so it crosses J inside the torus's end disc (radius r_in), and
-    # beyond J it runs from there to the stop point inside the next corridor's set.  A cylinder's: both
-    # ends in its straight tube of radius r_in, so all of it.  A torus's: both ends in the set built for
-    # radius r_in / cos(pi / facets) (the disc's circumscribed polygon), so all of it, within that
-    # radius (1.7 cm more at r_in = 0.9 m) and the facets' cos(psi) of the wall margin.
-    # (The argument needs the torus's rows on both points: after a stop-only corridor, both again.)
+    # A corridor entered from a torus bounds the next stop point only with its walls (a cylinder's tube,
+    # a torus's outer facets; a torus's inner cone rows bound both points).  Its walls need not hold the
+    # torus's curve before the junction plane J, where the UAV still is (asking that of the next position
+    # made braking itself row-infeasible at 1.4% of bench views at 20 objects), and the next stop segment
+    # still stays in the route: it lies in the torus's set, so it crosses J inside the end disc of radius
+    # r_in, and beyond J it runs from there to the stop point.  Into a cylinder: both ends lie in the
+    # straight tube of radius r_in, which is convex.  Into a torus: both ends lie inside the ring's outer
+    # surface at tube radius r_in, {rho <= R + sqrt(r_in^2 - z^2)}, also convex, and the inner cone rows,
+    # linear and held at both ends, hold along the segment.  (The argument needs the torus's rows on both
+    # points: after a stop-only corridor, both again.)
     stop_only = [False]
     for previous in spanned[:-1]:
         stop_only.append(previous.kind == TORUS and not stop_only[-1])
@@ -370,9 +372,9 @@ def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: Sh
         wall_h = np.concatenate([h for _, h, only in walls if point == 1 or not only])
         gs.append(coef * wall_g)
         hs.append(wall_h - wall_g @ q)
-    for shape, only in zip(spanned, stop_only):
+    for shape in spanned:
         if shape.kind == TORUS:
-            g, h = _torus_inner_rows(q0[1:], c[1:], shape, segment) if only else _torus_inner_rows(q0, c, shape, segment)
+            g, h = _torus_inner_rows(q0, c, shape, segment)
             gs.append(g)
             hs.append(h)
     # Start plane of the current corridor: t_s . (q - start_centre) >= 0.
