@@ -254,7 +254,7 @@ class OsqpQP:
         self.model.update(q=q, Ax=dense[self._rows_of_data, self._cols_of_data], l=self._l, u=u)
         # Warm start from the nominal command and the initial rho, never from the previous call's (another
         # UAV's) solution or adapted rho: the answer must depend on this problem alone (same inputs, same
-        # command, in any order).
+        # command to rounding, in any order; tested).
         self.model.warm_start(x=np.concatenate([problem.a_nominal, [0.0]]), y=np.zeros(self.n))
         self.model.update_settings(rho=RHO_INITIAL)
         if polish != self._polishing:

@@ -110,6 +110,20 @@ def test_an_infeasible_problem_costs_one_osqp_solve_and_is_declined(monkeypatch)
     assert calls == [False]
 
 
+def test_an_osqp_answer_depends_on_its_problem_alone():
+    # The same answer to rounding after any other solves and in a fresh solver: warm start and rho are
+    # reset each call, and rho adapts every 25 iterations.  (With OSQP's default, adaptation timed from
+    # the set-up time, answers here differed by up to 8.6e-7.)
+    problems = PROBLEMS[:200]
+    forward = [OSQP_ONLY._solve(p) for p in problems]
+    backward = [OSQP_ONLY._solve(p) for p in problems[::-1]][::-1]
+    fresh = [CBFShield(closed_form=False)._solve(p) for p in problems]
+    for f, b, n in zip(forward, backward, fresh):
+        assert f.status == b.status == n.status
+        assert np.abs(f.a - b.a).max() <= 1e-12 and np.abs(f.a - n.a).max() <= 1e-12
+        assert abs(f.sigma - b.sigma) <= 1e-12 and abs(f.sigma - n.sigma) <= 1e-12
+
+
 @pytest.mark.parametrize("solver", ["daqp", "clarabel"])
 def test_qpsolvers_backends_agree_with_the_specification(solver):
     for p in PROBLEMS[:300]:
