@@ -192,8 +192,8 @@ class CorridorShape:
 
     ``wall_g . q <= wall_h`` are the planes that hold a point q in the corridor's convex approximation:
     a cylinder's infinite tube (inscribed polygon), or a torus's outer half (angular facets, see
-    :func:`_torus_rows`).  A torus's inner half depends on where the UAV is and is built per call from
-    ``ring_axes`` (its frame's x, y, z columns), ``cone_c0`` and ``cone_k``.  ``straight_g``,
+    :func:`_torus_inner_rows`).  A torus's inner half depends on where the UAV is and is built per call
+    from its frame (``rotation``), ``cone_c0`` and ``cone_k``.  ``straight_g``,
     ``straight_h``: the straight tube continuing the corridor beyond its end plane (tori; the final
     corridor's extension after arrival).
     """
@@ -212,7 +212,6 @@ class CorridorShape:
     end_tangent: np.ndarray
     wall_g: np.ndarray
     wall_h: np.ndarray
-    ring_axes: np.ndarray | None = None
     cone_c0: np.ndarray | None = None
     cone_k: np.ndarray | None = None
     straight_g: np.ndarray | None = None
@@ -266,7 +265,7 @@ def corridor_shape(ra: RouteArrays, env: int, k: int, config: ShieldConfig) -> C
     tube_radius = float(ra.tube_radius[env, k])
     return CorridorShape(kind, origin, rot, 0.0, big_r, angle, tube_radius, big_r / (big_r - tube_radius), origin + rot @ np.array([big_r * math.cos(a0), big_r * math.sin(a0), 0.0]),
                          rot @ np.array([-math.sin(a0), math.cos(a0), 0.0]), end_center, -ex, wall_g, wall_h,
-                         np.stack([ex, ey, ez]), big_r - b / np.abs(al), be / np.abs(al), straight_g, straight_h)
+                         big_r - b / np.abs(al), be / np.abs(al), straight_g, straight_h)
 
 
 class CorridorShapes:
@@ -305,10 +304,11 @@ def _torus_inner_rows(q0, c, shape: CorridorShape, segment):
       row is the cone's tangent plane along the meridian of the current stop ``segment`` closest to the
       cone (a plane that never admits a point of the cone, wherever it is taken).
     """
-    ex, ey, ez = shape.ring_axes
+    ring_axes = shape.rotation.T  # rows: the frame's x, y, z (the ring axis) in global coordinates
+    ex, ey, ez = ring_axes
     c0, k = shape.cone_c0, shape.cone_k
     samples = segment[0] + _SEGMENT_FRACTIONS[:, None] * (segment[1] - segment[0]) - shape.origin  # (9, 3)
-    sx, sy, sz = shape.ring_axes @ samples.T
+    sx, sy, sz = ring_axes @ samples.T
     rho = np.hypot(sx, sy)
     closest = np.argmin(rho[:, None] - k[None, :] * sz[:, None], axis=0)                 # (F,)
     u = (sx[closest, None] * ex + sy[closest, None] * ey) / np.maximum(rho[closest], 1e-9)[:, None]
@@ -406,9 +406,7 @@ def object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, config: ShieldC
     # relative stop segment), static objects nothing, mobile NCFOs their constant velocity.
     rel_p = pos - obj_pos
     rel_v = vel - obj_vel * (mobile | cooperative)[:, None]
-    reach = config.t_stop * rel_v
-    along = np.clip(-(rel_p * reach).sum(1) / np.maximum((reach * reach).sum(1), 1e-300), 0.0, 1.0)
-    closest = rel_p + along[:, None] * reach  # closest point of the relative stop segment to the object
+    closest = segment_closest_to_origin(rel_p, rel_p + config.t_stop * rel_v)  # of the relative stop segment
     dist = np.sqrt((closest * closest).sum(1))
     n = closest / np.maximum(dist, 1e-9)[:, None]
     degenerate = dist <= 1e-9

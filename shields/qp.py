@@ -147,9 +147,10 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
     max_active = min(max_active, 3)
     no_candidate = (np.inf, None, None)  # (largest residual, rows of the set, the row it violates most)
 
-    def least_violating(best, feasible, slack, members, allowed=True):
-        """The better of ``best`` and the least violating dual-feasible candidate (among ``allowed``)."""
-        worst = np.where(feasible & allowed, slack.max(axis=0), np.inf)
+    def least_violating(best, feasible, slack, largest, members, allowed=True):
+        """The better of ``best`` and the least violating dual-feasible candidate (among ``allowed``);
+        ``largest``: each candidate's largest residual."""
+        worst = np.where(feasible & allowed, largest, np.inf)
         c = int(np.argmin(worst))
         return (worst[c], members[:, c], int(np.argmax(slack[:, c]))) if worst[c] < best[0] else best
 
@@ -162,10 +163,11 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
         if len(pool) < k:
             break
         mu, feasible, slack, members = _candidates(rows, weighted, excess, pool, k)
-        kkt = np.flatnonzero(feasible & (slack.max(axis=0) <= tol))
+        largest = slack.max(axis=0)
+        kkt = np.flatnonzero(feasible & (largest <= tol))
         if len(kkt):
             return answer(mu[:, kkt[0]], members[:, kkt[0]])
-        best = least_violating(best, feasible, slack, members)
+        best = least_violating(best, feasible, slack, largest, members)
         # Grow the pool with the rows that the dual-feasible candidates violate, most violated first.
         worst = np.where(feasible, slack, -np.inf).max(axis=1)
         worst[pool] = -np.inf
@@ -179,10 +181,11 @@ def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9
         for k in range(1, min(max_active, len(union)) + 1):
             mu, feasible, slack, members = _candidates(rows, weighted, excess, union, k)
             with_new = (members == new_row).any(axis=0)
-            kkt = np.flatnonzero(feasible & with_new & (slack.max(axis=0) <= tol))
+            largest = slack.max(axis=0)
+            kkt = np.flatnonzero(feasible & with_new & (largest <= tol))
             if len(kkt):
                 return answer(mu[:, kkt[0]], members[:, kkt[0]])
-            best = least_violating(best, feasible, slack, members, with_new)
+            best = least_violating(best, feasible, slack, largest, members, with_new)
     return None
 
 
