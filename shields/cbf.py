@@ -22,6 +22,7 @@ Order of decisions for one UAV (every result carries its ``status``):
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -34,9 +35,17 @@ from corridor_safe.kinematics import clip_norm, norm3, segment_min_distance, tim
 
 from .constraints import (CorridorShapes, ShieldConfig, corridor_rows, mobile_flags, object_rows,
                           segment_closest_to_origin, stop_segment)
-from .qp import OsqpQP, QPProblem, QPSolution, solve_closed_form, solve_qpsolvers, solve_spec
+from .qp import (INITIAL_POOL_ROWS, MAX_CANDIDATE_ROWS, SEARCH_STEPS, OsqpQP, QPProblem, QPSolution,
+                 solve_closed_form, solve_qpsolvers, solve_spec)
 
-__all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES"]
+try:  # the common path compiled (shields/_fast.c); without it the numpy code below does everything
+    from . import _fast
+except ImportError:  # pragma: no cover - a build without a C compiler
+    _fast = None
+
+COMPILED = _fast is not None
+
+__all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES", "COMPILED"]
 
 
 IN_STEP_SAMPLES = 9  # positions per step at which the re-check tests the route and the distances
@@ -75,21 +84,40 @@ class BatchShieldResult:
     counts: dict = field(default_factory=dict)
 
 
+def compiled_config(config: ShieldConfig, step_powers: np.ndarray) -> np.ndarray:
+    """The configuration vector of the compiled path (the ``C_*`` slots of _fast.c, in order)."""
+    s = config.scenario
+    header = [s.dt, s.a_max, s.v_max, config.v_cap, config.kappa, config.t_stop, config.accel_offset,
+              config.collision_distance, s.collision_distance, config.accept_tol, config.slack_weight,
+              GEOMETRY_TOL, MAX_CANDIDATE_ROWS, INITIAL_POOL_ROWS, SEARCH_STEPS, CLOSED_FORM_TOL,
+              len(step_powers), len(config.accel_normals)]
+    return np.concatenate([header, config.accel_normals.ravel(), step_powers.ravel()])
+
+
+CLOSED_FORM_TOL = 1e-9  # solve_closed_form's default tolerance
+
+
 class CBFShield:
     """Filter a nominal acceleration into a safe one.  ``backend``: "osqp" (default), "cvxpy" (the
     specification) or any qpsolvers solver name ("daqp", "quadprog", ...).  ``closed_form``: try the exact
-    optimum with at most three binding rows before the solver (never with the cvxpy specification)."""
+    optimum with at most three binding rows before the solver (never with the cvxpy specification).
+    ``compiled``: run the common path (route check, rows, nominal test, closed form, re-check) in C when
+    the extension is built; everything it does not answer, and ``compiled=False``, runs the numpy code."""
 
-    def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp", closed_form: bool = True):
+    def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp", closed_form: bool = True,
+                 compiled: bool = True):
         self.config = config or ShieldConfig()
         self.backend = backend
         self.closed_form = closed_form and backend != "cvxpy"
+        self.compiled = compiled and COMPILED and self.closed_form
+        self.deferred = 0  # calls the compiled path handed to the numpy code
         self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, RouteArrays]] = {}
         self._shapes = CorridorShapes(self.config)
         self._solver_s = 0.0  # time spent inside the QP solver(s) during the current filter call
         # [1, t, t^2/2] at the in-step sample times: samples = powers @ motion rows (kinematics.sample_motion)
         self._step_powers = time_powers(np.linspace(0.0, 1.0, IN_STEP_SAMPLES), self.config.scenario.dt)
+        self._compiled_config = compiled_config(self.config, self._step_powers)
 
     # ------------------------------------------------------------------ problem
     def build_problem(self, pos, vel, accel_nominal, ra: RouteArrays, env: int, corridor: int,
@@ -173,13 +201,13 @@ class CBFShield:
         ``cooperative`` (UAVs running this shield) or ``mobile`` (moving non-cooperative objects)."""
         ra = self._route_arrays(route)
         k = 0 if obj_pos is None else len(obj_pos)
-        obj_pos = np.zeros((0, 3)) if obj_pos is None else np.asarray(obj_pos, dtype=float).reshape(k, 3)
-        obj_vel = np.zeros((k, 3)) if obj_vel is None else np.asarray(obj_vel, dtype=float).reshape(k, 3)
-        cooperative = np.zeros(k, bool) if cooperative is None else np.asarray(cooperative, bool).reshape(k)
-        mobile = np.zeros(k, bool) if mobile is None else np.asarray(mobile, bool).reshape(k)
-        return self._filter_one(np.asarray(pos, float), np.asarray(vel, float),
-                                np.asarray(accel_nominal, float), ra, 0, int(corridor), obj_pos, obj_vel,
-                                cooperative, mobile)
+        as_float, as_bool = functools.partial(np.ascontiguousarray, dtype=float), functools.partial(np.ascontiguousarray, dtype=bool)
+        obj_pos = np.zeros((0, 3)) if obj_pos is None else as_float(obj_pos).reshape(k, 3)
+        obj_vel = np.zeros((k, 3)) if obj_vel is None else as_float(obj_vel).reshape(k, 3)
+        cooperative = np.zeros(k, bool) if cooperative is None else as_bool(cooperative).reshape(k)
+        mobile = np.zeros(k, bool) if mobile is None else as_bool(mobile).reshape(k)
+        return self._filter_one(as_float(pos), as_float(vel), as_float(accel_nominal), ra, 0, int(corridor),
+                                obj_pos, obj_vel, cooperative, mobile)
 
     def _route_arrays(self, route: Route) -> RouteArrays:
         cached = self._route_cache.get(id(route))
@@ -191,6 +219,21 @@ class CBFShield:
         return cached[1]
 
     def _filter_one(self, pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
+        if self.compiled:
+            last = int(ra.n_corridors[env]) - 1
+            shapes = tuple(self._shapes(ra, env, k).packed for k in range(corridor, min(corridor + 3, last) + 1))
+            code, ax, ay, az, sigma, rows, solve_us = _fast.filter(
+                self._compiled_config, shapes, corridor + 3 >= last, pos, vel, a_nom, obj_pos, obj_vel,
+                cooperative, mobile)
+            if code == 0:
+                return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
+            if code == 1:
+                return ShieldResult(np.array((ax, ay, az)), a_nom, True, sigma, "solved_closed_form", True, rows,
+                                    solve_us)
+            self.deferred += 1
+        return self._filter_numpy(pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile)
+
+    def _filter_numpy(self, pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
         c = self.config
         if not self._inside_route(pos[None], ra, env, corridor)[0]:
             return ShieldResult(self._recovery(pos, vel, ra, env, corridor), a_nom, True, 0.0, "recovery",

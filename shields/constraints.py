@@ -217,6 +217,19 @@ class CorridorShape:
     straight_g: np.ndarray | None = None
     straight_h: np.ndarray | None = None
 
+    @functools.cached_property
+    def packed(self) -> np.ndarray:
+        """Every field in one float64 vector, the layout the compiled path reads (``S_*`` in _fast.c)."""
+        empty = np.zeros(0)
+        cone_c0 = empty if self.cone_c0 is None else self.cone_c0
+        cone_k = empty if self.cone_k is None else self.cone_k
+        straight_g = np.zeros((0, 3)) if self.straight_g is None else self.straight_g
+        straight_h = empty if self.straight_h is None else self.straight_h
+        header = [self.kind, self.length, self.major_radius, self.angle, self.tube_radius, self.stretch]
+        return np.concatenate([header, self.origin, self.rotation.ravel(), self.start_center, self.start_tangent,
+                               self.end_center, self.end_tangent, [len(self.wall_h), len(cone_c0), len(straight_h)],
+                               self.wall_g.ravel(), self.wall_h, cone_c0, cone_k, straight_g.ravel(), straight_h])
+
     def span_and_wall(self, points: np.ndarray):
         """(progress (n,), span length (scalar), wall distance (n,)) of global points (n, 3): the
         simulator's membership formulas (geometry.span_and_wall_one)."""

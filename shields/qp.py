@@ -101,8 +101,7 @@ def _candidates(rows, weighted, excess, pool, k):
     slack = excess[:, None] - cross[:, sets[0]] * mu[0]         # (rows, P): A x - b
     for s in range(1, k):
         slack -= cross[:, sets[s]] * mu[s]
-    if k > 1:  # (single violated rows have mu > 0)
-        feasible &= (mu >= 0.0).all(axis=0)
+    feasible &= (mu >= 0.0).all(axis=0)  # (a single row the nominal satisfies, in the search, has mu < 0)
     return mu, feasible, slack, pool[sets]
 
 
