@@ -3,10 +3,11 @@
 Views (one UAV's position, velocity, nominal command and sensed objects) are recorded from seeded
 simulated flights of 36 UAVs with NCFOs under the scripted controller and the shield; each view is
 trimmed to its k nearest sensed objects.  Two times per call: the whole ``filter`` (rows, solve, checks:
-what a flight loop pays) and the solver alone.  Backend labels: ``osqp`` is the default shield (the exact
-closed form for at most three binding rows first, then OSQP); ``osqp-only`` sends every problem to OSQP;
-the qpsolvers solvers (``daqp``, ``clarabel``) also come after the closed form; ``cvxpy`` is the
-specification alone.
+what a flight loop pays) and the solver alone.  Backend labels: ``osqp`` is the default shield (the compiled
+common path - rows and the exact closed form for at most three binding rows - then OSQP for what it
+defers); ``osqp-numpy`` is the same without the compiled path; ``osqp-only`` sends every problem to OSQP
+(numpy rows); the qpsolvers solvers (``daqp``, ``clarabel``) come after the compiled closed form;
+``cvxpy`` is the specification alone (numpy rows).
 """
 
 from __future__ import annotations
@@ -54,7 +55,14 @@ def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> lis
     return views
 
 
-def bench_shield(backends=("osqp", "osqp-only", "daqp", "clarabel", "cvxpy"), objects=(0, 6, 20), count: int = 2000,
+def shield_for(label: str) -> CBFShield:
+    """The shield a bench label names (see the module docstring)."""
+    backend = label.removesuffix("-only").removesuffix("-numpy")
+    return CBFShield(backend=backend, closed_form=not label.endswith("-only"), compiled=not label.endswith("-numpy"))
+
+
+def bench_shield(backends=("osqp", "osqp-numpy", "osqp-only", "daqp", "clarabel", "cvxpy"), objects=(0, 6, 20),
+                 count: int = 2000,
                  slow_count: int = 200, seed: int = 0) -> list[dict]:
     """One record per (backend, objects): p50/p99/max of the whole per-UAV ``filter`` call and of the
     solver alone (``solve_*``), in microseconds.  ``slow_count`` views for cvxpy."""
@@ -64,11 +72,12 @@ def bench_shield(backends=("osqp", "osqp-only", "daqp", "clarabel", "cvxpy"), ob
     for k in objects:
         views = record_views(k, count, seed)
         for backend in backends:
-            shield = CBFShield(backend=backend.removesuffix("-only"), closed_form=not backend.endswith("-only"))
+            shield = shield_for(backend)
             sample = views if backend != "cvxpy" else views[:slow_count]
             for v in sample[:20]:  # warm-up: solver set-up, caches
                 shield._filter_one(v["pos"], v["vel"], v["a_nom"], v["route_arrays"], 0, v["corridor"], v["obj_pos"],
                                    v["obj_vel"], v["coop"], v["mobile"])
+            shield.deferred = 0
             total, solve, statuses = [], [], {}
             for v in sample:
                 t0 = time.perf_counter()
@@ -83,5 +92,6 @@ def bench_shield(backends=("osqp", "osqp-only", "daqp", "clarabel", "cvxpy"), ob
                             "p50_us": float(np.percentile(total, 50)), "p99_us": float(np.percentile(total, 99)),
                             "max_us": float(total.max()), "solve_p50_us": float(np.percentile(solve, 50)),
                             "solve_p99_us": float(np.percentile(solve, 99)), "solve_max_us": float(solve.max()),
-                            "statuses": statuses, "cpu": cpu_name()})
+                            "statuses": statuses, "compiled": shield.compiled, "deferred": shield.deferred,
+                            "cpu": cpu_name()})
     return records

@@ -18,6 +18,9 @@ Order of decisions for one UAV (every result carries its ``status``):
    fast): the QP again with every object row soft and the corridor rows hard - an evasive manoeuvre that
    never leaves the corridor.  ``backup_emergency``: even that fails - the strongest braking along -v.
    Never the unfiltered command.
+
+Steps 1 (the route check only), 2 and 3's closed form, with the re-check, run compiled
+(``shields/_fast.c``) when the extension is built; every other outcome comes from the numpy code here.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import policy_action_to_local_accel
 from corridor_safe.errors import PolicyFileError, PolicyUnavailableError
 from corridor_safe.geometry import CYLINDER, TORUS, Route
-from corridor_safe.policy import (ASSETS_DIR, Actor, BetaActor, ScriptedActor, register_actor_loader,
+from corridor_safe.policy import (Actor, BetaActor, ScriptedActor, register_actor_loader,
                                   sensed_objects)
 from corridor_safe.shields import CBFShield
 

@@ -7,7 +7,7 @@ import pytest
 
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.bench import record_views
-from corridor_safe.shields.cbf import COMPILED
+from corridor_safe.shields import COMPILED
 
 from helpers import random_safe_state
 from test_shield_invariance import NOMINALS, nominal
