@@ -59,9 +59,10 @@ class TrainedActor:
     warm_start: str = ""       # "CHECKPOINT (iteration N)" of init_from, or ""
 
 
-def load_trained(path: str | Path) -> TrainedActor:
+def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActor:
     """Read a run directory or its ``checkpoint.pt`` (written by
-    :func:`corridor_safe.train.trainer.run_training`; tensors loaded with ``weights_only=True``)."""
+    :func:`corridor_safe.train.trainer.run_training`; tensors loaded with ``weights_only=True``).  A run
+    warm-started from another (``init_from``) adds that run's agent steps, back along the chain."""
     from corridor_safe.train.ppo import Curriculum
     from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint
 
@@ -70,6 +71,8 @@ def load_trained(path: str | Path) -> TrainedActor:
         p = p / CHECKPOINT
     if not p.is_file():
         raise ValueError(f"{path}: no {CHECKPOINT} to export (give a training run directory or its {CHECKPOINT})")
+    if p.resolve() in _chain:
+        raise ValueError(f"{p}: its warm-start chain ({' -> '.join(map(str, _chain))}) comes back to it")
     state = load_checkpoint(p)
     config = TrainConfig.from_dict(state["config"])
     curriculum = Curriculum(config)
@@ -80,7 +83,7 @@ def load_trained(path: str | Path) -> TrainedActor:
     agent_steps, finished, warm_start = int(state.get("agent_steps", -1)), curriculum.finished, ""
     if config.init_from:
         try:
-            parent = load_trained(config.init_from)
+            parent = load_trained(config.init_from, _chain + (p.resolve(),))
         except ValueError as exc:
             raise ValueError(f"{p} was warm-started from {config.init_from}, which cannot be read: {exc}") from None
         agent_steps += parent.agent_steps

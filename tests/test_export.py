@@ -280,6 +280,10 @@ def test_a_warm_started_run_reports_and_exports_its_whole_lineage(exported, tmp_
     torch.save(state, tmp_path / "orphan.pt")
     with pytest.raises(ValueError, match="warm-started from .*gone.pt"):
         load_trained(tmp_path / "orphan.pt")
+    state["config"]["init_from"] = str(tmp_path / "loop.pt")  # a chain that comes back to itself
+    torch.save(state, tmp_path / "loop.pt")
+    with pytest.raises(ValueError, match="comes back to it"):
+        load_trained(tmp_path / "loop.pt")
     with pytest.raises(ValueError, match="no progress.jsonl"):
         lineage(tmp_path / "warm")
 
