@@ -19,7 +19,7 @@ from .kinematics import integrate, positions_in_step, segment_min_distance
 from .metrics import summarize
 
 __all__ = ["episode_seeds", "NcfoHits", "ncfo_in_step_distances", "ShieldStats", "SafePolicyController",
-           "flight_observation", "run_batch", "run_episodes", "BatchStore", "evaluate_setting"]
+           "flight_observation", "StepRecord", "run_batch", "run_episodes", "BatchStore", "evaluate_setting"]
 
 DEADLOCK_SPEED = 0.05   # m/s: a UAV this slow ...
 DEADLOCK_STEPS = 20     # ... with the shield intervening this many steps in a row counts as deadlocked
@@ -151,10 +151,31 @@ class SafePolicyController:
         return BatchShieldResult(accel, intervened, backup, slack, status, solve_us)
 
 
+@dataclass(frozen=True)
+class StepRecord:
+    """One simulator step of :func:`run_batch`, for its ``on_step`` hook: the state before the step
+    (global frame; NCFO displacement over the step as the simulator moves them), the acceleration flown,
+    the shield's result for it (None unshielded), the step's incident codes (envs, uavs) and the NCFO hits
+    counted so far, this step's included."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    accel: np.ndarray
+    ncfo_pos: np.ndarray
+    ncfo_step: np.ndarray
+    ncfo_vel: np.ndarray
+    shielded: object
+    event: np.ndarray
+    hits: NcfoHits
+
+
 def run_batch(make_controller: Callable[[], Callable], seeds: list[int], shield=None,
+              on_step: Callable[[CorridorEnv, StepRecord], None] | None = None,
               **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
     """Fly the episodes of ``seeds`` together with a fresh controller; with a ``shield`` (a
-    :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown."""
+    :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown.  ``on_step``,
+    if given, is called after every step with the environment (state after the step) and a
+    :class:`StepRecord` (for diagnostics such as ``reports/find_static_hits.py``)."""
     from .shields import STATUSES, BatchShieldResult
 
     relaxed_code = STATUSES.index("relaxed")
@@ -190,6 +211,8 @@ def run_batch(make_controller: Callable[[], Callable], seeds: list[int], shield=
                   env.ncfo_vel.copy())
         result = env.step(accel)
         _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, first_sensed, hits)
+        if on_step is not None:
+            on_step(env, StepRecord(*before[:2], np.asarray(accel), *before[2:], shielded, result.event, hits))
         for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
             finished[int(e)] = outcome
     stats.deadlocked_uavs += int(deadlocked.sum())

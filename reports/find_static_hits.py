@@ -25,40 +25,29 @@ parser.add_argument("--start", type=int, required=True, help="first episode of t
 args = parser.parse_args()
 
 seeds = evaluation.episode_seeds(0, args.episodes)[args.start:args.start + 50]
-shield = CBFShield()
-last = {}
-shield_batch = shield.filter_batch
+static_so_far = 0
 
 
-def recording_filter_batch(env, accel):
-    last["result"] = shield_batch(env, accel)
-    return last["result"]
-
-
-shield.filter_batch = recording_filter_batch
-classify = evaluation._classify_ncfo_hits
-
-
-def reporting_classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits):
-    before = hits.static
-    classify(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits)
-    if hits.static == before:
+def report_static_hits(env, step: evaluation.StepRecord) -> None:
+    global static_so_far
+    if step.hits.static == static_so_far:
         return
-    for e, m in zip(*np.nonzero(event == evaluation.COLLIDED_NCFO)):  # every NCFO hit of this step
+    static_so_far = step.hits.static
+    for e, m in zip(*np.nonzero(step.event == evaluation.COLLIDED_NCFO)):  # every NCFO hit of this step
         print(json.dumps({"episode": args.start + int(e), "episode_seed": int(seeds[e]), "uav": int(m),
-                          "t": int(env.t[e]), "status": STATUSES[int(last["result"].status[e, m])],
-                          "speed": round(float(np.linalg.norm(vel0[e, m])), 3),
-                          "ncfo_distance_before": np.linalg.norm(ncfo_pos0[e] - pos0[e, m], axis=-1).round(3).tolist(),
-                          "ncfo_speed": np.linalg.norm(ncfo_vel0[e], axis=-1).round(3).tolist(),
+                          "t": int(env.t[e]), "status": STATUSES[int(step.shielded.status[e, m])],
+                          "speed": round(float(np.linalg.norm(step.vel[e, m])), 3),
+                          "ncfo_distance_before": np.linalg.norm(step.ncfo_pos[e] - step.pos[e, m], axis=-1).round(3).tolist(),
+                          "ncfo_speed": np.linalg.norm(step.ncfo_vel[e], axis=-1).round(3).tolist(),
                           "ncfo_in_step_distance": evaluation.ncfo_in_step_distances(
-                              env, pos0, vel0, accel, ncfo_pos0, ncfo_step, e, m).round(3).tolist(),
-                          "state_before": {"uav_pos": pos0[e, m].tolist(), "uav_vel": vel0[e, m].tolist(),
-                                           "accel": np.asarray(accel[e, m]).tolist(),
-                                           "ncfo_pos": ncfo_pos0[e].tolist(), "ncfo_step": ncfo_step[e].tolist()}}),
+                              env, step.pos, step.vel, step.accel, step.ncfo_pos, step.ncfo_step, e, m).round(3).tolist(),
+                          "state_before": {"uav_pos": step.pos[e, m].tolist(), "uav_vel": step.vel[e, m].tolist(),
+                                           "accel": step.accel[e, m].tolist(), "ncfo_pos": step.ncfo_pos[e].tolist(),
+                                           "ncfo_step": step.ncfo_step[e].tolist()}}),
               flush=True)
 
 
-evaluation._classify_ncfo_hits = reporting_classify
-_, _, hits = evaluation.run_batch(make_controller_factory(args.controller, 0), seeds, shield, patterns=(args.path,),
-                                  num_uavs=args.uavs, static_ncfos=4, mobile_ncfos=3, incident_check="in_step")
+_, _, hits = evaluation.run_batch(make_controller_factory(args.controller, 0), seeds, CBFShield(),
+                                  on_step=report_static_hits, patterns=(args.path,), num_uavs=args.uavs,
+                                  static_ncfos=4, mobile_ncfos=3, incident_check="in_step")
 print(json.dumps({"batch_start": args.start, **hits.as_record()}))

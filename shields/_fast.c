@@ -366,6 +366,8 @@ static void sort_desc(int *idx, int n, const double *key) {
 static int closed_form(CF *cf, const double *cfg, const double *x0, int with_slack, int sigma_row, double *x,
                        double *row_worst, int *order) {
     int n = cf->n, max_rows = (int)cfg[C_MAXROWS], pool0 = (int)cfg[C_POOL0];
+    if (max_rows > MAX_POOL - 1) max_rows = MAX_POOL - 1;  /* room for the sigma row; never past pool[] */
+    if (pool0 > max_rows) pool0 = max_rows;
     double tol = cfg[C_CFTOL];
     int pool[MAX_POOL], np_ = 0, n_viol = 0;
     for (int r = 0; r < n; r++)
@@ -488,8 +490,15 @@ static PyObject *fast_filter(PyObject *self, PyObject *args) {
     const char *coop = bufs[6].buf, *mobile = bufs[7].buf;
     int n_obj = (int)(bufs[6].len);
     if (bufs[1].len != 24 || bufs[2].len != 24 || bufs[3].len != 24 || bufs[4].len != 24 * n_obj ||
-        bufs[5].len != 24 * n_obj || bufs[7].len != n_obj || bufs[0].len / 8 < C_HEADER) {
+        bufs[5].len != 24 * n_obj || bufs[7].len != n_obj) {
         PyErr_SetString(PyExc_ValueError, "inconsistent array lengths");
+        goto done;
+    }
+    /* The header, then the acceleration normals (3 each) and the in-step sample powers (3 each). */
+    Py_ssize_t n_cfg = bufs[0].len / 8;
+    if (n_cfg < C_HEADER || !(cfg[C_NACCEL] >= 0 && cfg[C_NACCEL] <= 1e4) ||
+        !(cfg[C_NSAMPLES] >= 0 && cfg[C_NSAMPLES] <= 1e4) || n_cfg != C_HEADER + 3 * ((Py_ssize_t)cfg[C_NACCEL] + (Py_ssize_t)cfg[C_NSAMPLES])) {
+        PyErr_SetString(PyExc_ValueError, "configuration vector of the wrong length (see compiled_config)");
         goto done;
     }
     int code = DEFER, n_rows = 0;

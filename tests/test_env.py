@@ -226,3 +226,24 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
     hits = NcfoHits()
     _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, np.zeros((1, 1, 2), np.int64), hits)
     assert (hits.static, hits.mobile_avoidable + hits.mobile_unavoidable) == (0, 1)
+
+
+def test_run_batch_reports_every_step_to_its_hook():
+    from corridor_safe.evaluation import run_batch
+    from corridor_safe.kinematics import integrate
+    from corridor_safe.shields import CBFShield
+
+    steps = []
+    outcomes, _, hits = run_batch(ScriptedController, [7, 8], CBFShield(),
+                                  on_step=lambda env, step: steps.append((step, step.hits.static, env.flying.copy())),
+                                  patterns=("ct",), num_uavs=3, static_ncfos=1, mobile_ncfos=1)
+    # One record per step until the longer episode ends, each with the state before the step, the
+    # shielded command that was flown, and the hits counted so far.
+    assert len(steps) == max(o.steps for o in outcomes)
+    for (step, _, flying), (after, _, _) in zip(steps, steps[1:]):
+        assert np.array_equal(step.accel, step.shielded.accel)
+        pos_next, vel_next, _ = integrate(step.pos, step.vel, step.accel, S)
+        assert np.allclose(after.pos[flying], pos_next[flying]) and np.allclose(after.vel[flying], vel_next[flying])
+    assert any(flying.any() for _, _, flying in steps[:-1])
+    static = [s for _, s, _ in steps]
+    assert static == sorted(static) and static[-1] == hits.static

@@ -73,3 +73,52 @@ def test_non_contiguous_inputs_are_copied_not_refused():
     b = shield.filter(state["pos"], state["vel"], np.array([0.3, 0.0, 0.0]), state["route"], state["corridor"],
                       state["obj_pos"], state["obj_vel"], state["coop"])
     assert np.array_equal(a.accel, b.accel) and a.status == b.status
+
+
+def test_without_the_extension_the_shield_runs_its_numpy_code():
+    """A host without a C compiler installs the package without _fast: the shield must still work, on the
+    numpy code alone, with the same answers."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = f"""
+import json, sys
+import numpy as np
+sys.modules["corridor_safe.shields._fast"] = None  # as if the extension had not been built
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from corridor_safe.shields import COMPILED, CBFShield
+from helpers import random_safe_state
+shield, rng, results = CBFShield(), np.random.default_rng(5), []
+for _ in range(20):
+    s = random_safe_state(shield, rng, max_objects=3)
+    r = shield.filter(s["pos"], s["vel"], rng.uniform(-0.3, 0.3, 3), s["route"], s["corridor"], s["obj_pos"],
+                      s["obj_vel"], s["coop"])
+    results.append([r.status, r.accel.tolist()])
+print(json.dumps({{"compiled": COMPILED, "uses_c": shield.compiled, "results": results}}))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["compiled"] is False and got["uses_c"] is False
+    shield, rng = CBFShield(), np.random.default_rng(5)
+    for status, accel in got["results"]:
+        s = random_safe_state(shield, rng, max_objects=3)
+        r = shield.filter(s["pos"], s["vel"], rng.uniform(-0.3, 0.3, 3), s["route"], s["corridor"], s["obj_pos"],
+                          s["obj_vel"], s["coop"])
+        assert status == r.status and np.max(np.abs(np.array(accel) - r.accel)) <= 1e-12
+
+
+@pytest.mark.skipif(not COMPILED, reason="the extension is not built")
+def test_the_extension_refuses_a_configuration_vector_of_the_wrong_length():
+    from corridor_safe.shields import _fast
+
+    shield = CBFShield()
+    state = random_safe_state(shield, np.random.default_rng(4), max_objects=0)
+    ra = shield._route_arrays(state["route"])
+    args = ((shield._shapes(ra, 0, state["corridor"]).packed,), False, state["pos"], state["vel"], np.zeros(3),
+            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0, bool))
+    assert _fast.filter(shield._compiled_config, *args)[0] in (0, 1, 2)
+    for bad in (shield._compiled_config[:-3], np.append(shield._compiled_config, 0.0)):
+        with pytest.raises(ValueError, match="configuration vector"):
+            _fast.filter(bad, *args)
