@@ -29,11 +29,13 @@ def write_manifest(assets: Path, models: dict[str, Path], metadata: dict) -> dic
     return manifest
 
 
-def lineage(run: Path) -> list[dict]:
+def lineage(run: Path, _chain: tuple[Path, ...] = ()) -> list[dict]:
     """``run/progress.jsonl``, preceded, if the run was warm-started (``init_from``), by the records of the
     run it started from up to that checkpoint's iteration; the warm-started run's iterations, agent-steps
     and seconds continue from there, so the curve and the totals cover all the training the weights had.
     Each record gains ``run`` (the directory it comes from)."""
+    if Path(run).resolve() in _chain:
+        raise ValueError(f"{run}: its warm-start chain ({' -> '.join(map(str, _chain))}) comes back to it")
     records = [dict(json.loads(line), run=str(run))
                for line in (run / "progress.jsonl").read_text().splitlines() if line.strip()]
     init_from = json.loads((run / "config.json").read_text())["config"].get("init_from", "")
@@ -46,7 +48,7 @@ def lineage(run: Path) -> list[dict]:
     if parent is None:
         raise ValueError(f"{run} was warm-started from {init_from}, but no progress.jsonl of its run was found")
     cut = int(load_checkpoint(start)["iteration"])
-    before = [r for r in lineage(parent) if r["iteration"] <= cut]
+    before = [r for r in lineage(parent, _chain + (Path(run).resolve(),)) if r["iteration"] <= cut]
     base = before[-1] if before else {"iteration": 0, "agent_steps": 0, "seconds": 0.0}
     for r in records:
         r.update(iteration=r["iteration"] + base["iteration"], agent_steps=r["agent_steps"] + base["agent_steps"],

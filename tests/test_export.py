@@ -286,6 +286,10 @@ def test_a_warm_started_run_reports_and_exports_its_whole_lineage(exported, tmp_
         load_trained(tmp_path / "loop.pt")
     with pytest.raises(ValueError, match="no progress.jsonl"):
         lineage(tmp_path / "warm")
+    config["config"]["init_from"] = str(tmp_path / "warm" / trainer.CHECKPOINT)  # its progress comes from itself
+    (tmp_path / "warm" / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match="comes back to it"):
+        lineage(tmp_path / "warm")
 
 
 def test_bench_act_writes_one_record_per_target_precision_and_object_count(tmp_path, capsys):
