@@ -202,13 +202,18 @@ def nearest_first(d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensi
     # Bodies not sensed get distinct keys above every sensed one, increasing with their index, so that the
     # fast unstable sort orders all bodies as a stable sort would, except in rows where two keys tie: those
     # are sorted again, stably.
-    key = np.where(sensed, d2, 2.0 * sensing_radius ** 2 + 1.0 + np.arange(b)).reshape(count.size, b)
-    order = np.argsort(key, axis=-1)
-    ranked = key.reshape(-1).take(order + b * np.arange(len(key))[:, None])
-    tied = np.flatnonzero((ranked[:, 1:] == ranked[:, :-1]).any(axis=-1))
-    if tied.size:
-        order[tied] = np.argsort(key[tied], axis=-1, kind="stable")
-        ranked[tied] = np.take_along_axis(key[tied], order[tied], axis=-1)
+    key = np.where(sensed, d2, 2.0 * sensing_radius ** 2 + 1.0 + np.arange(b))
+    if key.ndim == 1:  # one UAV (SafePolicy.act): the stable sort itself is the cheapest
+        order = np.argsort(key, kind="stable")[None]
+        ranked = key[order]
+    else:
+        key = key.reshape(count.size, b)
+        order = np.argsort(key, axis=-1)
+        ranked = key.reshape(-1).take(order + b * np.arange(len(key))[:, None])
+        tied = np.flatnonzero((ranked[:, 1:] == ranked[:, :-1]).any(axis=-1))
+        if tied.size:
+            order[tied] = np.argsort(key[tied], axis=-1, kind="stable")
+            ranked[tied] = np.take_along_axis(key[tied], order[tied], axis=-1)
     order = order[:, :k].reshape(d2.shape[:-1] + (-1,))
     ranked = ranked[:, :k].reshape(order.shape)
     if k > b:  # capacity larger than the number of bodies: pad

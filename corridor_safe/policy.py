@@ -401,17 +401,19 @@ def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, sce
     params, cvalid = info.corridor_tokens(k)
     # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
     n_obj = len(obs.objects_position)
-    present = np.ones(n_obj, bool)
-    order, ok = select_sensed(obs.position, obs.objects_position, present, scenario.sensing_radius, None)
+    order, ok = select_sensed(obs.position, obs.objects_position, np.ones(n_obj, bool), scenario.sensing_radius)
     sensed = order[ok]
-    if capacity is not None:
-        order, ok = select_sensed(obs.position, obs.objects_position, present, scenario.sensing_radius, capacity)
-    # Padding slots point at an extra all-zero row (there may be no object at all).
-    rows = np.where(ok, order, n_obj)
+    # The model's slots: the nearest ``capacity`` (select_sensed's rule; its order is the same for any
+    # capacity), padding slots pointing at an extra all-zero row (there may be no object at all).
+    slots = len(sensed) if capacity is None else capacity
+    to_model = min(slots, len(sensed))
+    rows = np.full(slots, n_obj)
+    rows[:to_model] = sensed[:to_model]
+    ok = np.arange(slots) < to_model
     table_pos = np.concatenate([obs.objects_position, np.zeros((1, 3))])
     table_vel = np.concatenate([obs.objects_velocity, np.zeros((1, 3))])
     encoded = encode(obs.position, obs.velocity, origin, rot, params, cvalid, table_pos[rows], table_vel[rows], ok)
-    return _Prepared(encoded, origin, rot, sensed, int(np.count_nonzero(ok)))
+    return _Prepared(encoded, origin, rot, sensed, to_model)
 
 
 def encode_flight(obs: FlightObservation, capacity: int | None = None,

@@ -296,14 +296,25 @@ def solve_spec(problem: QPProblem) -> QPSolution:
 
 
 def solve_qpsolvers(problem: QPProblem, solver: str) -> QPSolution:
-    """The same QP through qpsolvers (daqp, quadprog, osqp, ...): a fresh problem each call."""
-    from qpsolvers import solve_qp
+    """The same QP through qpsolvers (daqp, quadprog, osqp, ...): a fresh problem each call.  Nothing is
+    written to stderr: the matrices are handed over sparse to the solvers that take them sparse (no
+    conversion warning), and a solver's warning about an unsolved problem is dropped - that outcome is
+    the ``infeasible or failed`` status of the result, which the shield's fallback order handles."""
+    import warnings
+
+    from qpsolvers import dense_solvers, solve_qp
 
     g = np.concatenate([np.c_[problem.g, np.where(problem.soft, -1.0, 0.0)], [[0.0, 0.0, 0.0, -1.0]]])
     h = np.concatenate([problem.h, [0.0]])
     p = np.diag([2.0, 2.0, 2.0, 2.0 * problem.slack_weight])
     q = np.concatenate([-2.0 * problem.a_nominal, [0.0]])
-    x = solve_qp(p, q, g, h, solver=solver)
+    if solver not in dense_solvers:
+        from scipy import sparse
+
+        p, g = sparse.csc_matrix(p), sparse.csc_matrix(g)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*(terminated with status|exited with status|returned exit flag)")
+        x = solve_qp(p, q, g, h, solver=solver)
     if x is None:
         return QPSolution(False, np.zeros(3), 0.0, "infeasible or failed")
     return QPSolution(True, np.asarray(x[:3]), max(float(x[3]), 0.0), "solved")

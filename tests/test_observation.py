@@ -3,6 +3,7 @@ import numpy as np
 from corridor_safe import CorridorEnv
 from corridor_safe.geometry import CORRIDOR_PARAMS, Cylinder, Route, TORUS, Torus
 from corridor_safe.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
+from corridor_safe.scenario import DEFAULT_SCENARIO as S
 
 from test_geometry import random_rotation
 
@@ -87,3 +88,24 @@ def test_capacity_keeps_the_nearest_and_nothing_sensed_is_all_masked():
     # Capacity above the number of bodies pads.
     idx, ok = select_sensed(self_pos, bodies[:, :3], valid[:, :3], 6.0, capacity=8)
     assert idx.shape == (1, 8) and ok[0, 3:].sum() == 0
+
+
+def test_nearest_first_for_one_uav_equals_its_row_of_a_batch_and_a_stable_sort():
+    """SafePolicy ranks one UAV's objects (1-D input, its own fast path); the simulator ranks batches.  Both
+    must give the stable order by distance, ties included, for every capacity."""
+    from corridor_safe.observation import nearest_first
+
+    rng = np.random.default_rng(11)
+    r = S.sensing_radius
+    for trial in range(3000):
+        b = int(rng.integers(0, 25))
+        d2 = rng.choice([1.0, 4.0, 9.0, r * r, 50.0], size=b) if trial % 2 else rng.uniform(0.0, 60.0, b)
+        valid = rng.uniform(size=b) < 0.8
+        capacity = (None, 0, 3, 40)[trial % 4]
+        one = nearest_first(d2, valid, r, capacity)
+        batch = nearest_first(np.stack([d2, d2]), np.stack([valid, valid]), r, capacity)
+        for a, rows in zip(one, batch):
+            assert np.array_equal(a, rows[0]) and np.array_equal(a, rows[1])
+        sensed = valid & (d2 <= r * r)
+        stable = [i for i in np.argsort(np.where(sensed, d2, np.inf), kind="stable") if sensed[i]]
+        assert list(one[0][one[1]]) == stable[:len(one[0])]

@@ -158,3 +158,16 @@ def test_the_solver_writes_nothing_to_stdout(capfd):
                       s["coop"])
     out, _ = capfd.readouterr()
     assert out == ""
+
+
+@pytest.mark.parametrize("solver", ["daqp", "clarabel"])
+def test_a_qpsolvers_backend_reports_an_infeasible_problem_in_its_status_not_as_a_warning(solver, capfd):
+    import warnings
+
+    p = QPProblem(np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails the test
+        result = solve_qpsolvers(p, solver)
+        feasible = solve_qpsolvers(PROBLEMS[0], solver)
+    assert not result.ok and result.status == "infeasible or failed" and feasible.ok
+    assert capfd.readouterr() == ("", "")
