@@ -70,8 +70,8 @@ def policy_action_to_local_accel(action: np.ndarray, scenario: Scenario = DEFAUL
     """
     u = np.asarray(action, dtype=float)
     rho, theta, phi = u[..., 0], np.pi * (2.0 * u[..., 1] - 1.0), np.pi * u[..., 2]
-    return scenario.a_max * np.stack([rho * np.sin(theta) * np.cos(phi), rho * np.sin(theta) * np.sin(phi),
-                                      rho * np.cos(theta)], axis=-1)
+    planar = rho * np.sin(theta)
+    return scenario.a_max * np.stack([planar * np.cos(phi), planar * np.sin(phi), rho * np.cos(theta)], axis=-1)
 
 
 @dataclass

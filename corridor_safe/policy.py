@@ -106,8 +106,9 @@ from .controllers import ScriptedController
 from .env import policy_action_to_local_accel
 from .errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
 from .geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
-from .kinematics import clip_norm
-from .observation import EncodedObservation, corridor_token_slots, encode, select_sensed
+from .kinematics import clip_norm, dot3
+from .observation import (EncodedObservation, corridor_token_slots, encode_corridors, encode_self, object_features,
+                          select_sensed)
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 if TYPE_CHECKING:  # the shield is imported lazily at run time
@@ -167,15 +168,16 @@ class _RouteInfo:
         self._tokens: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def corridor_tokens(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Rows (4, 15) and validity (4,) of the corridor tokens pre, cur, next, next2 in corridor k, chosen
-        as CorridorEnv._set_route chooses them (read-only, computed once per k)."""
+        """The ``corridors`` (4, 15) float32 and ``corridor_valid`` (4,) fields seen from corridor k: the
+        tokens pre, cur, next, next2 in corridor k's frame, chosen and encoded as CorridorEnv._set_route
+        does (they depend on k alone; read-only, computed once per k)."""
         tokens = self._tokens.get(k)
         if tokens is None:
             index, valid = corridor_token_slots(k, len(self.route))
-            rows = self.params[index]
-            rows.setflags(write=False)
-            valid.setflags(write=False)
-            tokens = self._tokens[k] = (rows, valid)
+            tokens = encode_corridors(self.arrays.origin[0, k], self.arrays.rotation[0, k], self.params[index], valid)
+            for a in tokens:
+                a.setflags(write=False)
+            self._tokens[k] = tokens
         return tokens
 
 
@@ -303,7 +305,7 @@ def _route_fingerprint(corridors) -> tuple | None:
         for a in arrays:
             if type(a) is not np.ndarray or a.dtype != float:
                 return None
-        return tuple(kinds), tuple(scalars), np.concatenate([a.reshape(-1) for a in arrays]).tobytes()
+        return tuple(kinds), tuple(scalars), b"".join([a.tobytes() for a in arrays])
     except Exception:  # attributes replaced by something odd: validate the slow way
         return None
 
@@ -398,7 +400,7 @@ def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, sce
     k = obs.corridor_index
     ra = info.arrays
     origin, rot = ra.origin[0, k], ra.rotation[0, k]
-    params, cvalid = info.corridor_tokens(k)
+    corridors, cvalid = info.corridor_tokens(k)
     # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
     n_obj = len(obs.objects_position)
     order, ok = select_sensed(obs.position, obs.objects_position, np.ones(n_obj, bool), scenario.sensing_radius)
@@ -410,9 +412,17 @@ def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, sce
     rows = np.full(slots, n_obj)
     rows[:to_model] = sensed[:to_model]
     ok = np.arange(slots) < to_model
-    table_pos = np.concatenate([obs.objects_position, np.zeros((1, 3))])
-    table_vel = np.concatenate([obs.objects_velocity, np.zeros((1, 3))])
-    encoded = encode(obs.position, obs.velocity, origin, rot, params, cvalid, table_pos[rows], table_vel[rows], ok)
+    # As CorridorEnv.observe composes the fields: each slot's offset from the UAV and [velocity, 1] row
+    # (global frame), gathered from a table whose extra last row is all zero.
+    table = np.zeros((n_obj + 1, 7))
+    table[:n_obj, :3] = obs.objects_position - obs.position
+    table[:n_obj, 3:6] = obs.objects_velocity
+    table[:n_obj, 6] = 1.0
+    picked = table[rows]
+    rel = picked[:, :3]
+    objects = object_features(rel, picked[:, 3:], np.sqrt(dot3(rel, rel)), obs.velocity, rot)
+    encoded = EncodedObservation(encode_self(obs.position, obs.velocity, origin, rot), corridors.copy(), cvalid.copy(),
+                                 objects, ok)  # (copies: an actor may write to its input, never to the cache)
     return _Prepared(encoded, origin, rot, sensed, to_model)
 
 

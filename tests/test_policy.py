@@ -118,6 +118,30 @@ def test_beta_actor_maps_and_rotates_like_the_simulator():
         BetaActor()  # the extension point is abstract: nothing pretends to be a learned actor
 
 
+class ScribblingBeta(ConstantBeta):
+    """A careless actor that writes over the input it is given."""
+
+    def beta_action(self, encoded):
+        expected = encode_flight(self.observation)
+        for name, value in encoded.as_dict().items():
+            np.testing.assert_array_equal(value, getattr(expected, name), err_msg=name)
+            value[...] = 0
+        return self.u
+
+
+def test_an_actor_writing_to_its_input_cannot_change_what_the_next_call_encodes():
+    # SafePolicy keeps each corridor's encoded tokens between calls; an actor gets copies.
+    env = CorridorEnv(num_envs=1, num_uavs=6, patterns=("cttcttc",))
+    env.reset(seed=4)
+    fly(env, 12)
+    actor = ScribblingBeta([0.5, 0.5, 0.5])
+    policy = SafePolicy(actor, shield=None)
+    views = [fo for _, _, fo in flight_views(env)]
+    for fo in views + views:  # the second round meets every cached corridor again
+        actor.observation = fo
+        policy.act(fo)
+
+
 class RecordingShield:
     """A real CBFShield that remembers the objects it was given."""
 
