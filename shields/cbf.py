@@ -51,6 +51,7 @@ COMPILED = _fast is not None
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES", "COMPILED"]
 
 
+OSQP_ROWS_AT_CONSTRUCTION = (32, 64, 128)  # 20 sensed objects make ~48 rows; 128 covers ~60 objects
 IN_STEP_SAMPLES = 9  # positions per step at which the re-check tests the route and the distances
 
 STATUSES = ("nominal", "solved_closed_form", "solved", "solved_polished", "relaxed", "backup_braking",
@@ -121,6 +122,9 @@ class CBFShield:
         # [1, t, t^2/2] at the in-step sample times: samples = powers @ motion rows (kinematics.sample_motion)
         self._step_powers = time_powers(np.linspace(0.0, 1.0, IN_STEP_SAMPLES), self.config.scenario.dt)
         self._compiled_config = compiled_config(self.config, self._step_powers)
+        if backend == "osqp":  # before flight, not at the first deferred problem: the first set-up in a
+            for rows in OSQP_ROWS_AT_CONSTRUCTION:  # process imports osqp and scipy (~0.3 s measured)
+                self._osqp_for(rows)
 
     # ------------------------------------------------------------------ problem
     def build_problem(self, pos, vel, accel_nominal, ra: RouteArrays, env: int, corridor: int,
@@ -163,15 +167,20 @@ class CBFShield:
         finally:
             self._solver_s += time.perf_counter() - t0
 
+    def _osqp_for(self, rows: int) -> OsqpQP:
+        """The OSQP instance pre-allocated for ``rows`` rows: capacities 32, 64, 128, ... (set up on first
+        use beyond OSQP_ROWS_AT_CONSTRUCTION)."""
+        capacity = 32
+        while capacity < rows:
+            capacity *= 2
+        qp = self._osqp.get(capacity)
+        if qp is None:
+            qp = self._osqp[capacity] = OsqpQP(capacity, self.config.eps, self.config.slack_weight)
+        return qp
+
     def _solve_backend(self, problem: QPProblem, polish: bool) -> QPSolution:
         if self.backend == "osqp":
-            capacity = 32
-            while capacity < len(problem.h):
-                capacity *= 2
-            qp = self._osqp.get(capacity)
-            if qp is None:
-                qp = self._osqp[capacity] = OsqpQP(capacity, self.config.eps, self.config.slack_weight)
-            return qp.solve(problem, polish=polish)
+            return self._osqp_for(len(problem.h)).solve(problem, polish=polish)
         if self.backend == "cvxpy":
             return solve_spec(problem)
         return solve_qpsolvers(problem, self.backend)

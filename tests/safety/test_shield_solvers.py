@@ -171,3 +171,19 @@ def test_a_qpsolvers_backend_reports_an_infeasible_problem_in_its_status_not_as_
         feasible = solve_qpsolvers(PROBLEMS[0], solver)
     assert not result.ok and result.status == "infeasible or failed" and feasible.ok
     assert capfd.readouterr() == ("", "")
+
+
+def test_osqp_is_set_up_at_construction_not_at_the_first_problem_that_needs_it():
+    # The first set-up in a process imports osqp and scipy (~0.3 s measured): in flight that would stall the
+    # control loop at the first problem the closed form declines.
+    from corridor_safe.shields.cbf import OSQP_ROWS_AT_CONSTRUCTION
+
+    shield = CBFShield(closed_form=False)
+    ready = dict(shield._osqp)
+    assert sorted(ready) == sorted(OSQP_ROWS_AT_CONSTRUCTION)
+    for m in (1, 31, 40, 100):
+        p = QPProblem(np.zeros(3), np.tile([[1.0, 0.0, 0.0]], (m, 1)), np.full(m, -0.1), np.zeros(m, bool), 10.0)
+        sol = shield._solve(p)
+        assert sol.ok and abs(sol.a[0] + 0.1) <= 1e-5
+    assert shield._osqp == ready  # the same instances served every size up to 128 rows
+    assert CBFShield(backend="daqp")._osqp == {}
