@@ -533,7 +533,7 @@ static PyObject *fast_filter(PyObject *self, PyObject *args) {
     if (speed + a_max * dt > cfg[C_VCAP]) {
         double vcap = cfg[C_VCAP], bound = sqrt(vcap * vcap - a_max * a_max) - speed, floor = -0.5 * cfg[C_AOFF] * dt;
         bound = bound > floor ? bound : floor;
-        for (int j = 0; j < 3; j++) A[4 * n + j] = vel[j] / speed * dt / dt;
+        for (int j = 0; j < 3; j++) A[4 * n + j] = vel[j] / speed * dt / dt;  /* as speed_row(), then / dt */
         bnd[n] = bound / dt - tight; soft[n] = 0; n++;
     }
     for (int i = 0; i < raw.n; i++) {

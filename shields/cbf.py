@@ -38,8 +38,8 @@ from corridor_safe.kinematics import clip_norm, norm3, segment_min_distance, tim
 
 from .constraints import (CorridorShapes, ShieldConfig, corridor_rows, mobile_flags, object_rows,
                           segment_closest_to_origin, stop_segment)
-from .qp import (INITIAL_POOL_ROWS, MAX_CANDIDATE_ROWS, SEARCH_STEPS, OsqpQP, QPProblem, QPSolution,
-                 solve_closed_form, solve_qpsolvers, solve_spec)
+from .qp import (CLOSED_FORM_TOL, INITIAL_POOL_ROWS, MAX_CANDIDATE_ROWS, SEARCH_STEPS, OsqpQP, QPProblem,
+                 QPSolution, solve_closed_form, solve_qpsolvers, solve_spec)
 
 try:  # the common path compiled (shields/_fast.c); without it the numpy code below does everything
     from . import _fast
@@ -96,9 +96,6 @@ def compiled_config(config: ShieldConfig, step_powers: np.ndarray) -> np.ndarray
               GEOMETRY_TOL, MAX_CANDIDATE_ROWS, INITIAL_POOL_ROWS, SEARCH_STEPS, CLOSED_FORM_TOL,
               len(step_powers), len(config.accel_normals)]
     return np.concatenate([header, config.accel_normals.ravel(), step_powers.ravel()])
-
-
-CLOSED_FORM_TOL = 1e-9  # solve_closed_form's default tolerance
 
 
 class CBFShield:
@@ -213,7 +210,8 @@ class CBFShield:
         ``cooperative`` (UAVs running this shield) or ``mobile`` (moving non-cooperative objects)."""
         ra = self._route_arrays(route)
         k = 0 if obj_pos is None else len(obj_pos)
-        as_float, as_bool = functools.partial(np.ascontiguousarray, dtype=float), functools.partial(np.ascontiguousarray, dtype=bool)
+        as_float = functools.partial(np.ascontiguousarray, dtype=float)
+        as_bool = functools.partial(np.ascontiguousarray, dtype=bool)
         obj_pos = np.zeros((0, 3)) if obj_pos is None else as_float(obj_pos).reshape(k, 3)
         obj_vel = np.zeros((k, 3)) if obj_vel is None else as_float(obj_vel).reshape(k, 3)
         cooperative = np.zeros(k, bool) if cooperative is None else as_bool(cooperative).reshape(k)

@@ -54,6 +54,7 @@ class QPSolution:
 MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets (more go to the solver)
 INITIAL_POOL_ROWS = 6    # of them, rows violated by the nominal (the rest: rows its candidates violate)
 SEARCH_STEPS = 6         # local-search steps after the enumeration (each adds the most violated row)
+CLOSED_FORM_TOL = 1e-9    # largest residual of a row the closed form accepts at its optimum
 
 
 @functools.lru_cache(maxsize=None)
@@ -105,7 +106,8 @@ def _candidates(rows, weighted, excess, pool, k):
     return mu, feasible, slack, pool[sets]
 
 
-def solve_closed_form(problem: QPProblem, max_active: int = 3, tol: float = 1e-9) -> QPSolution | None:
+def solve_closed_form(problem: QPProblem, max_active: int = 3,
+                      tol: float = CLOSED_FORM_TOL) -> QPSolution | None:
     """The exact optimum when at most ``max_active`` (<= 3) rows bind at it, or None.
 
     Over x = (a, sigma) the rows are A x <= b (soft rows carry -sigma, and -sigma <= 0 is one more row;
