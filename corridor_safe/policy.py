@@ -107,8 +107,8 @@ from .env import policy_action_to_local_accel
 from .errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
 from .geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
 from .kinematics import clip_norm, dot3
-from .observation import (EncodedObservation, corridor_token_slots, encode_corridors, encode_self, object_features,
-                          select_sensed)
+from .observation import (EncodedObservation, corridor_token_slots, encode_corridors, encode_self, nearest_first,
+                          object_features, select_sensed)
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 if TYPE_CHECKING:  # the shield is imported lazily at run time
@@ -403,7 +403,9 @@ def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, sce
     corridors, cvalid = info.corridor_tokens(k)
     # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
     n_obj = len(obs.objects_position)
-    order, ok = select_sensed(obs.position, obs.objects_position, np.ones(n_obj, bool), scenario.sensing_radius)
+    offsets = obs.objects_position - obs.position  # (global frame)
+    d2 = dot3(offsets, offsets)
+    order, ok, _ = nearest_first(d2, np.ones(n_obj, bool), scenario.sensing_radius)  # (select_sensed's rule)
     sensed = order[ok]
     # The model's slots: the nearest ``capacity`` (select_sensed's rule; its order is the same for any
     # capacity), padding slots pointing at an extra all-zero row (there may be no object at all).
@@ -412,15 +414,15 @@ def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, sce
     rows = np.full(slots, n_obj)
     rows[:to_model] = sensed[:to_model]
     ok = np.arange(slots) < to_model
-    # As CorridorEnv.observe composes the fields: each slot's offset from the UAV and [velocity, 1] row
-    # (global frame), gathered from a table whose extra last row is all zero.
-    table = np.zeros((n_obj + 1, 7))
-    table[:n_obj, :3] = obs.objects_position - obs.position
+    # As CorridorEnv.observe composes the fields: each slot's offset from the UAV, [velocity, 1] row (global
+    # frame) and squared distance, gathered from a table whose extra last row is all zero.
+    table = np.zeros((n_obj + 1, 8))
+    table[:n_obj, :3] = offsets
     table[:n_obj, 3:6] = obs.objects_velocity
     table[:n_obj, 6] = 1.0
+    table[:n_obj, 7] = d2
     picked = table[rows]
-    rel = picked[:, :3]
-    objects = object_features(rel, picked[:, 3:], np.sqrt(dot3(rel, rel)), obs.velocity, rot)
+    objects = object_features(picked[:, :3], picked[:, 3:7], np.sqrt(picked[:, 7]), obs.velocity, rot)
     encoded = EncodedObservation(encode_self(obs.position, obs.velocity, origin, rot), corridors.copy(), cvalid.copy(),
                                  objects, ok)  # (copies: an actor may write to its input, never to the cache)
     return _Prepared(encoded, origin, rot, sensed, to_model)
