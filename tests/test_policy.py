@@ -119,12 +119,11 @@ def test_beta_actor_maps_and_rotates_like_the_simulator():
 
 
 class ScribblingBeta(ConstantBeta):
-    """A careless actor that writes over the input it is given."""
+    """A careless actor that checks its input against the simulator's observation, then writes over it."""
 
     def beta_action(self, encoded):
-        expected = encode_flight(self.observation)
-        for name, value in encoded.as_dict().items():
-            np.testing.assert_array_equal(value, getattr(expected, name), err_msg=name)
+        assert_same_observation(encoded, self.expected, None)
+        for value in encoded.as_dict().values():
             value[...] = 0
         return self.u
 
@@ -134,11 +133,12 @@ def test_an_actor_writing_to_its_input_cannot_change_what_the_next_call_encodes(
     env = CorridorEnv(num_envs=1, num_uavs=6, patterns=("cttcttc",))
     env.reset(seed=4)
     fly(env, 12)
+    simulator = env.observe()
     actor = ScribblingBeta([0.5, 0.5, 0.5])
     policy = SafePolicy(actor, shield=None)
-    views = [fo for _, _, fo in flight_views(env)]
-    for fo in views + views:  # the second round meets every cached corridor again
-        actor.observation = fo
+    views = [(e, m, fo) for e, m, fo in flight_views(env)]
+    for e, m, fo in views + views:  # the second round meets every cached corridor again
+        actor.expected = simulator[e, m]
         policy.act(fo)
 
 
