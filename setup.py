@@ -4,5 +4,13 @@ without a C compiler the package still installs, and the shield runs its numpy c
 
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("corridor_safe.shields._fast", ["shields/_fast.c"], optional=True,
-                             extra_compile_args=["-O2", "-std=c99"])])
+setup(
+    ext_modules=[
+        Extension(
+            "corridor_safe.shields._fast",
+            ["shields/_fast.c"],
+            optional=True,
+            extra_compile_args=["-O2", "-std=c99"],
+        )
+    ]
+)

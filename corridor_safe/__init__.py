@@ -7,7 +7,23 @@ from .observation import OBS_SPEC_VERSION, EncodedObservation, encode
 from .policy import FlightObservation, SafeAction, SafePolicy, ScriptedActor, encode_flight
 from .scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["CorridorEnv", "EpisodeOutcome", "StepResult", "Cylinder", "Torus", "Route", "OBS_SPEC_VERSION",
-           "EncodedObservation", "encode", "Scenario", "DEFAULT_SCENARIO", "ObservationError",
-           "FlightObservation", "SafeAction", "SafePolicy", "ScriptedActor", "encode_flight"]
+__all__ = [
+    "CorridorEnv",
+    "EpisodeOutcome",
+    "StepResult",
+    "Cylinder",
+    "Torus",
+    "Route",
+    "OBS_SPEC_VERSION",
+    "EncodedObservation",
+    "encode",
+    "Scenario",
+    "DEFAULT_SCENARIO",
+    "ObservationError",
+    "FlightObservation",
+    "SafeAction",
+    "SafePolicy",
+    "ScriptedActor",
+    "encode_flight",
+]
 __version__ = "0.1.0"

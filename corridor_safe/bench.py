@@ -47,19 +47,30 @@ def machine_speed() -> dict:
         loop.append(t1 - t0)
         ufunc.append((t2 - t1) / 10_000)
         matmul.append((t3 - t2) / 2_000)
-    return {"python_loop_1e6_ms": round(1e3 * min(loop), 1), "numpy_small_add_us": round(1e6 * min(ufunc), 2),
-            "numpy_matmul_8x128x128_us": round(1e6 * min(matmul), 2)}
+    return {
+        "python_loop_1e6_ms": round(1e3 * min(loop), 1),
+        "numpy_small_add_us": round(1e6 * min(ufunc), 2),
+        "numpy_matmul_8x128x128_us": round(1e6 * min(matmul), 2),
+    }
 
 
-def bench_sim(envs: int = 64, uavs: int = 12, steps: int = 300, seed: int = 0, warmup: int = 20,
-              path: str = "cttcttc", incident_check: str = "in_step") -> dict:
+def bench_sim(
+    envs: int = 64,
+    uavs: int = 12,
+    steps: int = 300,
+    seed: int = 0,
+    warmup: int = 20,
+    path: str = "cttcttc",
+    incident_check: str = "in_step",
+) -> dict:
     """Agent-steps per second of ``CorridorEnv.step`` (dynamics, in-step incidents, hand-over, rewards and
     the encoded observations it returns) with autoreset, flown by the scripted controller (timed apart).
 
     An agent-step is one flying UAV advanced by one step; episode regeneration on autoreset is included.
     """
-    env = CorridorEnv(num_envs=envs, num_uavs=uavs, patterns=(path,), autoreset=True,
-                      incident_check=incident_check)
+    env = CorridorEnv(
+        num_envs=envs, num_uavs=uavs, patterns=(path,), autoreset=True, incident_check=incident_check
+    )
     env.reset(seed=seed)
     controller = ScriptedController()
     for _ in range(warmup):

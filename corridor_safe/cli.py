@@ -6,10 +6,10 @@ import argparse
 import hashlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from typing import Callable
 
 from . import __version__
 from .bench import bench_sim, cpu_name, machine_speed
@@ -45,12 +45,16 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
         try:
             from .export.exporter import load_trained, torch_action_mean
         except ImportError as exc:
-            raise CliError(f"flying a torch checkpoint needs the train extra ({exc}); export it to ONNX "
-                           f"with 'corridor-safe export' on a machine that has torch") from None
+            raise CliError(
+                f"flying a torch checkpoint needs the train extra ({exc}); export it to ONNX "
+                f"with 'corridor-safe export' on a machine that has torch"
+            ) from None
         model = load_trained(name).model
         return lambda: LearnedController(lambda obs: torch_action_mean(model, obs))
-    raise CliError(f"unknown controller {name!r}: use scripted, random, full-thrust, default (the shipped "
-                   f"policy), an .onnx file, or a training run directory")
+    raise CliError(
+        f"unknown controller {name!r}: use scripted, random, full-thrust, default (the shipped "
+        f"policy), an .onnx file, or a training run directory"
+    )
 
 
 def load_onnx_actor(name: str):
@@ -73,6 +77,7 @@ class _Progress:
     def __init__(self, total: int, desc: str):
         try:
             from tqdm import tqdm
+
             self.bar = tqdm(total=total, desc=desc, unit="ep", file=sys.stderr, leave=False)
         except ImportError:
             self.bar = None
@@ -102,9 +107,19 @@ def _uav_list(text: str) -> list[int]:
     return values
 
 
-def _evaluate_records(controller: str, paths: list[str], uavs: list[int], episodes: int, seed: int,
-                      static: int, mobile: int, incident_check: str, batch: int, shield: bool,
-                      batch_dir: str | None = None) -> tuple[list[dict], list]:
+def _evaluate_records(
+    controller: str,
+    paths: list[str],
+    uavs: list[int],
+    episodes: int,
+    seed: int,
+    static: int,
+    mobile: int,
+    incident_check: str,
+    batch: int,
+    shield: bool,
+    batch_dir: str | None = None,
+) -> tuple[list[dict], list]:
     """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
     by a rerun of the same command (returns the stores, to be cleared once the results are written)."""
     from .evaluation import BatchStore, evaluate_setting
@@ -119,36 +134,76 @@ def _evaluate_records(controller: str, paths: list[str], uavs: list[int], episod
             label = f"{controller}{' + shield' if shield else ''} {path} {n} UAVs"
             store = None
             if batch_dir:
-                store = BatchStore(batch_dir, dict(version=__version__, controller=controller, model_sha256=model_sha,
-                                                   path=path, uavs=n, episodes=episodes, seed=seed, batch=batch,
-                                                   static=static, mobile=mobile, incident_check=incident_check,
-                                                   shield=shield))
+                store = BatchStore(
+                    batch_dir,
+                    dict(
+                        version=__version__,
+                        controller=controller,
+                        model_sha256=model_sha,
+                        path=path,
+                        uavs=n,
+                        episodes=episodes,
+                        seed=seed,
+                        batch=batch,
+                        static=static,
+                        mobile=mobile,
+                        incident_check=incident_check,
+                        shield=shield,
+                    ),
+                )
                 stores.append(store)
             bar = _Progress(episodes, label)
             t0 = time.perf_counter()
-            record = evaluate_setting(factory, path, n, episodes, seed, batch=batch, progress=bar,
-                                      shield=CBFShield() if shield else None, store=store, static_ncfos=static,
-                                      mobile_ncfos=mobile, incident_check=incident_check)
+            record = evaluate_setting(
+                factory,
+                path,
+                n,
+                episodes,
+                seed,
+                batch=batch,
+                progress=bar,
+                shield=CBFShield() if shield else None,
+                store=store,
+                static_ncfos=static,
+                mobile_ncfos=mobile,
+                incident_check=incident_check,
+            )
             bar.close()
-            record.update(controller=controller, static_ncfos=static, mobile_ncfos=mobile,
-                          incident_check=incident_check, wall_s=round(time.perf_counter() - t0, 2),
-                          batches_resumed=store.loaded if store else 0)
+            record.update(
+                controller=controller,
+                static_ncfos=static,
+                mobile_ncfos=mobile,
+                incident_check=incident_check,
+                wall_s=round(time.perf_counter() - t0, 2),
+                batches_resumed=store.loaded if store else 0,
+            )
             records.append(record)
     return records, stores
 
 
 def _write_json(path: str | None, command: str, records: list[dict], **meta) -> None:
     if path:
-        write_json_atomic(path, {"command": command, "version": __version__, "cpu": cpu_name(), **meta,
-                                 "results": records})
+        write_json_atomic(
+            path, {"command": command, "version": __version__, "cpu": cpu_name(), **meta, "results": records}
+        )
         print(f"wrote {path}")
 
 
 def cmd_evaluate(args) -> None:
     batch_dir = f"{args.json}.batches" if args.json else None
-    records, stores = _evaluate_records(args.controller, args.path, args.uavs, args.episodes, args.seed,
-                                        args.static_ncfos, args.mobile_ncfos, args.incident_check, args.batch,
-                                        args.shield, batch_dir)
+    records, stores = _evaluate_records(
+        args.controller,
+        args.path,
+        args.uavs,
+        args.episodes,
+        args.seed,
+        args.static_ncfos,
+        args.mobile_ncfos,
+        args.incident_check,
+        args.batch,
+        args.shield,
+        batch_dir,
+    )
     print(format_table(records))
     _write_json(args.json, "evaluate", records)
     for store in stores:
@@ -156,8 +211,8 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_demo(args) -> None:
-    from .evaluation import SafePolicyController, evaluate_setting
     from .errors import PolicyFileError
+    from .evaluation import SafePolicyController, evaluate_setting
     from .policy import SafePolicy
 
     try:
@@ -165,57 +220,121 @@ def cmd_demo(args) -> None:
     except PolicyFileError as exc:
         raise CliError(str(exc)) from None
     meta = policy.actor.metadata
-    print(f"corridor-safe demo: the paper's test scenario, cttcttc, 12 UAVs released together, "
-          f"{args.static_ncfos} static + {args.mobile_ncfos} mobile NCFOs, {args.episodes} seeded episodes.")
-    print(f"Policy: the shipped {meta['model_family']} ({meta['precision']}, {policy.actor.path.name}), each UAV "
-          f"flown by its own SafePolicy.act() call, without and with the CBF-QP shield.")
+    print(
+        f"corridor-safe demo: the paper's test scenario, cttcttc, 12 UAVs released together, "
+        f"{args.static_ncfos} static + {args.mobile_ncfos} mobile NCFOs, {args.episodes} seeded episodes."
+    )
+    print(
+        f"Policy: the shipped {meta['model_family']} ({meta['precision']}, {policy.actor.path.name}), each UAV "
+        f"flown by its own SafePolicy.act() call, without and with the CBF-QP shield."
+    )
     records, timings = [], []
     for shield in (False, True):
-        controller = SafePolicyController(SafePolicy(policy.actor, policy.shield if shield else None),
-                                          timings=timings if shield else None)
+        controller = SafePolicyController(
+            SafePolicy(policy.actor, policy.shield if shield else None), timings=timings if shield else None
+        )
         bar = _Progress(args.episodes, f"shipped policy{' + shield' if shield else ''}")
         t0 = time.perf_counter()
-        record = evaluate_setting(lambda: controller, "cttcttc", 12, args.episodes, args.seed, batch=args.episodes,
-                                  progress=bar, static_ncfos=args.static_ncfos, mobile_ncfos=args.mobile_ncfos)
+        record = evaluate_setting(
+            lambda: controller,
+            "cttcttc",
+            12,
+            args.episodes,
+            args.seed,
+            batch=args.episodes,
+            progress=bar,
+            static_ncfos=args.static_ncfos,
+            mobile_ncfos=args.mobile_ncfos,
+        )
         bar.close()
-        record.update(controller="default", shield=shield, precision=meta["precision"],
-                      wall_s=round(time.perf_counter() - t0, 2))
+        record.update(
+            controller="default",
+            shield=shield,
+            precision=meta["precision"],
+            wall_s=round(time.perf_counter() - t0, 2),
+        )
         records.append(record)
     print(format_table(records))
     latency = latency_table(timings)
-    print(f"SafePolicy.act() latency inside the shielded flights ({len(timings)} calls, one thread, {cpu_name()}):")
+    print(
+        f"SafePolicy.act() latency inside the shielded flights ({len(timings)} calls, one thread, {cpu_name()}):"
+    )
     print(format_table(latency, columns=tuple(latency[0])))
     if args.animate:
         controller = SafePolicyController(policy)
-        _render(lambda: (lambda env: controller(env).accel), "cttcttc", 12, args.seed, 1.0, args.static_ncfos,
-                args.mobile_ncfos, args.animate, fps=8, max_steps=None)
-    _write_json(args.json, "demo", records, latency=latency, model=str(policy.actor.path),
-                model_metadata={k: v for k, v in meta.items() if k != "config"})
+        _render(
+            lambda: lambda env: controller(env).accel,
+            "cttcttc",
+            12,
+            args.seed,
+            1.0,
+            args.static_ncfos,
+            args.mobile_ncfos,
+            args.animate,
+            fps=8,
+            max_steps=None,
+        )
+    _write_json(
+        args.json,
+        "demo",
+        records,
+        latency=latency,
+        model=str(policy.actor.path),
+        model_metadata={k: v for k, v in meta.items() if k != "config"},
+    )
 
 
 def latency_table(timings: list[tuple[int, float, float, float]]) -> list[dict]:
     """p50/p99/max (us) of act()'s parts per sensed-object bucket, from (objects, encode, actor, shield)."""
     t = np.asarray(timings, dtype=float).reshape(-1, 4)
     rows = []
-    for label, lo, hi in (("0", 0, 0), ("1-6", 1, 6), ("7-20", 7, 20), (">20", 21, np.inf), ("all", 0, np.inf)):
+    for label, lo, hi in (
+        ("0", 0, 0),
+        ("1-6", 1, 6),
+        ("7-20", 7, 20),
+        (">20", 21, np.inf),
+        ("all", 0, np.inf),
+    ):
         sel = t[(t[:, 0] >= lo) & (t[:, 0] <= hi)]
         if len(sel) == 0:
             continue
-        for part, values in (("encode", sel[:, 1]), ("actor", sel[:, 2]), ("shield", sel[:, 3]),
-                             ("act", sel[:, 1:].sum(axis=1))):
-            rows.append({"objects": label, "part": part, "calls": len(values),
-                         "p50_us": float(np.percentile(values, 50)), "p99_us": float(np.percentile(values, 99)),
-                         "max_us": float(values.max())})
+        for part, values in (
+            ("encode", sel[:, 1]),
+            ("actor", sel[:, 2]),
+            ("shield", sel[:, 3]),
+            ("act", sel[:, 1:].sum(axis=1)),
+        ):
+            rows.append(
+                {
+                    "objects": label,
+                    "part": part,
+                    "calls": len(values),
+                    "p50_us": float(np.percentile(values, 50)),
+                    "p99_us": float(np.percentile(values, 99)),
+                    "max_us": float(values.max()),
+                }
+            )
     return rows
 
 
-def _render(factory, path: str, uavs: int, seed: int, zeta: float, static: int, mobile: int,
-            out: str, fps: int, max_steps: int | None) -> None:
+def _render(
+    factory,
+    path: str,
+    uavs: int,
+    seed: int,
+    zeta: float,
+    static: int,
+    mobile: int,
+    out: str,
+    fps: int,
+    max_steps: int | None,
+) -> None:
     from .env import CorridorEnv
     from .render import record_episode, write_animation, write_snapshot
 
-    env = CorridorEnv(num_envs=1, num_uavs=uavs, patterns=(path,), zeta=zeta, static_ncfos=static,
-                      mobile_ncfos=mobile)
+    env = CorridorEnv(
+        num_envs=1, num_uavs=uavs, patterns=(path,), zeta=zeta, static_ncfos=static, mobile_ncfos=mobile
+    )
     env.reset(seed=seed)
     recording = record_episode(env, factory(), max_steps=max_steps)
     if out.lower().endswith(".png"):
@@ -227,17 +346,34 @@ def _render(factory, path: str, uavs: int, seed: int, zeta: float, static: int, 
 
 
 def cmd_render(args) -> None:
-    _render(make_controller_factory(args.controller, args.seed), args.path, args.uavs, args.seed, args.zeta, args.static_ncfos, args.mobile_ncfos,
-            args.out, args.fps, args.max_steps)
+    _render(
+        make_controller_factory(args.controller, args.seed),
+        args.path,
+        args.uavs,
+        args.seed,
+        args.zeta,
+        args.static_ncfos,
+        args.mobile_ncfos,
+        args.out,
+        args.fps,
+        args.max_steps,
+    )
 
 
 def cmd_bench(args) -> None:
     if args.target == "sim":
-        result = bench_sim(envs=args.envs, uavs=args.uavs, steps=args.steps, seed=args.seed,
-                           incident_check=args.incident_check)
-        print(f"bench sim: {result['envs']} envs x {result['uavs']} UAVs, {result['steps']} steps, "
-              f"incidents {result['incident_check']}: {result['agent_steps_per_s']:,.0f} agent-steps/s "
-              f"({result['step_ms']:.2f} ms per batched step) on {result['cpu']}")
+        result = bench_sim(
+            envs=args.envs,
+            uavs=args.uavs,
+            steps=args.steps,
+            seed=args.seed,
+            incident_check=args.incident_check,
+        )
+        print(
+            f"bench sim: {result['envs']} envs x {result['uavs']} UAVs, {result['steps']} steps, "
+            f"incidents {result['incident_check']}: {result['agent_steps_per_s']:,.0f} agent-steps/s "
+            f"({result['step_ms']:.2f} ms per batched step) on {result['cpu']}"
+        )
         if args.json:
             write_json_atomic(args.json, result)
             print(f"wrote {args.json}")
@@ -245,27 +381,50 @@ def cmd_bench(args) -> None:
         from .shields.bench import bench_shield
 
         records = bench_shield(count=args.samples, seed=args.seed)
-        rows = [{"backend": r["backend"], "objects": r["objects"], "samples": r["samples"],
-                 "p50_us": r["p50_us"], "p99_us": r["p99_us"], "max_us": r["max_us"],
-                 "solve_p50_us": r["solve_p50_us"], "solve_p99_us": r["solve_p99_us"]} for r in records]
+        rows = [
+            {
+                "backend": r["backend"],
+                "objects": r["objects"],
+                "samples": r["samples"],
+                "p50_us": r["p50_us"],
+                "p99_us": r["p99_us"],
+                "max_us": r["max_us"],
+                "solve_p50_us": r["solve_p50_us"],
+                "solve_p99_us": r["solve_p99_us"],
+            }
+            for r in records
+        ]
         print(f"bench shield: per-UAV time (whole filter call, and the solver alone) on {cpu_name()}")
         print(format_table(rows, columns=tuple(rows[0])))
         if args.json:
-            write_json_atomic(args.json, {"bench": "shield", "cpu": cpu_name(), "machine_speed": machine_speed(),
-                                          "results": records})
+            write_json_atomic(
+                args.json,
+                {"bench": "shield", "cpu": cpu_name(), "machine_speed": machine_speed(), "results": records},
+            )
             print(f"wrote {args.json}")
     else:
         from .export.bench import bench_act
 
         models = _shipped_models() if not args.model else dict(_labelled(m) for m in args.model)
         records = bench_act(models, calls=args.calls, views=args.views, threads=args.threads, seed=args.seed)
-        rows = [{k: r[k] for k in ("target", "precision", "objects", "calls", "p50_us", "p99_us", "max_us")}
-                for r in records]
+        rows = [
+            {k: r[k] for k in ("target", "precision", "objects", "calls", "p50_us", "p99_us", "max_us")}
+            for r in records
+        ]
         print(f"bench act: one UAV's control period, {args.threads} thread(s), on {cpu_name()}")
         print(format_table(rows, columns=tuple(rows[0])))
         if args.json:
-            write_json_atomic(args.json, {"bench": "act", "cpu": cpu_name(), "machine_speed": machine_speed(),
-                                          "threads": args.threads, "models": models, "results": records})
+            write_json_atomic(
+                args.json,
+                {
+                    "bench": "act",
+                    "cpu": cpu_name(),
+                    "machine_speed": machine_speed(),
+                    "threads": args.threads,
+                    "models": models,
+                    "results": records,
+                },
+            )
             print(f"wrote {args.json}")
 
 
@@ -293,15 +452,21 @@ def cmd_export(args) -> None:
         from .export.exporter import export_onnx, load_trained
         from .export.parity import parity_report
     except ImportError as exc:
-        raise CliError(f"export needs the export extra: pip install 'corridor-safe[export]' ({exc})") from None
+        raise CliError(
+            f"export needs the export extra: pip install 'corridor-safe[export]' ({exc})"
+        ) from None
     trained = load_trained(args.checkpoint)
     metadata = export_onnx(trained, args.out)
-    print(f"wrote {args.out}: {metadata['model_family']}, iteration {metadata['training_iteration']}, "
-          f"zeta {metadata['curriculum_zeta']}, weights sha256 {metadata['weights_sha256'][:16]}...")
+    print(
+        f"wrote {args.out}: {metadata['model_family']}, iteration {metadata['training_iteration']}, "
+        f"zeta {metadata['curriculum_zeta']}, weights sha256 {metadata['weights_sha256'][:16]}..."
+    )
     report = parity_report(trained.model, args.out, observations=args.parity_observations)
-    print(f"parity with torch over {report['observations']} observations (objects per class "
-          f"{report['class_counts']}, batches 1 and {report['batch']}): action max |d| = "
-          f"{report['max_abs_diff_mean']:.2e}, alpha/beta max relative |d| = {report['max_rel_diff_beta']:.2e}")
+    print(
+        f"parity with torch over {report['observations']} observations (objects per class "
+        f"{report['class_counts']}, batches 1 and {report['batch']}): action max |d| = "
+        f"{report['max_abs_diff_mean']:.2e}, alpha/beta max relative |d| = {report['max_rel_diff_beta']:.2e}"
+    )
     if max(report["max_abs_diff_mean"], report["max_rel_diff_beta"]) > PARITY_TOL:
         raise CliError(f"exported graph disagrees with torch beyond {PARITY_TOL:g}: {report}")
     _write_json(args.json, "export", [dict(report, out=args.out, metadata=metadata)])
@@ -315,10 +480,14 @@ def cmd_report(args) -> None:
         raise CliError(f"{run} holds no progress.jsonl (not a training run directory)")
     out = Path(args.out)
     summary = training_report(run, out / "training_report.png", out / "training_report.json")
-    levels = ", ".join(f"{z}: {v['agent_steps'] / 1e6:.2f} M steps / {v['seconds'] / 60:.0f} min"
-                       for z, v in summary["first_iteration_at_zeta"].items())
-    print(f"{run}: {summary['iterations']} iterations, {summary['agent_steps'] / 1e6:.2f} M agent-steps, "
-          f"{summary['seconds'] / 3600:.2f} h; first trained at zeta {levels}")
+    levels = ", ".join(
+        f"{z}: {v['agent_steps'] / 1e6:.2f} M steps / {v['seconds'] / 60:.0f} min"
+        for z, v in summary["first_iteration_at_zeta"].items()
+    )
+    print(
+        f"{run}: {summary['iterations']} iterations, {summary['agent_steps'] / 1e6:.2f} M agent-steps, "
+        f"{summary['seconds'] / 3600:.2f} h; first trained at zeta {levels}"
+    )
     print(f"wrote {out / 'training_report.png'} and {out / 'training_report.json'}")
 
 
@@ -326,17 +495,24 @@ def cmd_quantize(args) -> None:
     try:
         from .export.quantize import quantize_model
     except ImportError as exc:
-        raise CliError(f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})") from None
-    summary = quantize_model(args.model, args.out, args.method, args.calibration_episodes,
-                             reduce_range=args.reduce_range)
-    print(f"wrote {args.out}: int8 ({args.method}), {summary['int8_bytes']:,} bytes (fp32 "
-          f"{summary['fp32_bytes']:,}); {summary['weight_linears'] - summary['float_linears']} of "
-          f"{summary['weight_linears']} linear layers int8, {summary['float_linears']} kept in float "
-          f"({', '.join(summary['float_layers'])}); attention's activation x activation products "
-          f"{'stay float' if args.method == 'dynamic' else 'are QDQ-quantized too'}")
+        raise CliError(
+            f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})"
+        ) from None
+    summary = quantize_model(
+        args.model, args.out, args.method, args.calibration_episodes, reduce_range=args.reduce_range
+    )
+    print(
+        f"wrote {args.out}: int8 ({args.method}), {summary['int8_bytes']:,} bytes (fp32 "
+        f"{summary['fp32_bytes']:,}); {summary['weight_linears'] - summary['float_linears']} of "
+        f"{summary['weight_linears']} linear layers int8, {summary['float_linears']} kept in float "
+        f"({', '.join(summary['float_layers'])}); attention's activation x activation products "
+        f"{'stay float' if args.method == 'dynamic' else 'are QDQ-quantized too'}"
+    )
     err = summary["action_error_vs_fp32"]
-    print(f"action error vs fp32 over {err['observations']} simulator observations (batch 1, [0, 1] scale): "
-          f"p50 {err['p50']:.2e}, p99 {err['p99']:.2e}, max {err['max']:.2e}")
+    print(
+        f"action error vs fp32 over {err['observations']} simulator observations (batch 1, [0, 1] scale): "
+        f"p50 {err['p50']:.2e}, p99 {err['p99']:.2e}, max {err['max']:.2e}"
+    )
     _write_json(args.json, "quantize", [summary])
 
 
@@ -359,18 +535,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("evaluate", help="seeded Monte-Carlo evaluation table")
-    p.add_argument("--controller", default="scripted", help="scripted | random | full-thrust | default | PATH")
-    p.add_argument("--path", default=["cttcttc"], type=lambda s: s.split(","),
-                   help=f"route type string(s), comma-separated (evaluation paths: {', '.join(PATTERNS_EVALUATION)})")
+    p.add_argument(
+        "--controller", default="scripted", help="scripted | random | full-thrust | default | PATH"
+    )
+    p.add_argument(
+        "--path",
+        default=["cttcttc"],
+        type=lambda s: s.split(","),
+        help=f"route type string(s), comma-separated (evaluation paths: {', '.join(PATTERNS_EVALUATION)})",
+    )
     p.add_argument("--uavs", default=[6, 12, 24, 36], type=_uav_list, help="comma-separated UAV counts")
     p.add_argument("--episodes", type=int, default=300)
     p.add_argument("--batch", type=int, default=50, help="episodes simulated together")
-    p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step",
-                   help="in_step: closest approach inside each step (default); endpoint: the paper's rule")
-    p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=False,
-                   help="filter every command through the CBF-QP shield")
-    p.add_argument("--json", metavar="FILE", help="write the table here; finished batches are kept in "
-                   "FILE.batches/ until then, so rerunning an interrupted command resumes it")
+    p.add_argument(
+        "--incident-check",
+        choices=INCIDENT_CHECKS,
+        default="in_step",
+        help="in_step: closest approach inside each step (default); endpoint: the paper's rule",
+    )
+    p.add_argument(
+        "--shield",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="filter every command through the CBF-QP shield",
+    )
+    p.add_argument(
+        "--json",
+        metavar="FILE",
+        help="write the table here; finished batches are kept in "
+        "FILE.batches/ until then, so rerunning an interrupted command resumes it",
+    )
     _add_scenario_args(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -400,9 +594,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, metavar="ACTOR.onnx")
     p.add_argument("--out", required=True, metavar="ACTOR.int8.onnx")
     p.add_argument("--method", choices=["dynamic", "static"], default="dynamic")
-    p.add_argument("--calibration-episodes", type=int, default=20, help="static: episodes flown for calibration")
-    p.add_argument("--reduce-range", action=argparse.BooleanOptionalAction, default=True,
-                   help="dynamic: 7-bit weights, so x86 CPUs without VNNI do not saturate (default: on)")
+    p.add_argument(
+        "--calibration-episodes", type=int, default=20, help="static: episodes flown for calibration"
+    )
+    p.add_argument(
+        "--reduce-range",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="dynamic: 7-bit weights, so x86 CPUs without VNNI do not saturate (default: on)",
+    )
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_quantize)
 
@@ -419,11 +619,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step")
     p.add_argument("--samples", type=int, default=2000, help="bench shield: views per object count")
-    p.add_argument("--model", action="append", metavar="[LABEL=]FILE.onnx",
-                   help="bench act: an ONNX actor to time (repeatable); default: the shipped fp32 and int8")
+    p.add_argument(
+        "--model",
+        action="append",
+        metavar="[LABEL=]FILE.onnx",
+        help="bench act: an ONNX actor to time (repeatable); default: the shipped fp32 and int8",
+    )
     p.add_argument("--threads", type=int, default=1, help="bench act: onnxruntime intra-op threads")
     p.add_argument("--calls", type=int, default=10_000, help="bench act: timed calls per row")
-    p.add_argument("--views", type=int, default=1000, help="bench act: distinct recorded views per object count")
+    p.add_argument(
+        "--views", type=int, default=1000, help="bench act: distinct recorded views per object count"
+    )
     p.add_argument("--json", metavar="FILE")
     p.set_defaults(func=cmd_bench)
     return parser

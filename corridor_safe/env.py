@@ -24,32 +24,65 @@ that collided during the step.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, TORUS, Route, RouteArrays, span_and_wall_xyz
-from .kinematics import (clip_norm, cross3, dot3, first_true, integrate, motion_rows, norm3, sample_motion,
-                         segment_min_distance, time_powers)
-from .observation import (CORRIDOR_TOKENS, EncodedObservation, corridor_token_slots, encode_corridors, encode_self,
-                          nearest_first, object_features)
+from .kinematics import (
+    clip_norm,
+    cross3,
+    dot3,
+    first_true,
+    integrate,
+    motion_rows,
+    norm3,
+    sample_motion,
+    segment_min_distance,
+    time_powers,
+)
+from .observation import (
+    CORRIDOR_TOKENS,
+    EncodedObservation,
+    corridor_token_slots,
+    encode_corridors,
+    encode_self,
+    nearest_first,
+    object_features,
+)
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
-    "FLYING", "ARRIVED", "COLLIDED_UAV", "COLLIDED_NCFO", "BREACHED", "TIMED_OUT", "ABSENT",
-    "STATUS_NAMES", "CorridorEnv", "StepResult", "EpisodeOutcome", "release_spots",
+    "FLYING",
+    "ARRIVED",
+    "COLLIDED_UAV",
+    "COLLIDED_NCFO",
+    "BREACHED",
+    "TIMED_OUT",
+    "ABSENT",
+    "STATUS_NAMES",
+    "CorridorEnv",
+    "StepResult",
+    "EpisodeOutcome",
+    "release_spots",
     "policy_action_to_local_accel",
 ]
 
 FLYING, ARRIVED, COLLIDED_UAV, COLLIDED_NCFO, BREACHED, TIMED_OUT = 0, 1, 2, 3, 4, 5
 ABSENT = -1  # slot not used in this episode
-STATUS_NAMES = {FLYING: "flying", ARRIVED: "arrived", COLLIDED_UAV: "collided_uav",
-                COLLIDED_NCFO: "collided_ncfo", BREACHED: "breached", TIMED_OUT: "timed_out"}
+STATUS_NAMES = {
+    FLYING: "flying",
+    ARRIVED: "arrived",
+    COLLIDED_UAV: "collided_uav",
+    COLLIDED_NCFO: "collided_ncfo",
+    BREACHED: "breached",
+    TIMED_OUT: "timed_out",
+}
 
-GEOMETRY_TOL = 1e-9     # m: tolerance on plane and wall tests (release spots lie exactly on a plane)
-NCFO_WAYPOINTS = 64     # waypoints drawn per mobile NCFO at reset, cycled
-RELEASE_INSET = 1e-3    # m: release spots sit this far past the first start plane, strictly inside
+GEOMETRY_TOL = 1e-9  # m: tolerance on plane and wall tests (release spots lie exactly on a plane)
+NCFO_WAYPOINTS = 64  # waypoints drawn per mobile NCFO at reset, cycled
+RELEASE_INSET = 1e-3  # m: release spots sit this far past the first start plane, strictly inside
 INCIDENT_CHECKS = ("in_step", "endpoint")
 
 
@@ -71,7 +104,9 @@ def policy_action_to_local_accel(action: np.ndarray, scenario: Scenario = DEFAUL
     u = np.asarray(action, dtype=float)
     rho, theta, phi = u[..., 0], np.pi * (2.0 * u[..., 1] - 1.0), np.pi * u[..., 2]
     planar = rho * np.sin(theta)
-    return scenario.a_max * np.stack([planar * np.cos(phi), planar * np.sin(phi), rho * np.cos(theta)], axis=-1)
+    return scenario.a_max * np.stack(
+        [planar * np.cos(phi), planar * np.sin(phi), rho * np.cos(theta)], axis=-1
+    )
 
 
 @dataclass
@@ -79,9 +114,9 @@ class EpisodeOutcome:
     """What happened to the UAVs of one finished episode."""
 
     pattern: str
-    status: np.ndarray         # (n,) final status per participating UAV
-    travel_time: np.ndarray    # (n,) s flown until the UAV left the episode (or T_max)
-    path_length: np.ndarray    # (n,) m flown
+    status: np.ndarray  # (n,) final status per participating UAV
+    travel_time: np.ndarray  # (n,) s flown until the UAV left the episode (or T_max)
+    path_length: np.ndarray  # (n,) m flown
     steps: int
 
     @property
@@ -91,13 +126,15 @@ class EpisodeOutcome:
 
 @dataclass
 class StepResult:
-    observation: EncodedObservation   # (E, M, ...) for the UAVs flying next (after any autoreset)
-    reward: np.ndarray                # (E, M)
-    terminated: np.ndarray            # (E, M) arrived, collided or breached this step
-    truncated: np.ndarray             # (E, M) still flying at T_max
-    event: np.ndarray                 # (E, M) status set this step (FLYING where none)
-    episode_done: np.ndarray          # (E,) the episode ended in this step
-    outcomes: list[EpisodeOutcome] = field(default_factory=list)  # ended this step, in np.flatnonzero(episode_done) order
+    observation: EncodedObservation  # (E, M, ...) for the UAVs flying next (after any autoreset)
+    reward: np.ndarray  # (E, M)
+    terminated: np.ndarray  # (E, M) arrived, collided or breached this step
+    truncated: np.ndarray  # (E, M) still flying at T_max
+    event: np.ndarray  # (E, M) status set this step (FLYING where none)
+    episode_done: np.ndarray  # (E,) the episode ended in this step
+    outcomes: list[EpisodeOutcome] = field(
+        default_factory=list
+    )  # ended this step, in np.flatnonzero(episode_done) order
     corridor_ends: np.ndarray | None = None  # (E, M) corridor end planes passed this step
 
 
@@ -111,11 +148,20 @@ class CorridorEnv:
     end of ``step`` and the finished episode is reported in ``StepResult.outcomes``.
     """
 
-    def __init__(self, num_envs: int = 1, num_uavs: int | tuple[int, int] = 12,
-                 patterns: Sequence[str] = (PATTERNS_EVALUATION[0],), zeta: float = 1.0,
-                 scenario: Scenario = DEFAULT_SCENARIO, static_ncfos: int | None = None,
-                 mobile_ncfos: int | None = None, incident_check: str = "in_step", substeps: int = 8,
-                 object_capacity: int | None = None, autoreset: bool = False):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        num_uavs: int | tuple[int, int] = 12,
+        patterns: Sequence[str] = (PATTERNS_EVALUATION[0],),
+        zeta: float = 1.0,
+        scenario: Scenario = DEFAULT_SCENARIO,
+        static_ncfos: int | None = None,
+        mobile_ncfos: int | None = None,
+        incident_check: str = "in_step",
+        substeps: int = 8,
+        object_capacity: int | None = None,
+        autoreset: bool = False,
+    ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         lo, hi = (num_uavs, num_uavs) if np.isscalar(num_uavs) else tuple(num_uavs)
@@ -165,7 +211,7 @@ class CorridorEnv:
         self.ncfo_waypoints = np.zeros((e, j, NCFO_WAYPOINTS, 3))
         self.ncfo_target = np.zeros((e, j), np.int64)
         self.ncfo_mobile = np.zeros(j, bool)
-        self.ncfo_mobile[self.n_static:] = True
+        self.ncfo_mobile[self.n_static :] = True
         self._seed_root: list[np.random.SeedSequence | None] = [None] * e
         self._episode_count = np.zeros(e, np.int64)
         # (UAV, body) pairs checked for collisions: UAV pairs i < j and every UAV with every NCFO.
@@ -178,7 +224,9 @@ class CorridorEnv:
         """(E, M) UAVs still in the episode."""
         return self.status == FLYING
 
-    def reset(self, seed: int | None = None, episode_seeds: Sequence[int] | None = None) -> EncodedObservation:
+    def reset(
+        self, seed: int | None = None, episode_seeds: Sequence[int] | None = None
+    ) -> EncodedObservation:
         """Start a new episode in every environment.
 
         ``seed`` fixes environment e's sequence of episodes (its k-th episode is drawn from
@@ -219,8 +267,9 @@ class CorridorEnv:
         self.status[e] = ABSENT
         self.status[e, :n] = FLYING
         self.pos[e] = first.start_center
-        self.pos[e, :n] = (first.start_center + RELEASE_INSET * first.start_tangent
-                           + spots @ first.start_plane_basis())
+        self.pos[e, :n] = (
+            first.start_center + RELEASE_INSET * first.start_tangent + spots @ first.start_plane_basis()
+        )
         self.vel[e] = 0.0
         self.corridor[e] = 0
         self.travel_steps[e] = 0
@@ -236,7 +285,8 @@ class CorridorEnv:
         ra.set_route(e, route)
         index, valid = corridor_token_slots(np.arange(ra.kind.shape[1]), int(ra.n_corridors[e]))
         self._corridor_tokens[e], self._corridor_token_valid[e] = encode_corridors(
-            ra.origin[e], ra.rotation[e], ra.params[e, index], valid)
+            ra.origin[e], ra.rotation[e], ra.params[e, index], valid
+        )
 
     def _place_ncfos(self, e: int, route: Route, rng: np.random.Generator) -> None:
         """Static NCFOs inside the corridors (clear of the release plane); mobile ones on random waypoints
@@ -281,8 +331,10 @@ class CorridorEnv:
         uav_pos = np.asarray(uav_pos, dtype=float).reshape(-1, 3)
         n = len(uav_pos)
         if n > self.num_uavs or len(route) > self.route_arrays.kind.shape[1]:
-            raise ValueError(f"situation needs {n} UAVs and {len(route)} corridors; env has "
-                             f"{self.num_uavs} slots and room for {self.route_arrays.kind.shape[1]} corridors")
+            raise ValueError(
+                f"situation needs {n} UAVs and {len(route)} corridors; env has "
+                f"{self.num_uavs} slots and room for {self.route_arrays.kind.shape[1]} corridors"
+            )
         self.routes[e], self.route_patterns[e] = route, route.pattern
         self._set_route(e, route)
         self.status[e] = ABSENT
@@ -307,8 +359,9 @@ class CorridorEnv:
 
     def _ncfo_targets(self) -> np.ndarray:
         """(E, J, 3) current target waypoint of every NCFO."""
-        rows = (self.ncfo_target % NCFO_WAYPOINTS) + NCFO_WAYPOINTS * np.arange(self.ncfo_target.size).reshape(
-            self.ncfo_target.shape)
+        rows = (self.ncfo_target % NCFO_WAYPOINTS) + NCFO_WAYPOINTS * np.arange(
+            self.ncfo_target.size
+        ).reshape(self.ncfo_target.shape)
         return self.ncfo_waypoints.reshape(-1, 3).take(rows, axis=0)
 
     def _ncfo_step(self) -> tuple[np.ndarray, np.ndarray]:
@@ -342,8 +395,10 @@ class CorridorEnv:
 
     def _bodies(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities (E, M+J, 3) of all bodies: [UAVs..., NCFOs...]."""
-        return (np.concatenate([self.pos, self.ncfo_pos], axis=1),
-                np.concatenate([self.vel, self.ncfo_vel], axis=1))
+        return (
+            np.concatenate([self.pos, self.ncfo_pos], axis=1),
+            np.concatenate([self.vel, self.ncfo_vel], axis=1),
+        )
 
     def _sense(self, offsets: np.ndarray, capacity: int | None):
         """:meth:`sensed` indices and masks, plus the squared distance (E, M, K) of each sensed body, from the
@@ -376,14 +431,20 @@ class CorridorEnv:
         offset_table[:-1].reshape(e, m, b, 3)[:] = offsets.transpose(0, 1, 3, 2)
         velocity_table = np.zeros((e * b + 1, 4), np.float32)
         velocity_table[:-1] = np.concatenate([body_vel, np.ones((e, b, 1))], axis=-1).reshape(-1, 4)
-        rel_pos = offset_table.take(np.where(ok, index + b * np.arange(e * m).reshape(e, m, 1), e * m * b), axis=0)
-        velocity_rows = velocity_table.take(np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0)
+        rel_pos = offset_table.take(
+            np.where(ok, index + b * np.arange(e * m).reshape(e, m, 1), e * m * b), axis=0
+        )
+        velocity_rows = velocity_table.take(
+            np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0
+        )
         frames = self._frame_rows()
         return EncodedObservation(
             encode_self(self.pos, self.vel, origin, rot),
             self._corridor_tokens.reshape((-1,) + self._corridor_tokens.shape[2:]).take(frames, axis=0),
             self._corridor_token_valid.reshape(-1, CORRIDOR_TOKENS).take(frames, axis=0),
-            object_features(rel_pos, velocity_rows, np.sqrt(d2), self.vel, rot), ok)
+            object_features(rel_pos, velocity_rows, np.sqrt(d2), self.vel, rot),
+            ok,
+        )
 
     def local_to_global(self, accel_local: np.ndarray) -> np.ndarray:
         """Rotate local-frame vectors (E, M, 3) of each UAV's current corridor into the global frame."""
@@ -429,10 +490,14 @@ class CorridorEnv:
             local_rows[:, 0] -= ra.origin.reshape(-1, 3)[corridor]
             local_rows = np.matmul(local_rows, ra.rotation.reshape(-1, 3, 3)[corridor])
             xyz = np.matmul(local_rows.transpose(2, 0, 1), powers.T)
-            params = [a.reshape(-1)[corridor, None] for a in (ra.kind, ra.length, ra.major_radius, ra.angle,
-                                                               ra.tube_radius)]
-            groups = [span_and_wall_xyz(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
-                      for rows_of_kind in (slice(None, n_cylinders), slice(n_cylinders, None))]
+            params = [
+                a.reshape(-1)[corridor, None]
+                for a in (ra.kind, ra.length, ra.major_radius, ra.angle, ra.tube_radius)
+            ]
+            groups = [
+                span_and_wall_xyz(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
+                for rows_of_kind in (slice(None, n_cylinders), slice(n_cylinders, None))
+            ]
             progress, span, wall = (np.concatenate(parts) for parts in zip(*groups))
             in_wall = wall >= -GEOMETRY_TOL
             beyond = progress > span
@@ -444,7 +509,11 @@ class CorridorEnv:
             further = beyond.any(axis=-1) & (k < last)
             rows, k, last, chain = rows[further], k[further] + 1, last[further], chain[further]
         shape = flying.shape
-        return inside.reshape(shape + (n_samples,)), arrived.reshape(shape + (n_samples,)), passed.reshape(shape)
+        return (
+            inside.reshape(shape + (n_samples,)),
+            arrived.reshape(shape + (n_samples,)),
+            passed.reshape(shape),
+        )
 
     def _collision_segments(self, motion: np.ndarray, ncfo_motion: np.ndarray, flying: np.ndarray):
         """Earliest segment in which each UAV collides with a UAV and with an NCFO ((E, M) each, S where
@@ -469,8 +538,9 @@ class CorridorEnv:
         own_reach = (norm3(relative[:, :, 0]) + 0.5 * norm3(relative[:, :, 1])) * s.dt  # (E, B)
         bound = own_reach[:, :m, None] + own_reach[:, None, :] + (limit + 1e-6)
         active = np.concatenate([flying, np.ones(ncfo_motion.shape[:2], bool)], axis=1)
-        ce, ci, cb = np.nonzero(self._pairs & flying[..., None] & active[:, None, :]
-                                & (d2 - 1e-12 * sq_sum <= bound * bound))
+        ce, ci, cb = np.nonzero(
+            self._pairs & flying[..., None] & active[:, None, :] & (d2 - 1e-12 * sq_sum <= bound * bound)
+        )
         b = bodies.shape[1]
         flat = bodies.reshape(-1, 3, 3)
         rel_rows = flat.take(ce * b + ci, axis=0) - flat.take(ce * b + cb, axis=0)
@@ -512,7 +582,7 @@ class CorridorEnv:
         # Corridor membership of the samples after the start point (checked last step): sample k+1 ends
         # segment k.
         inside, arrived, passed = self._route_membership(motion, flying)
-        arrive_at = first_true(arrived)           # segment in which the final plane is crossed
+        arrive_at = first_true(arrived)  # segment in which the final plane is crossed
         outside = ~inside & ~arrived
         seg = np.arange(n_seg)
         breach_at = first_true(outside & (seg < arrive_at[..., None]))
@@ -578,9 +648,13 @@ class CorridorEnv:
 
     def _outcome(self, e: int) -> EpisodeOutcome:
         used = self.status[e] != ABSENT
-        return EpisodeOutcome(self.route_patterns[e], self.status[e, used].copy(),
-                              self.travel_steps[e, used] * self.scenario.dt, self.path_length[e, used].copy(),
-                              int(self.t[e]))
+        return EpisodeOutcome(
+            self.route_patterns[e],
+            self.status[e, used].copy(),
+            self.travel_steps[e, used] * self.scenario.dt,
+            self.path_length[e, used].copy(),
+            int(self.t[e]),
+        )
 
 
 def _offsets(points: np.ndarray, bodies: np.ndarray) -> np.ndarray:

@@ -7,9 +7,9 @@ import contextlib
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -18,13 +18,24 @@ from .io import write_json_atomic
 from .kinematics import integrate, positions_in_step, segment_min_distance
 from .metrics import summarize
 
-__all__ = ["episode_seeds", "NcfoHits", "ncfo_in_step_distances", "ShieldStats", "SafePolicyController",
-           "flight_observation", "StepRecord", "run_batch", "run_episodes", "BatchStore", "evaluate_setting"]
+__all__ = [
+    "episode_seeds",
+    "NcfoHits",
+    "ncfo_in_step_distances",
+    "ShieldStats",
+    "SafePolicyController",
+    "flight_observation",
+    "StepRecord",
+    "run_batch",
+    "run_episodes",
+    "BatchStore",
+    "evaluate_setting",
+]
 
-DEADLOCK_SPEED = 0.05   # m/s: a UAV this slow ...
-DEADLOCK_STEPS = 20     # ... with the shield intervening this many steps in a row counts as deadlocked
-UNAVOIDABLE_STEPS = 3   # a mobile-NCFO hit sensed for fewer steps than this before impact is unavoidable:
-                        # a lateral dodge of 0.45 m from rest at the shield's authority takes ~2.7 s
+DEADLOCK_SPEED = 0.05  # m/s: a UAV this slow ...
+DEADLOCK_STEPS = 20  # ... with the shield intervening this many steps in a row counts as deadlocked
+UNAVOIDABLE_STEPS = 3  # a mobile-NCFO hit sensed for fewer steps than this before impact is unavoidable:
+# a lateral dodge of 0.45 m from rest at the shield's authority takes ~2.7 s
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -51,11 +62,16 @@ class NcfoHits:
     add = _add_fields
 
     def as_record(self) -> dict:
-        return {"collisions_ncfo_static": self.static, "collisions_ncfo_mobile_avoidable": self.mobile_avoidable,
-                "collisions_ncfo_mobile_unavoidable": self.mobile_unavoidable}
+        return {
+            "collisions_ncfo_static": self.static,
+            "collisions_ncfo_mobile_avoidable": self.mobile_avoidable,
+            "collisions_ncfo_mobile_unavoidable": self.mobile_unavoidable,
+        }
 
 
-def ncfo_in_step_distances(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, e: int, m: int) -> np.ndarray:
+def ncfo_in_step_distances(
+    env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, e: int, m: int
+) -> np.ndarray:
     """Closest approach (m) of UAV ``m`` of environment ``e`` to each NCFO during the step from the state
     before it (global frame), each NCFO moving by its displacement ``ncfo_step`` over the step, as the
     simulator moves it (:meth:`CorridorEnv.ncfo_step_displacement`): the rule that attributes a hit."""
@@ -67,8 +83,9 @@ def ncfo_in_step_distances(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_
     return segment_min_distance(uav[None] - obj).min(axis=1)
 
 
-def _classify_ncfo_hits(env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed,
-                        hits: NcfoHits) -> None:
+def _classify_ncfo_hits(
+    env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits: NcfoHits
+) -> None:
     """Attribute this step's NCFO collisions to the NCFO with the smallest in-step distance."""
     for e, m in zip(*np.nonzero(event == COLLIDED_NCFO)):
         j = int(np.argmin(ncfo_in_step_distances(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, e, m)))
@@ -96,11 +113,17 @@ class ShieldStats:
 
     def as_record(self) -> dict:
         steps = max(self.agent_steps, 1)
-        return {"shield_interventions": self.interventions, "shield_intervention_rate": self.interventions / steps,
-                "shield_backups": self.backups, "shield_backup_rate": self.backups / steps,
-                "shield_relaxed": self.relaxed, "shield_slack_mean": self.slack_sum / steps,
-                "shield_solve_us_mean": self.solve_us / max(self.interventions, 1),
-                "deadlocks": self.deadlocked_uavs, "agent_steps": self.agent_steps}
+        return {
+            "shield_interventions": self.interventions,
+            "shield_intervention_rate": self.interventions / steps,
+            "shield_backups": self.backups,
+            "shield_backup_rate": self.backups / steps,
+            "shield_relaxed": self.relaxed,
+            "shield_slack_mean": self.slack_sum / steps,
+            "shield_solve_us_mean": self.solve_us / max(self.interventions, 1),
+            "deadlocks": self.deadlocked_uavs,
+            "agent_steps": self.agent_steps,
+        }
 
 
 def flight_observation(env: CorridorEnv, e: int, m: int):
@@ -114,8 +137,9 @@ def flight_observation(env: CorridorEnv, e: int, m: int):
     obj_pos = np.concatenate([env.pos[e, others], env.ncfo_pos[e]])
     obj_vel = np.concatenate([env.vel[e, others], env.ncfo_vel[e]])
     coop = np.concatenate([np.ones(len(others), bool), np.zeros(env.n_ncfos, bool)])
-    return FlightObservation(env.pos[e, m], env.vel[e, m], env.routes[e], int(env.corridor[e, m]), obj_pos, obj_vel,
-                             coop)
+    return FlightObservation(
+        env.pos[e, m], env.vel[e, m], env.routes[e], int(env.corridor[e, m]), obj_pos, obj_vel, coop
+    )
 
 
 class SafePolicyController:
@@ -145,7 +169,9 @@ class SafePolicyController:
             intervened[e, m], slack[e, m] = action.intervened, action.slack
             solve_us += action.solve_us
             if self.timings is not None:
-                self.timings.append((action.objects_sensed, action.encode_us, action.inference_us, action.shield_us))
+                self.timings.append(
+                    (action.objects_sensed, action.encode_us, action.inference_us, action.shield_us)
+                )
         if self.policy.shield is None:
             return accel
         return BatchShieldResult(accel, intervened, backup, slack, status, solve_us)
@@ -169,9 +195,13 @@ class StepRecord:
     hits: NcfoHits
 
 
-def run_batch(make_controller: Callable[[], Callable], seeds: list[int], shield=None,
-              on_step: Callable[[CorridorEnv, StepRecord], None] | None = None,
-              **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
+def run_batch(
+    make_controller: Callable[[], Callable],
+    seeds: list[int],
+    shield=None,
+    on_step: Callable[[CorridorEnv, StepRecord], None] | None = None,
+    **env_kwargs,
+) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
     """Fly the episodes of ``seeds`` together with a fresh controller; with a ``shield`` (a
     :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown.  ``on_step``,
     if given, is called after every step with the environment (state after the step) and a
@@ -205,23 +235,40 @@ def run_batch(make_controller: Callable[[], Callable], seeds: list[int], shield=
             slow = flying & shielded.intervened & (np.linalg.norm(env.vel, axis=-1) < DEADLOCK_SPEED)
             stuck = np.where(slow, stuck + 1, 0)
             deadlocked |= stuck >= DEADLOCK_STEPS
-        sensed = np.linalg.norm(env.pos[:, :, None] - env.ncfo_pos[:, None], axis=-1) <= env.scenario.sensing_radius
+        sensed = (
+            np.linalg.norm(env.pos[:, :, None] - env.ncfo_pos[:, None], axis=-1)
+            <= env.scenario.sensing_radius
+        )
         first_sensed = np.where(sensed, np.minimum(first_sensed, env.t[:, None, None]), first_sensed)
-        before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_step_displacement(),
-                  env.ncfo_vel.copy())
+        before = (
+            env.pos.copy(),
+            env.vel.copy(),
+            env.ncfo_pos.copy(),
+            env.ncfo_step_displacement(),
+            env.ncfo_vel.copy(),
+        )
         result = env.step(accel)
         _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, first_sensed, hits)
         if on_step is not None:
-            on_step(env, StepRecord(*before[:2], np.asarray(accel), *before[2:], shielded, result.event, hits))
+            on_step(
+                env, StepRecord(*before[:2], np.asarray(accel), *before[2:], shielded, result.event, hits)
+            )
         for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
             finished[int(e)] = outcome
     stats.deadlocked_uavs += int(deadlocked.sum())
     return [finished[e] for e in range(len(seeds))], stats, hits
 
 
-def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: int, batch: int = 50,
-                 progress: Callable[[int], None] | None = None, shield=None, store: BatchStore | None = None,
-                 **env_kwargs) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
+def run_episodes(
+    make_controller: Callable[[], Callable],
+    episodes: int,
+    seed: int,
+    batch: int = 50,
+    progress: Callable[[int], None] | None = None,
+    shield=None,
+    store: BatchStore | None = None,
+    **env_kwargs,
+) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
     """Fly ``episodes`` seeded episodes, ``batch`` at a time (see :func:`run_batch`).  With a ``store``
     each finished batch is saved, and batches already in it are read back instead of flown again: an
     interrupted evaluation resumes with the same result as an uninterrupted one."""
@@ -229,7 +276,7 @@ def run_episodes(make_controller: Callable[[], Callable], episodes: int, seed: i
     outcomes: list[EpisodeOutcome] = []
     stats, hits = ShieldStats(), NcfoHits()
     for start in range(0, episodes, batch):
-        chunk = seeds[start:start + batch]
+        chunk = seeds[start : start + batch]
         done = store.load(start, len(chunk)) if store is not None else None
         if done is None:
             done = run_batch(make_controller, chunk, shield, **env_kwargs)
@@ -257,11 +304,26 @@ class BatchStore:
     def _file(self, start: int) -> Path:
         return self.directory / f"{self.key}_{start:06d}.json"
 
-    def save(self, start: int, outcomes: list[EpisodeOutcome], stats: "ShieldStats", hits: "NcfoHits") -> None:
-        write_json_atomic(self._file(start), {
-            "setting": self.setting, "start": start, "stats": asdict(stats), "hits": asdict(hits),
-            "outcomes": [{"pattern": o.pattern, "status": o.status.tolist(), "travel_time": o.travel_time.tolist(),
-                          "path_length": o.path_length.tolist(), "steps": o.steps} for o in outcomes]})
+    def save(self, start: int, outcomes: list[EpisodeOutcome], stats: ShieldStats, hits: NcfoHits) -> None:
+        write_json_atomic(
+            self._file(start),
+            {
+                "setting": self.setting,
+                "start": start,
+                "stats": asdict(stats),
+                "hits": asdict(hits),
+                "outcomes": [
+                    {
+                        "pattern": o.pattern,
+                        "status": o.status.tolist(),
+                        "travel_time": o.travel_time.tolist(),
+                        "path_length": o.path_length.tolist(),
+                        "steps": o.steps,
+                    }
+                    for o in outcomes
+                ],
+            },
+        )
 
     def load(self, start: int, count: int):
         """(outcomes, stats, hits) of the batch starting at episode ``start``, or None if not stored."""
@@ -272,8 +334,16 @@ class BatchStore:
         if data["setting"] != self.setting or len(data["outcomes"]) != count:
             raise ValueError(f"{f}: stored batch does not match this evaluation; delete {self.directory}")
         self.loaded += 1
-        outcomes = [EpisodeOutcome(o["pattern"], np.array(o["status"], dtype=np.int8), np.array(o["travel_time"]),
-                                   np.array(o["path_length"]), int(o["steps"])) for o in data["outcomes"]]
+        outcomes = [
+            EpisodeOutcome(
+                o["pattern"],
+                np.array(o["status"], dtype=np.int8),
+                np.array(o["travel_time"]),
+                np.array(o["path_length"]),
+                int(o["steps"]),
+            )
+            for o in data["outcomes"]
+        ]
         return outcomes, ShieldStats(**data["stats"]), NcfoHits(**data["hits"])
 
     def clear(self) -> None:
@@ -283,10 +353,30 @@ class BatchStore:
             self.directory.rmdir()  # only when no other setting's batches are left in it
 
 
-def evaluate_setting(make_controller, path: str, uavs: int, episodes: int, seed: int, batch: int = 50,
-                     progress=None, shield=None, store: BatchStore | None = None, **env_kwargs) -> dict:
-    outcomes, stats, hits = run_episodes(make_controller, episodes, seed, batch, progress, shield, store,
-                                         patterns=(path,), num_uavs=uavs, **env_kwargs)
+def evaluate_setting(
+    make_controller,
+    path: str,
+    uavs: int,
+    episodes: int,
+    seed: int,
+    batch: int = 50,
+    progress=None,
+    shield=None,
+    store: BatchStore | None = None,
+    **env_kwargs,
+) -> dict:
+    outcomes, stats, hits = run_episodes(
+        make_controller,
+        episodes,
+        seed,
+        batch,
+        progress,
+        shield,
+        store,
+        patterns=(path,),
+        num_uavs=uavs,
+        **env_kwargs,
+    )
     record = summarize(outcomes, path=path, uavs=uavs, seed=seed, shield=shield is not None)
     record.update(hits.as_record())
     record.update(stats.as_record())

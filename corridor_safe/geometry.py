@@ -19,8 +19,9 @@ All vectorised functions accept points of shape (..., 3) and broadcast corridor 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,10 +99,10 @@ class RigidTransform:
     """
 
     rotation: np.ndarray  # (3, 3)
-    origin: np.ndarray    # (3,)
+    origin: np.ndarray  # (3,)
 
     @classmethod
-    def from_axes(cls, origin, x_axis, y_axis, z_axis) -> "RigidTransform":
+    def from_axes(cls, origin, x_axis, y_axis, z_axis) -> RigidTransform:
         rot = np.array([x_axis, y_axis, z_axis], dtype=float).T.copy()  # axes as columns
         return cls(rotation=rot, origin=np.asarray(origin, dtype=float))
 
@@ -127,7 +128,7 @@ class RigidTransform:
     def vector_to_global(self, vectors) -> np.ndarray:
         return np.asarray(vectors, dtype=float) @ self.rotation.T
 
-    def inverse(self) -> "RigidTransform":
+    def inverse(self) -> RigidTransform:
         """The local -> global map, itself written as a global -> local transform of the inverse frame."""
         rot_inv = self.rotation.T
         return RigidTransform(rotation=rot_inv, origin=-self.origin @ self.rotation)
@@ -203,12 +204,15 @@ def _cylinder_span(z, rho, length):
     return z + 0.5 * np.asarray(length), length, rho
 
 
-def span_and_wall_one(x, y, z, kind: int, length: float, major_radius: float, angle: float, tube_radius: float):
+def span_and_wall_one(
+    x, y, z, kind: int, length: float, major_radius: float, angle: float, tube_radius: float
+):
     """:func:`span_and_wall_xyz` of one corridor (scalar parameters), the span length as a scalar: the
     shield's case, a few points at a time, where every numpy call counts."""
     rho = np.hypot(x, y)
-    progress, span, centre_distance = (_torus_span(x, y, z, rho, major_radius, angle) if kind == TORUS
-                                       else _cylinder_span(z, rho, length))
+    progress, span, centre_distance = (
+        _torus_span(x, y, z, rho, major_radius, angle) if kind == TORUS else _cylinder_span(z, rho, length)
+    )
     return progress, span, tube_radius - centre_distance
 
 
@@ -222,7 +226,9 @@ def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
     is_torus = np.asarray(kind) == TORUS
     has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
     if has_torus:  # (1.0 on cylinder rows avoids 0-division)
-        torus = _torus_span(x, y, z, rho, np.where(is_torus, major_radius, 1.0), np.where(is_torus, angle, 1.0))
+        torus = _torus_span(
+            x, y, z, rho, np.where(is_torus, major_radius, 1.0), np.where(is_torus, angle, 1.0)
+        )
     if has_cylinder or not has_torus:  # (an empty batch takes the cylinder formulas)
         cylinder = _cylinder_span(z, rho, length)
     if not has_torus:
@@ -241,10 +247,16 @@ def centerline_local(s, kind, length, major_radius, angle) -> tuple[np.ndarray, 
     big_r = np.where(is_torus, major_radius, 1.0)
     polar = 0.5 * np.pi - np.where(is_torus, angle, 0.0) + s / big_r
     cos_p, sin_p, zeros = np.cos(polar), np.sin(polar), np.zeros_like(s)
-    point = np.where(is_torus[..., None], np.stack([big_r * cos_p, big_r * sin_p, zeros], axis=-1),
-                     np.stack([zeros, zeros, s - 0.5 * np.asarray(length)], axis=-1))
-    tangent = np.where(is_torus[..., None], np.stack([-sin_p, cos_p, zeros], axis=-1),
-                       np.stack([zeros, zeros, zeros + 1.0], axis=-1))
+    point = np.where(
+        is_torus[..., None],
+        np.stack([big_r * cos_p, big_r * sin_p, zeros], axis=-1),
+        np.stack([zeros, zeros, s - 0.5 * np.asarray(length)], axis=-1),
+    )
+    tangent = np.where(
+        is_torus[..., None],
+        np.stack([-sin_p, cos_p, zeros], axis=-1),
+        np.stack([zeros, zeros, zeros + 1.0], axis=-1),
+    )
     return point, tangent
 
 
@@ -369,15 +381,26 @@ class Cylinder(_Corridor):
 
     kind = CYLINDER
 
-    def __init__(self, anchor, orientation, length: float, radius: float = DEFAULT_SCENARIO.tube_radius,
-                 roll=None):
-        self._set(_finite_vector("anchor", anchor), _unit_vector("orientation", orientation),
-                  _positive("length", length), _positive("radius", radius),
-                  None if roll is None else _finite_vector("roll", roll))
+    def __init__(
+        self, anchor, orientation, length: float, radius: float = DEFAULT_SCENARIO.tube_radius, roll=None
+    ):
+        self._set(
+            _finite_vector("anchor", anchor),
+            _unit_vector("orientation", orientation),
+            _positive("length", length),
+            _positive("radius", radius),
+            None if roll is None else _finite_vector("roll", roll),
+        )
 
     @classmethod
-    def _generated(cls, anchor: np.ndarray, orientation: np.ndarray, length: float, radius: float,
-                   roll: np.ndarray | None) -> "Cylinder":
+    def _generated(
+        cls,
+        anchor: np.ndarray,
+        orientation: np.ndarray,
+        length: float,
+        radius: float,
+        roll: np.ndarray | None,
+    ) -> Cylinder:
         """The constructor without its input checks, for parameters valid by construction (Route.generate)."""
         cylinder = cls.__new__(cls)
         cylinder._set(anchor, orientation / _norm(orientation), length, radius, roll)
@@ -423,8 +446,10 @@ class Cylinder(_Corridor):
         return self.orientation
 
     def __repr__(self) -> str:
-        return (f"Cylinder(anchor={self.anchor.round(3).tolist()}, orientation="
-                f"{self.orientation.round(4).tolist()}, length={self.length:.3f}, radius={self.radius})")
+        return (
+            f"Cylinder(anchor={self.anchor.round(3).tolist()}, orientation="
+            f"{self.orientation.round(4).tolist()}, length={self.length:.3f}, radius={self.radius})"
+        )
 
 
 class Torus(_Corridor):
@@ -448,13 +473,16 @@ class Torus(_Corridor):
         if abs(float(radial @ orientation)) > _PERPENDICULAR_TOL * max(1.0, major_radius):
             raise ValueError("end_center - anchor must be perpendicular to orientation (the ring axis)")
         if radius >= major_radius:
-            raise ValueError(f"radius ({radius}) must be smaller than the ring radius "
-                             f"|end_center - anchor| = {major_radius:.3f}")
+            raise ValueError(
+                f"radius ({radius}) must be smaller than the ring radius "
+                f"|end_center - anchor| = {major_radius:.3f}"
+            )
         self._set(anchor, orientation, radius, end_center, angle)
 
     @classmethod
-    def _generated(cls, anchor: np.ndarray, orientation: np.ndarray, radius: float, end_center: np.ndarray,
-                   angle: float) -> "Torus":
+    def _generated(
+        cls, anchor: np.ndarray, orientation: np.ndarray, radius: float, end_center: np.ndarray, angle: float
+    ) -> Torus:
         """The constructor without its input checks, for parameters valid by construction (Route.generate)."""
         torus = cls.__new__(cls)
         torus._set(anchor, orientation / _norm(orientation), radius, end_center, angle)
@@ -504,8 +532,10 @@ class Torus(_Corridor):
         return self._ring_tangent(0.5 * math.pi)
 
     def __repr__(self) -> str:
-        return (f"Torus(anchor={self.anchor.round(3).tolist()}, orientation={self.orientation.round(4).tolist()}, "
-                f"radius={self.radius}, R={self.major_radius:.3f}, angle={self.angle:.4f})")
+        return (
+            f"Torus(anchor={self.anchor.round(3).tolist()}, orientation={self.orientation.round(4).tolist()}, "
+            f"radius={self.radius}, R={self.major_radius:.3f}, angle={self.angle:.4f})"
+        )
 
 
 Corridor = Cylinder | Torus
@@ -530,12 +560,14 @@ class Route:
             gap = _norm(a.end_center - b.start_center)
             bend = _norm(a.end_tangent - b.start_tangent)
             if not (gap <= self.JUNCTION_TOL * 10 and bend <= self.JUNCTION_TOL * 10):  # NaN fails too
-                raise ValueError(f"corridors {k} and {k + 1} do not join: end/start centres {gap:.3g} m "
-                                 f"apart, tangents differ by {bend:.3g}")
+                raise ValueError(
+                    f"corridors {k} and {k + 1} do not join: end/start centres {gap:.3g} m "
+                    f"apart, tangents differ by {bend:.3g}"
+                )
         self._set_corridors(corridors)
 
     @classmethod
-    def _joined(cls, corridors: Sequence[Corridor]) -> "Route":
+    def _joined(cls, corridors: Sequence[Corridor]) -> Route:
         """A route of corridors that join by construction (:meth:`generate`), without the junction checks."""
         route = cls.__new__(cls)
         route._set_corridors(corridors)
@@ -549,9 +581,14 @@ class Route:
         self.starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
         self._lengths = lengths
         params = np.array([c._kernel_params()[:4] for c in self.corridors])
-        self._stacked = (params[:, 0].astype(int), params[:, 1], params[:, 2], params[:, 3],
-                         np.array([c.frame.origin for c in self.corridors]),
-                         np.array([c.frame.rotation for c in self.corridors]))
+        self._stacked = (
+            params[:, 0].astype(int),
+            params[:, 1],
+            params[:, 2],
+            params[:, 3],
+            np.array([c.frame.origin for c in self.corridors]),
+            np.array([c.frame.rotation for c in self.corridors]),
+        )
 
     def __len__(self) -> int:
         return len(self.corridors)
@@ -585,8 +622,15 @@ class Route:
         return points.reshape(s.shape + (3,)), tangents.reshape(s.shape + (3,))
 
     @classmethod
-    def generate(cls, pattern: str, zeta: float = 1.0, rng: np.random.Generator | int | None = None,
-                 scenario: Scenario = DEFAULT_SCENARIO, start=None, direction=None) -> "Route":
+    def generate(
+        cls,
+        pattern: str,
+        zeta: float = 1.0,
+        rng: np.random.Generator | int | None = None,
+        scenario: Scenario = DEFAULT_SCENARIO,
+        start=None,
+        direction=None,
+    ) -> Route:
         """Random route of the given type string (e.g. ``"cttcttc"``) at curriculum complexity ``zeta``.
 
         Cylinder length ~ U(l_min, l_min + delta_l * zeta); torus angle ~ (pi/2) U(max(0.1, zeta - 0.1),
@@ -658,20 +702,20 @@ class RouteArrays:
     Padding rows (k >= n_corridors[e]) carry ``kind = -1`` and identity frames.
     """
 
-    kind: np.ndarray           # (E, K) int8: CYLINDER, TORUS or -1
-    origin: np.ndarray         # (E, K, 3) local-frame origin in global coordinates
-    rotation: np.ndarray       # (E, K, 3, 3) local axes as columns
-    length: np.ndarray         # (E, K) cylinder full length (0 for tori)
-    major_radius: np.ndarray   # (E, K) torus ring radius (0 for cylinders)
-    angle: np.ndarray          # (E, K) torus arc angle (0 for cylinders)
-    tube_radius: np.ndarray    # (E, K)
+    kind: np.ndarray  # (E, K) int8: CYLINDER, TORUS or -1
+    origin: np.ndarray  # (E, K, 3) local-frame origin in global coordinates
+    rotation: np.ndarray  # (E, K, 3, 3) local axes as columns
+    length: np.ndarray  # (E, K) cylinder full length (0 for tori)
+    major_radius: np.ndarray  # (E, K) torus ring radius (0 for cylinders)
+    angle: np.ndarray  # (E, K) torus arc angle (0 for cylinders)
+    tube_radius: np.ndarray  # (E, K)
     centerline_length: np.ndarray  # (E, K)
     lengths_after: np.ndarray  # (E, K) centre-line length after corridor k to the route end
-    n_corridors: np.ndarray    # (E,)
-    params: np.ndarray         # (E, K, CORRIDOR_PARAMS) global-frame parameter rows (see corridor_params)
+    n_corridors: np.ndarray  # (E,)
+    params: np.ndarray  # (E, K, CORRIDOR_PARAMS) global-frame parameter rows (see corridor_params)
 
     @classmethod
-    def stack(cls, routes: Sequence[Route], k_max: int | None = None) -> "RouteArrays":
+    def stack(cls, routes: Sequence[Route], k_max: int | None = None) -> RouteArrays:
         e = len(routes)
         k = max(len(r) for r in routes) if k_max is None else k_max
         out = cls.empty(e, k)
@@ -680,12 +724,22 @@ class RouteArrays:
         return out
 
     @classmethod
-    def empty(cls, e: int, k: int) -> "RouteArrays":
+    def empty(cls, e: int, k: int) -> RouteArrays:
         rot = np.broadcast_to(np.eye(3), (e, k, 3, 3)).copy()
         z = np.zeros((e, k))
-        return cls(np.full((e, k), -1, np.int8), np.zeros((e, k, 3)), rot, z.copy(), z.copy(), z.copy(),
-                   np.ones((e, k)), z.copy(), z.copy(), np.zeros(e, np.int64),
-                   np.zeros((e, k, CORRIDOR_PARAMS)))
+        return cls(
+            np.full((e, k), -1, np.int8),
+            np.zeros((e, k, 3)),
+            rot,
+            z.copy(),
+            z.copy(),
+            z.copy(),
+            np.ones((e, k)),
+            z.copy(),
+            z.copy(),
+            np.zeros(e, np.int64),
+            np.zeros((e, k, CORRIDOR_PARAMS)),
+        )
 
     def set_route(self, i: int, route: Route) -> None:
         n = len(route)

@@ -6,8 +6,19 @@ import numpy as np
 
 from .scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["dot3", "norm3", "cross3", "clip_norm", "integrate", "motion_rows", "time_powers", "sample_motion",
-           "positions_in_step", "segment_min_distance", "first_true"]
+__all__ = [
+    "dot3",
+    "norm3",
+    "cross3",
+    "clip_norm",
+    "integrate",
+    "motion_rows",
+    "time_powers",
+    "sample_motion",
+    "positions_in_step",
+    "segment_min_distance",
+    "first_true",
+]
 
 
 def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

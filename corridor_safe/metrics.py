@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -39,17 +39,32 @@ def summarize(outcomes: Iterable[EpisodeOutcome], **setting) -> dict:
     return record
 
 
-TABLE_COLUMNS = ("path", "uavs", "episodes", "shield", "arrival_rate", "collisions_uav", "collisions_ncfo",
-                 "breaches", "timeouts", "mean_travel_time", "mean_speed", "shield_intervention_rate",
-                 "shield_backups", "deadlocks")
+TABLE_COLUMNS = (
+    "path",
+    "uavs",
+    "episodes",
+    "shield",
+    "arrival_rate",
+    "collisions_uav",
+    "collisions_ncfo",
+    "breaches",
+    "timeouts",
+    "mean_travel_time",
+    "mean_speed",
+    "shield_intervention_rate",
+    "shield_backups",
+    "deadlocks",
+)
 
 
 def format_table(records: list[dict], columns=TABLE_COLUMNS) -> str:
     """Plain fixed-width table of evaluation records."""
+
     def cell(v):
         if isinstance(v, float):
             return f"{v:.3f}"
         return "-" if v is None else str(v)
+
     rows = [[c for c in columns]] + [[cell(r.get(c)) for c in columns] for r in records]
     widths = [max(len(row[i]) for row in rows) for i in range(len(columns))]
     lines = ["  ".join(v.rjust(w) for v, w in zip(row, widths)) for row in rows]

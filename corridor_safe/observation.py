@@ -51,9 +51,9 @@ CORRIDOR_TOKENS = 4
 CORRIDOR_DIM = CORRIDOR_PARAMS
 OBJECT_DIM = 10
 
-POSITION_SCALE = 10.0   # m
-LENGTH_SCALE = 20.0     # m
-TUBE_SCALE = 2.0        # m
+POSITION_SCALE = 10.0  # m
+LENGTH_SCALE = 20.0  # m
+TUBE_SCALE = 2.0  # m
 SENSING_SCALE = DEFAULT_SCENARIO.sensing_radius
 SPEED_SCALE = DEFAULT_SCENARIO.v_max
 
@@ -78,7 +78,7 @@ class EncodedObservation:
     objects: np.ndarray
     object_valid: np.ndarray
 
-    def reshape(self, *lead: int) -> "EncodedObservation":
+    def reshape(self, *lead: int) -> EncodedObservation:
         """Same data with new leading dimensions (e.g. flatten (E, M) to (E*M,))."""
         return EncodedObservation(
             self.self_state.reshape(*lead, SELF_DIM),
@@ -88,18 +88,36 @@ class EncodedObservation:
             self.object_valid.reshape(*lead, self.object_valid.shape[-1]),
         )
 
-    def __getitem__(self, index) -> "EncodedObservation":
-        return EncodedObservation(self.self_state[index], self.corridors[index], self.corridor_valid[index],
-                                  self.objects[index], self.object_valid[index])
+    def __getitem__(self, index) -> EncodedObservation:
+        return EncodedObservation(
+            self.self_state[index],
+            self.corridors[index],
+            self.corridor_valid[index],
+            self.objects[index],
+            self.object_valid[index],
+        )
 
     def as_dict(self) -> dict[str, np.ndarray]:
-        return {"self_state": self.self_state, "corridors": self.corridors,
-                "corridor_valid": self.corridor_valid, "objects": self.objects,
-                "object_valid": self.object_valid}
+        return {
+            "self_state": self.self_state,
+            "corridors": self.corridors,
+            "corridor_valid": self.corridor_valid,
+            "objects": self.objects,
+            "object_valid": self.object_valid,
+        }
 
 
-def encode(self_pos, self_vel, frame_origin, frame_rotation, corridor_params, corridor_valid,
-           object_pos, object_vel, object_valid) -> EncodedObservation:
+def encode(
+    self_pos,
+    self_vel,
+    frame_origin,
+    frame_rotation,
+    corridor_params,
+    corridor_valid,
+    object_pos,
+    object_vel,
+    object_valid,
+) -> EncodedObservation:
     """Encode global-frame quantities into the model input.
 
     Shapes: self_pos, self_vel, frame_origin (..., 3); frame_rotation (..., 3, 3) with the current
@@ -114,13 +132,16 @@ def encode(self_pos, self_vel, frame_origin, frame_rotation, corridor_params, co
     rel = (np.asarray(object_pos, dtype=float) - self_pos[..., None, :]) * mask
     velocity_rows = np.concatenate([np.asarray(object_vel, dtype=float) * mask, mask], axis=-1)
     objects = object_features(rel, velocity_rows, np.sqrt(dot3(rel, rel)), self_vel, frame_rotation)
-    return EncodedObservation(encode_self(self_pos, self_vel, frame_origin, frame_rotation), corridors, cvalid,
-                              objects, ovalid)
+    return EncodedObservation(
+        encode_self(self_pos, self_vel, frame_origin, frame_rotation), corridors, cvalid, objects, ovalid
+    )
 
 
 def encode_self(self_pos, self_vel, frame_origin, frame_rotation) -> np.ndarray:
     """The ``self_state`` field (..., 6) float32."""
-    rows = np.stack([np.asarray(self_pos, dtype=float) - frame_origin, np.asarray(self_vel, dtype=float)], axis=-2)
+    rows = np.stack(
+        [np.asarray(self_pos, dtype=float) - frame_origin, np.asarray(self_vel, dtype=float)], axis=-2
+    )
     local = np.matmul(rows, np.asarray(frame_rotation, dtype=float)).reshape(rows.shape[:-2] + (SELF_DIM,))
     return (local * _SELF_SCALE).astype(np.float32)
 
@@ -133,13 +154,15 @@ def encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_val
     n = CORRIDOR_TOKENS
     # Points relative to the frame origin in float64 (global coordinates can be large), then one rotation of
     # [n anchors, n end centres, n orientations].
-    rows = np.concatenate([params[..., PARAM_ANCHOR] - origin, params[..., PARAM_END] - origin,
-                           params[..., PARAM_ORIENTATION]], axis=-2)
+    rows = np.concatenate(
+        [params[..., PARAM_ANCHOR] - origin, params[..., PARAM_END] - origin, params[..., PARAM_ORIENTATION]],
+        axis=-2,
+    )
     local = np.matmul(rows, np.asarray(frame_rotation, dtype=float))
     tokens = params.copy()
     tokens[..., PARAM_ANCHOR] = local[..., :n, :]
-    tokens[..., PARAM_END] = local[..., n:2 * n, :]
-    tokens[..., PARAM_ORIENTATION] = local[..., 2 * n:, :]
+    tokens[..., PARAM_END] = local[..., n : 2 * n, :]
+    tokens[..., PARAM_ORIENTATION] = local[..., 2 * n :, :]
     tokens *= _INV_PARAM_SCALE * cvalid[..., None]
     return tokens.astype(np.float32), cvalid
 
@@ -168,7 +191,8 @@ def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation) 
     w_vel[..., :3, :3] = w_vel[..., :3, 3:] = rot * (1.0 / SPEED_SCALE)
     w_vel[..., 3, :3] = 0.0
     w_vel[..., 3, 3:] = np.matmul(np.asarray(self_vel, dtype=float)[..., None, :], rot)[..., 0, :] * (
-        -1.0 / SPEED_SCALE)
+        -1.0 / SPEED_SCALE
+    )
     objects = np.empty(rel_pos.shape[:-1] + (OBJECT_DIM,), f32)
     np.matmul(rel_pos, (rot * (1.0 / SENSING_SCALE)).astype(f32), out=objects[..., 0:3])
     np.matmul(np.asarray(velocity_rows, dtype=f32), w_vel, out=objects[..., 3:9])
@@ -176,8 +200,13 @@ def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation) 
     return objects
 
 
-def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
-                  capacity: int | None = None):
+def select_sensed(
+    self_pos,
+    body_pos,
+    body_valid,
+    sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
+    capacity: int | None = None,
+):
     """Pick the sensed bodies of each UAV, nearest first.
 
     self_pos (..., 3); body_pos (..., B, 3); body_valid (..., B) (False for the UAV itself, removed UAVs
@@ -190,19 +219,20 @@ def select_sensed(self_pos, body_pos, body_valid, sensing_radius: float = DEFAUL
     return index, valid
 
 
-def nearest_first(d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius,
-                  capacity: int | None = None):
+def nearest_first(
+    d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius, capacity: int | None = None
+):
     """:func:`select_sensed` from the squared distances ``d2`` (..., B) to the bodies; also returns the
     squared distance of each selected body (..., K) (0 in invalid slots)."""
     d2 = np.asarray(d2, dtype=float)
-    sensed = np.asarray(body_valid, dtype=bool) & (d2 <= sensing_radius ** 2)
+    sensed = np.asarray(body_valid, dtype=bool) & (d2 <= sensing_radius**2)
     count = sensed.sum(axis=-1)  # (np.count_nonzero with an axis is several times slower)
     k = int(count.max(initial=0)) if capacity is None else int(capacity)
     b = d2.shape[-1]
     # Bodies not sensed get distinct keys above every sensed one, increasing with their index, so that the
     # fast unstable sort orders all bodies as a stable sort would, except in rows where two keys tie: those
     # are sorted again, stably.
-    key = np.where(sensed, d2, 2.0 * sensing_radius ** 2 + 1.0 + np.arange(b))
+    key = np.where(sensed, d2, 2.0 * sensing_radius**2 + 1.0 + np.arange(b))
     if key.ndim == 1:  # one UAV (SafePolicy.act): the stable sort itself is the cheapest
         order = np.argsort(key, kind="stable")[None]
         ranked = key[order]
@@ -228,8 +258,9 @@ def trim_objects(obs: EncodedObservation) -> EncodedObservation:
     """Drop object columns beyond the batch's largest valid count (objects are nearest-first, valid first),
     so no compute is spent on padding; the model output does not change (padding is masked)."""
     k = int(obs.object_valid.sum(axis=-1).max(initial=0))
-    return EncodedObservation(obs.self_state, obs.corridors, obs.corridor_valid, obs.objects[..., :k, :],
-                              obs.object_valid[..., :k])
+    return EncodedObservation(
+        obs.self_state, obs.corridors, obs.corridor_valid, obs.objects[..., :k, :], obs.object_valid[..., :k]
+    )
 
 
 def concat_observations(parts: list[EncodedObservation]) -> EncodedObservation:
@@ -239,8 +270,10 @@ def concat_observations(parts: list[EncodedObservation]) -> EncodedObservation:
     def pad(a, fill):
         return np.pad(a, [(0, 0), (0, k - a.shape[1])] + [(0, 0)] * (a.ndim - 2), constant_values=fill)
 
-    return EncodedObservation(np.concatenate([p.self_state for p in parts]),
-                              np.concatenate([p.corridors for p in parts]),
-                              np.concatenate([p.corridor_valid for p in parts]),
-                              np.concatenate([pad(p.objects, 0.0) for p in parts]),
-                              np.concatenate([pad(p.object_valid, False) for p in parts]))
+    return EncodedObservation(
+        np.concatenate([p.self_state for p in parts]),
+        np.concatenate([p.corridors for p in parts]),
+        np.concatenate([p.corridor_valid for p in parts]),
+        np.concatenate([pad(p.objects, 0.0) for p in parts]),
+        np.concatenate([pad(p.object_valid, False) for p in parts]),
+    )

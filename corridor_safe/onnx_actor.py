@@ -22,18 +22,35 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PolicyFileError
+from .observation import (
+    CORRIDOR_DIM,
+    CORRIDOR_TOKENS,
+    OBJECT_DIM,
+    OBS_SPEC_VERSION,
+    SELF_DIM,
+    EncodedObservation,
+)
 from .policy import BetaActor
-from .observation import CORRIDOR_DIM, CORRIDOR_TOKENS, OBJECT_DIM, OBS_SPEC_VERSION, SELF_DIM, EncodedObservation
 
 __all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "REQUIRED_METADATA", "OnnxActor", "file_sha256", "session_options"]
 
 INPUT_NAMES = ("self_state", "corridors", "corridor_valid", "objects", "object_valid")
 OUTPUT_NAMES = ("alpha", "beta", "action_mean")
-REQUIRED_METADATA = ("obs_spec_version", "model_family", "config_sha256", "curriculum_zeta", "weights_sha256",
-                     "precision")
-_INPUT_TYPES = {"self_state": ("tensor(float)", 2, SELF_DIM), "corridors": ("tensor(float)", 3, CORRIDOR_DIM),
-                "corridor_valid": ("tensor(bool)", 2, CORRIDOR_TOKENS), "objects": ("tensor(float)", 3, OBJECT_DIM),
-                "object_valid": ("tensor(bool)", 2, None)}
+REQUIRED_METADATA = (
+    "obs_spec_version",
+    "model_family",
+    "config_sha256",
+    "curriculum_zeta",
+    "weights_sha256",
+    "precision",
+)
+_INPUT_TYPES = {
+    "self_state": ("tensor(float)", 2, SELF_DIM),
+    "corridors": ("tensor(float)", 3, CORRIDOR_DIM),
+    "corridor_valid": ("tensor(bool)", 2, CORRIDOR_TOKENS),
+    "objects": ("tensor(float)", 3, OBJECT_DIM),
+    "object_valid": ("tensor(bool)", 2, None),
+}
 WARMUP_CALLS = 20
 
 
@@ -67,8 +84,13 @@ class OnnxActor(BetaActor):
     ``object_capacity``: the object tokens the model was trained with (None: every sensed object).
     """
 
-    def __init__(self, path: str | Path, threads: int = 1, expected_sha256: str | None = None,
-                 warmup: int = WARMUP_CALLS):
+    def __init__(
+        self,
+        path: str | Path,
+        threads: int = 1,
+        expected_sha256: str | None = None,
+        warmup: int = WARMUP_CALLS,
+    ):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -77,14 +99,20 @@ class OnnxActor(BetaActor):
         if expected_sha256 is not None:
             actual = file_sha256(self.path)
             if actual != expected_sha256:
-                raise PolicyFileError(self.path, f"SHA-256 {actual[:16]}... differs from the expected "
-                                                 f"{expected_sha256[:16]}... (truncated, corrupted or replaced)")
+                raise PolicyFileError(
+                    self.path,
+                    f"SHA-256 {actual[:16]}... differs from the expected "
+                    f"{expected_sha256[:16]}... (truncated, corrupted or replaced)",
+                )
         try:
-            self.session = ort.InferenceSession(str(self.path), sess_options=session_options(threads),
-                                                providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(
+                str(self.path), sess_options=session_options(threads), providers=["CPUExecutionProvider"]
+            )
         except Exception as exc:  # onnxruntime raises its own types for bad protobufs and graphs
-            raise PolicyFileError(self.path, f"is not a loadable ONNX model ({type(exc).__name__}: "
-                                             f"{str(exc).splitlines()[0][:200]})") from None
+            raise PolicyFileError(
+                self.path,
+                f"is not a loadable ONNX model ({type(exc).__name__}: {str(exc).splitlines()[0][:200]})",
+            ) from None
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
         self._check_interface()
         capacity = int(self.metadata.get("object_capacity", "0") or 0)
@@ -92,43 +120,58 @@ class OnnxActor(BetaActor):
         self.family = self.metadata["model_family"]
         self.precision = self.metadata["precision"]
         for k in (0, 6):  # warm-up: allocations and kernel selection happen on the first calls
-            dummy = EncodedObservation(np.zeros((1, SELF_DIM), np.float32),
-                                       np.zeros((1, CORRIDOR_TOKENS, CORRIDOR_DIM), np.float32),
-                                       np.ones((1, CORRIDOR_TOKENS), bool), np.zeros((1, k, OBJECT_DIM), np.float32),
-                                       np.ones((1, k), bool))
+            dummy = EncodedObservation(
+                np.zeros((1, SELF_DIM), np.float32),
+                np.zeros((1, CORRIDOR_TOKENS, CORRIDOR_DIM), np.float32),
+                np.ones((1, CORRIDOR_TOKENS), bool),
+                np.zeros((1, k, OBJECT_DIM), np.float32),
+                np.ones((1, k), bool),
+            )
             for _ in range(max(warmup // 2, 1)):
                 self.action_mean_batch(dummy)
 
     def _check_interface(self) -> None:
         missing = [k for k in REQUIRED_METADATA if k not in self.metadata]
         if missing:
-            raise PolicyFileError(self.path, f"lacks the corridor_safe metadata {missing} (not written by "
-                                             f"'corridor-safe export')")
+            raise PolicyFileError(
+                self.path,
+                f"lacks the corridor_safe metadata {missing} (not written by 'corridor-safe export')",
+            )
         version = self.metadata["obs_spec_version"]
         if version != str(OBS_SPEC_VERSION):
-            raise PolicyFileError(self.path, f"was exported for observation spec version {version}, this "
-                                             f"corridor_safe encodes version {OBS_SPEC_VERSION}")
+            raise PolicyFileError(
+                self.path,
+                f"was exported for observation spec version {version}, this "
+                f"corridor_safe encodes version {OBS_SPEC_VERSION}",
+            )
         inputs = {i.name: i for i in self.session.get_inputs()}
         if tuple(i.name for i in self.session.get_inputs()) != INPUT_NAMES:
             raise PolicyFileError(self.path, f"has inputs {list(inputs)}, expected {list(INPUT_NAMES)}")
         for name, (dtype, rank, width) in _INPUT_TYPES.items():
             shape = inputs[name].shape
             if inputs[name].type != dtype or len(shape) != rank or (width is not None and shape[-1] != width):
-                raise PolicyFileError(self.path, f"input {name!r} is {inputs[name].type} {shape}, expected "
-                                                 f"{dtype} of rank {rank}" + (f" ending in {width}" if width else ""))
+                raise PolicyFileError(
+                    self.path,
+                    f"input {name!r} is {inputs[name].type} {shape}, expected "
+                    f"{dtype} of rank {rank}" + (f" ending in {width}" if width else ""),
+                )
             if isinstance(shape[0], int) or (name.startswith("object") and isinstance(shape[1], int)):
-                raise PolicyFileError(self.path, f"input {name!r} has fixed dims {shape}; the batch and object "
-                                                 f"axes must be symbolic")
+                raise PolicyFileError(
+                    self.path,
+                    f"input {name!r} has fixed dims {shape}; the batch and object axes must be symbolic",
+                )
         outputs = tuple(o.name for o in self.session.get_outputs())
         if outputs != OUTPUT_NAMES:
             raise PolicyFileError(self.path, f"has outputs {list(outputs)}, expected {list(OUTPUT_NAMES)}")
 
     def _feed(self, obs: EncodedObservation) -> dict:
-        return {"self_state": np.ascontiguousarray(obs.self_state, np.float32),
-                "corridors": np.ascontiguousarray(obs.corridors, np.float32),
-                "corridor_valid": np.ascontiguousarray(obs.corridor_valid, bool),
-                "objects": np.ascontiguousarray(obs.objects, np.float32),
-                "object_valid": np.ascontiguousarray(obs.object_valid, bool)}
+        return {
+            "self_state": np.ascontiguousarray(obs.self_state, np.float32),
+            "corridors": np.ascontiguousarray(obs.corridors, np.float32),
+            "corridor_valid": np.ascontiguousarray(obs.corridor_valid, bool),
+            "objects": np.ascontiguousarray(obs.objects, np.float32),
+            "object_valid": np.ascontiguousarray(obs.object_valid, bool),
+        }
 
     def outputs_batch(self, obs: EncodedObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(alpha, beta, action_mean), each (B, 3), for a flat batch of encoded observations."""

@@ -44,8 +44,10 @@ class CorridorParallelEnv(ParallelEnv[AgentID, ObsDict, np.ndarray]):
     def __init__(self, **kwargs: Any):
         num_uavs = kwargs.get("num_uavs", 12)
         if isinstance(num_uavs, (bool, np.bool_)) or not isinstance(num_uavs, (int, np.integer)):
-            raise ValueError(f"num_uavs must be a single int for the parallel facade (fixed possible_agents), "
-                             f"got {num_uavs!r}")
+            raise ValueError(
+                f"num_uavs must be a single int for the parallel facade (fixed possible_agents), "
+                f"got {num_uavs!r}"
+            )
         if kwargs.pop("num_envs", 1) != 1:
             raise ValueError("the parallel facade always uses num_envs=1")
         if kwargs.pop("autoreset", False):
@@ -62,14 +64,21 @@ class CorridorParallelEnv(ParallelEnv[AgentID, ObsDict, np.ndarray]):
         self.agents: list[AgentID] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         k = self.object_capacity
-        self._observation_spaces = {a: spaces.Dict({
-            "self_state": spaces.Box(-np.inf, np.inf, (SELF_DIM,), np.float32),
-            "corridors": spaces.Box(-np.inf, np.inf, (CORRIDOR_TOKENS, CORRIDOR_DIM), np.float32),
-            "corridor_valid": spaces.MultiBinary(CORRIDOR_TOKENS),
-            "objects": spaces.Box(-np.inf, np.inf, (k, OBJECT_DIM), np.float32),
-            "object_valid": spaces.MultiBinary(k),
-        }) for a in self.possible_agents}
-        self._action_spaces = {a: spaces.Box(0.0, 1.0, (ACTION_DIM,), np.float32) for a in self.possible_agents}
+        self._observation_spaces = {
+            a: spaces.Dict(
+                {
+                    "self_state": spaces.Box(-np.inf, np.inf, (SELF_DIM,), np.float32),
+                    "corridors": spaces.Box(-np.inf, np.inf, (CORRIDOR_TOKENS, CORRIDOR_DIM), np.float32),
+                    "corridor_valid": spaces.MultiBinary(CORRIDOR_TOKENS),
+                    "objects": spaces.Box(-np.inf, np.inf, (k, OBJECT_DIM), np.float32),
+                    "object_valid": spaces.MultiBinary(k),
+                }
+            )
+            for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: spaces.Box(0.0, 1.0, (ACTION_DIM,), np.float32) for a in self.possible_agents
+        }
         self._seed_stream: np.random.SeedSequence | None = None
 
     # ------------------------------------------------------------------ spaces
@@ -82,8 +91,9 @@ class CorridorParallelEnv(ParallelEnv[AgentID, ObsDict, np.ndarray]):
         return self._action_spaces[agent]
 
     # ------------------------------------------------------------------ episodes
-    def reset(self, seed: int | None = None,
-              options: dict | None = None) -> tuple[dict[AgentID, ObsDict], dict[AgentID, dict]]:
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[AgentID, ObsDict], dict[AgentID, dict]]:
         """Start a new episode; returns observations and infos of every agent in it.  ``options`` is unused."""
         if seed is not None:
             self._seed_stream = np.random.SeedSequence(seed)
@@ -99,9 +109,15 @@ class CorridorParallelEnv(ParallelEnv[AgentID, ObsDict, np.ndarray]):
         observations = self._observations(encoded, self.agents)
         return observations, self._infos(self.agents)
 
-    def step(self, actions: dict[AgentID, np.ndarray]) -> tuple[
-            dict[AgentID, ObsDict], dict[AgentID, float], dict[AgentID, bool], dict[AgentID, bool],
-            dict[AgentID, dict]]:
+    def step(
+        self, actions: dict[AgentID, np.ndarray]
+    ) -> tuple[
+        dict[AgentID, ObsDict],
+        dict[AgentID, float],
+        dict[AgentID, bool],
+        dict[AgentID, bool],
+        dict[AgentID, dict],
+    ]:
         """Advance one control period (``scenario.dt`` s) with Beta-domain actions keyed by agent.
 
         Live agents missing from ``actions`` get a zero acceleration; actions of agents no longer in the

@@ -96,9 +96,10 @@ import math
 import re
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -107,26 +108,46 @@ from .env import policy_action_to_local_accel
 from .errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
 from .geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
 from .kinematics import clip_norm, dot3
-from .observation import (EncodedObservation, corridor_token_slots, encode_corridors, encode_self, nearest_first,
-                          object_features, select_sensed)
+from .observation import (
+    EncodedObservation,
+    corridor_token_slots,
+    encode_corridors,
+    encode_self,
+    nearest_first,
+    object_features,
+    select_sensed,
+)
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 if TYPE_CHECKING:  # the shield is imported lazily at run time
     from .shields import CBFShield
 
 __all__ = [
-    "POSITION_LIMIT", "SPEED_LIMIT", "MODES", "ASSETS_DIR", "MANIFEST",
-    "FlightObservation", "encode_flight", "sensed_objects",
-    "ActorContext", "Actor", "BetaActor", "ScriptedActor",
-    "SafeAction", "SafePolicy", "register_actor_loader", "shipped_models", "braking_command",
+    "POSITION_LIMIT",
+    "SPEED_LIMIT",
+    "MODES",
+    "ASSETS_DIR",
+    "MANIFEST",
+    "FlightObservation",
+    "encode_flight",
+    "sensed_objects",
+    "ActorContext",
+    "Actor",
+    "BetaActor",
+    "ScriptedActor",
+    "SafeAction",
+    "SafePolicy",
+    "register_actor_loader",
+    "shipped_models",
+    "braking_command",
 ]
 
-POSITION_LIMIT = 1.0e6   # m: |coordinate| beyond this is a sensor or data fault
-SPEED_LIMIT = 1.0e3      # m/s: speeds beyond this are a sensor fault
+POSITION_LIMIT = 1.0e6  # m: |coordinate| beyond this is a sensor or data fault
+SPEED_LIMIT = 1.0e3  # m/s: speeds beyond this are a sensor fault
 MODES = ("strict", "fail_safe")
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
-_NOMINAL_TOL = 1e-9      # relative slack on the a_max ball when checking the shield's output
-_BETA_TOL = 1e-6         # Beta actions may exceed [0, 1] by this much (rounding); clipped
+_NOMINAL_TOL = 1e-9  # relative slack on the a_max ball when checking the shield's output
+_BETA_TOL = 1e-6  # Beta actions may exceed [0, 1] by this much (rounding); clipped
 
 
 # =========================================================================== the flight-software view
@@ -148,7 +169,7 @@ class FlightObservation:
     objects_velocity: Any = field(default_factory=lambda: np.zeros((0, 3)))
     objects_cooperative: Any = field(default_factory=lambda: np.zeros(0, bool))
 
-    def validate(self) -> "FlightObservation":
+    def validate(self) -> FlightObservation:
         """Check the input contract; return a normalised copy (float64 / bool numpy arrays, ``route`` a
         :class:`Route`, ``corridor_index`` an int).  Raises :class:`ObservationError` naming the field."""
         return _validate(self)[0]
@@ -174,7 +195,9 @@ class _RouteInfo:
         tokens = self._tokens.get(k)
         if tokens is None:
             index, valid = corridor_token_slots(k, len(self.route))
-            tokens = encode_corridors(self.arrays.origin[0, k], self.arrays.rotation[0, k], self.params[index], valid)
+            tokens = encode_corridors(
+                self.arrays.origin[0, k], self.arrays.rotation[0, k], self.params[index], valid
+            )
             for a in tokens:
                 a.setflags(write=False)
             self._tokens[k] = tokens
@@ -206,7 +229,9 @@ def _numeric(name: str, value) -> np.ndarray:
     except (TypeError, ValueError) as exc:  # ragged nested lists and the like
         raise ObservationError(name, f"is not a numeric array ({exc})") from None
     if arr.dtype.kind not in "biuf":
-        raise ObservationError(name, f"must hold real numbers, got dtype {arr.dtype} ({type(value).__name__})")
+        raise ObservationError(
+            name, f"must hold real numbers, got dtype {arr.dtype} ({type(value).__name__})"
+        )
     return arr.astype(float, copy=False)
 
 
@@ -230,7 +255,9 @@ def _vector3(name: str, value, limit: float, unit: str, speed: bool = False) -> 
     if not size <= limit:
         _check_finite(name, arr, rows=False)
         what = "speed" if speed else "coordinate"
-        raise ObservationError(name, f"{what} {size:.3g} {unit} is beyond the plausibility limit {limit:.0e} {unit}")
+        raise ObservationError(
+            name, f"{what} {size:.3g} {unit} is beyond the plausibility limit {limit:.0e} {unit}"
+        )
     return arr
 
 
@@ -249,11 +276,14 @@ def _rows3(name: str, value, k: int | None, limit: float, speed: bool = False) -
         beyond = np.any(np.abs(arr) > limit, axis=1)  # checked first: no overflow in the squares
         if speed:
             tame = np.where(beyond[:, None], 0.0, arr)
-            beyond |= np.einsum("ij,ij->i", tame, tame) > limit ** 2
+            beyond |= np.einsum("ij,ij->i", tame, tame) > limit**2
         if beyond.any():
             i = int(np.flatnonzero(beyond)[0])
-            what = f"speed beyond the plausibility limit {limit:.0e} m/s" if speed else \
-                f"coordinate beyond the plausibility limit +-{limit:.0e} m"
+            what = (
+                f"speed beyond the plausibility limit {limit:.0e} m/s"
+                if speed
+                else f"coordinate beyond the plausibility limit +-{limit:.0e} m"
+            )
             raise ObservationError(f"{name}[{i}]", what)
     return arr
 
@@ -281,8 +311,9 @@ def _corridor_index(value, n: int) -> int:
         raise ObservationError("corridor_index", f"must be an integer, got {type(value).__name__} {value!r}")
     index = int(value)
     if not 0 <= index < n:
-        raise ObservationError("corridor_index", f"is {index} but the route has {n} corridor(s) "
-                                                 f"(valid: 0 to {n - 1})")
+        raise ObservationError(
+            "corridor_index", f"is {index} but the route has {n} corridor(s) (valid: 0 to {n - 1})"
+        )
     return index
 
 
@@ -316,8 +347,9 @@ def _validate_route(route) -> _RouteInfo:
     elif isinstance(route, (list, tuple)):
         corridors, given = route, None
     else:
-        raise ObservationError("route", f"expected a Route or a list of Cylinder/Torus corridors, got "
-                                        f"{type(route).__name__}")
+        raise ObservationError(
+            "route", f"expected a Route or a list of Cylinder/Torus corridors, got {type(route).__name__}"
+        )
     if not isinstance(corridors, (list, tuple)) or len(corridors) == 0:
         raise ObservationError("route", "is empty (at least the current corridor is needed)")
     prints = _route_fingerprint(corridors)
@@ -362,28 +394,36 @@ def _validate_corridor(k: int, c) -> None:
     # attributes were changed afterwards has a stale frame).
     for param in ("anchor", "end_center"):
         if np.max(np.abs(getattr(rebuilt, param))) > POSITION_LIMIT:
-            raise ObservationError(f"{name}.{param}", f"coordinate beyond the plausibility limit "
-                                                      f"+-{POSITION_LIMIT:.0e} m")
+            raise ObservationError(
+                f"{name}.{param}", f"coordinate beyond the plausibility limit +-{POSITION_LIMIT:.0e} m"
+            )
     for param in ("length", "radius"):
         if float(getattr(rebuilt, param, 0.0)) > POSITION_LIMIT:
             raise ObservationError(f"{name}.{param}", f"beyond the plausibility limit {POSITION_LIMIT:.0e} m")
     orientation = np.asarray(c.orientation, dtype=float)
     if not np.allclose(orientation, rebuilt.orientation, rtol=0.0, atol=1e-9):
-        raise ObservationError(f"{name}.orientation", f"is not a unit vector (|orientation| = "
-                                                      f"{np.linalg.norm(orientation):.6g})")
+        raise ObservationError(
+            f"{name}.orientation", f"is not a unit vector (|orientation| = {np.linalg.norm(orientation):.6g})"
+        )
     try:
         tube = float(c.tube_radius)
     except (TypeError, ValueError, AttributeError) as exc:
         raise ObservationError(f"{name}.radius", f"tube radius is malformed ({exc})") from None
     if tube != rebuilt.radius:
-        raise ObservationError(f"{name}.radius", f"radius {rebuilt.radius} and tube_radius {c.tube_radius} "
-                                                 f"disagree")
-    same = (np.allclose(c.frame.rotation, rebuilt.frame.rotation, rtol=0.0, atol=1e-9)
-            and np.allclose(c.frame.origin, rebuilt.frame.origin, rtol=0.0, atol=1e-9)
-            and np.allclose(corridor_params(c), corridor_params(rebuilt), rtol=1e-12, atol=1e-9))
+        raise ObservationError(
+            f"{name}.radius", f"radius {rebuilt.radius} and tube_radius {c.tube_radius} disagree"
+        )
+    same = (
+        np.allclose(c.frame.rotation, rebuilt.frame.rotation, rtol=0.0, atol=1e-9)
+        and np.allclose(c.frame.origin, rebuilt.frame.origin, rtol=0.0, atol=1e-9)
+        and np.allclose(corridor_params(c), corridor_params(rebuilt), rtol=1e-12, atol=1e-9)
+    )
     if not same:
-        raise ObservationError(name, "parameters disagree with the corridor's frame (was it modified after "
-                                     "construction? build corridors with the Cylinder/Torus constructors)")
+        raise ObservationError(
+            name,
+            "parameters disagree with the corridor's frame (was it modified after "
+            "construction? build corridors with the Cylinder/Torus constructors)",
+        )
 
 
 # =========================================================================== encoding
@@ -392,8 +432,8 @@ class _Prepared:
     encoded: EncodedObservation
     frame_origin: np.ndarray
     frame_rotation: np.ndarray
-    sensed: np.ndarray      # (S,) every sensed object, nearest first (indices into the observation)
-    to_model: int           # how many of them the model sees
+    sensed: np.ndarray  # (S,) every sensed object, nearest first (indices into the observation)
+    to_model: int  # how many of them the model sees
 
 
 def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, scenario: Scenario) -> _Prepared:
@@ -423,13 +463,15 @@ def _prepare(obs: FlightObservation, info: _RouteInfo, capacity: int | None, sce
     table[:n_obj, 7] = d2
     picked = table[rows]
     objects = object_features(picked[:, :3], picked[:, 3:7], np.sqrt(picked[:, 7]), obs.velocity, rot)
-    encoded = EncodedObservation(encode_self(obs.position, obs.velocity, origin, rot), corridors.copy(), cvalid.copy(),
-                                 objects, ok)  # (copies: an actor may write to its input, never to the cache)
+    encoded = EncodedObservation(
+        encode_self(obs.position, obs.velocity, origin, rot), corridors.copy(), cvalid.copy(), objects, ok
+    )  # (copies: an actor may write to its input, never to the cache)
     return _Prepared(encoded, origin, rot, sensed, to_model)
 
 
-def encode_flight(obs: FlightObservation, capacity: int | None = None,
-                  scenario: Scenario = DEFAULT_SCENARIO) -> EncodedObservation:
+def encode_flight(
+    obs: FlightObservation, capacity: int | None = None, scenario: Scenario = DEFAULT_SCENARIO
+) -> EncodedObservation:
     """The model input for one UAV (no batch dimensions), built from the flight-software view with the
     simulator's own encoder: frame of the current corridor, corridor tokens pre/cur/next/next2 with
     validity, sensed objects (within ``scenario.sensing_radius``) nearest first, the nearest ``capacity``
@@ -525,9 +567,14 @@ class ScriptedActor:
         obs = context.observation
         idx = context.sensed
         accel = self.controller.act_arrays(
-            obs.position[None, None], obs.velocity[None, None], context.route_arrays,
-            np.array([[obs.corridor_index]]), obs.objects_position[idx][None, None],
-            obs.objects_velocity[idx][None, None], np.ones((1, 1, len(idx)), bool))
+            obs.position[None, None],
+            obs.velocity[None, None],
+            context.route_arrays,
+            np.array([[obs.corridor_index]]),
+            obs.objects_position[idx][None, None],
+            obs.objects_velocity[idx][None, None],
+            np.ones((1, 1, len(idx)), bool),
+        )
         return accel[0, 0]
 
 
@@ -565,11 +612,12 @@ class SafeAction:
     @property
     def fault(self) -> str | None:
         """The faulty field ("velocity", "route[2].radius", "actor", ...) or None."""
-        return self.status[len("fault:"):] if self.status.startswith("fault:") else None
+        return self.status[len("fault:") :] if self.status.startswith("fault:") else None
 
 
 def _load_onnx(path: Path):
     from .onnx_actor import OnnxActor
+
     return OnnxActor(path)
 
 
@@ -614,9 +662,9 @@ def braking_command(velocity, accel_limit: float, dt: float = DEFAULT_SCENARIO.d
     scale = float(np.max(np.abs(v)))
     if scale == 0.0:
         return np.zeros(3)
-    unit = v / scale                       # scaled first: no overflow for huge finite speeds
+    unit = v / scale  # scaled first: no overflow for huge finite speeds
     length = float(np.sqrt(unit @ unit))
-    speed = scale * length                 # may be inf for absurd speeds: min() below still finite
+    speed = scale * length  # may be inf for absurd speeds: min() below still finite
     direction = unit / length
     return -direction * min(float(accel_limit), speed / dt)
 
@@ -626,6 +674,7 @@ def _shield_argument(shield):
     if shield != "default":
         return shield
     from .shields import CBFShield
+
     return CBFShield()
 
 
@@ -638,14 +687,23 @@ class SafePolicy:
     sensed).
     """
 
-    def __init__(self, actor, shield: "CBFShield | None" = None, mode: str = "strict",
-                 object_capacity: int | None = None):
+    def __init__(
+        self,
+        actor,
+        shield: CBFShield | None = None,
+        mode: str = "strict",
+        object_capacity: int | None = None,
+    ):
         if not callable(getattr(actor, "act", None)):
-            raise TypeError(f"actor must have act(encoded, context) (the Actor protocol), got {type(actor).__name__}")
+            raise TypeError(
+                f"actor must have act(encoded, context) (the Actor protocol), got {type(actor).__name__}"
+            )
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if shield is not None and not callable(getattr(shield, "filter", None)):
-            raise TypeError(f"shield must be a CBFShield (or None for no shield), got {type(shield).__name__}")
+            raise TypeError(
+                f"shield must be a CBFShield (or None for no shield), got {type(shield).__name__}"
+            )
         self.actor = actor
         self.shield = shield
         self.mode = mode
@@ -656,19 +714,21 @@ class SafePolicy:
             config = shield.config
         else:
             from .shields import ShieldConfig  # only for the braking authority of the fail-safe command
+
             config = ShieldConfig()
         self.scenario: Scenario = config.scenario
         self.braking_accel = float(config.accel_offset)  # h_a, inside the a_max ball
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def scripted(cls, shield: Any = "default", mode: str = "strict") -> "SafePolicy":
+    def scripted(cls, shield: Any = "default", mode: str = "strict") -> SafePolicy:
         """The scripted controller under the shield (``shield="default"``: ``CBFShield()``)."""
         return cls(ScriptedActor(), _shield_argument(shield), mode)
 
     @classmethod
-    def load(cls, path, shield: Any = "default", mode: str = "strict",
-             object_capacity: int | None = None) -> "SafePolicy":
+    def load(
+        cls, path, shield: Any = "default", mode: str = "strict", object_capacity: int | None = None
+    ) -> SafePolicy:
         """A policy from a model file (``.onnx``: :class:`~corridor_safe.onnx_actor.OnnxActor`), under
         ``CBFShield()`` unless ``shield`` is given (None: unshielded).
 
@@ -685,11 +745,12 @@ class SafePolicy:
             raise PolicyUnavailableError(
                 f"cannot load policy file {str(p)!r}: no loader for {p.suffix or 'suffix-less'!r} files "
                 f"(registered formats: {', '.join(sorted(_LOADERS))}). Export a checkpoint with "
-                f"'corridor-safe export', or use SafePolicy(actor, shield) with your own Actor.")
+                f"'corridor-safe export', or use SafePolicy(actor, shield) with your own Actor."
+            )
         return cls(loader(p), _shield_argument(shield), mode, object_capacity)
 
     @classmethod
-    def default(cls, shield: Any = "default", mode: str = "strict", precision: str = "int8") -> "SafePolicy":
+    def default(cls, shield: Any = "default", mode: str = "strict", precision: str = "int8") -> SafePolicy:
         """The shipped policy (``corridor_safe/assets/``, ``precision`` "int8" or "fp32") under the shield.
 
         Reads the manifest ``policy.json``, checks the model file's SHA-256 against it, then its metadata
@@ -701,8 +762,10 @@ class SafePolicy:
 
         models = shipped_models()
         if precision not in models:
-            raise PolicyFileError(ASSETS_DIR / MANIFEST, f"has no entry for precision {precision!r} "
-                                                         f"(shipped: {', '.join(models)})")
+            raise PolicyFileError(
+                ASSETS_DIR / MANIFEST,
+                f"has no entry for precision {precision!r} (shipped: {', '.join(models)})",
+            )
         file, digest = models[precision]
         actor = OnnxActor(file, expected_sha256=digest)
         return cls(actor, _shield_argument(shield), mode)
@@ -719,8 +782,9 @@ class SafePolicy:
                 raise
             return self._fault(observation, err.field, t0)
         prepared = _prepare(obs, info, self.object_capacity, self.scenario)
-        context = ActorContext(obs, info.arrays, prepared.frame_origin, prepared.frame_rotation, prepared.sensed,
-                               self.scenario)
+        context = ActorContext(
+            obs, info.arrays, prepared.frame_origin, prepared.frame_rotation, prepared.sensed, self.scenario
+        )
         t1 = time.perf_counter()
         encode_us = (t1 - t0) * 1e6
         counts = dict(objects_sensed=len(prepared.sensed), objects_to_model=prepared.to_model)
@@ -734,42 +798,103 @@ class SafePolicy:
         inference_us = (t2 - t1) * 1e6
         a_max = self.scenario.a_max
         if self.shield is None:
-            return SafeAction(clip_norm(nominal, a_max), nominal, False, 0.0, "no_shield", inference_us, 0.0,
-                              None, encode_us, **counts)
+            return SafeAction(
+                clip_norm(nominal, a_max),
+                nominal,
+                False,
+                0.0,
+                "no_shield",
+                inference_us,
+                0.0,
+                None,
+                encode_us,
+                **counts,
+            )
         idx = prepared.sensed
         obj_vel = obs.objects_velocity[idx]
         coop = obs.objects_cooperative[idx]
         try:
-            result = self.shield.filter(obs.position, obs.velocity, nominal, obs.route, obs.corridor_index,
-                                        obs.objects_position[idx], obj_vel, coop, _mobile_flags()(obj_vel, coop))
+            result = self.shield.filter(
+                obs.position,
+                obs.velocity,
+                nominal,
+                obs.route,
+                obs.corridor_index,
+                obs.objects_position[idx],
+                obj_vel,
+                coop,
+                _mobile_flags()(obj_vel, coop),
+            )
             accel = np.asarray(result.accel, dtype=float).reshape(-1)
-            if accel.shape != (3,) or not math.sqrt(accel @ accel) <= a_max * (1.0 + _NOMINAL_TOL):  # (NaN fails)
-                raise ShieldError(f"shield returned {accel.tolist()} (status {result.status!r}): not a finite "
-                                  f"acceleration within |a| <= a_max = {a_max}")
+            if accel.shape != (3,) or not math.sqrt(accel @ accel) <= a_max * (
+                1.0 + _NOMINAL_TOL
+            ):  # (NaN fails)
+                raise ShieldError(
+                    f"shield returned {accel.tolist()} (status {result.status!r}): not a finite "
+                    f"acceleration within |a| <= a_max = {a_max}"
+                )
         except Exception:
             if strict:
                 raise
-            return self._fault(observation, "shield", t0, nominal=nominal, encode_us=encode_us,
-                               inference_us=inference_us, **counts)
+            return self._fault(
+                observation,
+                "shield",
+                t0,
+                nominal=nominal,
+                encode_us=encode_us,
+                inference_us=inference_us,
+                **counts,
+            )
         shield_us = (time.perf_counter() - t2) * 1e6
-        return SafeAction(accel, nominal, bool(result.intervened), float(result.slack), str(result.status),
-                          inference_us, shield_us, bool(result.state_safe), encode_us, **counts,
-                          solve_us=float(getattr(result, "solve_us", 0.0)))
+        return SafeAction(
+            accel,
+            nominal,
+            bool(result.intervened),
+            float(result.slack),
+            str(result.status),
+            inference_us,
+            shield_us,
+            bool(result.state_safe),
+            encode_us,
+            **counts,
+            solve_us=float(getattr(result, "solve_us", 0.0)),
+        )
 
-    def _fault(self, observation, name: str, t0: float, nominal=None, encode_us: float | None = None,
-               inference_us: float = 0.0, objects_sensed: int = 0, objects_to_model: int = 0) -> SafeAction:
+    def _fault(
+        self,
+        observation,
+        name: str,
+        t0: float,
+        nominal=None,
+        encode_us: float | None = None,
+        inference_us: float = 0.0,
+        objects_sensed: int = 0,
+        objects_to_model: int = 0,
+    ) -> SafeAction:
         velocity = getattr(observation, "velocity", None)
         accel = braking_command(velocity, self.braking_accel, self.scenario.dt)
         if encode_us is None:
             encode_us = (time.perf_counter() - t0) * 1e6
-        return SafeAction(accel, np.zeros(3) if nominal is None else nominal, True, 0.0, f"fault:{name}",
-                          inference_us, 0.0, False, encode_us, objects_sensed, objects_to_model)
+        return SafeAction(
+            accel,
+            np.zeros(3) if nominal is None else nominal,
+            True,
+            0.0,
+            f"fault:{name}",
+            inference_us,
+            0.0,
+            False,
+            encode_us,
+            objects_sensed,
+            objects_to_model,
+        )
 
 
 @functools.cache
 def _mobile_flags():
     """:func:`corridor_safe.shields.mobile_flags` (the core does not import the shield at import time)."""
     from .shields import mobile_flags
+
     return mobile_flags
 
 

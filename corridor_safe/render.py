@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -69,13 +69,20 @@ class Recording:
     def counts(self, frame: int) -> dict[str, int]:
         """Number of UAVs flying, arrived, with an incident (collided or breached) and timed out."""
         st = self.status[frame]
-        return {"flying": int(np.sum(st == FLYING)), "arrived": int(np.sum(st == ARRIVED)),
-                "incidents": int(np.isin(st, INCIDENT_STATUSES).sum()),
-                "timed_out": int(np.sum(st == TIMED_OUT))}
+        return {
+            "flying": int(np.sum(st == FLYING)),
+            "arrived": int(np.sum(st == ARRIVED)),
+            "incidents": int(np.isin(st, INCIDENT_STATUSES).sum()),
+            "timed_out": int(np.sum(st == TIMED_OUT)),
+        }
 
 
-def record_episode(env: CorridorEnv, controller: Callable[[CorridorEnv], np.ndarray], env_index: int = 0,
-                   max_steps: int | None = None) -> Recording:
+def record_episode(
+    env: CorridorEnv,
+    controller: Callable[[CorridorEnv], np.ndarray],
+    env_index: int = 0,
+    max_steps: int | None = None,
+) -> Recording:
     """Step ``env`` with ``controller(env) -> (E, M, 3)`` global accelerations and record environment
     ``env_index`` until its episode is done (or ``max_steps`` steps).  ``env`` must already be reset and
     must not autoreset (the final frame would otherwise belong to the next episode).  The initial state is
@@ -91,7 +98,12 @@ def record_episode(env: CorridorEnv, controller: Callable[[CorridorEnv], np.ndar
         raise ValueError(f"max_steps must be >= 0 or None, got {max_steps}")
 
     e = env_index
-    pos, status, ncfo, steps = [env.pos[e].copy()], [env.status[e].copy()], [env.ncfo_pos[e].copy()], [int(env.t[e])]
+    pos, status, ncfo, steps = (
+        [env.pos[e].copy()],
+        [env.status[e].copy()],
+        [env.ncfo_pos[e].copy()],
+        [int(env.t[e])],
+    )
     done = not bool((env.status[e] == FLYING).any())
     n = 0
     while not done and (max_steps is None or n < max_steps):
@@ -104,9 +116,14 @@ def record_episode(env: CorridorEnv, controller: Callable[[CorridorEnv], np.ndar
         steps.append(int(env.t[e]))
         done = bool(result.episode_done[e])
     j = env.ncfo_pos.shape[1]
-    return Recording(route=route, pos=np.stack(pos), status=np.stack(status).astype(np.int8),
-                     ncfo_pos=np.stack(ncfo).reshape(len(ncfo), j, 3), ncfo_mobile=env.ncfo_mobile.copy(),
-                     steps=np.asarray(steps, np.int64))
+    return Recording(
+        route=route,
+        pos=np.stack(pos),
+        status=np.stack(status).astype(np.int8),
+        ncfo_pos=np.stack(ncfo).reshape(len(ncfo), j, 3),
+        ncfo_mobile=env.ncfo_mobile.copy(),
+        steps=np.asarray(steps, np.int64),
+    )
 
 
 # --------------------------------------------------------------------------- geometry -> surfaces
@@ -136,7 +153,9 @@ def tube_surface(corridor, n_around: int = 16, n_along: int | None = None):
         big_r = float(corridor.major_radius)
         phi = np.linspace(0.5 * math.pi - corridor.angle, 0.5 * math.pi, n_along)[:, None]
         ring = big_r + r * np.cos(theta)  # distance from the ring axis
-        local = np.stack(np.broadcast_arrays(ring * np.cos(phi), ring * np.sin(phi), r * np.sin(theta)), axis=-1)
+        local = np.stack(
+            np.broadcast_arrays(ring * np.cos(phi), ring * np.sin(phi), r * np.sin(theta)), axis=-1
+        )
     else:
         raise ValueError(f"unknown corridor kind {corridor.kind!r}")
     pts = corridor.frame.to_global(local)
@@ -176,11 +195,17 @@ def _auto_view(route: Route) -> tuple[float, float]:
 class _Scene:
     """A figure with the route drawn once and marker artists updated per frame."""
 
-    def __init__(self, rec: Recording, figsize=(8.0, 6.5), elev: float | None = None, azim: float | None = None,
-                 show_departed: bool = True):
+    def __init__(
+        self,
+        rec: Recording,
+        figsize=(8.0, 6.5),
+        elev: float | None = None,
+        azim: float | None = None,
+        show_departed: bool = True,
+    ):
+        import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3d projection)
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
-        import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3d projection)
 
         self.rec = rec
         self.show_departed = show_departed
@@ -195,15 +220,30 @@ class _Scene:
         route = rec.route
         for k, c in enumerate(route.corridors):
             x, y, z = tube_surface(c)
-            ax.plot_surface(x, y, z, color=TUBE_COLORS[c.kind], alpha=TUBE_ALPHA, linewidth=0.0,
-                            edgecolor="none", antialiased=True, shade=True, zorder=1)
+            ax.plot_surface(
+                x,
+                y,
+                z,
+                color=TUBE_COLORS[c.kind],
+                alpha=TUBE_ALPHA,
+                linewidth=0.0,
+                edgecolor="none",
+                antialiased=True,
+                shade=True,
+                zorder=1,
+            )
             # A sparse wireframe (a ring about every 2 m, 8 lines along) gives the tube its 3D shape.
-            rows = np.unique(np.linspace(0, x.shape[0] - 1, max(2, int(round(c.centerline_length / 2.0)) + 1))
-                             .round().astype(int))
+            rows = np.unique(
+                np.linspace(0, x.shape[0] - 1, max(2, int(round(c.centerline_length / 2.0)) + 1))
+                .round()
+                .astype(int)
+            )
             for r in rows:
                 ax.plot(x[r], y[r], z[r], color=TUBE_COLORS[c.kind], lw=0.5, alpha=0.35, zorder=1)
             for col in range(0, x.shape[1] - 1, max(1, (x.shape[1] - 1) // 8)):
-                ax.plot(x[:, col], y[:, col], z[:, col], color=TUBE_COLORS[c.kind], lw=0.5, alpha=0.35, zorder=1)
+                ax.plot(
+                    x[:, col], y[:, col], z[:, col], color=TUBE_COLORS[c.kind], lw=0.5, alpha=0.35, zorder=1
+                )
             # Start-plane circle of every corridor (= junction with the previous one) and the final end.
             ax.plot(x[0], y[0], z[0], color=JUNCTION_COLOR, lw=0.7, alpha=0.55, zorder=2)
             if k == len(route) - 1:
@@ -213,9 +253,20 @@ class _Scene:
             highs.append(pts.max(axis=0))
         cl = _centerline(route)
         for label, p in (("start", route[0].start_center), ("end", route[len(route) - 1].end_center)):
-            ax.text(p[0], p[1], p[2] + 1.2 * route[0].radius, label, fontsize=8, color=JUNCTION_COLOR,
-                    ha="center", va="bottom", zorder=6)
-        ax.plot(cl[:, 0], cl[:, 1], cl[:, 2], color=JUNCTION_COLOR, lw=0.6, ls=(0, (3, 3)), alpha=0.5, zorder=2)
+            ax.text(
+                p[0],
+                p[1],
+                p[2] + 1.2 * route[0].radius,
+                label,
+                fontsize=8,
+                color=JUNCTION_COLOR,
+                ha="center",
+                va="bottom",
+                zorder=6,
+            )
+        ax.plot(
+            cl[:, 0], cl[:, 1], cl[:, 2], color=JUNCTION_COLOR, lw=0.6, ls=(0, (3, 3)), alpha=0.5, zorder=2
+        )
 
         used = rec.status[0] != ABSENT
         bodies = [rec.pos[:, used].reshape(-1, 3), rec.ncfo_pos.reshape(-1, 3)]
@@ -238,6 +289,7 @@ class _Scene:
         ax.set_zlabel("z (m)", fontsize=8, labelpad=-2)
         ax.tick_params(labelsize=7, pad=0)
         from matplotlib.ticker import MaxNLocator
+
         for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
             axis.pane.set_alpha(0.25)
             axis.set_major_locator(MaxNLocator(5))
@@ -246,21 +298,38 @@ class _Scene:
             (line,) = ax.plot([], [], [], linestyle="none", zorder=5, **kw)
             return line
 
-        self.static = markers(marker="s", ms=6, color=STATIC_NCFO_COLOR, mec="#7a0000", mew=0.6,
-                              label="static NCFO")
-        self.mobile = markers(marker="^", ms=7, color=MOBILE_NCFO_COLOR, mec="#8a4b00", mew=0.6,
-                              label="mobile NCFO")
+        self.static = markers(
+            marker="s", ms=6, color=STATIC_NCFO_COLOR, mec="#7a0000", mew=0.6, label="static NCFO"
+        )
+        self.mobile = markers(
+            marker="^", ms=7, color=MOBILE_NCFO_COLOR, mec="#8a4b00", mew=0.6, label="mobile NCFO"
+        )
         self.arrived = markers(marker="o", ms=6, color=ARRIVED_COLOR, alpha=FADED_ALPHA, label="arrived")
-        self.incident = markers(marker="X", ms=8, color=INCIDENT_COLOR, mec="#5a0000", mew=0.5,
-                                alpha=0.8, label="collided / breached")
+        self.incident = markers(
+            marker="X",
+            ms=8,
+            color=INCIDENT_COLOR,
+            mec="#5a0000",
+            mew=0.5,
+            alpha=0.8,
+            label="collided / breached",
+        )
         self.timeout = markers(marker="o", ms=6, color=TIMEOUT_COLOR, alpha=FADED_ALPHA, label="timed out")
         self.flying = markers(marker="o", ms=6, color=UAV_COLOR, mec="#0a1f66", mew=0.6, label="UAV")
         self.title = self.fig.suptitle("", fontsize=11, y=0.985)
         handles = [self.flying, self.arrived, self.incident, self.static, self.mobile]
-        self.fig.legend(handles=handles, loc="upper left", fontsize=7, frameon=False, ncol=1,
-                        bbox_to_anchor=(0.01, 0.99))
-        self.artists = [self.static, self.mobile, self.arrived, self.incident, self.timeout, self.flying,
-                        self.title]
+        self.fig.legend(
+            handles=handles, loc="upper left", fontsize=7, frameon=False, ncol=1, bbox_to_anchor=(0.01, 0.99)
+        )
+        self.artists = [
+            self.static,
+            self.mobile,
+            self.arrived,
+            self.incident,
+            self.timeout,
+            self.flying,
+            self.title,
+        ]
 
     def draw_frame(self, i: int):
         rec = self.rec
@@ -278,8 +347,10 @@ class _Scene:
         put(self.static, npos[~rec.ncfo_mobile])
         put(self.mobile, npos[rec.ncfo_mobile])
         c = rec.counts(i)
-        text = (f"step {int(rec.steps[i])}  |  flying {c['flying']}  arrived {c['arrived']}  "
-                f"incidents {c['incidents']}")
+        text = (
+            f"step {int(rec.steps[i])}  |  flying {c['flying']}  arrived {c['arrived']}  "
+            f"incidents {c['incidents']}"
+        )
         if c["timed_out"]:
             text += f"  timed out {c['timed_out']}"
         self.title.set_text(f"{text}\nroute {rec.route.pattern}")
@@ -299,8 +370,16 @@ def _positive_int(name: str, value) -> int:
     return int(value)
 
 
-def write_animation(recording: Recording, out_path, fps: int = 8, stride: int = 1, dpi: int = 80,
-                    elev: float | None = None, azim: float | None = None, show_departed: bool = True) -> str:
+def write_animation(
+    recording: Recording,
+    out_path,
+    fps: int = 8,
+    stride: int = 1,
+    dpi: int = 80,
+    elev: float | None = None,
+    azim: float | None = None,
+    show_departed: bool = True,
+) -> str:
     """Animate ``recording`` to ``out_path`` (.gif via Pillow, or .mp4 via ffmpeg when it is installed).
 
     Every ``stride``-th frame is drawn (the last frame always is).  The file is written to a temporary
@@ -326,15 +405,29 @@ def write_animation(recording: Recording, out_path, fps: int = 8, stride: int = 
     if frames[-1] != recording.num_frames - 1:
         frames.append(recording.num_frames - 1)
     scene = _Scene(recording, elev=elev, azim=azim, show_departed=show_departed)
-    anim = animation.FuncAnimation(scene.fig, scene.draw_frame, frames=frames, init_func=lambda: scene.artists,
-                                   blit=False, repeat=False, cache_frame_data=False)
+    anim = animation.FuncAnimation(
+        scene.fig,
+        scene.draw_frame,
+        frames=frames,
+        init_func=lambda: scene.artists,
+        blit=False,
+        repeat=False,
+        cache_frame_data=False,
+    )
     with atomic_path(out_path) as tmp:
         anim.save(tmp, writer=writer, dpi=dpi)
     return os.fspath(out_path)
 
 
-def write_snapshot(recording: Recording, out_path, frame: int = -1, dpi: int = 100, elev: float | None = None,
-                   azim: float | None = None, show_departed: bool = True) -> str:
+def write_snapshot(
+    recording: Recording,
+    out_path,
+    frame: int = -1,
+    dpi: int = 100,
+    elev: float | None = None,
+    azim: float | None = None,
+    show_departed: bool = True,
+) -> str:
     """Draw one frame of ``recording`` (negative indices count from the end) to a PNG at ``out_path``,
     written atomically.  Returns the path written."""
     if os.path.splitext(os.fspath(out_path))[1].lower() != ".png":

@@ -17,26 +17,37 @@ import gc
 import time
 
 import numpy as np
+from corridor_safe.shields import CBFShield, mobile_flags
+from corridor_safe.shields.bench import record_views
 
 from corridor_safe.bench import cpu_name
 from corridor_safe.onnx_actor import OnnxActor
 from corridor_safe.policy import FlightObservation, SafePolicy, encode_flight
-from corridor_safe.shields import CBFShield, mobile_flags
-from corridor_safe.shields.bench import record_views
 
 __all__ = ["bench_act", "view_observation"]
 
 
 def view_observation(view: dict) -> FlightObservation:
     """The flight-software view of a recorded shield-bench view."""
-    return FlightObservation(view["pos"], view["vel"], view["route"], view["corridor"], view["obj_pos"],
-                             view["obj_vel"], view["coop"])
+    return FlightObservation(
+        view["pos"],
+        view["vel"],
+        view["route"],
+        view["corridor"],
+        view["obj_pos"],
+        view["obj_vel"],
+        view["coop"],
+    )
 
 
 def _stats(times_us: list[float]) -> dict:
     t = np.asarray(times_us)
-    return {"p50_us": float(np.percentile(t, 50)), "p99_us": float(np.percentile(t, 99)), "max_us": float(t.max()),
-            "mean_us": float(t.mean())}
+    return {
+        "p50_us": float(np.percentile(t, 50)),
+        "p99_us": float(np.percentile(t, 99)),
+        "max_us": float(t.max()),
+        "mean_us": float(t.mean()),
+    }
 
 
 def _timed(fn, items, calls: int, warmup: int = 50) -> list[float]:
@@ -55,8 +66,14 @@ def _timed(fn, items, calls: int, warmup: int = 50) -> list[float]:
     return out
 
 
-def bench_act(models: dict[str, str], objects=(0, 6, 20), calls: int = 10_000, views: int = 1000,
-              threads: int = 1, seed: int = 0) -> list[dict]:
+def bench_act(
+    models: dict[str, str],
+    objects=(0, 6, 20),
+    calls: int = 10_000,
+    views: int = 1000,
+    threads: int = 1,
+    seed: int = 0,
+) -> list[dict]:
     """One record per (target, precision, objects); ``models`` maps a precision label ("fp32", "int8") to
     an ONNX file."""
     actors = {label: OnnxActor(path, threads=threads) for label, path in models.items()}
@@ -64,11 +81,24 @@ def bench_act(models: dict[str, str], objects=(0, 6, 20), calls: int = 10_000, v
     for k in objects:
         sample = record_views(k, views, seed)
         observations = [view_observation(v) for v in sample]
-        base = {"objects": k, "calls": calls, "distinct_views": len(sample), "threads": threads, "cpu": cpu_name()}
+        base = {
+            "objects": k,
+            "calls": calls,
+            "distinct_views": len(sample),
+            "threads": threads,
+            "cpu": cpu_name(),
+        }
         for label, actor in actors.items():
             encoded = [encode_flight(o, actor.object_capacity) for o in observations]
-            records.append({"target": "actor", "precision": label, "model": str(actor.path),
-                            **_stats(_timed(actor.beta_action, encoded, calls)), **base})
+            records.append(
+                {
+                    "target": "actor",
+                    "precision": label,
+                    "model": str(actor.path),
+                    **_stats(_timed(actor.beta_action, encoded, calls)),
+                    **base,
+                }
+            )
         shield = CBFShield()
         policy = SafePolicy(next(iter(actors.values())), shield)
         nominals = [policy.act(o).nominal for o in observations]
@@ -76,13 +106,36 @@ def bench_act(models: dict[str, str], objects=(0, 6, 20), calls: int = 10_000, v
 
         def shield_call(item, shield=shield):
             o, a = item
-            shield.filter(o.position, o.velocity, a, o.route, o.corridor_index, o.objects_position, o.objects_velocity,
-                          o.objects_cooperative, mobile_flags(o.objects_velocity, o.objects_cooperative))
+            shield.filter(
+                o.position,
+                o.velocity,
+                a,
+                o.route,
+                o.corridor_index,
+                o.objects_position,
+                o.objects_velocity,
+                o.objects_cooperative,
+                mobile_flags(o.objects_velocity, o.objects_cooperative),
+            )
 
-        records.append({"target": "shield", "precision": "-", "model": "-", **_stats(_timed(shield_call, items, calls)),
-                        **base})
+        records.append(
+            {
+                "target": "shield",
+                "precision": "-",
+                "model": "-",
+                **_stats(_timed(shield_call, items, calls)),
+                **base,
+            }
+        )
         for label, actor in actors.items():
             policy = SafePolicy(actor, CBFShield())
-            records.append({"target": "act", "precision": label, "model": str(actor.path),
-                            **_stats(_timed(policy.act, observations, calls)), **base})
+            records.append(
+                {
+                    "target": "act",
+                    "precision": label,
+                    "model": str(actor.path),
+                    **_stats(_timed(policy.act, observations, calls)),
+                    **base,
+                }
+            )
     return records

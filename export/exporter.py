@@ -31,16 +31,23 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from corridor_safe.train.config import TrainConfig
+from corridor_safe.train.models import PolicyNet, make_model, to_tensors
 from torch import nn
 
 from corridor_safe.io import atomic_path
 from corridor_safe.observation import OBS_SPEC_VERSION, EncodedObservation
 from corridor_safe.onnx_actor import INPUT_NAMES, OUTPUT_NAMES
-from corridor_safe.train.config import TrainConfig
-from corridor_safe.train.models import PolicyNet, make_model, to_tensors
 
-__all__ = ["TrainedActor", "ActorGraph", "load_trained", "weights_sha256", "config_sha256", "export_onnx",
-           "torch_action_mean"]
+__all__ = [
+    "TrainedActor",
+    "ActorGraph",
+    "load_trained",
+    "weights_sha256",
+    "config_sha256",
+    "export_onnx",
+    "torch_action_mean",
+]
 
 OPSET = 20
 
@@ -53,10 +60,10 @@ class TrainedActor:
     config: TrainConfig
     source: Path
     iteration: int
-    agent_steps: int           # of the whole lineage: a warm-started run adds those of its init_from run
+    agent_steps: int  # of the whole lineage: a warm-started run adds those of its init_from run
     zeta: float
     curriculum_finished: bool  # here or in the run it was warm-started from
-    warm_start: str = ""       # "CHECKPOINT (iteration N)" of init_from, or ""
+    warm_start: str = ""  # "CHECKPOINT (iteration N)" of init_from, or ""
 
 
 def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActor:
@@ -70,7 +77,9 @@ def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActo
     if p.is_dir():
         p = p / CHECKPOINT
     if not p.is_file():
-        raise ValueError(f"{path}: no {CHECKPOINT} to export (give a training run directory or its {CHECKPOINT})")
+        raise ValueError(
+            f"{path}: no {CHECKPOINT} to export (give a training run directory or its {CHECKPOINT})"
+        )
     if p.resolve() in _chain:
         raise ValueError(f"{p}: its warm-start chain ({' -> '.join(map(str, _chain))}) comes back to it")
     state = load_checkpoint(p)
@@ -85,12 +94,15 @@ def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActo
         try:
             parent = load_trained(config.init_from, _chain + (p.resolve(),))
         except ValueError as exc:
-            raise ValueError(f"{p} was warm-started from {config.init_from}, which cannot be read: {exc}") from None
+            raise ValueError(
+                f"{p} was warm-started from {config.init_from}, which cannot be read: {exc}"
+            ) from None
         agent_steps += parent.agent_steps
         finished = finished or parent.curriculum_finished
         warm_start = f"{config.init_from} (iteration {parent.iteration})"
-    return TrainedActor(model, config, p, int(state["iteration"]), agent_steps, curriculum.zeta, finished,
-                        warm_start)
+    return TrainedActor(
+        model, config, p, int(state["iteration"]), agent_steps, curriculum.zeta, finished, warm_start
+    )
 
 
 def weights_sha256(model: nn.Module) -> str:
@@ -132,9 +144,14 @@ def torch_action_mean(model: PolicyNet, obs: EncodedObservation) -> np.ndarray:
 def _example_inputs(batch: int = 3, objects: int = 4):
     g = torch.Generator().manual_seed(0)
     valid = torch.ones(batch, objects, dtype=torch.bool)
-    valid[0, objects // 2:] = False
-    return (torch.randn(batch, 6, generator=g), torch.randn(batch, 4, 15, generator=g),
-            torch.tensor([[False, True, True, True]] * batch), torch.randn(batch, objects, 10, generator=g), valid)
+    valid[0, objects // 2 :] = False
+    return (
+        torch.randn(batch, 6, generator=g),
+        torch.randn(batch, 4, 15, generator=g),
+        torch.tensor([[False, True, True, True]] * batch),
+        torch.randn(batch, objects, 10, generator=g),
+        valid,
+    )
 
 
 def export_onnx(trained: TrainedActor, out: str | Path) -> dict:
@@ -144,17 +161,29 @@ def export_onnx(trained: TrainedActor, out: str | Path) -> dict:
     import onnx
 
     batch, objects = torch.export.Dim("batch", min=1), torch.export.Dim("objects", min=0)
-    dynamic = {"self_state": {0: batch}, "corridors": {0: batch}, "corridor_valid": {0: batch},
-               "objects": {0: batch, 1: objects}, "object_valid": {0: batch, 1: objects}}
+    dynamic = {
+        "self_state": {0: batch},
+        "corridors": {0: batch},
+        "corridor_valid": {0: batch},
+        "objects": {0: batch, 1: objects},
+        "object_valid": {0: batch, 1: objects},
+    }
     graph = ActorGraph(trained.model).eval()
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # "torchvision is not installed" notices
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(graph, _example_inputs(), input_names=list(INPUT_NAMES),
-                                    output_names=list(OUTPUT_NAMES), dynamic_shapes=dynamic, dynamo=True,
-                                    opset_version=OPSET, verbose=False)
-    from onnxscript.rewriter import ort_fusions
+        program = torch.onnx.export(
+            graph,
+            _example_inputs(),
+            input_names=list(INPUT_NAMES),
+            output_names=list(OUTPUT_NAMES),
+            dynamic_shapes=dynamic,
+            dynamo=True,
+            opset_version=OPSET,
+            verbose=False,
+        )
     import onnx_ir
+    from onnxscript.rewriter import ort_fusions
 
     fused, _ = ort_fusions.optimize_for_ort(program.model)
     proto = onnx_ir.to_proto(fused)

@@ -6,16 +6,19 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from corridor_safe.train.models import PolicyNet, to_tensors
 
 from corridor_safe.observation import trim_objects
 from corridor_safe.onnx_actor import OnnxActor
-from corridor_safe.train.models import PolicyNet, to_tensors
 
 from .observations import CLASSES, simulator_observations
 
 __all__ = ["parity_report"]
 
-def parity_report(model: PolicyNet, onnx_path, observations: int = 1200, batch: int = 64, seed: int = 0) -> dict:
+
+def parity_report(
+    model: PolicyNet, onnx_path, observations: int = 1200, batch: int = 64, seed: int = 0
+) -> dict:
     """Differences between torch and onnxruntime, each observation alone and in batches of ``batch``:
     ``max_abs_diff_mean``, the largest |difference| of the deterministic action (what is flown), and
     ``max_rel_diff_beta``, the largest |difference| / value of alpha and beta (which reach ~100, where one
@@ -32,14 +35,23 @@ def parity_report(model: PolicyNet, onnx_path, observations: int = 1200, batch: 
 
     with torch.no_grad():
         for start in range(0, n, batch):
-            part = trim_objects(obs[start:start + batch])
+            part = trim_objects(obs[start : start + batch])
             alpha, beta, _ = model(*to_tensors(part))
             ref_ab, ref_mean = torch.cat([alpha, beta], 1).numpy(), model.deterministic(alpha, beta).numpy()
             compare(ref_ab, ref_mean, actor.outputs_batch(part))
             for i in range(len(part.self_state)):
-                compare(ref_ab[i:i + 1], ref_mean[i:i + 1], actor.outputs_batch(trim_objects(part[i:i + 1])))
+                compare(
+                    ref_ab[i : i + 1], ref_mean[i : i + 1], actor.outputs_batch(trim_objects(part[i : i + 1]))
+                )
     counts = obs.object_valid.sum(axis=1)
-    return {"observations": n, "batch": batch, "max_objects": int(counts.max()),
-            "class_counts": {f"{lo}-{hi}" if hi < 10_000 else f">={lo}": int(((counts >= lo) & (counts <= hi)).sum())
-                             for lo, hi in CLASSES},
-            "max_abs_diff_mean": worst_mean, "max_rel_diff_beta": worst_rel}
+    return {
+        "observations": n,
+        "batch": batch,
+        "max_objects": int(counts.max()),
+        "class_counts": {
+            f"{lo}-{hi}" if hi < 10_000 else f">={lo}": int(((counts >= lo) & (counts <= hi)).sum())
+            for lo, hi in CLASSES
+        },
+        "max_abs_diff_mean": worst_mean,
+        "max_rel_diff_beta": worst_rel,
+    }

@@ -65,7 +65,9 @@ def _linear_layers(proto, weights: set[str] | None = None) -> list:
     """MatMul/Gemm nodes with an operand in ``weights`` (default: any initializer): the linear layers."""
     if weights is None:
         weights = {t.name for t in proto.graph.initializer}
-    return [n for n in proto.graph.node if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input)]
+    return [
+        n for n in proto.graph.node if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input)
+    ]
 
 
 def float_weight_linears(model) -> list[str]:
@@ -93,8 +95,14 @@ def _nodes_in_scopes(proto, scopes) -> list[str]:
     return names
 
 
-def calibration_observations(model: str | Path, episodes: int, uavs: int = 12, paths=("cttcttc", "cttcttcttc"),
-                             every: int = 5, seed: int = CALIBRATION_SEED) -> list[EncodedObservation]:
+def calibration_observations(
+    model: str | Path,
+    episodes: int,
+    uavs: int = 12,
+    paths=("cttcttc", "cttcttcttc"),
+    every: int = 5,
+    seed: int = CALIBRATION_SEED,
+) -> list[EncodedObservation]:
     """Flat batches of encoded observations seen while the fp32 policy ``model`` flies ``episodes``
     seeded episodes (4 static + 3 mobile NCFOs), one batch every ``every`` steps, objects trimmed."""
     actor = OnnxActor(model, warmup=1)
@@ -114,7 +122,9 @@ def calibration_observations(model: str | Path, episodes: int, uavs: int = 12, p
     return batches
 
 
-def action_error(reference: str | Path, candidate: str | Path, observations: int = 1000, seed: int = 2) -> dict:
+def action_error(
+    reference: str | Path, candidate: str | Path, observations: int = 1000, seed: int = 2
+) -> dict:
     """|difference| of the deterministic action (Beta domain, [0, 1]) between two ONNX actors on simulator
     observations, one call per observation (batch 1, as on board): p50 / p99 / max over observations of
     the largest component difference."""
@@ -122,10 +132,14 @@ def action_error(reference: str | Path, candidate: str | Path, observations: int
 
     obs = simulator_observations(observations, seed)
     a, b = OnnxActor(reference, warmup=1), OnnxActor(candidate, warmup=1)
-    singles = [trim_objects(obs[i:i + 1]) for i in range(len(obs.self_state))]
+    singles = [trim_objects(obs[i : i + 1]) for i in range(len(obs.self_state))]
     diffs = np.array([np.abs(a.action_mean_batch(x) - b.action_mean_batch(x)).max() for x in singles])
-    return {"observations": len(diffs), "p50": float(np.percentile(diffs, 50)), "p99": float(np.percentile(diffs, 99)),
-            "max": float(diffs.max())}
+    return {
+        "observations": len(diffs),
+        "p50": float(np.percentile(diffs, 50)),
+        "p99": float(np.percentile(diffs, 99)),
+        "max": float(diffs.max()),
+    }
 
 
 class _Reader:
@@ -138,17 +152,33 @@ class _Reader:
         obs = next(self._it, None)
         if obs is None:
             return None
-        arrays = (obs.self_state.astype(np.float32), obs.corridors.astype(np.float32), obs.corridor_valid,
-                  obs.objects.astype(np.float32), obs.object_valid)
+        arrays = (
+            obs.self_state.astype(np.float32),
+            obs.corridors.astype(np.float32),
+            obs.corridor_valid,
+            obs.objects.astype(np.float32),
+            obs.object_valid,
+        )
         return dict(zip(INPUT_NAMES, arrays))
 
 
-def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
-                   calibration_episodes: int = 20, float_scopes=FLOAT_SCOPES, reduce_range: bool = True) -> dict:
+def quantize_model(
+    model: str | Path,
+    out: str | Path,
+    method: str = "dynamic",
+    calibration_episodes: int = 20,
+    float_scopes=FLOAT_SCOPES,
+    reduce_range: bool = True,
+) -> dict:
     """Write the int8 version of the fp32 ONNX actor ``model`` to ``out`` (atomically); returns a summary
     (method, sizes, linear layers in all and kept in float, MatMulInteger count, action error vs fp32)."""
-    from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType, quantize_dynamic,
-                                          quantize_static)
+    from onnxruntime.quantization import (
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_dynamic,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     if method not in METHODS:
@@ -156,7 +186,9 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
     model = Path(model)
     source = OnnxActor(model, warmup=1)  # checks the file first: clear errors for wrong input
     if source.precision != "fp32":
-        raise ValueError(f"{model} is already quantized (precision {source.precision}); quantize the fp32 export")
+        raise ValueError(
+            f"{model} is already quantized (precision {source.precision}); quantize the fp32 export"
+        )
     fp32_proto = _load(model)
     keep_float = _nodes_in_scopes(fp32_proto, float_scopes)
     with tempfile.TemporaryDirectory() as tmp:
@@ -164,25 +196,53 @@ def quantize_model(model: str | Path, out: str | Path, method: str = "dynamic",
         quant_pre_process(str(model), str(pre), skip_symbolic_shape=False)
         raw = Path(tmp) / "int8.onnx"
         if method == "dynamic":
-            quantize_dynamic(str(pre), str(raw), per_channel=True, weight_type=QuantType.QInt8,
-                             op_types_to_quantize=["MatMul"], nodes_to_exclude=keep_float, reduce_range=reduce_range)
+            quantize_dynamic(
+                str(pre),
+                str(raw),
+                per_channel=True,
+                weight_type=QuantType.QInt8,
+                op_types_to_quantize=["MatMul"],
+                nodes_to_exclude=keep_float,
+                reduce_range=reduce_range,
+            )
         else:
             if calibration_episodes < 1:
                 raise ValueError("--calibration-episodes must be >= 1 for static quantization")
             reader = _Reader(calibration_observations(model, calibration_episodes))
-            quantize_static(str(pre), str(raw), reader, quant_format=QuantFormat.QDQ, per_channel=True,
-                            activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
-                            op_types_to_quantize=["MatMul", "Gemm"], calibrate_method=CalibrationMethod.MinMax,
-                            nodes_to_exclude=keep_float)
+            quantize_static(
+                str(pre),
+                str(raw),
+                reader,
+                quant_format=QuantFormat.QDQ,
+                per_channel=True,
+                activation_type=QuantType.QInt8,
+                weight_type=QuantType.QInt8,
+                op_types_to_quantize=["MatMul", "Gemm"],
+                calibrate_method=CalibrationMethod.MinMax,
+                nodes_to_exclude=keep_float,
+            )
         proto = _load(raw)
     ops = count_ops(proto)
     reduced = reduce_range and method == "dynamic"  # static QDQ keeps full-range weights
-    metadata = dict(source.metadata, precision=f"int8-{method}", float_layers=",".join(float_scopes),
-                    quantized_from=source.metadata.get("weights_sha256", ""), reduce_range=str(reduced).lower())
+    metadata = dict(
+        source.metadata,
+        precision=f"int8-{method}",
+        float_layers=",".join(float_scopes),
+        quantized_from=source.metadata.get("weights_sha256", ""),
+        reduce_range=str(reduced).lower(),
+    )
     set_metadata(proto, metadata)
     save_model(proto, out)
-    return {"method": method, "reduce_range": reduced, "model": str(model),
-            "out": str(out), "fp32_bytes": model.stat().st_size,
-            "int8_bytes": Path(out).stat().st_size, "weight_linears": len(_linear_layers(fp32_proto)),
-            "float_linears": len(float_weight_linears(proto)), "float_layers": list(float_scopes),
-            "MatMulInteger": ops.get("MatMulInteger", 0), "action_error_vs_fp32": action_error(model, out)}
+    return {
+        "method": method,
+        "reduce_range": reduced,
+        "model": str(model),
+        "out": str(out),
+        "fp32_bytes": model.stat().st_size,
+        "int8_bytes": Path(out).stat().st_size,
+        "weight_linears": len(_linear_layers(fp32_proto)),
+        "float_linears": len(float_weight_linears(proto)),
+        "float_layers": list(float_scopes),
+        "MatMulInteger": ops.get("MatMulInteger", 0),
+        "action_error_vs_fp32": action_error(model, out),
+    }

@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from corridor_safe.shields.bench import record_views
 
 from corridor_safe.bench import cpu_name, machine_speed
 from corridor_safe.onnx_actor import OnnxActor
 from corridor_safe.policy import encode_flight
-from corridor_safe.shields.bench import record_views
 from export.bench import view_observation
 
 
@@ -33,7 +33,9 @@ def main() -> None:
     rows = []
     for k in (0, 6, 20):
         encoded = [encode_flight(view_observation(v), None) for v in record_views(k, args.views, 0)]
-        diff = max(float(np.abs(actors["a"].beta_action(e) - actors["b"].beta_action(e)).max()) for e in encoded)
+        diff = max(
+            float(np.abs(actors["a"].beta_action(e) - actors["b"].beta_action(e)).max()) for e in encoded
+        )
         times = {"a": [], "b": []}
         for i in range(args.calls):
             e = encoded[i % len(encoded)]
@@ -43,13 +45,26 @@ def main() -> None:
                 times[name].append((time.perf_counter() - t0) * 1e6)
         for name, path in (("a", args.a), ("b", args.b)):
             t = np.asarray(times[name])
-            rows.append({"objects": k, "model": str(path), "p50_us": float(np.percentile(t, 50)),
-                         "p99_us": float(np.percentile(t, 99)), "max_action_diff": diff})
-            print(f"{k:2d} objects  {path.name:28s} p50 {rows[-1]['p50_us']:7.0f} us  p99 {rows[-1]['p99_us']:7.0f} us"
-                  f"  (max |action a - b| {diff:.2e})")
+            rows.append(
+                {
+                    "objects": k,
+                    "model": str(path),
+                    "p50_us": float(np.percentile(t, 50)),
+                    "p99_us": float(np.percentile(t, 99)),
+                    "max_action_diff": diff,
+                }
+            )
+            print(
+                f"{k:2d} objects  {path.name:28s} p50 {rows[-1]['p50_us']:7.0f} us  p99 {rows[-1]['p99_us']:7.0f} us"
+                f"  (max |action a - b| {diff:.2e})"
+            )
     if args.json:
-        args.json.write_text(json.dumps({"cpu": cpu_name(), "machine_speed": machine_speed(), "calls": args.calls,
-                                         "rows": rows}, indent=1))
+        args.json.write_text(
+            json.dumps(
+                {"cpu": cpu_name(), "machine_speed": machine_speed(), "calls": args.calls, "rows": rows},
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -16,10 +16,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from corridor_safe.bench import cpu_name, machine_speed
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.bench import record_views
+
+from corridor_safe.bench import cpu_name, machine_speed
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -28,15 +28,22 @@ def shield_at(rev: str, into: Path):
     """CBFShield class of the ``shields`` package at git revision ``rev``."""
     package = into / "shields_at_rev"
     package.mkdir()
-    names = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:shields"], cwd=REPO, check=True,
-                           capture_output=True, text=True).stdout.split()
+    names = subprocess.run(
+        ["git", "ls-tree", "--name-only", f"{rev}:shields"],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     for name in names:
         if name.endswith(".py"):
-            source = subprocess.run(["git", "show", f"{rev}:shields/{name}"], cwd=REPO, check=True,
-                                    capture_output=True, text=True).stdout
+            source = subprocess.run(
+                ["git", "show", f"{rev}:shields/{name}"], cwd=REPO, check=True, capture_output=True, text=True
+            ).stdout
             (package / name).write_text(source)
     sys.path.insert(0, str(into))
     from shields_at_rev import CBFShield as Earlier
+
     return Earlier
 
 
@@ -56,18 +63,37 @@ def main() -> None:
                 for v in views:
                     for name, shield in shields.items():
                         t0 = time.perf_counter()
-                        shield._filter_one(v["pos"], v["vel"], v["a_nom"], v["route_arrays"], 0, v["corridor"],
-                                           v["obj_pos"], v["obj_vel"], v["coop"], v["mobile"])
+                        shield._filter_one(
+                            v["pos"],
+                            v["vel"],
+                            v["a_nom"],
+                            v["route_arrays"],
+                            0,
+                            v["corridor"],
+                            v["obj_pos"],
+                            v["obj_vel"],
+                            v["coop"],
+                            v["mobile"],
+                        )
                         if rep:
                             times[name].append((time.perf_counter() - t0) * 1e6)
             for name, t in times.items():
                 p50, p99 = np.percentile(t, [50, 99])
-                records.append({"shield": name, "objects": k, "samples": len(t), "p50_us": round(p50),
-                                "p99_us": round(p99)})
+                records.append(
+                    {
+                        "shield": name,
+                        "objects": k,
+                        "samples": len(t),
+                        "p50_us": round(p50),
+                        "p99_us": round(p99),
+                    }
+                )
                 print(f"{name:>12}  {k:2d} objects  p50 {p50:7.0f} us  p99 {p99:7.0f} us")
     if args.json:
-        Path(args.json).write_text(json.dumps({"cpu": cpu_name(), "machine_speed": machine_speed(),
-                                               "results": records}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps({"cpu": cpu_name(), "machine_speed": machine_speed(), "results": records}, indent=2)
+            + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -18,16 +18,23 @@ def row(run: Path) -> str:
     cells = []
     for level in LEVELS:
         hit = reached.get(level)
-        cells.append(f"{hit['agent_steps'] / 1e6:.2f} M / {hit['seconds'] / 60:.0f} min" if hit else "not reached")
+        cells.append(
+            f"{hit['agent_steps'] / 1e6:.2f} M / {hit['seconds'] / 60:.0f} min" if hit else "not reached"
+        )
     rate = report["agent_steps"] / report["seconds"]
-    return (f"| {run.name} | " + " | ".join(cells) + f" | {report['final_zeta']:.1f} | "
-            f"{report['final_window_arrival_rate']:.3f} | {report['agent_steps'] / 1e6:.2f} M / "
-            f"{report['seconds'] / 60:.0f} min | {rate:.0f} |")
+    return (
+        f"| {run.name} | " + " | ".join(cells) + f" | {report['final_zeta']:.1f} | "
+        f"{report['final_window_arrival_rate']:.3f} | {report['agent_steps'] / 1e6:.2f} M / "
+        f"{report['seconds'] / 60:.0f} min | {rate:.0f} |"
+    )
 
 
 def main(runs: list[str]) -> None:
-    print("| run | " + " | ".join(f"to zeta {level}" for level in LEVELS)
-          + " | zeta reached | last-window arrival | total | agent-steps/s |")
+    print(
+        "| run | "
+        + " | ".join(f"to zeta {level}" for level in LEVELS)
+        + " | zeta reached | last-window arrival | total | agent-steps/s |"
+    )
     print("|" + "---|" * (len(LEVELS) + 5))
     for run in runs:
         print(row(Path(run)))

@@ -11,10 +11,10 @@ import argparse
 import json
 
 import numpy as np
+from corridor_safe.shields import STATUSES, CBFShield
 
 import corridor_safe.evaluation as evaluation
 from corridor_safe.cli import make_controller_factory
-from corridor_safe.shields import STATUSES, CBFShield
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 parser.add_argument("--controller", default="default")
@@ -24,7 +24,7 @@ parser.add_argument("--episodes", type=int, default=300, help="episodes of the t
 parser.add_argument("--start", type=int, required=True, help="first episode of the batch (a multiple of 50)")
 args = parser.parse_args()
 
-seeds = evaluation.episode_seeds(0, args.episodes)[args.start:args.start + 50]
+seeds = evaluation.episode_seeds(0, args.episodes)[args.start : args.start + 50]
 static_so_far = 0
 
 
@@ -34,20 +34,46 @@ def report_static_hits(env, step: evaluation.StepRecord) -> None:
         return
     static_so_far = step.hits.static
     for e, m in zip(*np.nonzero(step.event == evaluation.COLLIDED_NCFO)):  # every NCFO hit of this step
-        print(json.dumps({"episode": args.start + int(e), "episode_seed": int(seeds[e]), "uav": int(m),
-                          "t": int(env.t[e]), "status": STATUSES[int(step.shielded.status[e, m])],
-                          "speed": round(float(np.linalg.norm(step.vel[e, m])), 3),
-                          "ncfo_distance_before": np.linalg.norm(step.ncfo_pos[e] - step.pos[e, m], axis=-1).round(3).tolist(),
-                          "ncfo_speed": np.linalg.norm(step.ncfo_vel[e], axis=-1).round(3).tolist(),
-                          "ncfo_in_step_distance": evaluation.ncfo_in_step_distances(
-                              env, step.pos, step.vel, step.accel, step.ncfo_pos, step.ncfo_step, e, m).round(3).tolist(),
-                          "state_before": {"uav_pos": step.pos[e, m].tolist(), "uav_vel": step.vel[e, m].tolist(),
-                                           "accel": step.accel[e, m].tolist(), "ncfo_pos": step.ncfo_pos[e].tolist(),
-                                           "ncfo_step": step.ncfo_step[e].tolist()}}),
-              flush=True)
+        print(
+            json.dumps(
+                {
+                    "episode": args.start + int(e),
+                    "episode_seed": int(seeds[e]),
+                    "uav": int(m),
+                    "t": int(env.t[e]),
+                    "status": STATUSES[int(step.shielded.status[e, m])],
+                    "speed": round(float(np.linalg.norm(step.vel[e, m])), 3),
+                    "ncfo_distance_before": np.linalg.norm(step.ncfo_pos[e] - step.pos[e, m], axis=-1)
+                    .round(3)
+                    .tolist(),
+                    "ncfo_speed": np.linalg.norm(step.ncfo_vel[e], axis=-1).round(3).tolist(),
+                    "ncfo_in_step_distance": evaluation.ncfo_in_step_distances(
+                        env, step.pos, step.vel, step.accel, step.ncfo_pos, step.ncfo_step, e, m
+                    )
+                    .round(3)
+                    .tolist(),
+                    "state_before": {
+                        "uav_pos": step.pos[e, m].tolist(),
+                        "uav_vel": step.vel[e, m].tolist(),
+                        "accel": step.accel[e, m].tolist(),
+                        "ncfo_pos": step.ncfo_pos[e].tolist(),
+                        "ncfo_step": step.ncfo_step[e].tolist(),
+                    },
+                }
+            ),
+            flush=True,
+        )
 
 
-_, _, hits = evaluation.run_batch(make_controller_factory(args.controller, 0), seeds, CBFShield(),
-                                  on_step=report_static_hits, patterns=(args.path,), num_uavs=args.uavs,
-                                  static_ncfos=4, mobile_ncfos=3, incident_check="in_step")
+_, _, hits = evaluation.run_batch(
+    make_controller_factory(args.controller, 0),
+    seeds,
+    CBFShield(),
+    on_step=report_static_hits,
+    patterns=(args.path,),
+    num_uavs=args.uavs,
+    static_ncfos=4,
+    mobile_ncfos=3,
+    incident_check="in_step",
+)
 print(json.dumps({"batch_start": args.start, **hits.as_record()}))

@@ -5,12 +5,15 @@ nominals of the given scales (m/s^2; zero too).
 
     python reports/fuzz_shield_paths.py SEED CASES [SCALES]      e.g.  2 6000 0.1,0.3,3.0
 """
+
 import sys
 from pathlib import Path
+
 import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "safety"))
-from helpers import random_safe_state
 from corridor_safe.shields import CBFShield
+from helpers import random_safe_state
 
 SCALES = [float(x) for x in (sys.argv[3].split(",") if len(sys.argv) > 3 else ["0.1", "0.3", "3.0", "1e6"])]
 rng = np.random.default_rng(int(sys.argv[1]) if len(sys.argv) > 1 else 0)
@@ -34,18 +37,25 @@ for i in range(int(sys.argv[2]) if len(sys.argv) > 2 else 3000):
     else:
         obj_pos, obj_vel, coop = s["obj_pos"], s["obj_vel"], s["coop"]
     if kind == 5 and k:
-        obj_pos = obj_pos.copy(); obj_pos[0] = pos  # an object exactly at the UAV
+        obj_pos = obj_pos.copy()
+        obj_pos[0] = pos  # an object exactly at the UAV
     mobile = (rng.uniform(size=k) < 0.3) & ~coop
     scale = rng.choice(SCALES)
     a_nom = rng.normal(size=3) * scale
     if kind == 6:
-        a_nom = np.zeros(3); scale = 0.0
+        a_nom = np.zeros(3)
+        scale = 0.0
     a = compiled.filter(pos, vel, a_nom, s["route"], s["corridor"], obj_pos, obj_vel, coop, mobile)
     b = numpy_only.filter(pos, vel, a_nom, s["route"], s["corridor"], obj_pos, obj_vel, coop, mobile)
     tol = 1e-12 * max(1.0, float(np.abs(a_nom).max()))  # rounding scales with the nominal
-    same = a.status == b.status and a.rows == b.rows and np.max(np.abs(a.accel - b.accel)) <= tol \
-        and abs(a.slack - b.slack) <= tol and np.all(np.isfinite(a.accel)) \
+    same = (
+        a.status == b.status
+        and a.rows == b.rows
+        and np.max(np.abs(a.accel - b.accel)) <= tol
+        and abs(a.slack - b.slack) <= tol
+        and np.all(np.isfinite(a.accel))
         and np.linalg.norm(a.accel) <= compiled.config.scenario.a_max * (1.0 + 1e-9)
+    )
     if not same:
         mismatch += 1
         print("MISMATCH", i, kind, scale, a.rows, b.rows, a.status, b.status, a.accel, b.accel, flush=True)

@@ -1,17 +1,42 @@
 """Print the evaluation tables of reports/tables/*.json as Markdown (the figures quoted in closing notes).
 
-    python reports/summarize.py [PREFIX ...]      e.g. default-int8 scripted_shield
+python reports/summarize.py [PREFIX ...]      e.g. default-int8 scripted_shield
 """
 
 import json
 import sys
 from pathlib import Path
 
-COLUMNS = ("arrival_rate", "collisions_uav", "collisions_ncfo_static", "collisions_ncfo_mobile_avoidable",
-           "collisions_ncfo_mobile_unavoidable", "breaches", "timeouts", "mean_travel_time", "mean_speed",
-           "shield_intervention_rate", "shield_backup_rate", "shield_relaxed", "deadlocks")
-SHORT = ("arrival", "UAV-UAV", "static", "mobile avoid.", "mobile unavoid.", "breaches", "timeouts",
-         "travel s", "speed", "interv. rate", "backup rate", "relaxed", "deadlocks")
+COLUMNS = (
+    "arrival_rate",
+    "collisions_uav",
+    "collisions_ncfo_static",
+    "collisions_ncfo_mobile_avoidable",
+    "collisions_ncfo_mobile_unavoidable",
+    "breaches",
+    "timeouts",
+    "mean_travel_time",
+    "mean_speed",
+    "shield_intervention_rate",
+    "shield_backup_rate",
+    "shield_relaxed",
+    "deadlocks",
+)
+SHORT = (
+    "arrival",
+    "UAV-UAV",
+    "static",
+    "mobile avoid.",
+    "mobile unavoid.",
+    "breaches",
+    "timeouts",
+    "travel s",
+    "speed",
+    "interv. rate",
+    "backup rate",
+    "relaxed",
+    "deadlocks",
+)
 
 
 def main(prefixes: list[str]) -> None:

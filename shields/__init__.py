@@ -4,5 +4,13 @@ qpsolvers backends; its common path compiled (``COMPILED``: whether the extensio
 from .cbf import BACKUP_STATUSES, COMPILED, STATUSES, BatchShieldResult, CBFShield, ShieldResult
 from .constraints import ShieldConfig, mobile_flags
 
-__all__ = ["CBFShield", "ShieldConfig", "ShieldResult", "BatchShieldResult", "STATUSES", "BACKUP_STATUSES",
-           "mobile_flags", "COMPILED"]
+__all__ = [
+    "CBFShield",
+    "ShieldConfig",
+    "ShieldResult",
+    "BatchShieldResult",
+    "STATUSES",
+    "BACKUP_STATUSES",
+    "mobile_flags",
+    "COMPILED",
+]

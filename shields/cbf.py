@@ -32,14 +32,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.geometry import Route, RouteArrays, local_metrics, rotate_into
 from corridor_safe.env import GEOMETRY_TOL
+from corridor_safe.geometry import Route, RouteArrays, local_metrics, rotate_into
 from corridor_safe.kinematics import clip_norm, norm3, segment_min_distance, time_powers
 
-from .constraints import (CorridorShapes, ShieldConfig, corridor_rows, mobile_flags, object_rows,
-                          segment_closest_to_origin, stop_segment)
-from .qp import (CLOSED_FORM_TOL, INITIAL_POOL_ROWS, MAX_CANDIDATE_ROWS, SEARCH_STEPS, OsqpQP, QPProblem,
-                 QPSolution, solve_closed_form, solve_qpsolvers, solve_spec)
+from .constraints import (
+    CorridorShapes,
+    ShieldConfig,
+    corridor_rows,
+    mobile_flags,
+    object_rows,
+    segment_closest_to_origin,
+    stop_segment,
+)
+from .qp import (
+    CLOSED_FORM_TOL,
+    INITIAL_POOL_ROWS,
+    MAX_CANDIDATE_ROWS,
+    SEARCH_STEPS,
+    OsqpQP,
+    QPProblem,
+    QPSolution,
+    solve_closed_form,
+    solve_qpsolvers,
+    solve_spec,
+)
 
 try:  # the common path compiled (shields/_fast.c); without it the numpy code below does everything
     from . import _fast
@@ -54,8 +71,16 @@ __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES", "COMPIL
 OSQP_ROWS_AT_CONSTRUCTION = (32, 64, 128)  # 20 sensed objects make ~48 rows; 128 covers ~60 objects
 IN_STEP_SAMPLES = 9  # positions per step at which the re-check tests the route and the distances
 
-STATUSES = ("nominal", "solved_closed_form", "solved", "solved_polished", "relaxed", "backup_braking",
-            "backup_emergency", "recovery")
+STATUSES = (
+    "nominal",
+    "solved_closed_form",
+    "solved",
+    "solved_polished",
+    "relaxed",
+    "backup_braking",
+    "backup_emergency",
+    "recovery",
+)
 BACKUP_STATUSES = ("backup_braking", "backup_emergency")
 
 
@@ -68,9 +93,9 @@ class ShieldResult:
     intervened: bool
     slack: float
     status: str
-    state_safe: bool      # the current state was in the shield's safe set
-    rows: int             # constraint rows after pruning
-    solve_us: float       # time inside the QP solver(s) for this call, microseconds
+    state_safe: bool  # the current state was in the shield's safe set
+    rows: int  # constraint rows after pruning
+    solve_us: float  # time inside the QP solver(s) for this call, microseconds
 
     @property
     def backup(self) -> bool:
@@ -79,11 +104,11 @@ class ShieldResult:
 
 @dataclass
 class BatchShieldResult:
-    accel: np.ndarray          # (E, M, 3)
-    intervened: np.ndarray     # (E, M) bool
-    backup: np.ndarray         # (E, M) bool
-    slack: np.ndarray          # (E, M)
-    status: np.ndarray         # (E, M) index into STATUSES (-1 for UAVs not flying)
+    accel: np.ndarray  # (E, M, 3)
+    intervened: np.ndarray  # (E, M) bool
+    backup: np.ndarray  # (E, M) bool
+    slack: np.ndarray  # (E, M)
+    status: np.ndarray  # (E, M) index into STATUSES (-1 for UAVs not flying)
     solve_us: float = 0.0
     counts: dict = field(default_factory=dict)
 
@@ -91,10 +116,26 @@ class BatchShieldResult:
 def compiled_config(config: ShieldConfig, step_powers: np.ndarray) -> np.ndarray:
     """The configuration vector of the compiled path (the ``C_*`` slots of _fast.c, in order)."""
     s = config.scenario
-    header = [s.dt, s.a_max, s.v_max, config.v_cap, config.kappa, config.t_stop, config.accel_offset,
-              config.collision_distance, s.collision_distance, config.accept_tol, config.slack_weight,
-              GEOMETRY_TOL, MAX_CANDIDATE_ROWS, INITIAL_POOL_ROWS, SEARCH_STEPS, CLOSED_FORM_TOL,
-              len(step_powers), len(config.accel_normals)]
+    header = [
+        s.dt,
+        s.a_max,
+        s.v_max,
+        config.v_cap,
+        config.kappa,
+        config.t_stop,
+        config.accel_offset,
+        config.collision_distance,
+        s.collision_distance,
+        config.accept_tol,
+        config.slack_weight,
+        GEOMETRY_TOL,
+        MAX_CANDIDATE_ROWS,
+        INITIAL_POOL_ROWS,
+        SEARCH_STEPS,
+        CLOSED_FORM_TOL,
+        len(step_powers),
+        len(config.accel_normals),
+    ]
     return np.concatenate([header, config.accel_normals.ravel(), step_powers.ravel()])
 
 
@@ -105,8 +146,13 @@ class CBFShield:
     ``compiled``: run the common path (route check, rows, nominal test, closed form, re-check) in C when
     the extension is built; everything it does not answer, and ``compiled=False``, runs the numpy code."""
 
-    def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp", closed_form: bool = True,
-                 compiled: bool = True):
+    def __init__(
+        self,
+        config: ShieldConfig | None = None,
+        backend: str = "osqp",
+        closed_form: bool = True,
+        compiled: bool = True,
+    ):
         self.config = config or ShieldConfig()
         self.backend = backend
         self.closed_form = closed_form and backend != "cvxpy"
@@ -124,8 +170,19 @@ class CBFShield:
                 self._osqp_for(rows)
 
     # ------------------------------------------------------------------ problem
-    def build_problem(self, pos, vel, accel_nominal, ra: RouteArrays, env: int, corridor: int,
-                      obj_pos, obj_vel, cooperative, mobile) -> tuple[QPProblem, np.ndarray]:
+    def build_problem(
+        self,
+        pos,
+        vel,
+        accel_nominal,
+        ra: RouteArrays,
+        env: int,
+        corridor: int,
+        obj_pos,
+        obj_vel,
+        cooperative,
+        mobile,
+    ) -> tuple[QPProblem, np.ndarray]:
         """The pruned QP for one UAV, and the mask of its object rows (softened when relaxing)."""
         c = self.config
         g, h, _ = corridor_rows(pos, vel, ra, env, corridor, c, self._shapes)
@@ -154,7 +211,9 @@ class CBFShield:
         is_object = np.concatenate([np.zeros(n_accel, bool), is_object])
         # Rows are tightened by twice the acceptance tolerance, so a solution accepted within it still
         # satisfies the untightened rows exactly.
-        problem = QPProblem(np.asarray(accel_nominal, dtype=float), g, h - 2.0 * c.accept_tol, soft, c.slack_weight)
+        problem = QPProblem(
+            np.asarray(accel_nominal, dtype=float), g, h - 2.0 * c.accept_tol, soft, c.slack_weight
+        )
         return problem, is_object
 
     def _solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
@@ -194,17 +253,27 @@ class CBFShield:
             self._solver_s += time.perf_counter() - t0
             if sol is not None:
                 return sol, False
-        for polish in ((False, True) if self.backend == "osqp" else (False,)):
+        for polish in (False, True) if self.backend == "osqp" else (False,):
             sol = self._solve(problem, polish=polish)
             if sol.ok and problem.violation(sol.a, sol.sigma) <= tol:
                 return sol, polish
             if not sol.ok:  # infeasible or out of iterations: OSQP polishes only a solved problem, so a
-                break       # re-solve with polishing (same warm start, same rho) would end the same way
+                break  # re-solve with polishing (same warm start, same rho) would end the same way
         return None, False
 
     # ------------------------------------------------------------------ one UAV
-    def filter(self, pos, vel, accel_nominal, route: Route, corridor: int, obj_pos=None, obj_vel=None,
-               cooperative=None, mobile=None) -> ShieldResult:
+    def filter(
+        self,
+        pos,
+        vel,
+        accel_nominal,
+        route: Route,
+        corridor: int,
+        obj_pos=None,
+        obj_vel=None,
+        cooperative=None,
+        mobile=None,
+    ) -> ShieldResult:
         """Shield one UAV.  Global frame: pos (3,) m, vel (3,) m/s, accel_nominal (3,) m/s^2; ``route`` and
         the index of the current ``corridor``; sensed objects obj_pos, obj_vel (K, 3) flagged
         ``cooperative`` (UAVs running this shield) or ``mobile`` (moving non-cooperative objects)."""
@@ -216,8 +285,18 @@ class CBFShield:
         obj_vel = np.zeros((k, 3)) if obj_vel is None else as_float(obj_vel).reshape(k, 3)
         cooperative = np.zeros(k, bool) if cooperative is None else as_bool(cooperative).reshape(k)
         mobile = np.zeros(k, bool) if mobile is None else as_bool(mobile).reshape(k)
-        return self._filter_one(as_float(pos), as_float(vel), as_float(accel_nominal), ra, 0, int(corridor),
-                                obj_pos, obj_vel, cooperative, mobile)
+        return self._filter_one(
+            as_float(pos),
+            as_float(vel),
+            as_float(accel_nominal),
+            ra,
+            0,
+            int(corridor),
+            obj_pos,
+            obj_vel,
+            cooperative,
+            mobile,
+        )
 
     def _route_arrays(self, route: Route) -> RouteArrays:
         cached = self._route_cache.get(id(route))
@@ -231,44 +310,69 @@ class CBFShield:
     def _filter_one(self, pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
         if self.compiled:
             last = int(ra.n_corridors[env]) - 1
-            shapes = tuple(self._shapes(ra, env, k).packed for k in range(corridor, min(corridor + 3, last) + 1))
+            shapes = tuple(
+                self._shapes(ra, env, k).packed for k in range(corridor, min(corridor + 3, last) + 1)
+            )
             code, ax, ay, az, sigma, rows, solve_us = _fast.filter(
-                self._compiled_config, shapes, corridor + 3 >= last, pos, vel, a_nom, obj_pos, obj_vel,
-                cooperative, mobile)
+                self._compiled_config,
+                shapes,
+                corridor + 3 >= last,
+                pos,
+                vel,
+                a_nom,
+                obj_pos,
+                obj_vel,
+                cooperative,
+                mobile,
+            )
             if code == 0:
                 return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
             if code == 1:
-                return ShieldResult(np.array((ax, ay, az)), a_nom, True, sigma, "solved_closed_form", True, rows,
-                                    solve_us)
+                return ShieldResult(
+                    np.array((ax, ay, az)), a_nom, True, sigma, "solved_closed_form", True, rows, solve_us
+                )
             self.deferred += 1
         return self._filter_numpy(pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile)
 
     def _filter_numpy(self, pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
         c = self.config
         if not self._inside_route(pos[None], ra, env, corridor)[0]:
-            return ShieldResult(self._recovery(pos, vel, ra, env, corridor), a_nom, True, 0.0, "recovery",
-                                False, 0, 0.0)
-        problem, is_object = self.build_problem(pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel,
-                                                cooperative, mobile)
+            return ShieldResult(
+                self._recovery(pos, vel, ra, env, corridor), a_nom, True, 0.0, "recovery", False, 0, 0.0
+            )
+        problem, is_object = self.build_problem(
+            pos, vel, a_nom, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile
+        )
         rows = len(problem.h)
         if problem.violation(a_nom) <= 0.0:
             return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
         self._solver_s = 0.0
         sol, polished = self.solve_accepted(problem)
-        if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative):
-            status = ("solved_closed_form" if sol.status == "closed_form" else
-                      "solved_polished" if polished else "solved")
+        if sol is not None and self._recheck(
+            pos, vel, sol.a, ra, env, corridor, obj_pos, obj_vel, cooperative
+        ):
+            status = (
+                "solved_closed_form"
+                if sol.status == "closed_form"
+                else "solved_polished"
+                if polished
+                else "solved"
+            )
             return ShieldResult(sol.a, a_nom, True, sol.sigma, status, True, rows, self._solver_s * 1e6)
         if self.state_is_safe(pos, vel, ra, env, corridor, obj_pos, obj_vel, cooperative, mobile):
-            return ShieldResult(-c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, self._solver_s * 1e6)
+            return ShieldResult(
+                -c.kappa * vel, a_nom, True, 0.0, "backup_braking", True, rows, self._solver_s * 1e6
+            )
         # Already outside the safe set: the best escape that keeps the corridor rows, re-checked against
         # the route and the balls only (the predicted objects are what it escapes from).
-        relaxed = QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
-                            problem.slack_weight)
+        relaxed = QPProblem(
+            problem.a_nominal, problem.g, problem.h, problem.soft | is_object, problem.slack_weight
+        )
         sol, _ = self.solve_accepted(relaxed)
         us = self._solver_s * 1e6
-        if sol is not None and self._recheck(pos, vel, sol.a, ra, env, corridor, obj_pos[:0], obj_vel[:0],
-                                             cooperative[:0]):
+        if sol is not None and self._recheck(
+            pos, vel, sol.a, ra, env, corridor, obj_pos[:0], obj_vel[:0], cooperative[:0]
+        ):
             return ShieldResult(sol.a, a_nom, True, sol.sigma, "relaxed", False, rows, us)
         speed = float(np.linalg.norm(vel))
         brake = -vel / speed * min(c.accel_offset, speed / c.scenario.dt) if speed > 0.0 else np.zeros(3)
@@ -303,7 +407,9 @@ class CBFShield:
         last = int(ra.n_corridors[env]) - 1
         for k in range(corridor, min(corridor + 4, last + 1)):
             progress, span, wall = self._shapes(ra, env, k).span_and_wall(points)
-            inside |= (wall >= -GEOMETRY_TOL) & (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL)
+            inside |= (
+                (wall >= -GEOMETRY_TOL) & (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL)
+            )
             if inside.all():
                 return inside
         if corridor + 3 >= last:
@@ -338,8 +444,14 @@ class CBFShield:
         """Back toward the closest centre-line point of the current corridor, damping velocity."""
         rot = ra.rotation[env, corridor]
         local = rotate_into(pos - ra.origin[env, corridor], rot)
-        m = local_metrics(local, ra.kind[env, corridor], ra.length[env, corridor], ra.major_radius[env, corridor],
-                          ra.angle[env, corridor], ra.tube_radius[env, corridor])
+        m = local_metrics(
+            local,
+            ra.kind[env, corridor],
+            ra.length[env, corridor],
+            ra.major_radius[env, corridor],
+            ra.angle[env, corridor],
+            ra.tube_radius[env, corridor],
+        )
         toward = rot @ (m.closest_point - local)
         return clip_norm(0.3 * toward - 0.8 * vel, self.config.accel_offset)
 
@@ -362,8 +474,18 @@ class CBFShield:
             idx = index[e, m][valid[e, m]]
             obj_pos, obj_vel = body_pos[e, idx], body_vel[e, idx]
             coop = is_uav[idx]
-            r = self._filter_one(env.pos[e, m], env.vel[e, m], out[e, m], env.route_arrays, e,
-                                 int(env.corridor[e, m]), obj_pos, obj_vel, coop, mobile_flags(obj_vel, coop))
+            r = self._filter_one(
+                env.pos[e, m],
+                env.vel[e, m],
+                out[e, m],
+                env.route_arrays,
+                e,
+                int(env.corridor[e, m]),
+                obj_pos,
+                obj_vel,
+                coop,
+                mobile_flags(obj_vel, coop),
+            )
             out[e, m] = r.accel
             intervened[e, m], backup[e, m], slack[e, m] = r.intervened, r.backup, r.slack
             status[e, m] = STATUSES.index(r.status)

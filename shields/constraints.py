@@ -48,9 +48,18 @@ from corridor_safe.geometry import PARAM_END, TORUS, RouteArrays, span_and_wall_
 from corridor_safe.kinematics import dot3, norm3
 from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 
-__all__ = ["ShieldConfig", "mobile_flags", "ball_polytope", "stop_segment", "segment_closest_to_origin", "CorridorShape",
-           "corridor_shape", "CorridorShapes", "corridor_rows",
-           "object_rows"]
+__all__ = [
+    "ShieldConfig",
+    "mobile_flags",
+    "ball_polytope",
+    "stop_segment",
+    "segment_closest_to_origin",
+    "CorridorShape",
+    "corridor_shape",
+    "CorridorShapes",
+    "corridor_rows",
+    "object_rows",
+]
 
 
 def ball_polytope(faces: int) -> tuple[np.ndarray, float]:
@@ -81,16 +90,16 @@ class ShieldConfig:
     """Parameters of :class:`corridor_safe.shields.CBFShield` (SI units)."""
 
     scenario: Scenario = DEFAULT_SCENARIO
-    wall_margin: float = 0.1            # m kept from the tube wall
-    collision_margin: float = 0.05      # m added to the 0.4 m collision distance
-    sensing_guarantee: bool = True      # cap speed so stop segment + D fits in the sensing radius
-    sensing_margin: float = 0.1         # m of the sensing radius not relied upon
-    accel_faces: int = 14               # inner polytope of the |a| <= a_max ball (14 or 26 faces)
-    tube_facets: int = 16               # inscribed polygon of the tube cross-section
-    ring_facet_deg: float = 7.5         # half-spacing (deg) of the angular facets bounding a torus ring
-    slack_weight: float = 100.0         # cost of the slack on soft rows (1e4 stalls OSQP; same optimum)
-    eps: float = 1e-6                   # OSQP absolute and relative tolerance (rows are unit-normalised)
-    accept_tol: float = 1e-6            # rows must hold to this (m/s^2) after the solve
+    wall_margin: float = 0.1  # m kept from the tube wall
+    collision_margin: float = 0.05  # m added to the 0.4 m collision distance
+    sensing_guarantee: bool = True  # cap speed so stop segment + D fits in the sensing radius
+    sensing_margin: float = 0.1  # m of the sensing radius not relied upon
+    accel_faces: int = 14  # inner polytope of the |a| <= a_max ball (14 or 26 faces)
+    tube_facets: int = 16  # inscribed polygon of the tube cross-section
+    ring_facet_deg: float = 7.5  # half-spacing (deg) of the angular facets bounding a torus ring
+    slack_weight: float = 100.0  # cost of the slack on soft rows (1e4 stalls OSQP; same optimum)
+    eps: float = 1e-6  # OSQP absolute and relative tolerance (rows are unit-normalised)
+    accept_tol: float = 1e-6  # rows must hold to this (m/s^2) after the solve
     # Derived (filled in __post_init__).
     accel_normals: np.ndarray = field(init=False, repr=False)
     accel_offset: float = field(init=False)
@@ -107,8 +116,9 @@ class ShieldConfig:
             # v_cap dt + a_max dt^2 / 2 and its new stop segment reaches T_b v_cap beyond that, so
             # (dt + T_b) v_cap <= R_s - margin - D - a_max dt^2 / 2 keeps it >= D from the new segment.
             # With kappa = h_a / v_cap, T_b = v_cap / h_a - dt / 2:  v_cap^2 / h_a + v_cap dt / 2 = reach.
-            reach = (s.sensing_radius - self.sensing_margin - self.collision_distance
-                     - 0.5 * s.a_max * s.dt * s.dt)
+            reach = (
+                s.sensing_radius - self.sensing_margin - self.collision_distance - 0.5 * s.a_max * s.dt * s.dt
+            )
             half = 0.5 * s.dt
             v_cap = min(s.v_max, 0.5 * h_a * (-half + math.sqrt(half * half + 4.0 * reach / h_a)))
         else:
@@ -146,7 +156,7 @@ class ShieldConfig:
         if speed + s.a_max * s.dt <= self.v_cap:
             return None
         v_hat = vel / speed
-        bound = max(math.sqrt(self.v_cap ** 2 - s.a_max ** 2) - speed, -0.5 * self.accel_offset * s.dt)
+        bound = max(math.sqrt(self.v_cap**2 - s.a_max**2) - speed, -0.5 * self.accel_offset * s.dt)
         return v_hat * s.dt, bound
 
 
@@ -205,7 +215,7 @@ class CorridorShape:
     major_radius: float
     angle: float
     tube_radius: float
-    stretch: float             # arc length per distance on the inner side of a torus (1 for a cylinder)
+    stretch: float  # arc length per distance on the inner side of a torus (1 for a cylinder)
     start_center: np.ndarray
     start_tangent: np.ndarray
     end_center: np.ndarray
@@ -226,15 +236,32 @@ class CorridorShape:
         straight_g = np.zeros((0, 3)) if self.straight_g is None else self.straight_g
         straight_h = empty if self.straight_h is None else self.straight_h
         header = [self.kind, self.length, self.major_radius, self.angle, self.tube_radius, self.stretch]
-        return np.concatenate([header, self.origin, self.rotation.ravel(), self.start_center, self.start_tangent,
-                               self.end_center, self.end_tangent, [len(self.wall_h), len(cone_c0), len(straight_h)],
-                               self.wall_g.ravel(), self.wall_h, cone_c0, cone_k, straight_g.ravel(), straight_h])
+        return np.concatenate(
+            [
+                header,
+                self.origin,
+                self.rotation.ravel(),
+                self.start_center,
+                self.start_tangent,
+                self.end_center,
+                self.end_tangent,
+                [len(self.wall_h), len(cone_c0), len(straight_h)],
+                self.wall_g.ravel(),
+                self.wall_h,
+                cone_c0,
+                cone_k,
+                straight_g.ravel(),
+                straight_h,
+            ]
+        )
 
     def span_and_wall(self, points: np.ndarray):
         """(progress (n,), span length (scalar), wall distance (n,)) of global points (n, 3): the
         simulator's membership formulas (geometry.span_and_wall_one)."""
         x, y, z = self.rotation.T @ (points - self.origin).T
-        return span_and_wall_one(x, y, z, self.kind, self.length, self.major_radius, self.angle, self.tube_radius)
+        return span_and_wall_one(
+            x, y, z, self.kind, self.length, self.major_radius, self.angle, self.tube_radius
+        )
 
 
 def _tube_planes(origin, rot, config) -> tuple[np.ndarray, np.ndarray]:
@@ -253,9 +280,22 @@ def corridor_shape(ra: RouteArrays, env: int, k: int, config: ShieldConfig) -> C
     if kind != TORUS:
         wall_g, wall_h = _tube_planes(origin, rot, config)
         tangent = rot[:, 2]
-        return CorridorShape(kind, origin, rot, float(ra.length[env, k]), big_r, angle, float(ra.tube_radius[env, k]),
-                             1.0, origin - 0.5 * float(ra.length[env, k]) * tangent, tangent, end_center, tangent,
-                             wall_g, wall_h)
+        return CorridorShape(
+            kind,
+            origin,
+            rot,
+            float(ra.length[env, k]),
+            big_r,
+            angle,
+            float(ra.tube_radius[env, k]),
+            1.0,
+            origin - 0.5 * float(ra.length[env, k]) * tangent,
+            tangent,
+            end_center,
+            tangent,
+            wall_g,
+            wall_h,
+        )
     r_in = config.tube_inner_radius
     nf = config.tube_facets
     theta = 2.0 * np.pi * (np.arange(nf) + 0.5) / nf
@@ -269,16 +309,35 @@ def corridor_shape(ra: RouteArrays, env: int, k: int, config: ShieldConfig) -> C
     w = np.cos(phis)[:, None] * ex + np.sin(phis)[:, None] * ey  # (W, 3)
     # Outer half: al * (w . (q - origin) / cos(psi) - R) + be * ez . (q - origin) <= b.
     al, be = alpha[alpha > 0], beta[alpha > 0]
-    wall_g = (al[None, :, None] / math.cos(psi) * w[:, None, :] + be[None, :, None] * ez).reshape(-1, 3)  # (W F, 3)
+    wall_g = (al[None, :, None] / math.cos(psi) * w[:, None, :] + be[None, :, None] * ez).reshape(
+        -1, 3
+    )  # (W F, 3)
     wall_h = np.tile(b + al * big_r, len(w)) + wall_g @ origin
     # Inner half: cones rho < c0 + k z about the ring axis.
     al, be = alpha[alpha < 0], beta[alpha < 0]
     straight = np.column_stack([ey, ez, -ex])  # radial, ring axis, end tangent (the frame of the end plane)
     straight_g, straight_h = _tube_planes(end_center, straight, config)
     tube_radius = float(ra.tube_radius[env, k])
-    return CorridorShape(kind, origin, rot, 0.0, big_r, angle, tube_radius, big_r / (big_r - tube_radius), origin + rot @ np.array([big_r * math.cos(a0), big_r * math.sin(a0), 0.0]),
-                         rot @ np.array([-math.sin(a0), math.cos(a0), 0.0]), end_center, -ex, wall_g, wall_h,
-                         big_r - b / np.abs(al), be / np.abs(al), straight_g, straight_h)
+    return CorridorShape(
+        kind,
+        origin,
+        rot,
+        0.0,
+        big_r,
+        angle,
+        tube_radius,
+        big_r / (big_r - tube_radius),
+        origin + rot @ np.array([big_r * math.cos(a0), big_r * math.sin(a0), 0.0]),
+        rot @ np.array([-math.sin(a0), math.cos(a0), 0.0]),
+        end_center,
+        -ex,
+        wall_g,
+        wall_h,
+        big_r - b / np.abs(al),
+        be / np.abs(al),
+        straight_g,
+        straight_h,
+    )
 
 
 class CorridorShapes:
@@ -323,17 +382,24 @@ def _torus_inner_rows(q0, c, shape: CorridorShape, segment):
     samples = segment[0] + _SEGMENT_FRACTIONS[:, None] * (segment[1] - segment[0]) - shape.origin  # (9, 3)
     sx, sy, sz = ring_axes @ samples.T
     rho = np.hypot(sx, sy)
-    closest = np.argmin(rho[:, None] - k[None, :] * sz[:, None], axis=0)                 # (F,)
+    closest = np.argmin(rho[:, None] - k[None, :] * sz[:, None], axis=0)  # (F,)
     u = (sx[closest, None] * ex + sy[closest, None] * ey) / np.maximum(rho[closest], 1e-9)[:, None]
-    normal = u - k[:, None] * ez                                                           # (F, 3)
+    normal = u - k[:, None] * ez  # (F, 3)
     # row: -(normal . (q0 + c a)) <= -c0   (relative to the ring centre)
     g = (-c[:, None, None] * normal[None]).reshape(-1, 3)
     h = ((q0 - shape.origin) @ normal.T - c0[None, :]).reshape(-1)
     return g, h
 
 
-def corridor_rows(pos, vel, ra: RouteArrays, env: int, corridor: int, config: ShieldConfig,
-                  shapes: CorridorShapes | None = None):
+def corridor_rows(
+    pos,
+    vel,
+    ra: RouteArrays,
+    env: int,
+    corridor: int,
+    config: ShieldConfig,
+    shapes: CorridorShapes | None = None,
+):
     """Rows keeping the next position and next stop point inside the route (global frame).
 
     The convex set is the intersection of the convex approximations of every corridor the next stop
@@ -425,16 +491,17 @@ def object_rows(pos, vel, obj_pos, obj_vel, cooperative, mobile, config: ShieldC
     degenerate = dist <= 1e-9
     if degenerate.any():  # the segment passes through the object: away from it, else a fixed direction
         gap = np.sqrt((rel_p * rel_p).sum(1))
-        n[degenerate] = np.where((gap > 1e-9)[:, None], rel_p / np.maximum(gap, 1e-9)[:, None],
-                                 np.array([1.0, 0.0, 0.0]))[degenerate]
+        n[degenerate] = np.where(
+            (gap > 1e-9)[:, None], rel_p / np.maximum(gap, 1e-9)[:, None], np.array([1.0, 0.0, 0.0])
+        )[degenerate]
     # One row per point of the next state (next position, next stop point: coefficient c of a, time t):
     # the relative point under the pair's backup, q = rel_p + rel_v t - c kappa w (w: the UAV's own
     # velocity for a mobile NCFO, else rel_v), and the UAV's deviation delta = a + kappa v covers
     # ``share`` of the remaining margin:  -c n . a <= share (n . q - d) + c kappa n . v.
-    c = np.array(config.point_coefficients)[:, None]         # (2, 1)
-    t = np.array([dt, dt + config.t_stop])[:, None]           # (2, 1)
+    c = np.array(config.point_coefficients)[:, None]  # (2, 1)
+    t = np.array([dt, dt + config.t_stop])[:, None]  # (2, 1)
     n_rel_v, n_vel = (n * rel_v).sum(1), n @ vel
     n_w = np.where(mobile, n_vel, n_rel_v)
     h = share * ((n * rel_p).sum(1) + t * n_rel_v - c * kappa * n_w - d) + c * kappa * n_vel  # (2, K)
-    g = (-c[:, :, None] * n[None]).reshape(-1, 3)                                            # (2K, 3)
+    g = (-c[:, :, None] * n[None]).reshape(-1, 3)  # (2K, 3)
     return g, h.reshape(-1), np.concatenate([mobile, mobile])

@@ -22,19 +22,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QPProblem", "QPSolution", "solve_closed_form", "OsqpQP", "solve_spec", "solve_qpsolvers",
-           "c_stdout_silenced"]
+__all__ = [
+    "QPProblem",
+    "QPSolution",
+    "solve_closed_form",
+    "OsqpQP",
+    "solve_spec",
+    "solve_qpsolvers",
+    "c_stdout_silenced",
+]
 
 
-RHO_INITIAL = 0.1  # OSQP's ADMM step size at the start of every solve (OSQP's default; it adapts within a solve)
+RHO_INITIAL = (
+    0.1  # OSQP's ADMM step size at the start of every solve (OSQP's default; it adapts within a solve)
+)
 
 
 @dataclass
 class QPProblem:
-    a_nominal: np.ndarray     # (3,)
-    g: np.ndarray             # (n, 3)
-    h: np.ndarray             # (n,)
-    soft: np.ndarray          # (n,) bool
+    a_nominal: np.ndarray  # (3,)
+    g: np.ndarray  # (n, 3)
+    h: np.ndarray  # (n,)
+    soft: np.ndarray  # (n,) bool
     slack_weight: float
 
     def violation(self, a: np.ndarray, sigma: float = 0.0) -> float:
@@ -52,12 +61,12 @@ class QPSolution:
 
 
 MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets (more go to the solver)
-INITIAL_POOL_ROWS = 6    # of them, rows violated by the nominal (the rest: rows its candidates violate)
-SEARCH_STEPS = 6         # local-search steps after the enumeration (each adds the most violated row)
-CLOSED_FORM_TOL = 1e-9    # largest residual of a row the closed form accepts at its optimum
+INITIAL_POOL_ROWS = 6  # of them, rows violated by the nominal (the rest: rows its candidates violate)
+SEARCH_STEPS = 6  # local-search steps after the enumeration (each adds the most violated row)
+CLOSED_FORM_TOL = 1e-9  # largest residual of a row the closed form accepts at its optimum
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _subsets(n: int, k: int) -> np.ndarray:
     """All k-subsets of range(n) as columns of a (k, C(n, k)) index array."""
     return np.array(list(itertools.combinations(range(n), k)), dtype=np.intp).reshape(-1, k).T
@@ -77,18 +86,21 @@ def _multipliers(gram: np.ndarray, excess: np.ndarray, sets: np.ndarray) -> tupl
         a, b, d = gram[i, i], gram[j, j], gram[i, j]
         det = a * b - d * d
         regular = det > 1e-9
-        mu = np.array([b * excess[i] - d * excess[j], a * excess[j] - d * excess[i]]) / np.where(regular, det, 1.0)
+        mu = np.array([b * excess[i] - d * excess[j], a * excess[j] - d * excess[i]]) / np.where(
+            regular, det, 1.0
+        )
         return mu, regular
     i, j, k = sets
     a, b, c = gram[i, i], gram[j, j], gram[k, k]
     d, e, f = gram[i, j], gram[i, k], gram[j, k]
-    c11, c12, c13 = b * c - f * f, e * f - d * c, d * f - b * e   # cofactors (symmetric)
+    c11, c12, c13 = b * c - f * f, e * f - d * c, d * f - b * e  # cofactors (symmetric)
     c22, c23, c33 = a * c - e * e, d * e - a * f, a * b - d * d
     det = a * c11 + d * c12 + e * c13
     regular = det > 1e-9
     r1, r2, r3 = excess[i], excess[j], excess[k]
-    mu = np.array([c11 * r1 + c12 * r2 + c13 * r3, c12 * r1 + c22 * r2 + c23 * r3,
-                   c13 * r1 + c23 * r2 + c33 * r3]) / np.where(regular, det, 1.0)
+    mu = np.array(
+        [c11 * r1 + c12 * r2 + c13 * r3, c12 * r1 + c22 * r2 + c23 * r3, c13 * r1 + c23 * r2 + c33 * r3]
+    ) / np.where(regular, det, 1.0)
     return mu, regular
 
 
@@ -96,18 +108,19 @@ def _candidates(rows, weighted, excess, pool, k):
     """Every k-subset S of the rows ``pool`` taken as equalities: multipliers mu (k, P), dual feasibility
     (independent rows, mu >= 0) (P,), the row residuals A x - b of each candidate x (rows, P), and the
     subsets as row indices (k, P)."""
-    sets = _subsets(len(pool), k)                               # (k, P), positions in the pool
-    cross = rows @ weighted[pool].T                             # (rows, c): a_r . W^-1 a_p
+    sets = _subsets(len(pool), k)  # (k, P), positions in the pool
+    cross = rows @ weighted[pool].T  # (rows, c): a_r . W^-1 a_p
     mu, feasible = _multipliers(cross[pool], excess[pool], sets)
-    slack = excess[:, None] - cross[:, sets[0]] * mu[0]         # (rows, P): A x - b
+    slack = excess[:, None] - cross[:, sets[0]] * mu[0]  # (rows, P): A x - b
     for s in range(1, k):
         slack -= cross[:, sets[s]] * mu[s]
     feasible &= (mu >= 0.0).all(axis=0)  # (a single row the nominal satisfies, in the search, has mu < 0)
     return mu, feasible, slack, pool[sets]
 
 
-def solve_closed_form(problem: QPProblem, max_active: int = 3,
-                      tol: float = CLOSED_FORM_TOL) -> QPSolution | None:
+def solve_closed_form(
+    problem: QPProblem, max_active: int = 3, tol: float = CLOSED_FORM_TOL
+) -> QPSolution | None:
     """The exact optimum when at most ``max_active`` (<= 3) rows bind at it, or None.
 
     Over x = (a, sigma) the rows are A x <= b (soft rows carry -sigma, and -sigma <= 0 is one more row;
@@ -224,7 +237,7 @@ class OsqpQP:
         # Fixed pattern: every row has entries in all four columns (explicit zeros where unused).
         self._dense = np.zeros((self.n, 4))
         self._dense[-1, 3] = 1.0
-        a = sp.csc_matrix(np.ones((self.n, 4)))          # all entries stored, column-major
+        a = sp.csc_matrix(np.ones((self.n, 4)))  # all entries stored, column-major
         self._rows_of_data = a.indices.copy()
         self._cols_of_data = np.repeat(np.arange(4), self.n)
         a.data[:] = self._dense[self._rows_of_data, self._cols_of_data]
@@ -237,8 +250,17 @@ class OsqpQP:
         # of the solved ones 556 -> 372, worst 4000 -> 675).  Infeasibility is declared at 1e-3 (OSQP:
         # 1e-4): that verdict only sends the UAV down the fallback order (braking backup or relaxation),
         # and it comes after 109 instead of 179 iterations on average.
-        self._settings = dict(rho=RHO_INITIAL, verbose=False, polishing=False, warm_starting=True, eps_abs=eps, eps_rel=eps,
-                              eps_prim_inf=1e-3, adaptive_rho_interval=25, max_iter=4000)
+        self._settings = dict(
+            rho=RHO_INITIAL,
+            verbose=False,
+            polishing=False,
+            warm_starting=True,
+            eps_abs=eps,
+            eps_rel=eps,
+            eps_prim_inf=1e-3,
+            adaptive_rho_interval=25,
+            max_iter=4000,
+        )
         self.model = osqp.OSQP()
         self.model.setup(p, np.zeros(4), a, self._l, self._u, **self._settings)
         self._polishing = False
@@ -293,8 +315,9 @@ def solve_spec(problem: QPProblem) -> QPSolution:
     except cp.error.SolverError as exc:
         return QPSolution(False, np.zeros(3), 0.0, f"solver error: {exc}")
     ok = prob.status == cp.OPTIMAL
-    return QPSolution(ok, np.array(a.value) if ok else np.zeros(3), float(sigma.value) if ok else 0.0,
-                      prob.status)
+    return QPSolution(
+        ok, np.array(a.value) if ok else np.zeros(3), float(sigma.value) if ok else 0.0, prob.status
+    )
 
 
 def solve_qpsolvers(problem: QPProblem, solver: str) -> QPSolution:
@@ -315,7 +338,9 @@ def solve_qpsolvers(problem: QPProblem, solver: str) -> QPSolution:
 
         p, g = sparse.csc_matrix(p), sparse.csc_matrix(g)
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*(terminated with status|exited with status|returned exit flag)")
+        warnings.filterwarnings(
+            "ignore", message=r".*(terminated with status|exited with status|returned exit flag)"
+        )
         x = solve_qp(p, q, g, h, solver=solver)
     if x is None:
         return QPSolution(False, np.zeros(3), 0.0, "infeasible or failed")

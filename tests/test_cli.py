@@ -4,8 +4,20 @@ import pytest
 
 from corridor_safe.cli import main
 
-FIELDS = ("path", "uavs", "episodes", "shield", "arrival_rate", "collisions_uav", "collisions_ncfo", "breaches",
-          "timeouts", "mean_travel_time", "mean_speed", "shield_interventions")
+FIELDS = (
+    "path",
+    "uavs",
+    "episodes",
+    "shield",
+    "arrival_rate",
+    "collisions_uav",
+    "collisions_ncfo",
+    "breaches",
+    "timeouts",
+    "mean_travel_time",
+    "mean_speed",
+    "shield_interventions",
+)
 
 
 def test_demo_runs_end_to_end_and_writes_the_json(tmp_path, capsys):
@@ -29,14 +41,38 @@ def test_demo_runs_end_to_end_and_writes_the_json(tmp_path, capsys):
 
 def test_evaluate_writes_one_record_per_setting(tmp_path):
     out = tmp_path / "eval.json"
-    assert main(["evaluate", "--controller", "random", "--path", "cttcttc,ct", "--uavs", "2,3",
-                 "--episodes", "4", "--seed", "7", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--controller",
+                "random",
+                "--path",
+                "cttcttc,ct",
+                "--uavs",
+                "2,3",
+                "--episodes",
+                "4",
+                "--seed",
+                "7",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     results = json.loads(out.read_text())["results"]
     assert [(r["path"], r["uavs"]) for r in results] == [("cttcttc", 2), ("cttcttc", 3), ("ct", 2), ("ct", 3)]
     for r in results:
         assert r["uav_flights"] == 4 * r["uavs"]
-        assert r["collisions_uav"] + r["collisions_ncfo"] + r["breaches"] + r["timeouts"] \
-            + round(r["arrival_rate"] * r["uav_flights"]) == r["uav_flights"]
+        assert (
+            r["collisions_uav"]
+            + r["collisions_ncfo"]
+            + r["breaches"]
+            + r["timeouts"]
+            + round(r["arrival_rate"] * r["uav_flights"])
+            == r["uav_flights"]
+        )
 
 
 def test_evaluate_is_reproducible_and_endpoint_check_is_selectable(tmp_path):
@@ -51,8 +87,10 @@ def test_evaluate_is_reproducible_and_endpoint_check_is_selectable(tmp_path):
     assert rc["incident_check"] == "endpoint"
 
 
-@pytest.mark.parametrize("controller, message", [("missing.onnx", "missing.onnx: does not exist"),
-                                                 ("nonsense", "unknown controller 'nonsense'")])
+@pytest.mark.parametrize(
+    "controller, message",
+    [("missing.onnx", "missing.onnx: does not exist"), ("nonsense", "unknown controller 'nonsense'")],
+)
 def test_unavailable_controllers_fail_clearly(controller, message, capsys):
     assert main(["evaluate", "--controller", controller, "--uavs", "2", "--episodes", "1"]) == 2
     assert message in capsys.readouterr().err
@@ -67,8 +105,12 @@ def test_bench_sim_reports_agent_steps_per_s(tmp_path):
 
 def test_render_writes_a_png(tmp_path):
     out = tmp_path / "frame.png"
-    assert main(["render", "--path", "ct", "--uavs", "3", "--max-steps", "5", "--zeta", "0.3",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            ["render", "--path", "ct", "--uavs", "3", "--max-steps", "5", "--zeta", "0.3", "--out", str(out)]
+        )
+        == 0
+    )
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

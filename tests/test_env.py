@@ -5,8 +5,16 @@ import pytest
 
 from corridor_safe import CorridorEnv
 from corridor_safe.controllers import RandomController, ScriptedController
-from corridor_safe.env import (ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV, FLYING, TIMED_OUT,
-                               policy_action_to_local_accel, release_spots)
+from corridor_safe.env import (
+    ARRIVED,
+    BREACHED,
+    COLLIDED_NCFO,
+    COLLIDED_UAV,
+    FLYING,
+    TIMED_OUT,
+    policy_action_to_local_accel,
+    release_spots,
+)
 from corridor_safe.evaluation import evaluate_setting
 from corridor_safe.geometry import Cylinder, Route, Torus
 from corridor_safe.scenario import DEFAULT_SCENARIO as S
@@ -19,8 +27,14 @@ def straight_route(length=10.5):
 
 
 def hand_env(n_uavs, n_ncfos=0, check="in_step", corridors=1):
-    return CorridorEnv(num_envs=1, num_uavs=n_uavs, static_ncfos=n_ncfos, mobile_ncfos=0,
-                       patterns=("c" * corridors,), incident_check=check)
+    return CorridorEnv(
+        num_envs=1,
+        num_uavs=n_uavs,
+        static_ncfos=n_ncfos,
+        mobile_ncfos=0,
+        patterns=("c" * corridors,),
+        incident_check=check,
+    )
 
 
 def run(env, accel_fn, steps):
@@ -90,8 +104,14 @@ def test_crossing_between_step_ends_is_caught_in_step_only():
 def test_ncfo_collision_in_step_and_liability_penalty():
     env = hand_env(2, n_ncfos=1)
     # UAV 0 flies through an NCFO crossing its path; UAV 1 watches from 3 m away.
-    env.load_episode(0, straight_route(30), [[0, 0, 5], [1.5, 0, 2.5]], [[0, 0, 1.5], [0, 0, 0]],
-                     ncfo_pos=[[0, -0.9, 5.75]], ncfo_vel=[[0, 1.8, 0]])
+    env.load_episode(
+        0,
+        straight_route(30),
+        [[0, 0, 5], [1.5, 0, 2.5]],
+        [[0, 0, 1.5], [0, 0, 0]],
+        ncfo_pos=[[0, -0.9, 5.75]],
+        ncfo_vel=[[0, 1.8, 0]],
+    )
     r = env.step(zero(env))
     assert r.event[0, 0] == COLLIDED_NCFO
     assert r.reward[0, 0] == pytest.approx(S.reward_collision + S.reward_step)
@@ -184,9 +204,9 @@ def test_reset_places_uavs_on_free_spots_and_ncfos_in_or_near_corridors():
 def test_action_mapping_uses_all_three_components():
     u = np.array([[1.0, 0.5, 0.0], [1.0, 0.75, 0.0], [1.0, 0.75, 0.5], [0.5, 1.0, 0.3]])
     a = policy_action_to_local_accel(u)
-    np.testing.assert_allclose(a[0], [0, 0, 0.3], atol=1e-12)      # theta = 0: +z
-    np.testing.assert_allclose(a[1], [0.3, 0, 0], atol=1e-12)      # theta = pi/2, phi = 0: +x
-    np.testing.assert_allclose(a[2], [0, 0.3, 0], atol=1e-12)      # phi = pi/2: +y
+    np.testing.assert_allclose(a[0], [0, 0, 0.3], atol=1e-12)  # theta = 0: +z
+    np.testing.assert_allclose(a[1], [0.3, 0, 0], atol=1e-12)  # theta = pi/2, phi = 0: +x
+    np.testing.assert_allclose(a[2], [0, 0.3, 0], atol=1e-12)  # phi = pi/2: +y
     np.testing.assert_allclose(np.linalg.norm(a, axis=1), [0.3, 0.3, 0.3, 0.15], atol=1e-12)
 
 
@@ -200,8 +220,9 @@ def test_step_rejects_bad_accelerations():
 
 
 def test_scripted_controller_flies_cttcttc_with_12_uavs():
-    record = evaluate_setting(ScriptedController, "cttcttc", 12, episodes=50, seed=2026,
-                              static_ncfos=0, mobile_ncfos=0)
+    record = evaluate_setting(
+        ScriptedController, "cttcttc", 12, episodes=50, seed=2026, static_ncfos=0, mobile_ncfos=0
+    )
     assert record["arrival_rate"] >= 0.95, record
 
 
@@ -212,38 +233,61 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
     from corridor_safe.evaluation import NcfoHits, _classify_ncfo_hits, ncfo_in_step_distances
 
     env = CorridorEnv(num_envs=1, num_uavs=1, static_ncfos=1, mobile_ncfos=1, patterns=("c",))
-    env.load_episode(0, straight_route(30), [[0, 0, 5]], [[0, 0, 1.5]],
-                     ncfo_pos=[[0.6, 0, 5.75], [0, 0, 5.9]], ncfo_vel=[[0, 0, 0], [0, 0, 1.8]])
+    env.load_episode(
+        0,
+        straight_route(30),
+        [[0, 0, 5]],
+        [[0, 0, 1.5]],
+        ncfo_pos=[[0.6, 0, 5.75], [0, 0, 5.9]],
+        ncfo_vel=[[0, 0, 0], [0, 0, 1.8]],
+    )
     env.ncfo_waypoints[0, 1] = [0, 0, 6.2]
     assert np.allclose(env.ncfo_step_displacement()[0], [[0, 0, 0], [0, 0, 0.3]])
-    before = (env.pos.copy(), env.vel.copy(), env.ncfo_pos.copy(), env.ncfo_step_displacement(),
-              env.ncfo_vel.copy())
+    before = (
+        env.pos.copy(),
+        env.vel.copy(),
+        env.ncfo_pos.copy(),
+        env.ncfo_step_displacement(),
+        env.ncfo_vel.copy(),
+    )
     accel = zero(env)
     result = env.step(accel)
     assert result.event[0, 0] == COLLIDED_NCFO
     distances = ncfo_in_step_distances(env, *before[:2], accel, *before[2:4], 0, 0)
     assert distances[1] <= S.collision_distance < distances[0]
     hits = NcfoHits()
-    _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, np.zeros((1, 1, 2), np.int64), hits)
+    _classify_ncfo_hits(
+        env, *before[:2], accel, *before[2:], result.event, np.zeros((1, 1, 2), np.int64), hits
+    )
     assert (hits.static, hits.mobile_avoidable + hits.mobile_unavoidable) == (0, 1)
 
 
 def test_run_batch_reports_every_step_to_its_hook():
-    from corridor_safe.evaluation import run_batch
-    from corridor_safe.kinematics import integrate
     from corridor_safe.shields import CBFShield
 
+    from corridor_safe.evaluation import run_batch
+    from corridor_safe.kinematics import integrate
+
     steps = []
-    outcomes, _, hits = run_batch(ScriptedController, [7, 8], CBFShield(),
-                                  on_step=lambda env, step: steps.append((step, step.hits.static, env.flying.copy())),
-                                  patterns=("ct",), num_uavs=3, static_ncfos=1, mobile_ncfos=1)
+    outcomes, _, hits = run_batch(
+        ScriptedController,
+        [7, 8],
+        CBFShield(),
+        on_step=lambda env, step: steps.append((step, step.hits.static, env.flying.copy())),
+        patterns=("ct",),
+        num_uavs=3,
+        static_ncfos=1,
+        mobile_ncfos=1,
+    )
     # One record per step until the longer episode ends, each with the state before the step, the
     # shielded command that was flown, and the hits counted so far.
     assert len(steps) == max(o.steps for o in outcomes)
     for (step, _, flying), (after, _, _) in zip(steps, steps[1:]):
         assert np.array_equal(step.accel, step.shielded.accel)
         pos_next, vel_next, _ = integrate(step.pos, step.vel, step.accel, S)
-        assert np.allclose(after.pos[flying], pos_next[flying]) and np.allclose(after.vel[flying], vel_next[flying])
+        assert np.allclose(after.pos[flying], pos_next[flying]) and np.allclose(
+            after.vel[flying], vel_next[flying]
+        )
     assert any(flying.any() for _, _, flying in steps[:-1])
     static = [s for _, s, _ in steps]
     assert static == sorted(static) and static[-1] == hits.static

@@ -13,22 +13,22 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from corridor_safe.export.exporter import TrainedActor, config_sha256, export_onnx, load_trained, set_metadata
+from corridor_safe.export.observations import simulator_observations
+from corridor_safe.export.parity import parity_report
+from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
+from corridor_safe.shields import STATUSES, CBFShield
+from corridor_safe.train import trainer
+from corridor_safe.train.config import TrainConfig, load_config
+from corridor_safe.train.models import make_model
 
 from corridor_safe.cli import main
 from corridor_safe.controllers import LearnedController
 from corridor_safe.env import CorridorEnv
 from corridor_safe.errors import PolicyFileError
 from corridor_safe.evaluation import SafePolicyController
-from corridor_safe.export.exporter import TrainedActor, config_sha256, export_onnx, load_trained, set_metadata
-from corridor_safe.export.observations import simulator_observations
-from corridor_safe.export.parity import parity_report
-from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
 from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
 from corridor_safe.policy import ASSETS_DIR, MANIFEST, SafePolicy
-from corridor_safe.shields import STATUSES, CBFShield
-from corridor_safe.train import trainer
-from corridor_safe.train.config import TrainConfig, load_config
-from corridor_safe.train.models import make_model
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = load_config(REPO / "configs" / "smoke.toml")
@@ -51,7 +51,9 @@ def test_exported_graph_has_symbolic_dims_metadata_and_passes_the_checker(export
     trained, fp32, _, metadata, _ = exported
     model = onnx.load(str(fp32))
     onnx.checker.check_model(model, full_check=True)
-    dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in model.graph.input}
+    dims = {
+        i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in model.graph.input
+    }
     assert list(dims) == list(INPUT_NAMES)
     assert dims["self_state"] == ["batch", 6] and dims["objects"] == ["batch", "objects", 10]
     assert dims["object_valid"] == ["batch", "objects"] and dims["corridors"] == ["batch", 4, 15]
@@ -91,7 +93,9 @@ def test_dynamic_int8_quantizes_every_linear_layer_but_the_token_embeddings(expo
     weights = {t.name for t in fp32_model.graph.initializer}
     nodes = fp32_model.graph.node
     linears = sum(1 for n in nodes if n.op_type in ("MatMul", "Gemm") and any(i in weights for i in n.input))
-    activation_matmuls = sum(1 for n in nodes if n.op_type == "MatMul" and not any(i in weights for i in n.input))
+    activation_matmuls = sum(
+        1 for n in nodes if n.op_type == "MatMul" and not any(i in weights for i in n.input)
+    )
     kept = float_weight_linears(int8)
     # corridor and object embeddings: 2 Linear layers each (embed_hidden has one hidden layer)
     assert len(kept) == 2 * len(FLOAT_SCOPES) == summary["float_linears"]
@@ -110,7 +114,12 @@ def test_int8_actor_acts_inside_the_action_domain(exported):
     obs = simulator_observations(200, seed=1)
     mean = actor.action_mean_batch(obs)
     alpha, beta, _ = actor.outputs_batch(obs)
-    assert mean.shape == (200, 3) and np.all((mean >= 0) & (mean <= 1)) and np.all(alpha >= 1) and np.all(beta >= 1)
+    assert (
+        mean.shape == (200, 3)
+        and np.all((mean >= 0) & (mean <= 1))
+        and np.all(alpha >= 1)
+        and np.all(beta >= 1)
+    )
     fp32 = OnnxActor(exported[1]).action_mean_batch(obs)
     assert np.abs(mean - fp32).max() < 0.1  # a coarse sanity bound; closed-loop figures decide
 
@@ -189,12 +198,26 @@ def test_export_and_quantize_commands(exported, tmp_path, capsys):
     assert main(["export", "--checkpoint", str(run), "--out", str(out), "--parity-observations", "100"]) == 0
     assert "parity with torch" in capsys.readouterr().out
     report = tmp_path / "q.json"
-    assert main(["quantize", "--model", str(out), "--out", str(tmp_path / "cli.int8.onnx"), "--json", str(report)]) == 0
+    assert (
+        main(
+            ["quantize", "--model", str(out), "--out", str(tmp_path / "cli.int8.onnx"), "--json", str(report)]
+        )
+        == 0
+    )
     assert json.loads(report.read_text())["results"][0]["MatMulInteger"] > 0
-    assert OnnxActor(tmp_path / "cli.int8.onnx").metadata["reduce_range"] == "true"   # 7-bit weights by default
-    assert main(["quantize", "--model", str(out), "--out", str(tmp_path / "full.int8.onnx"), "--no-reduce-range"]) == 0
+    assert (
+        OnnxActor(tmp_path / "cli.int8.onnx").metadata["reduce_range"] == "true"
+    )  # 7-bit weights by default
+    assert (
+        main(
+            ["quantize", "--model", str(out), "--out", str(tmp_path / "full.int8.onnx"), "--no-reduce-range"]
+        )
+        == 0
+    )
     assert OnnxActor(tmp_path / "full.int8.onnx").metadata["reduce_range"] == "false"
-    assert main(["quantize", "--model", str(tmp_path / "cli.int8.onnx"), "--out", str(tmp_path / "x.onnx")]) == 2
+    assert (
+        main(["quantize", "--model", str(tmp_path / "cli.int8.onnx"), "--out", str(tmp_path / "x.onnx")]) == 2
+    )
     assert "already quantized" in capsys.readouterr().err
 
 
@@ -237,14 +260,18 @@ DEFAULT_NO_TORCH = textwrap.dedent("""
 
 
 def test_shipped_policy_acts_without_torch():
-    proc = subprocess.run([sys.executable, "-c", DEFAULT_NO_TORCH], cwd=REPO, capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", DEFAULT_NO_TORCH], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     assert "DEFAULT-NO-TORCH-OK" in proc.stdout and "int8-dynamic" in proc.stdout
 
 
 def test_evaluate_flies_the_default_policy(capsys):
-    assert main(["evaluate", "--controller", "default", "--path", "cttcttc", "--uavs", "6", "--episodes", "2"]) == 0
+    assert (
+        main(["evaluate", "--controller", "default", "--path", "cttcttc", "--uavs", "6", "--episodes", "2"])
+        == 0
+    )
     assert "cttcttc" in capsys.readouterr().out
 
 
@@ -266,12 +293,17 @@ def test_a_warm_started_run_reports_and_exports_its_whole_lineage(exported, tmp_
     records = lineage(tmp_path / "warm")
     assert [r["iteration"] for r in records] == [1, 2]
     assert [r["run"] for r in records] == [str(source.parent), str(tmp_path / "warm")]
-    assert records[1]["agent_steps"] > records[0]["agent_steps"] and records[1]["seconds"] > records[0]["seconds"]
+    assert (
+        records[1]["agent_steps"] > records[0]["agent_steps"]
+        and records[1]["seconds"] > records[0]["seconds"]
+    )
     trained = load_trained(tmp_path / "warm")
     assert trained.agent_steps == records[1]["agent_steps"] and trained.iteration == 1
     assert trained.warm_start == f"{source} (iteration 1)"
     report = training_report(tmp_path / "warm", tmp_path / "r.png", tmp_path / "r.json", shipped_iteration=1)
-    assert [p["first_iteration"] for p in report["phases"]] == [1, 2] and report["shipped_at"]["iteration"] == 2
+    assert [p["first_iteration"] for p in report["phases"]] == [1, 2] and report["shipped_at"][
+        "iteration"
+    ] == 2
     config = json.loads((tmp_path / "warm" / "config.json").read_text())
     config["config"]["init_from"] = str(tmp_path / "gone.pt")
     (tmp_path / "warm" / "config.json").write_text(json.dumps(config))
@@ -286,7 +318,9 @@ def test_a_warm_started_run_reports_and_exports_its_whole_lineage(exported, tmp_
         load_trained(tmp_path / "loop.pt")
     with pytest.raises(ValueError, match="no progress.jsonl"):
         lineage(tmp_path / "warm")
-    config["config"]["init_from"] = str(tmp_path / "warm" / trainer.CHECKPOINT)  # its progress comes from itself
+    config["config"]["init_from"] = str(
+        tmp_path / "warm" / trainer.CHECKPOINT
+    )  # its progress comes from itself
     (tmp_path / "warm" / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError, match="comes back to it"):
         lineage(tmp_path / "warm")

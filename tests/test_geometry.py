@@ -3,8 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from corridor_safe.geometry import (PATTERNS_EVALUATION, PATTERNS_TRAINING, CYLINDER, Cylinder, Route, Torus,
-                                    TORUS, span_and_wall)
+from corridor_safe.geometry import (
+    CYLINDER,
+    PATTERNS_EVALUATION,
+    PATTERNS_TRAINING,
+    TORUS,
+    Cylinder,
+    Route,
+    Torus,
+    span_and_wall,
+)
 from corridor_safe.scenario import DEFAULT_SCENARIO
 
 
@@ -43,8 +51,11 @@ def test_transforms_are_rigid_and_standardise():
         if c.kind == TORUS:
             np.testing.assert_allclose(c.to_local(c.end_center), [0, c.major_radius, 0], atol=1e-9)
             a0 = math.pi / 2 - c.angle
-            np.testing.assert_allclose(c.to_local(c.start_center),
-                                       [c.major_radius * math.cos(a0), c.major_radius * math.sin(a0), 0], atol=1e-9)
+            np.testing.assert_allclose(
+                c.to_local(c.start_center),
+                [c.major_radius * math.cos(a0), c.major_radius * math.sin(a0), 0],
+                atol=1e-9,
+            )
         else:
             np.testing.assert_allclose(c.to_local(c.end_center), [0, 0, c.length / 2], atol=1e-9)
             np.testing.assert_allclose(c.to_local(c.start_center), [0, 0, -c.length / 2], atol=1e-9)
@@ -62,14 +73,14 @@ def paper_contains(c, p):
     d = c.orientation
     if c.kind != TORUS:
         ver = np.abs(rel @ d)
-        hor = np.sqrt(np.maximum(np.sum(rel * rel, axis=1) - ver ** 2, 0.0))
+        hor = np.sqrt(np.maximum(np.sum(rel * rel, axis=1) - ver**2, 0.0))
         return (ver <= c.length / 2) & (hor <= c.radius)
-    q = rel - np.outer(rel @ d, d)                         # projection on the ring plane
+    q = rel - np.outer(rel @ d, d)  # projection on the ring plane
     b = c.anchor + c.major_radius * q / np.linalg.norm(q, axis=1, keepdims=True)
     in_tube = np.linalg.norm(p - b, axis=1) <= c.radius
     u_end = (c.end_center - c.anchor) / c.major_radius
-    ang = np.arctan2(np.cross(u_end, q) @ d, q @ u_end)   # 0 at the end plane, negative toward the start
-    ang = np.where(ang > 0, ang - 2 * np.pi, ang)          # measured backwards from the end, in (-2pi, 0]
+    ang = np.arctan2(np.cross(u_end, q) @ d, q @ u_end)  # 0 at the end plane, negative toward the start
+    ang = np.where(ang > 0, ang - 2 * np.pi, ang)  # measured backwards from the end, in (-2pi, 0]
     return in_tube & (ang >= -c.angle)
 
 
@@ -84,8 +95,11 @@ def test_contains_matches_paper_inequalities_on_dense_points():
         pts, _ = c.point_at(s)
         p[:10000] = pts + rng.normal(scale=1.5, size=(10000, 3))
         m = c.metrics(p)
-        near_boundary = (np.abs(m.wall_distance) < 1e-7) | (np.abs(m.progress) < 1e-7) | \
-            (np.abs(m.progress - m.span_length) < 1e-7)
+        near_boundary = (
+            (np.abs(m.wall_distance) < 1e-7)
+            | (np.abs(m.progress) < 1e-7)
+            | (np.abs(m.progress - m.span_length) < 1e-7)
+        )
         got = c.contains(p)[~near_boundary]
         want = paper_contains(c, p)[~near_boundary]
         assert got.sum() > 1000
@@ -148,24 +162,27 @@ def test_route_rejects_disjoint_corridors():
         Route([a, b])
 
 
-@pytest.mark.parametrize("make, name", [
-    (lambda: Cylinder([0, 0, 0], [0, 0, 0], 5.0), "orientation"),
-    (lambda: Cylinder([0, 0, 0], [0, 0, 1], 0.0), "length"),
-    (lambda: Cylinder([0, 0, 0], [0, 0, 1], -1.0), "length"),
-    (lambda: Cylinder([0, 0, 0], [0, 0, 1], 5.0, radius=0.0), "radius"),
-    (lambda: Cylinder([0, np.nan, 0], [0, 0, 1], 5.0), "anchor"),
-    (lambda: Cylinder([0, 0, 0], [0, 0, 1], np.inf), "length"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], 0.0), "angle"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], 2 * math.pi), "angle"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], np.nan), "angle"),
-    (lambda: Torus([0, 0, 0], [0, 0, 0], 2.0, [0, 6, 0], 1.0), "orientation"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], -2.0, [0, 6, 0], 1.0), "radius"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 1], 1.0), "perpendicular"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 0, 0], 1.0), "end_center"),
-    (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, np.inf, 0], 1.0), "end_center"),
-    (lambda: Route.generate("cxt"), "pattern"),
-    (lambda: Route.generate("ct", zeta=0.0), "zeta"),
-])
+@pytest.mark.parametrize(
+    "make, name",
+    [
+        (lambda: Cylinder([0, 0, 0], [0, 0, 0], 5.0), "orientation"),
+        (lambda: Cylinder([0, 0, 0], [0, 0, 1], 0.0), "length"),
+        (lambda: Cylinder([0, 0, 0], [0, 0, 1], -1.0), "length"),
+        (lambda: Cylinder([0, 0, 0], [0, 0, 1], 5.0, radius=0.0), "radius"),
+        (lambda: Cylinder([0, np.nan, 0], [0, 0, 1], 5.0), "anchor"),
+        (lambda: Cylinder([0, 0, 0], [0, 0, 1], np.inf), "length"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], 0.0), "angle"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], 2 * math.pi), "angle"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 0], np.nan), "angle"),
+        (lambda: Torus([0, 0, 0], [0, 0, 0], 2.0, [0, 6, 0], 1.0), "orientation"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], -2.0, [0, 6, 0], 1.0), "radius"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 6, 1], 1.0), "perpendicular"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, 0, 0], 1.0), "end_center"),
+        (lambda: Torus([0, 0, 0], [0, 0, 1], 2.0, [0, np.inf, 0], 1.0), "end_center"),
+        (lambda: Route.generate("cxt"), "pattern"),
+        (lambda: Route.generate("ct", zeta=0.0), "zeta"),
+    ],
+)
 def test_invalid_parameters_name_the_parameter(make, name):
     with pytest.raises(ValueError, match=name):
         make()

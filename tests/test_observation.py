@@ -1,11 +1,10 @@
 import numpy as np
+from test_geometry import random_rotation
 
 from corridor_safe import CorridorEnv
-from corridor_safe.geometry import CORRIDOR_PARAMS, Cylinder, Route, TORUS, Torus
+from corridor_safe.geometry import CORRIDOR_PARAMS, TORUS, Cylinder, Route, Torus
 from corridor_safe.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
 from corridor_safe.scenario import DEFAULT_SCENARIO as S
-
-from test_geometry import random_rotation
 
 
 def moved_route(route, rot, shift):
@@ -13,11 +12,21 @@ def moved_route(route, rot, shift):
     out = []
     for c in route:
         if c.kind == TORUS:
-            out.append(Torus(rot @ c.anchor + shift, rot @ c.orientation, c.radius, rot @ c.end_center + shift,
-                             c.angle))
+            out.append(
+                Torus(
+                    rot @ c.anchor + shift, rot @ c.orientation, c.radius, rot @ c.end_center + shift, c.angle
+                )
+            )
         else:
-            out.append(Cylinder(rot @ c.anchor + shift, rot @ c.orientation, c.length, c.radius,
-                                roll=rot @ c.frame.rotation[:, 0]))
+            out.append(
+                Cylinder(
+                    rot @ c.anchor + shift,
+                    rot @ c.orientation,
+                    c.length,
+                    c.radius,
+                    roll=rot @ c.frame.rotation[:, 0],
+                )
+            )
     return Route(out)
 
 
@@ -25,6 +34,7 @@ def test_observations_do_not_depend_on_where_the_route_sits():
     env = CorridorEnv(num_envs=1, num_uavs=8, patterns=("cttcttc",))
     env.reset(seed=4)
     from corridor_safe.controllers import ScriptedController
+
     ctrl = ScriptedController()
     for _ in range(35):  # fly into the first torus so corridor tokens and objects are all in play
         env.step(ctrl(env))
@@ -33,8 +43,14 @@ def test_observations_do_not_depend_on_where_the_route_sits():
     rot, shift = random_rotation(rng), rng.uniform(-500, 500, 3)
     moved = CorridorEnv(num_envs=1, num_uavs=8, patterns=("cttcttc",))
     moved.reset(seed=4)
-    moved.load_episode(0, moved_route(env.routes[0], rot, shift), env.pos[0] @ rot.T + shift,
-                       env.vel[0] @ rot.T, env.ncfo_pos[0] @ rot.T + shift, env.ncfo_vel[0] @ rot.T)
+    moved.load_episode(
+        0,
+        moved_route(env.routes[0], rot, shift),
+        env.pos[0] @ rot.T + shift,
+        env.vel[0] @ rot.T,
+        env.ncfo_pos[0] @ rot.T + shift,
+        env.ncfo_vel[0] @ rot.T,
+    )
     moved.corridor[:] = env.corridor
     moved.status[:] = env.status
     after = moved.observe()
@@ -82,8 +98,17 @@ def test_capacity_keeps_the_nearest_and_nothing_sensed_is_all_masked():
     # Far away bodies: nothing sensed, every object row masked (the model keeps its self token).
     idx, ok = select_sensed(self_pos, bodies + 100.0, valid, 6.0, capacity=4)
     assert idx.shape == (1, 4) and not ok.any()
-    enc = encode(self_pos, np.zeros((1, 3)), np.zeros((1, 3)), np.eye(3)[None], np.zeros((1, 4, CORRIDOR_PARAMS)),
-                 np.zeros((1, 4), bool), bodies[:, idx[0]], np.zeros((1, 4, 3)), ok)
+    enc = encode(
+        self_pos,
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        np.eye(3)[None],
+        np.zeros((1, 4, CORRIDOR_PARAMS)),
+        np.zeros((1, 4), bool),
+        bodies[:, idx[0]],
+        np.zeros((1, 4, 3)),
+        ok,
+    )
     assert not enc.object_valid.any() and np.all(enc.objects == 0)
     # Capacity above the number of bodies pads.
     idx, ok = select_sensed(self_pos, bodies[:, :3], valid[:, :3], 6.0, capacity=8)
@@ -108,4 +133,4 @@ def test_nearest_first_for_one_uav_equals_its_row_of_a_batch_and_a_stable_sort()
             assert np.array_equal(a, rows[0]) and np.array_equal(a, rows[1])
         sensed = valid & (d2 <= r * r)
         stable = [i for i in np.argsort(np.where(sensed, d2, np.inf), kind="stable") if sensed[i]]
-        assert list(one[0][one[1]]) == stable[:len(one[0])]
+        assert list(one[0][one[1]]) == stable[: len(one[0])]

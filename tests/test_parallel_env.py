@@ -15,8 +15,9 @@ SMALL = dict(num_uavs=4)
 SHORT = dict(num_uavs=4, scenario=DEFAULT_SCENARIO.with_(t_max=40))
 
 
-def run_episode(env: CorridorParallelEnv, seed: int, action_seed: int, forward: bool = False,
-                max_steps: int = 1000):
+def run_episode(
+    env: CorridorParallelEnv, seed: int, action_seed: int, forward: bool = False, max_steps: int = 1000
+):
     """Play one episode with random actions from a local RNG; returns the per-step records.
 
     ``forward`` keeps theta near 0 (u1 in [0.4, 0.6]) so the UAVs fly on along the corridor for longer.
@@ -137,8 +138,9 @@ def test_observation_dtypes():
     assert o["objects"].shape == (env.object_capacity, 10)
 
 
-@pytest.mark.parametrize("bad", [np.zeros(2), np.zeros((3, 1)), np.zeros(4), [0.5, np.nan, 0.5],
-                                 [np.inf, 0.5, 0.5], "abc"])
+@pytest.mark.parametrize(
+    "bad", [np.zeros(2), np.zeros((3, 1)), np.zeros(4), [0.5, np.nan, 0.5], [np.inf, 0.5, 0.5], "abc"]
+)
 def test_bad_action_raises(bad):
     env = parallel_env(**SMALL)
     env.reset(seed=0)
@@ -173,8 +175,16 @@ def test_spaces_cached():
     assert np.all(space.low == 0.0) and np.all(space.high == 1.0)
 
 
-@pytest.mark.parametrize("kwargs", [dict(num_uavs=(2, 4)), dict(num_uavs=2.0), dict(num_uavs=4, num_envs=2),
-                                    dict(num_uavs=4, autoreset=True), dict(num_uavs=4, object_capacity=3)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(num_uavs=(2, 4)),
+        dict(num_uavs=2.0),
+        dict(num_uavs=4, num_envs=2),
+        dict(num_uavs=4, autoreset=True),
+        dict(num_uavs=4, object_capacity=3),
+    ],
+)
 def test_bad_kwargs_raise(kwargs):
     with pytest.raises(ValueError):
         parallel_env(**kwargs)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from corridor_safe.shields import CBFShield
 
 import corridor_safe
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy, encode_flight
@@ -16,9 +17,7 @@ from corridor_safe.controllers import ScriptedController
 from corridor_safe.env import policy_action_to_local_accel
 from corridor_safe.errors import PolicyFileError, PolicyUnavailableError
 from corridor_safe.geometry import CYLINDER, TORUS, Route
-from corridor_safe.policy import (Actor, BetaActor, ScriptedActor, register_actor_loader,
-                                  sensed_objects)
-from corridor_safe.shields import CBFShield
+from corridor_safe.policy import Actor, BetaActor, ScriptedActor, register_actor_loader, sensed_objects
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -26,14 +25,28 @@ REPO = Path(__file__).resolve().parents[1]
 def flight_views(env: CorridorEnv, as_list: bool = False):
     """(e, m, FlightObservation) for every flying UAV: everything else in its environment (other flying
     UAVs, all NCFOs, near or far) as objects, UAVs flagged cooperative."""
-    body_pos, body_vel = np.concatenate([env.pos, env.ncfo_pos], 1), np.concatenate([env.vel, env.ncfo_vel], 1)
+    body_pos, body_vel = (
+        np.concatenate([env.pos, env.ncfo_pos], 1),
+        np.concatenate([env.vel, env.ncfo_vel], 1),
+    )
     is_uav = np.arange(body_pos.shape[1]) < env.num_uavs
     for e, m in zip(*np.nonzero(env.flying)):
         keep = np.concatenate([env.flying[e], np.ones(env.n_ncfos, bool)])
         keep[m] = False
         route = list(env.routes[e].corridors) if as_list else env.routes[e]
-        yield e, m, FlightObservation(env.pos[e, m].copy(), env.vel[e, m].copy(), route, int(env.corridor[e, m]),
-                                      body_pos[e][keep], body_vel[e][keep], is_uav[keep])
+        yield (
+            e,
+            m,
+            FlightObservation(
+                env.pos[e, m].copy(),
+                env.vel[e, m].copy(),
+                route,
+                int(env.corridor[e, m]),
+                body_pos[e][keep],
+                body_vel[e][keep],
+                is_uav[keep],
+            ),
+        )
 
 
 def fly(env: CorridorEnv, steps: int):
@@ -191,8 +204,7 @@ def test_capacity_rule_model_gets_the_nearest_shield_gets_every_sensed_object():
 
 def test_validate_returns_a_normalised_copy():
     route = Route.generate("ct", 1.0, np.random.default_rng(3))
-    fo = FlightObservation([0, 0, 0], (0.0, 0.0, 1.0), list(route.corridors), np.int64(1),
-                           [], [], [])
+    fo = FlightObservation([0, 0, 0], (0.0, 0.0, 1.0), list(route.corridors), np.int64(1), [], [], [])
     v = fo.validate()
     assert isinstance(v.route, Route) and v.corridor_index == 1 and type(v.corridor_index) is int
     assert v.position.dtype == float and v.objects_position.shape == (0, 3)
@@ -220,6 +232,7 @@ def test_load_names_missing_and_unknown_files(tmp_path):
 
 def test_loader_registry_is_the_extension_point(tmp_path, monkeypatch):
     from corridor_safe import policy as policy_module
+
     monkeypatch.setattr(policy_module, "_LOADERS", {})
     model = tmp_path / "actor.fake"
     model.write_text("0.5 0.5 0.5")
@@ -274,7 +287,8 @@ NO_TORCH = textwrap.dedent("""
 
 
 def test_runs_without_torch():
-    proc = subprocess.run([sys.executable, "-c", NO_TORCH], cwd=REPO, capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", NO_TORCH], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     assert "NO-TORCH-OK" in proc.stdout

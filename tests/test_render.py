@@ -46,12 +46,12 @@ def test_record_episode_frames(recording):
     assert 2 <= t <= 21
     assert rec.pos.shape == (t, 3, 3) and rec.status.shape == (t, 3)
     assert rec.ncfo_pos.shape[0] == t and rec.ncfo_pos.shape[1] == rec.ncfo_mobile.shape[0]
-    np.testing.assert_array_equal(rec.pos[0], start)           # frame 0 is the reset state
+    np.testing.assert_array_equal(rec.pos[0], start)  # frame 0 is the reset state
     np.testing.assert_array_equal(rec.steps, np.arange(t))
     assert (rec.status[0] == FLYING).all()
     assert not np.shares_memory(rec.pos[0], rec.pos[-1])
     assert rec.route.pattern == "ct"
-    assert (rec.pos[-1] != rec.pos[0]).any()                      # the controller moved them
+    assert (rec.pos[-1] != rec.pos[0]).any()  # the controller moved them
 
 
 def test_record_episode_rejects_autoreset():
@@ -70,8 +70,8 @@ def test_tube_surface_on_wall_and_joined(pattern):
         assert x.shape == y.shape == z.shape and x.shape[1] == 13 and x.shape[0] >= 2
         pts = np.stack([x, y, z], axis=-1)
         m = c.metrics(pts)
-        np.testing.assert_allclose(m.wall_distance, 0.0, atol=1e-9)     # on the tube wall
-        np.testing.assert_allclose(m.progress[0], 0.0, atol=1e-9)       # first row: start plane
+        np.testing.assert_allclose(m.wall_distance, 0.0, atol=1e-9)  # on the tube wall
+        np.testing.assert_allclose(m.progress[0], 0.0, atol=1e-9)  # first row: start plane
         np.testing.assert_allclose(m.progress[-1], c.centerline_length, atol=1e-9)  # last row: end plane
         rings.append((pts[0], pts[-1]))
     for k in range(len(route) - 1):  # end circle of k is the start circle of k + 1

@@ -6,12 +6,13 @@ import pytest
 torch = pytest.importorskip("torch")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
-from corridor_safe import CorridorEnv  # noqa: E402
-from corridor_safe.controllers import RandomController  # noqa: E402
-from corridor_safe.env import policy_action_to_local_accel  # noqa: E402
 from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
 from corridor_safe.train.models import beta_distribution, make_model, parameter_count, to_tensors  # noqa: E402
 from corridor_safe.train.ppo import beta_action_from_local_accel  # noqa: E402
+
+from corridor_safe import CorridorEnv  # noqa: E402
+from corridor_safe.controllers import RandomController  # noqa: E402
+from corridor_safe.env import policy_action_to_local_accel  # noqa: E402
 
 FAMILIES = ["HTransRL-T", "HTransRL-F", "HD-T", "HD-F", "DS-T", "DS-F", "NNO-T", "NNO-F"]
 SMALL = TrainConfig(d_model=16, n_heads=2, ffn_dim=16, embed_hidden=(16,), head_hidden=(16, 16, 16))
@@ -112,8 +113,9 @@ def test_deterministic_action_is_the_beta_mean(batch):
 
 
 def test_to_tensors_trims_padding_and_handles_no_objects():
-    env = CorridorEnv(num_envs=1, num_uavs=1, patterns=("c",), static_ncfos=0, mobile_ncfos=0,
-                      object_capacity=8)
+    env = CorridorEnv(
+        num_envs=1, num_uavs=1, patterns=("c",), static_ncfos=0, mobile_ncfos=0, object_capacity=8
+    )
     obs = env.reset(seed=0).reshape(-1)
     assert obs.objects.shape[1] == 8
     s, c, cv, o, ov = to_tensors(obs)

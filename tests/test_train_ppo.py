@@ -3,7 +3,6 @@ import json
 import os
 import signal
 from dataclasses import replace
-
 from pathlib import Path
 
 import numpy as np
@@ -12,16 +11,26 @@ import pytest
 torch = pytest.importorskip("torch")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
-from corridor_safe import CorridorEnv  # noqa: E402
-from corridor_safe.env import ARRIVED, EpisodeOutcome  # noqa: E402
-from corridor_safe.geometry import Cylinder, Route, Torus  # noqa: E402
 from corridor_safe.train import trainer  # noqa: E402
 from corridor_safe.train.cli import add_train_parser  # noqa: E402
 from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
 from corridor_safe.train.models import beta_distribution, make_model, to_tensors  # noqa: E402
-from corridor_safe.train.ppo import (Curriculum, _gae, behaviour_cloning, collect_rollout, make_env,  # noqa: E402
-                                     make_optimizer, ppo_update, remaining_route_length, scripted_dataset,
-                                     set_learning_rate)
+from corridor_safe.train.ppo import (
+    Curriculum,
+    _gae,
+    behaviour_cloning,
+    collect_rollout,
+    make_env,  # noqa: E402
+    make_optimizer,
+    ppo_update,
+    remaining_route_length,
+    scripted_dataset,
+    set_learning_rate,
+)
+
+from corridor_safe import CorridorEnv  # noqa: E402
+from corridor_safe.env import ARRIVED, EpisodeOutcome  # noqa: E402
+from corridor_safe.geometry import Cylinder, Route, Torus  # noqa: E402
 
 SMOKE = load_config(CONFIGS / "smoke.toml")
 
@@ -50,12 +59,29 @@ def uninterrupted(tmp_path_factory):
 def test_gae_per_slot_with_termination_truncation_and_autoreset():
     g, lam = 0.9, 0.8
     # Slot 0: t0, t1 (terminated). Slot 1: t0, t1, t2 (truncated). Slot 0 again: t2 (new trajectory, terminated).
-    steps = [dict(rows=np.array([0, 1]), value=np.array([1.0, 2.0]), reward=np.array([0.5, 0.1]),
-                  term=np.array([False, False]), trunc=np.array([False, False])),
-             dict(rows=np.array([0, 1]), value=np.array([3.0, 4.0]), reward=np.array([-1.0, 0.2]),
-                  term=np.array([True, False]), trunc=np.array([False, False])),
-             dict(rows=np.array([0, 1]), value=np.array([5.0, 6.0]), reward=np.array([2.0, 0.3]),
-                  term=np.array([True, False]), trunc=np.array([False, True]))]
+    steps = [
+        dict(
+            rows=np.array([0, 1]),
+            value=np.array([1.0, 2.0]),
+            reward=np.array([0.5, 0.1]),
+            term=np.array([False, False]),
+            trunc=np.array([False, False]),
+        ),
+        dict(
+            rows=np.array([0, 1]),
+            value=np.array([3.0, 4.0]),
+            reward=np.array([-1.0, 0.2]),
+            term=np.array([True, False]),
+            trunc=np.array([False, False]),
+        ),
+        dict(
+            rows=np.array([0, 1]),
+            value=np.array([5.0, 6.0]),
+            reward=np.array([2.0, 0.3]),
+            term=np.array([True, False]),
+            trunc=np.array([False, True]),
+        ),
+    ]
     adv = _gae(steps, 3, g, lam)
     # slot 0, first trajectory
     d01 = -1.0 - 3.0
@@ -116,42 +142,48 @@ def test_actor_and_critic_learning_rates_and_annealing():
     critic = {id(p) for p in model.value_out.parameters()}
     groups = {g["name"]: g for g in opt.param_groups}
     assert {id(p) for p in groups["critic"]["params"]} == critic
-    assert sum(p.numel() for g in opt.param_groups for p in g["params"]) == sum(p.numel() for p in model.parameters())
+    assert sum(p.numel() for g in opt.param_groups for p in g["params"]) == sum(
+        p.numel() for p in model.parameters()
+    )
     set_learning_rate(opt, config, 3)
-    assert groups["actor"]["lr"] == pytest.approx(0.25e-3) and groups["critic"]["lr"] == pytest.approx(0.25e-4)
+    assert groups["actor"]["lr"] == pytest.approx(0.25e-3) and groups["critic"]["lr"] == pytest.approx(
+        0.25e-4
+    )
 
 
 def test_fine_tuning_decays_the_rate_at_the_curriculum_end_to_zero():
     config = replace(SMOKE, actor_lr=1e-3, critic_lr=1e-4, total_iterations=100, finetune_iterations=4)
     opt = make_optimizer(make_model(config.model, config), config)
-    assert set_learning_rate(opt, config, 20) == pytest.approx(0.8)        # curriculum running: plain annealing
+    assert set_learning_rate(opt, config, 20) == pytest.approx(0.8)  # curriculum running: plain annealing
     fracs = [set_learning_rate(opt, config, i, curriculum_finished_at=20) for i in range(20, 25)]
     assert fracs == pytest.approx([0.8, 0.6, 0.4, 0.2, 0.0])
     assert {g["name"]: g["lr"] for g in opt.param_groups} == {"actor": 0.0, "critic": 0.0}
-    plain = replace(config, finetune_iterations=0)                         # off: the finish changes nothing
+    plain = replace(config, finetune_iterations=0)  # off: the finish changes nothing
     assert set_learning_rate(opt, plain, 22, curriculum_finished_at=20) == pytest.approx(0.78)
 
 
 # --------------------------------------------------------------------------- curriculum and shaping
 def outcome(arrived, n=4):
-    return EpisodeOutcome("c", np.array([ARRIVED] * arrived + [4] * (n - arrived)), np.ones(n), np.ones(n), 10)
+    return EpisodeOutcome(
+        "c", np.array([ARRIVED] * arrived + [4] * (n - arrived)), np.ones(n), np.ones(n), 10
+    )
 
 
 def test_curriculum_follows_algorithm_1():
     c = Curriculum(replace(SMOKE, milestone_episodes=3, milestone_arrival=0.8, zeta_start=0.1, zeta_step=0.1))
     assert c.zeta == 0.1
     c.record([outcome(4), outcome(4)])
-    assert not c.advance()                      # fewer than 3 episodes in the window
-    c.record([outcome(3)])                      # mean (1 + 1 + 0.75) / 3 = 0.917 > 0.8
+    assert not c.advance()  # fewer than 3 episodes in the window
+    c.record([outcome(3)])  # mean (1 + 1 + 0.75) / 3 = 0.917 > 0.8
     assert c.advance() and c.zeta == 0.2 and not c.window
-    c.record([outcome(3)] * 3)                  # 0.75: not above 0.8
+    c.record([outcome(3)] * 3)  # 0.75: not above 0.8
     assert not c.advance() and c.zeta == 0.2
-    c.record([outcome(4)] * 3)                  # the window keeps the last 3 episodes
+    c.record([outcome(4)] * 3)  # the window keeps the last 3 episodes
     assert c.advance() and c.zeta == 0.3
     for _ in range(7):
         c.record([outcome(4)] * 3)
         assert c.advance()
-    assert c.zeta == 1.0 and not c.finished     # 0.3 -> 1.0 in 7 milestones
+    assert c.zeta == 1.0 and not c.finished  # 0.3 -> 1.0 in 7 milestones
     c.record([outcome(4)] * 3)
     assert c.advance(42) and c.zeta == 1.0 and c.finished  # the milestone at zeta = 1 ends the curriculum
     assert c.finished_at == 42
@@ -164,7 +196,7 @@ def test_curriculum_follows_algorithm_1():
 
 def test_remaining_route_length_along_a_hand_built_route():
     z = np.array([0.0, 0.0, 1.0])
-    cyl = Cylinder([0, 0, 5.0], z, 10.0)                                    # z from 0 to 10
+    cyl = Cylinder([0, 0, 5.0], z, 10.0)  # z from 0 to 10
     torus = Torus([7.0, 0, 10.0], [0, 1.0, 0], 2.0, [7.0, 0, 17.0], np.pi / 2)  # quarter ring of radius 7
     route = Route([cyl, torus])
     env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("ct",), static_ncfos=0, mobile_ncfos=0)
@@ -211,12 +243,15 @@ def test_resume_matches_an_uninterrupted_run(tmp_path, uninterrupted):
     assert [r["iteration"] for r in records] == [1, 2]
     # Exported weights sit beside the checkpoint with their config and observation-spec version.
     from safetensors import safe_open
+
     with safe_open(str(tmp_path / "model.safetensors"), "pt") as f:
         assert int(f.metadata()["obs_spec_version"]) == ckpt["obs_spec_version"]
         assert torch.equal(f.get_tensor("policy_out.weight"), final["model"]["policy_out.weight"])
 
 
-def test_sigterm_mid_iteration_saves_the_last_boundary_and_resumes_exactly(tmp_path, uninterrupted, monkeypatch):
+def test_sigterm_mid_iteration_saves_the_last_boundary_and_resumes_exactly(
+    tmp_path, uninterrupted, monkeypatch
+):
     calls = []
     real_update = trainer.ppo_update
 
@@ -259,7 +294,11 @@ def test_snapshots_keep_the_state_after_every_nth_iteration(tmp_path):
     assert kept == ["iter_2.pt", "iter_4.pt"]
     last = trainer.load_checkpoint(tmp_path / "snapshots" / "iter_4.pt")
     final = trainer.load_checkpoint(tmp_path / trainer.CHECKPOINT)
-    assert last["iteration"] == 2 * trainer.load_checkpoint(tmp_path / "snapshots" / "iter_2.pt")["iteration"] == 4
+    assert (
+        last["iteration"]
+        == 2 * trainer.load_checkpoint(tmp_path / "snapshots" / "iter_2.pt")["iteration"]
+        == 4
+    )
     assert all(torch.equal(last["model"][k], v) for k, v in final["model"].items())
     assert "optimizer" not in last and last["curriculum"] == final["curriculum"]
 
@@ -269,9 +308,11 @@ def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():
     curriculum = Curriculum(config)
     curriculum.finished, curriculum.finished_at = True, 5
     assert [trainer._curriculum_done(config, curriculum, i, True) for i in (5, 7, 8)] == [False, False, True]
-    assert not trainer._curriculum_done(config, curriculum, 7, False)   # --keep-training cannot outlast it
+    assert not trainer._curriculum_done(config, curriculum, 7, False)  # --keep-training cannot outlast it
     plain = replace(config, finetune_iterations=0)
-    assert trainer._curriculum_done(plain, curriculum, 5, True) and not trainer._curriculum_done(plain, curriculum, 5, False)
+    assert trainer._curriculum_done(plain, curriculum, 5, True) and not trainer._curriculum_done(
+        plain, curriculum, 5, False
+    )
     curriculum.finished = False
     assert not trainer._curriculum_done(config, curriculum, 100, True)
 
@@ -283,8 +324,16 @@ def test_the_shipped_recipe_is_the_first_one_less_bc_plus_fine_tuning_then_a_war
     assert differs == {"bc_steps", "finetune_iterations"} and curriculum.bc_steps == 0
     default = load_config(CONFIGS / "default.toml")
     differs = {k for k, v in curriculum.to_dict().items() if default.to_dict()[k] != v}
-    assert differs == {"init_from", "curriculum", "zeta_start", "total_iterations", "finetune_iterations",
-                       "actor_lr", "critic_lr", "num_uavs"}
+    assert differs == {
+        "init_from",
+        "curriculum",
+        "zeta_start",
+        "total_iterations",
+        "finetune_iterations",
+        "actor_lr",
+        "critic_lr",
+        "num_uavs",
+    }
     start = trainer.load_checkpoint(CONFIGS.parent / default.init_from)  # committed with the repository
     assert TrainConfig.from_dict(start["config"]) == curriculum and start["curriculum"]["finished"]
 
@@ -305,11 +354,31 @@ def test_ppo_learns_to_fly_one_uav_through_a_short_cylinder(tmp_path):
     """One UAV, one straight cylinder of 5-6.5 m (zeta 0.1), no NCFOs, paper rewards, no shaping, no BC:
     ~40 iterations x 512 transitions (~24k UAV steps, ~25 s here) raise the arrival rate of the sampled
     policy from the untrained one's (~10%) to >= 90%, both measured on the same 150+ held-out episodes."""
-    config = TrainConfig(seed=0, total_iterations=40, tensorboard=False, checkpoint_every=1000,
-                         d_model=32, n_heads=2, ffn_dim=32, embed_hidden=(32,), head_hidden=(64, 64, 64),
-                         num_envs=16, num_uavs=(1, 1), patterns=("c",), static_ncfos=0, mobile_ncfos=0,
-                         batch_transitions=512, minibatch_size=128, epochs=4, curriculum=False, zeta_start=0.1,
-                         actor_lr=3e-3, critic_lr=1e-3, ent_coef=0.0, shaping_coef=0.0)
+    config = TrainConfig(
+        seed=0,
+        total_iterations=40,
+        tensorboard=False,
+        checkpoint_every=1000,
+        d_model=32,
+        n_heads=2,
+        ffn_dim=32,
+        embed_hidden=(32,),
+        head_hidden=(64, 64, 64),
+        num_envs=16,
+        num_uavs=(1, 1),
+        patterns=("c",),
+        static_ncfos=0,
+        mobile_ncfos=0,
+        batch_transitions=512,
+        minibatch_size=128,
+        epochs=4,
+        curriculum=False,
+        zeta_start=0.1,
+        actor_lr=3e-3,
+        critic_lr=1e-3,
+        ent_coef=0.0,
+        shaping_coef=0.0,
+    )
     evaluation = replace(config, batch_transitions=1500)
 
     def arrival(model):
@@ -331,11 +400,19 @@ def test_ppo_learns_to_fly_one_uav_through_a_short_cylinder(tmp_path):
 def test_rollout_with_the_shield_in_the_loop_flies_shielded_commands():
     """An untrained policy breaches often; with the shield in the loop none of its UAVs may breach or
     collide with another UAV, and the stored actions are the policy's own (pre-shield) samples."""
-    from corridor_safe.env import BREACHED, COLLIDED_UAV
     from corridor_safe.shields import CBFShield
 
-    config = replace(SMOKE, num_envs=2, num_uavs=[4, 6], batch_transitions=200, intervention_penalty=10.0,
-                     static_ncfos=0, mobile_ncfos=0)
+    from corridor_safe.env import BREACHED, COLLIDED_UAV
+
+    config = replace(
+        SMOKE,
+        num_envs=2,
+        num_uavs=[4, 6],
+        batch_transitions=200,
+        intervention_penalty=10.0,
+        static_ncfos=0,
+        mobile_ncfos=0,
+    )
     torch.manual_seed(0)
     model = make_model(config.model, config)
     plain = collect_rollout(model, make_env(config, 0.3), config, seed=3)
@@ -361,8 +438,12 @@ def test_each_ablation_turns_off_one_lever_of_the_first_recipe_under_one_budget(
     default = load_config(CONFIGS / "recipe-2026-12-14.toml")
     baseline = load_config(CONFIGS / "ablations" / "baseline.toml")
     assert baseline == replace(default, max_seconds=baseline.max_seconds) and baseline.max_seconds > 0
-    levers = {"no-shaping": {"shaping_coef"}, "no-bc": {"bc_steps"}, "paper-width": {"d_model", "embed_hidden"},
-              "no-bucketing": {"bucket_by_objects"}}
+    levers = {
+        "no-shaping": {"shaping_coef"},
+        "no-bc": {"bc_steps"},
+        "paper-width": {"d_model", "embed_hidden"},
+        "no-bucketing": {"bucket_by_objects"},
+    }
     for name, changed in levers.items():
         variant = load_config(CONFIGS / "ablations" / f"{name}.toml")
         differs = {k for k, v in baseline.to_dict().items() if variant.to_dict()[k] != v}

@@ -24,15 +24,27 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="TOML config (configs/smoke.toml, default.toml, paper.toml)")
     p.add_argument("--out", type=Path, help="output directory (default: runs/<config name>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run whose checkpoint is in DIR")
-    p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
-                   help="fly rollouts through the CBF-QP shield (overrides the config's `shield`)")
-    p.add_argument("--keep-training", action="store_true",
-                   help="with --resume: go on after the curriculum's last milestone (overrides the config's "
-                        "stop_at_curriculum_end) until total_iterations or Ctrl-C/SIGTERM; a config with "
-                        "finetune_iterations still ends when its fine-tuning does")
-    p.add_argument("--snapshot-every", type=int, default=0, metavar="N",
-                   help="also keep the training state after every N-th iteration as DIR/snapshots/iter_<i>.pt "
-                        "(checkpoints to pick the shipped one from on validation episodes; not a hyperparameter)")
+    p.add_argument(
+        "--shield",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="fly rollouts through the CBF-QP shield (overrides the config's `shield`)",
+    )
+    p.add_argument(
+        "--keep-training",
+        action="store_true",
+        help="with --resume: go on after the curriculum's last milestone (overrides the config's "
+        "stop_at_curriculum_end) until total_iterations or Ctrl-C/SIGTERM; a config with "
+        "finetune_iterations still ends when its fine-tuning does",
+    )
+    p.add_argument(
+        "--snapshot-every",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also keep the training state after every N-th iteration as DIR/snapshots/iter_<i>.pt "
+        "(checkpoints to pick the shipped one from on validation episodes; not a hyperparameter)",
+    )
     p.set_defaults(func=cmd_train)
     return p
 
@@ -60,12 +72,18 @@ def cmd_train(args: argparse.Namespace) -> None:
             config = dataclasses.replace(config, shield=args.shield)
         out = args.out if args.out is not None else Path("runs") / args.config.stem
         if (out / CHECKPOINT).exists():
-            raise ValueError(f"{out} already holds a checkpoint: resume it with --resume {out} or choose --out")
+            raise ValueError(
+                f"{out} already holds a checkpoint: resume it with --resume {out} or choose --out"
+            )
     if args.snapshot_every < 0:
         raise ValueError("--snapshot-every must be a positive number of iterations (or 0: none)")
-    summary = run_training(config, out, resume=args.resume is not None,
-                           stop_at_curriculum_end=False if args.keep_training else None,
-                           snapshot_every=args.snapshot_every)
+    summary = run_training(
+        config,
+        out,
+        resume=args.resume is not None,
+        stop_at_curriculum_end=False if args.keep_training else None,
+        snapshot_every=args.snapshot_every,
+    )
     print(json.dumps({"out": str(out), **summary}, indent=2))
     if summary["interrupted"]:
         print(f"interrupted; continue with: corridor-safe train --resume {out}")

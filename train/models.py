@@ -40,13 +40,29 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Beta
 
-from corridor_safe.observation import (CORRIDOR_DIM, CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, EncodedObservation,
-                                       trim_objects)
+from corridor_safe.observation import (
+    CORRIDOR_DIM,
+    CORRIDOR_TOKENS,
+    OBJECT_DIM,
+    SELF_DIM,
+    EncodedObservation,
+    trim_objects,
+)
 
 from .config import TrainConfig
 
-__all__ = ["FAMILIES", "PolicyNet", "HTransRL", "HD", "DS", "NNO", "make_model", "to_tensors",
-           "beta_distribution", "parameter_count"]
+__all__ = [
+    "FAMILIES",
+    "PolicyNet",
+    "HTransRL",
+    "HD",
+    "DS",
+    "NNO",
+    "make_model",
+    "to_tensors",
+    "beta_distribution",
+    "parameter_count",
+]
 
 Tensors = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 
@@ -54,11 +70,13 @@ Tensors = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Te
 def to_tensors(obs: EncodedObservation) -> Tensors:
     """Model input tensors (float32 features, bool masks) of a flat batch of observations, trimmed."""
     obs = trim_objects(obs)
-    return (torch.from_numpy(np.ascontiguousarray(obs.self_state, np.float32)),
-            torch.from_numpy(np.ascontiguousarray(obs.corridors, np.float32)),
-            torch.from_numpy(np.ascontiguousarray(obs.corridor_valid, bool)),
-            torch.from_numpy(np.ascontiguousarray(obs.objects, np.float32)),
-            torch.from_numpy(np.ascontiguousarray(obs.object_valid, bool)))
+    return (
+        torch.from_numpy(np.ascontiguousarray(obs.self_state, np.float32)),
+        torch.from_numpy(np.ascontiguousarray(obs.corridors, np.float32)),
+        torch.from_numpy(np.ascontiguousarray(obs.corridor_valid, bool)),
+        torch.from_numpy(np.ascontiguousarray(obs.objects, np.float32)),
+        torch.from_numpy(np.ascontiguousarray(obs.object_valid, bool)),
+    )
 
 
 def beta_distribution(alpha: torch.Tensor, beta: torch.Tensor) -> Beta:
@@ -83,8 +101,11 @@ class Embedding(nn.Module):
             layers += [nn.Linear(a, b), nn.ReLU()]
         layers.append(nn.Linear(dims[-1], d_model))
         self.mlp = nn.Sequential(*layers)
-        self.norm = {"layernorm": nn.LayerNorm(d_model), "softmax": nn.Softmax(dim=-1),
-                     "none": nn.Identity()}[norm]
+        self.norm = {
+            "layernorm": nn.LayerNorm(d_model),
+            "softmax": nn.Softmax(dim=-1),
+            "none": nn.Identity(),
+        }[norm]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.norm(self.mlp(x))
@@ -155,7 +176,7 @@ class PolicyNet(nn.Module):
         for a, b in zip(dims[:-1], dims[1:]):
             layers += [nn.Linear(a, b), nn.ReLU()]
         self.head = nn.Sequential(*layers)
-        self.policy_out = nn.Linear(dims[-1], 6)   # 3 x (alpha, beta) logits
+        self.policy_out = nn.Linear(dims[-1], 6)  # 3 x (alpha, beta) logits
         self.value_out = nn.Linear(dims[-1], 1)
         self.register_buffer("order", torch.eye(CORRIDOR_TOKENS), persistent=False)
 
@@ -176,8 +197,14 @@ class PolicyNet(nn.Module):
         ignore), with the self token always valid."""
         if self.one_hot:
             corridors = torch.cat([corridors, self.order.expand(corridors.shape[0], -1, -1)], dim=-1)
-        x = torch.cat([self.self_embed(self_state)[:, None], self.corridor_embed(corridors),
-                       self.object_embed(objects)], dim=1)
+        x = torch.cat(
+            [
+                self.self_embed(self_state)[:, None],
+                self.corridor_embed(corridors),
+                self.object_embed(objects),
+            ],
+            dim=1,
+        )
         valid = torch.cat([torch.ones_like(corridor_valid[:, :1]), corridor_valid, object_valid], dim=1)
         return x, ~valid
 
@@ -204,9 +231,12 @@ class HTransRL(PolicyNet):
         super().__init__(config, one_hot)
         d = config.d_model
         self.query_embed = Embedding(SELF_DIM, config.embed_hidden, d, config.embed_norm)
-        self.encoders = nn.ModuleList([EncoderLayer(d, config.n_heads, config.ffn_dim) for _ in range(n_encoders)])
-        self.decoders = nn.ModuleList([DecoderLayer(d, config.n_heads, config.ffn_dim)
-                                       for _ in range(n_decoders)])
+        self.encoders = nn.ModuleList(
+            [EncoderLayer(d, config.n_heads, config.ffn_dim) for _ in range(n_encoders)]
+        )
+        self.decoders = nn.ModuleList(
+            [DecoderLayer(d, config.n_heads, config.ffn_dim) for _ in range(n_decoders)]
+        )
 
     def features(self, self_state, corridors, corridor_valid, objects, object_valid):
         x, pad = self.tokens(self_state, corridors, corridor_valid, objects, object_valid)
@@ -255,8 +285,9 @@ class NNO(PolicyNet):
     def __init__(self, config: TrainConfig, one_hot: bool):
         super().__init__(config, one_hot)
         self.n = config.nno_objects
-        self.rho = nn.Sequential(nn.Linear((1 + CORRIDOR_TOKENS + self.n) * config.d_model, config.d_model),
-                                 nn.ReLU())
+        self.rho = nn.Sequential(
+            nn.Linear((1 + CORRIDOR_TOKENS + self.n) * config.d_model, config.d_model), nn.ReLU()
+        )
 
     def init_weights(self) -> None:
         super().init_weights()
@@ -273,9 +304,9 @@ class NNO(PolicyNet):
         k = dist.shape[1]
         before = torch.ones(k, k, dtype=torch.bool, device=dist.device).tril(-1)  # [i, j]: j precedes i
         closer = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None]) & before)
-        rank = closer.sum(dim=2)                                                     # (B, K)
+        rank = closer.sum(dim=2)  # (B, K)
         pick = (rank[:, None, :] == torch.arange(self.n, device=dist.device)[None, :, None]).to(objects.dtype)
-        objects = pick @ objects                                                     # (B, n, OBJECT_DIM)
+        objects = pick @ objects  # (B, n, OBJECT_DIM)
         object_valid = (pick @ object_valid.to(objects.dtype)[..., None])[..., 0] > 0.5
         x, pad = self.tokens(self_state, corridors, corridor_valid, objects, object_valid)
         return self.rho((x * (~pad)[..., None]).flatten(1))

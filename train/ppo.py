@@ -49,13 +49,26 @@ from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
 from .config import TrainConfig
 from .models import PolicyNet, beta_distribution, to_tensors
 
-__all__ = ["beta_action_from_local_accel", "remaining_route_length", "make_env", "Curriculum", "Rollout",
-           "collect_rollout", "ppo_update", "make_optimizer", "set_learning_rate", "scripted_dataset",
-           "behaviour_cloning", "iteration_seed"]
+__all__ = [
+    "beta_action_from_local_accel",
+    "remaining_route_length",
+    "make_env",
+    "Curriculum",
+    "Rollout",
+    "collect_rollout",
+    "ppo_update",
+    "make_optimizer",
+    "set_learning_rate",
+    "scripted_dataset",
+    "behaviour_cloning",
+    "iteration_seed",
+]
 
 
 # ----------------------------------------------------------------------------- action and reward helpers
-def beta_action_from_local_accel(accel_local: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
+def beta_action_from_local_accel(
+    accel_local: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO
+) -> np.ndarray:
     """Inverse of paper Eq. 12: local-frame acceleration (..., 3) m/s^2 -> Beta-domain action in [0, 1]^3.
 
     rho = |a| / a_max (clipped to 1); theta in [-pi, pi] takes the sign of a_y so that phi = the azimuth
@@ -75,15 +88,23 @@ def remaining_route_length(env: CorridorEnv) -> np.ndarray:
     ra = env.route_arrays
     e, k = np.arange(env.num_envs)[:, None], env.corridor
     local = rotate_into(env.pos - ra.origin[e, k], ra.rotation[e, k])
-    progress, span, _ = span_and_wall(local, ra.kind[e, k], ra.length[e, k], ra.major_radius[e, k],
-                                      ra.angle[e, k], ra.tube_radius[e, k])
+    progress, span, _ = span_and_wall(
+        local, ra.kind[e, k], ra.length[e, k], ra.major_radius[e, k], ra.angle[e, k], ra.tube_radius[e, k]
+    )
     return ra.lengths_after[e, k] + span - np.clip(progress, 0.0, span)
 
 
 def make_env(config: TrainConfig, zeta: float) -> CorridorEnv:
-    return CorridorEnv(num_envs=config.num_envs, num_uavs=config.num_uavs, patterns=config.patterns, zeta=zeta,
-                       static_ncfos=config.static_ncfos, mobile_ncfos=config.mobile_ncfos,
-                       object_capacity=config.object_capacity or None, autoreset=True)
+    return CorridorEnv(
+        num_envs=config.num_envs,
+        num_uavs=config.num_uavs,
+        patterns=config.patterns,
+        zeta=zeta,
+        static_ncfos=config.static_ncfos,
+        mobile_ncfos=config.mobile_ncfos,
+        object_capacity=config.object_capacity or None,
+        autoreset=True,
+    )
 
 
 def iteration_seed(config: TrainConfig, iteration: int) -> int:
@@ -134,12 +155,18 @@ class Curriculum:
         return True
 
     def state_dict(self) -> dict:
-        return {"level": self.level, "finished": self.finished, "finished_at": self.finished_at,
-                "window": list(self.window)}
+        return {
+            "level": self.level,
+            "finished": self.finished,
+            "finished_at": self.finished_at,
+            "window": list(self.window),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.level, self.finished = int(state["level"]), bool(state["finished"])
-        self.finished_at = state.get("finished_at")  # absent in checkpoints written before fine-tuning existed
+        self.finished_at = state.get(
+            "finished_at"
+        )  # absent in checkpoints written before fine-tuning existed
         self.window.clear()
         self.window.extend(float(v) for v in state["window"])
 
@@ -150,13 +177,13 @@ class Rollout:
     """One iteration's transitions, flat (N = transitions), in storage order (step-major)."""
 
     obs: EncodedObservation
-    actions: np.ndarray      # (N, 3) Beta-domain samples, clamped to [eps, 1 - eps]
-    log_probs: np.ndarray    # (N,) under the behaviour policy
-    values: np.ndarray       # (N,) scaled-reward units
-    advantages: np.ndarray   # (N,)
-    returns: np.ndarray      # (N,)
+    actions: np.ndarray  # (N, 3) Beta-domain samples, clamped to [eps, 1 - eps]
+    log_probs: np.ndarray  # (N,) under the behaviour policy
+    values: np.ndarray  # (N,) scaled-reward units
+    advantages: np.ndarray  # (N,)
+    returns: np.ndarray  # (N,)
     outcomes: list[EpisodeOutcome] = field(default_factory=list)  # the recorded episodes
-    uav_returns: list[float] = field(default_factory=list)        # per-UAV paper-unit return (no shaping)
+    uav_returns: list[float] = field(default_factory=list)  # per-UAV paper-unit return (no shaping)
     env_steps: int = 0
     seconds: float = 0.0
 
@@ -172,7 +199,13 @@ def _gae(steps: list[dict], n_slots: int, gamma: float, lam: float) -> np.ndarra
     valid, term, trunc = (np.zeros((t_len, n_slots), bool) for _ in range(3))
     for t, s in enumerate(steps):
         r = s["rows"]
-        val[t, r], rew[t, r], valid[t, r], term[t, r], trunc[t, r] = s["value"], s["reward"], True, s["term"], s["trunc"]
+        val[t, r], rew[t, r], valid[t, r], term[t, r], trunc[t, r] = (
+            s["value"],
+            s["reward"],
+            True,
+            s["term"],
+            s["trunc"],
+        )
     adv = np.zeros((t_len, n_slots))
     last = np.zeros(n_slots)
     for t in reversed(range(t_len)):
@@ -190,7 +223,9 @@ def _gae(steps: list[dict], n_slots: int, gamma: float, lam: float) -> np.ndarra
 
 
 @torch.no_grad()
-def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, seed: int, shield=None) -> Rollout:
+def collect_rollout(
+    model: PolicyNet, env: CorridorEnv, config: TrainConfig, seed: int, shield=None
+) -> Rollout:
     """Play whole episodes until at least ``batch_transitions`` UAV transitions are stored (see module doc).
 
     Shield in the loop (``shield``, a :class:`corridor_safe.shields.CBFShield`): the environment flies the
@@ -229,8 +264,18 @@ def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, see
         if config.shaping_coef:  # progress shaping, only on steps after which the UAV is still flying
             progress = (before - remaining_route_length(env)).ravel()[rows]
             shaped += config.shaping_coef * np.where(term | trunc, 0.0, progress)
-        steps.append(dict(rows=rows, obs=step_obs, action=u.numpy(), log_prob=log_prob.numpy(),
-                          value=value.numpy(), reward=config.reward_scale * shaped, term=term, trunc=trunc))
+        steps.append(
+            dict(
+                rows=rows,
+                obs=step_obs,
+                action=u.numpy(),
+                log_prob=log_prob.numpy(),
+                value=value.numpy(),
+                reward=config.reward_scale * shaped,
+                term=term,
+                trunc=trunc,
+            )
+        )
         running[rows] += reward
         done_rows = rows[term | trunc]
         uav_returns.extend(running[done_rows].tolist())
@@ -245,12 +290,18 @@ def collect_rollout(model: PolicyNet, env: CorridorEnv, config: TrainConfig, see
 
     values = np.concatenate([s["value"] for s in steps])
     advantages = _gae(steps, e_n * m_n, config.gamma, config.gae_lambda).astype(np.float32)
-    return Rollout(obs=concat_observations([s["obs"] for s in steps]),
-                   actions=np.concatenate([s["action"] for s in steps]),
-                   log_probs=np.concatenate([s["log_prob"] for s in steps]),
-                   values=values, advantages=advantages, returns=advantages + values,
-                   outcomes=outcomes, uav_returns=uav_returns, env_steps=env_steps,
-                   seconds=time.perf_counter() - start)
+    return Rollout(
+        obs=concat_observations([s["obs"] for s in steps]),
+        actions=np.concatenate([s["action"] for s in steps]),
+        log_probs=np.concatenate([s["log_prob"] for s in steps]),
+        values=values,
+        advantages=advantages,
+        returns=advantages + values,
+        outcomes=outcomes,
+        uav_returns=uav_returns,
+        env_steps=env_steps,
+        seconds=time.perf_counter() - start,
+    )
 
 
 # ----------------------------------------------------------------------------- optimisation
@@ -260,15 +311,25 @@ def make_optimizer(model: PolicyNet, config: TrainConfig) -> torch.optim.Adam:
     critic = list(model.value_out.parameters())
     critic_ids = {id(p) for p in critic}
     actor = [p for p in model.parameters() if id(p) not in critic_ids]
-    return torch.optim.Adam([{"params": actor, "lr": config.actor_lr, "name": "actor"},
-                             {"params": critic, "lr": config.critic_lr, "name": "critic"}], eps=config.adam_eps)
+    return torch.optim.Adam(
+        [
+            {"params": actor, "lr": config.actor_lr, "name": "actor"},
+            {"params": critic, "lr": config.critic_lr, "name": "critic"},
+        ],
+        eps=config.adam_eps,
+    )
 
 
-def set_learning_rate(optimizer: torch.optim.Optimizer, config: TrainConfig, iteration: int,
-                      curriculum_finished_at: int | None = None) -> float:
+def set_learning_rate(
+    optimizer: torch.optim.Optimizer,
+    config: TrainConfig,
+    iteration: int,
+    curriculum_finished_at: int | None = None,
+) -> float:
     """Linear annealing: base rate x (1 - iteration / total_iterations); once the curriculum has finished
     (after ``curriculum_finished_at`` iterations) and ``finetune_iterations`` > 0, that fraction at the
     finish decays linearly to zero over the fine-tuning iterations.  Returns the fraction used."""
+
     def annealed(i: int) -> float:
         return 1.0 - i / config.total_iterations if config.anneal_lr else 1.0
 
@@ -294,8 +355,13 @@ def _minibatches(counts: np.ndarray, size: int, bucket: bool, rng: np.random.Gen
     return [batches[i] for i in rng.permutation(len(batches))] if bucket else batches
 
 
-def ppo_update(model: PolicyNet, optimizer: torch.optim.Optimizer, rollout: Rollout, config: TrainConfig,
-               rng: np.random.Generator) -> dict[str, float]:
+def ppo_update(
+    model: PolicyNet,
+    optimizer: torch.optim.Optimizer,
+    rollout: Rollout,
+    config: TrainConfig,
+    rng: np.random.Generator,
+) -> dict[str, float]:
     """``epochs`` passes of clipped-PPO minibatch updates; returns mean loss terms and diagnostics."""
     actions = torch.from_numpy(rollout.actions)
     old_log_probs = torch.from_numpy(rollout.log_probs)
@@ -314,7 +380,9 @@ def ppo_update(model: PolicyNet, optimizer: torch.optim.Optimizer, rollout: Roll
             ratio = log_ratio.exp()
             adv = advantages[idx]
             adv = (adv - adv.mean()) / (adv.std(correction=0) + 1e-8)  # per-minibatch normalisation
-            pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - config.clip_coef, 1 + config.clip_coef)).mean()
+            pg_loss = torch.max(
+                -adv * ratio, -adv * ratio.clamp(1 - config.clip_coef, 1 + config.clip_coef)
+            ).mean()
             v_loss = 0.5 * (value - returns[idx]).pow(2).mean()
             loss = pg_loss - config.ent_coef * entropy + config.vf_coef * v_loss
             optimizer.zero_grad(set_to_none=True)
@@ -322,21 +390,30 @@ def ppo_update(model: PolicyNet, optimizer: torch.optim.Optimizer, rollout: Roll
             grad_norm = nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
             optimizer.step()
             with torch.no_grad():
-                stats = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy, "loss": loss,
-                         "approx_kl": ((ratio - 1) - log_ratio).mean(),
-                         "clip_fraction": ((ratio - 1).abs() > config.clip_coef).float().mean(),
-                         "grad_norm": grad_norm}
+                stats = {
+                    "policy_loss": pg_loss,
+                    "value_loss": v_loss,
+                    "entropy": entropy,
+                    "loss": loss,
+                    "approx_kl": ((ratio - 1) - log_ratio).mean(),
+                    "clip_fraction": ((ratio - 1).abs() > config.clip_coef).float().mean(),
+                    "grad_norm": grad_norm,
+                }
             for k, v in stats.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             count += 1
     out = {k: v / count for k, v in sums.items()}
     var = float(np.var(rollout.returns))
-    out["explained_variance"] = float("nan") if var == 0 else 1.0 - float(np.var(rollout.returns - rollout.values)) / var
+    out["explained_variance"] = (
+        float("nan") if var == 0 else 1.0 - float(np.var(rollout.returns - rollout.values)) / var
+    )
     return out
 
 
 # ----------------------------------------------------------------------------- behaviour cloning
-def scripted_dataset(config: TrainConfig, transitions: int, seed: int) -> tuple[EncodedObservation, np.ndarray]:
+def scripted_dataset(
+    config: TrainConfig, transitions: int, seed: int
+) -> tuple[EncodedObservation, np.ndarray]:
     """Fly the scripted controller at ``bc_zeta``; return its observations and its actions mapped into the
     Beta domain (global accel -> current-corridor frame -> inverse Eq. 12), at least ``transitions`` rows."""
     env = make_env(config, config.bc_zeta)
@@ -366,7 +443,7 @@ def behaviour_cloning(model: PolicyNet, config: TrainConfig, rng: np.random.Gene
     crossing a_y = 0 flips (u1, u2) to (1 - u1, 1 - u2), so a unimodal Beta must learn sharp switches.
     DAgger-style relabelling of the policy's own states is the next lever to try.
     """
-    obs, targets = scripted_dataset(config, config.bc_transitions, int(rng.integers(2 ** 63)))
+    obs, targets = scripted_dataset(config, config.bc_transitions, int(rng.integers(2**63)))
     targets = torch.from_numpy(np.clip(targets, config.bc_margin, 1.0 - config.bc_margin))
     optimizer = torch.optim.Adam(model.parameters(), lr=config.bc_lr, eps=config.adam_eps)
     nll = float("nan")

@@ -40,8 +40,16 @@ from corridor_safe.observation import OBS_SPEC_VERSION
 
 from .config import TrainConfig
 from .models import make_model, parameter_count
-from .ppo import (Curriculum, behaviour_cloning, collect_rollout, iteration_seed, make_env, make_optimizer,
-                  ppo_update, set_learning_rate)
+from .ppo import (
+    Curriculum,
+    behaviour_cloning,
+    collect_rollout,
+    iteration_seed,
+    make_env,
+    make_optimizer,
+    ppo_update,
+    set_learning_rate,
+)
 
 __all__ = ["run_training", "load_checkpoint", "CHECKPOINT", "TrainingInterrupted"]
 
@@ -77,8 +85,10 @@ def load_checkpoint(path: str | Path) -> dict:
     if state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: unknown checkpoint format {state.get('format')!r}")
     if state["obs_spec_version"] != OBS_SPEC_VERSION:
-        raise ValueError(f"{path}: observation spec version {state['obs_spec_version']} != current "
-                         f"{OBS_SPEC_VERSION}; the policy was trained on a different observation")
+        raise ValueError(
+            f"{path}: observation spec version {state['obs_spec_version']} != current "
+            f"{OBS_SPEC_VERSION}; the policy was trained on a different observation"
+        )
     return state
 
 
@@ -89,8 +99,11 @@ def _warm_start(model, path: str) -> None:
         model.load_state_dict(init["model"])
     except RuntimeError as exc:
         raise ValueError(f"init_from {path}: its weights do not fit this config's model ({exc})") from None
-    print(f"warm start: model weights of {path} (iteration {init['iteration']}, "
-          f"{init['agent_steps']} agent-steps)", file=sys.stderr)
+    print(
+        f"warm start: model weights of {path} (iteration {init['iteration']}, "
+        f"{init['agent_steps']} agent-steps)",
+        file=sys.stderr,
+    )
 
 
 _RESUME_ONLY = ("optimizer", "torch_rng", "numpy_rng")  # checkpoint entries a snapshot leaves out
@@ -98,11 +111,16 @@ _RESUME_ONLY = ("optimizer", "torch_rng", "numpy_rng")  # checkpoint entries a s
 
 def _capture(model, optimizer, rng, curriculum, counters) -> dict:
     """The complete training state at an iteration boundary, as an in-memory copy."""
-    return {"format": CHECKPOINT_FORMAT, "obs_spec_version": OBS_SPEC_VERSION,
-            "model": {k: v.detach().clone() for k, v in model.state_dict().items()},
-            "optimizer": copy.deepcopy(optimizer.state_dict()),
-            "torch_rng": torch.get_rng_state(), "numpy_rng": json.dumps(rng.bit_generator.state),
-            "curriculum": curriculum.state_dict(), **counters}
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "obs_spec_version": OBS_SPEC_VERSION,
+        "model": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        "optimizer": copy.deepcopy(optimizer.state_dict()),
+        "torch_rng": torch.get_rng_state(),
+        "numpy_rng": json.dumps(rng.bit_generator.state),
+        "curriculum": curriculum.state_dict(),
+        **counters,
+    }
 
 
 def _save_state(path: Path, state: dict, config: TrainConfig) -> None:
@@ -114,26 +132,38 @@ def _save_state(path: Path, state: dict, config: TrainConfig) -> None:
 def _write_snapshot(out: Path, state: dict, config: TrainConfig) -> None:
     """``snapshots/iter_<i>.pt``: :func:`_save_state` of ``state`` less its resume-only entries."""
     (out / "snapshots").mkdir(exist_ok=True)
-    _save_state(out / "snapshots" / f"iter_{state['iteration']}.pt",
-                {k: v for k, v in state.items() if k not in _RESUME_ONLY}, config)
+    _save_state(
+        out / "snapshots" / f"iter_{state['iteration']}.pt",
+        {k: v for k, v in state.items() if k not in _RESUME_ONLY},
+        config,
+    )
 
 
 def _write(out: Path, state: dict, config: TrainConfig) -> None:
     _save_state(out / CHECKPOINT, state, config)
-    meta = {"model": config.model, "obs_spec_version": str(OBS_SPEC_VERSION), "iteration": str(state["iteration"]),
-            "config": json.dumps(config.to_dict())}
+    meta = {
+        "model": config.model,
+        "obs_spec_version": str(OBS_SPEC_VERSION),
+        "iteration": str(state["iteration"]),
+        "config": json.dumps(config.to_dict()),
+    }
     with atomic_path(out / "model.safetensors") as tmp:
         save_file({k: v.contiguous() for k, v in state["model"].items()}, str(tmp), metadata=meta)
-    write_json_atomic(out / "config.json", {"obs_spec_version": OBS_SPEC_VERSION, "iteration": state["iteration"],
-                                            "config": config.to_dict()})
+    write_json_atomic(
+        out / "config.json",
+        {"obs_spec_version": OBS_SPEC_VERSION, "iteration": state["iteration"], "config": config.to_dict()},
+    )
 
 
 def _progress_bar(total: int, initial: int):
     from tqdm import tqdm
+
     return tqdm(total=total, initial=initial, unit="it", file=sys.stderr, dynamic_ncols=True)
 
 
-def _curriculum_done(config: TrainConfig, curriculum: Curriculum, iterations_done: int, stop_at_end: bool) -> bool:
+def _curriculum_done(
+    config: TrainConfig, curriculum: Curriculum, iterations_done: int, stop_at_end: bool
+) -> bool:
     """Whether the run ends here: with fine-tuning, once its iterations after the last milestone are done;
     otherwise at the milestone itself if ``stop_at_end``."""
     if not curriculum.finished:
@@ -143,9 +173,14 @@ def _curriculum_done(config: TrainConfig, curriculum: Curriculum, iterations_don
     return stop_at_end
 
 
-def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
-                 max_iterations: int | None = None, stop_at_curriculum_end: bool | None = None,
-                 snapshot_every: int = 0) -> dict:
+def run_training(
+    config: TrainConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    max_iterations: int | None = None,
+    stop_at_curriculum_end: bool | None = None,
+    snapshot_every: int = 0,
+) -> dict:
     """Train ``config.model`` into ``out_dir``; with ``resume``, continue from ``out_dir/checkpoint.pt``.
 
     ``max_iterations`` bounds the iterations run by this call (the run can be resumed later);
@@ -182,8 +217,11 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
             t0 = time.perf_counter()
             bc = behaviour_cloning(model, config, rng)
             counters["seconds"] += time.perf_counter() - t0
-            print(f"behaviour cloning: {config.bc_steps} steps on {int(bc['bc_transitions'])} scripted "
-                  f"transitions, final NLL {bc['bc_nll']:.3f}", file=sys.stderr)
+            print(
+                f"behaviour cloning: {config.bc_steps} steps on {int(bc['bc_transitions'])} scripted "
+                f"transitions, final NLL {bc['bc_nll']:.3f}",
+                file=sys.stderr,
+            )
 
     progress_path = out / "progress.jsonl"
     history = progress_path.read_text().splitlines() if resume and progress_path.exists() else []
@@ -193,6 +231,7 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     writer = None
     if config.tensorboard:
         from torch.utils.tensorboard import SummaryWriter
+
         # Scalars are indexed by agent steps; purging drops what an interrupted run logged after its checkpoint.
         writer = SummaryWriter(str(out / "tb"), purge_step=counters["agent_steps"] + 1 if resume else None)
         writer.add_text("config", json.dumps(config.to_dict(), indent=1), counters["agent_steps"])
@@ -210,10 +249,12 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     snapshot = _capture(model, optimizer, rng, curriculum, counters)
     try:
         with _interruptible():
-            while (counters["iteration"] < config.total_iterations
-                   and not _curriculum_done(config, curriculum, counters["iteration"], stop_at_end)
-                   and not (config.max_seconds and counters["seconds"] >= config.max_seconds)
-                   and (max_iterations is None or counters["iteration"] - first < max_iterations)):
+            while (
+                counters["iteration"] < config.total_iterations
+                and not _curriculum_done(config, curriculum, counters["iteration"], stop_at_end)
+                and not (config.max_seconds and counters["seconds"] >= config.max_seconds)
+                and (max_iterations is None or counters["iteration"] - first < max_iterations)
+            ):
                 it = counters["iteration"]
                 t0 = time.perf_counter()
                 lr_frac = set_learning_rate(optimizer, config, it, curriculum.finished_at)
@@ -225,8 +266,11 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                 curriculum.advance(it + 1)
                 dt = time.perf_counter() - t0
                 n = len(rollout.actions)
-                counters = {"iteration": it + 1, "agent_steps": counters["agent_steps"] + n,
-                            "seconds": counters["seconds"] + dt}
+                counters = {
+                    "iteration": it + 1,
+                    "agent_steps": counters["agent_steps"] + n,
+                    "seconds": counters["seconds"] + dt,
+                }
                 record = _log(writer, bar, counters, rollout, losses, curriculum, zeta_used, lr_frac, n / dt)
                 with progress_path.open("a") as f:
                     f.write(json.dumps(record) + "\n")
@@ -238,8 +282,10 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                     _write_snapshot(out, snapshot, config)
     except TrainingInterrupted as exc:
         interrupted = True
-        print(f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
-              file=sys.stderr)
+        print(
+            f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
+            file=sys.stderr,
+        )
     finally:
         bar.close()
         if writer is not None:
@@ -247,31 +293,58 @@ def run_training(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     if written != snapshot["iteration"]:
         _write(out, snapshot, config)
     curriculum.load_state_dict(snapshot["curriculum"])  # an interrupted iteration may have touched it
-    return {"iteration": snapshot["iteration"], "agent_steps": snapshot["agent_steps"],
-            "seconds": snapshot["seconds"], "zeta": curriculum.zeta, "arrival_rate": curriculum.arrival_rate,
-            "curriculum_finished": curriculum.finished, "interrupted": interrupted}
+    return {
+        "iteration": snapshot["iteration"],
+        "agent_steps": snapshot["agent_steps"],
+        "seconds": snapshot["seconds"],
+        "zeta": curriculum.zeta,
+        "arrival_rate": curriculum.arrival_rate,
+        "curriculum_finished": curriculum.finished,
+        "interrupted": interrupted,
+    }
 
 
-def _log(writer, bar, counters: dict, rollout, losses: dict, curriculum: Curriculum, zeta: float,
-         lr_frac: float, steps_per_s: float) -> dict:
+def _log(
+    writer,
+    bar,
+    counters: dict,
+    rollout,
+    losses: dict,
+    curriculum: Curriculum,
+    zeta: float,
+    lr_frac: float,
+    steps_per_s: float,
+) -> dict:
     """One iteration's scalars to TensorBoard, the progress bar and the returned progress record."""
     ep_arrival = [float(np.mean(o.status == ARRIVED)) for o in rollout.outcomes]
-    record = {"iteration": counters["iteration"], "agent_steps": counters["agent_steps"],
-              "seconds": round(counters["seconds"], 3), "zeta": zeta,
-              "next_zeta": curriculum.zeta, "curriculum_finished": curriculum.finished,
-              "episodes": len(rollout.outcomes),
-              "arrival_rate": float(np.mean(ep_arrival)) if ep_arrival else None,
-              "window_arrival_rate": curriculum.arrival_rate,
-              "uav_return": float(np.mean(rollout.uav_returns)) if rollout.uav_returns else None,
-              "agent_steps_per_s": round(steps_per_s, 1), "rollout_seconds": round(rollout.seconds, 3),
-              "env_steps": rollout.env_steps, "lr_fraction": lr_frac,
-              **{k: round(v, 6) for k, v in losses.items()}}
+    record = {
+        "iteration": counters["iteration"],
+        "agent_steps": counters["agent_steps"],
+        "seconds": round(counters["seconds"], 3),
+        "zeta": zeta,
+        "next_zeta": curriculum.zeta,
+        "curriculum_finished": curriculum.finished,
+        "episodes": len(rollout.outcomes),
+        "arrival_rate": float(np.mean(ep_arrival)) if ep_arrival else None,
+        "window_arrival_rate": curriculum.arrival_rate,
+        "uav_return": float(np.mean(rollout.uav_returns)) if rollout.uav_returns else None,
+        "agent_steps_per_s": round(steps_per_s, 1),
+        "rollout_seconds": round(rollout.seconds, 3),
+        "env_steps": rollout.env_steps,
+        "lr_fraction": lr_frac,
+        **{k: round(v, 6) for k, v in losses.items()},
+    }
     if writer is not None:
         step = counters["agent_steps"]
         for k, v in record.items():
             if k not in ("iteration", "agent_steps") and isinstance(v, (int, float)) and v is not None:
                 writer.add_scalar(f"train/{k}", float(v), step)
-    bar.set_postfix(zeta=zeta, arrival=f"{record['window_arrival_rate'] or 0:.2f}",
-                    ret=f"{record['uav_return'] or 0:.1f}", steps_s=f"{steps_per_s:.0f}", refresh=False)
+    bar.set_postfix(
+        zeta=zeta,
+        arrival=f"{record['window_arrival_rate'] or 0:.2f}",
+        ret=f"{record['uav_return'] or 0:.1f}",
+        steps_s=f"{steps_per_s:.0f}",
+        refresh=False,
+    )
     bar.update(1)
     return record

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from corridor_safe.shields import CBFShield
 
 from corridor_safe.geometry import Route, RouteArrays
 from corridor_safe.kinematics import integrate, positions_in_step, segment_min_distance
-from corridor_safe.shields import CBFShield
 
 PATTERNS = ("c", "t", "ct", "tc", "tt", "ctc", "ttc")
 
@@ -41,21 +41,36 @@ def random_safe_state(shield: CBFShield, rng: np.random.Generator, max_objects: 
                 break
             q = pos + rng.normal(size=3) * rng.uniform(0.5, 3.0)
             is_coop = bool(rng.integers(2))
-            u = _largest_safe(shield, q, tangent + rng.normal(scale=0.3, size=3), rng.uniform(0, cfg.v_cap), ra, k) \
-                if is_coop else np.zeros(3)
-            if is_coop and not shield.state_is_safe(q, u, ra, 0, k, np.zeros((0, 3)), np.zeros((0, 3)),
-                                                    np.zeros(0, bool), np.zeros(0, bool)):
+            u = (
+                _largest_safe(
+                    shield, q, tangent + rng.normal(scale=0.3, size=3), rng.uniform(0, cfg.v_cap), ra, k
+                )
+                if is_coop
+                else np.zeros(3)
+            )
+            if is_coop and not shield.state_is_safe(
+                q, u, ra, 0, k, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0, bool)
+            ):
                 continue
             trial_p = np.array(obj_pos + [q])
             trial_v = np.array(obj_vel + [u])
             trial_c = np.array(coop + [is_coop])
-            if shield.state_is_safe(pos, vel, ra, 0, k, trial_p, trial_v, trial_c, np.zeros(len(trial_c), bool)):
+            if shield.state_is_safe(
+                pos, vel, ra, 0, k, trial_p, trial_v, trial_c, np.zeros(len(trial_c), bool)
+            ):
                 obj_pos.append(q)
                 obj_vel.append(u)
                 coop.append(is_coop)
-        return dict(route=route, ra=ra, corridor=k, pos=pos, vel=vel,
-                    obj_pos=np.array(obj_pos).reshape(-1, 3), obj_vel=np.array(obj_vel).reshape(-1, 3),
-                    coop=np.array(coop, bool))
+        return dict(
+            route=route,
+            ra=ra,
+            corridor=k,
+            pos=pos,
+            vel=vel,
+            obj_pos=np.array(obj_pos).reshape(-1, 3),
+            obj_vel=np.array(obj_vel).reshape(-1, 3),
+            coop=np.array(coop, bool),
+        )
 
 
 def _largest_safe(shield, pos, direction, speed, ra, k):

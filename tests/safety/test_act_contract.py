@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 import pytest
+from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -15,14 +16,19 @@ from corridor_safe.errors import ActorError, ShieldError
 from corridor_safe.evaluation import flight_observation
 from corridor_safe.geometry import Cylinder, Route, Torus
 from corridor_safe.policy import ScriptedActor, braking_command
-from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 
 A_MAX = 0.3
 H_A = ShieldConfig().accel_offset
-ROUTES = [Route.generate(p, z, np.random.default_rng(i))
-          for i, (p, z) in enumerate([("c", 1.0), ("t", 1.0), ("ctc", 0.5), ("tt", 1.0), ("cttc", 0.3)])]
-SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+ROUTES = [
+    Route.generate(p, z, np.random.default_rng(i))
+    for i, (p, z) in enumerate([("c", 1.0), ("t", 1.0), ("ctc", 0.5), ("tt", 1.0), ("cttc", 0.3)])
+]
+SETTINGS = settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 SHIELD = CBFShield()
 STRICT = SafePolicy(ScriptedActor(), SHIELD)
@@ -39,7 +45,7 @@ def well_formed(draw, max_objects=40):
     route = ROUTES[draw(st.integers(0, len(ROUTES) - 1))]
     k = draw(st.integers(0, len(route) - 1))
     c = route[k]
-    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     point, tangent = c.point_at(rng.uniform(0.0, c.centerline_length))
     offset = rng.normal(size=3)
     offset -= tangent * (offset @ tangent)
@@ -78,7 +84,11 @@ def test_simulator_states_mid_flight_under_both_modes():
         assert within_ball(a.accel) and a.status in STATUSES
         # Same shield (OSQP warm-started from the previous call): equal to the solver's tolerance.
         np.testing.assert_allclose(a.accel, b.accel, atol=1e-5)
-        assert a.status == b.status or {a.status, b.status} <= {"solved_closed_form", "solved", "solved_polished"}
+        assert a.status == b.status or {a.status, b.status} <= {
+            "solved_closed_form",
+            "solved",
+            "solved_polished",
+        }
         seen.add(a.status)
     assert seen  # statuses flow through from the shield
 
@@ -102,8 +112,14 @@ def test_shield_statuses_flow_through():
     outward /= np.linalg.norm(outward)
     near_wall = FlightObservation(point + 1.7 * outward, 0.6 * outward + 0.5 * tangent, route, 0)
     action = SafePolicy(FullThrust(outward), CBFShield()).act(near_wall)
-    assert action.intervened and action.status in ("solved_closed_form", "solved", "solved_polished", "relaxed",
-                                                   "backup_braking", "backup_emergency")
+    assert action.intervened and action.status in (
+        "solved_closed_form",
+        "solved",
+        "solved_polished",
+        "relaxed",
+        "backup_braking",
+        "backup_emergency",
+    )
     assert within_ball(action.accel) and np.allclose(action.nominal, A_MAX * outward)
     # Gently speeding up down the centre line (inside the acceleration polytope): nothing to do.
     calm = FlightObservation(point, 0.5 * tangent, route, 0)
@@ -162,9 +178,15 @@ def base_observation(draw):
     rng = np.random.default_rng(draw(st.integers(0, 1000)))
     obj_pos = point + rng.normal(size=(n, 3)) * 3.0
     obj_vel = rng.normal(scale=0.5, size=(n, 3))
-    return dict(position=point.copy(), velocity=tangent * draw(st.floats(0.0, 1.5)), route=list(route.corridors),
-                corridor_index=k, objects_position=obj_pos, objects_velocity=obj_vel,
-                objects_cooperative=rng.uniform(size=n) < 0.5)
+    return dict(
+        position=point.copy(),
+        velocity=tangent * draw(st.floats(0.0, 1.5)),
+        route=list(route.corridors),
+        corridor_index=k,
+        objects_position=obj_pos,
+        objects_velocity=obj_vel,
+        objects_cooperative=rng.uniform(size=n) < 0.5,
+    )
 
 
 def corrupt_corridor(draw, corridors):
@@ -183,7 +205,9 @@ def corrupt_corridor(draw, corridors):
     elif param == "angle":
         c.angle = draw(st.sampled_from([0.0, -0.5, 2 * np.pi, 7.0, np.nan, np.inf]))
     elif param == "orientation":
-        c.orientation = draw(st.sampled_from([np.zeros(3), np.array([np.nan, 0, 1]), np.array([0, np.inf, 0])]))
+        c.orientation = draw(
+            st.sampled_from([np.zeros(3), np.array([np.nan, 0, 1]), np.array([0, np.inf, 0])])
+        )
     else:
         attr = "end_center_" if param == "end_center" else param
         bad = getattr(c, attr).copy()
@@ -208,8 +232,11 @@ def malformed(draw):
         kw[name] = arr
         expected = name
     elif fault == "shape":
-        name = draw(st.sampled_from(["position", "velocity", "objects_position", "objects_velocity",
-                                     "objects_cooperative"]))
+        name = draw(
+            st.sampled_from(
+                ["position", "velocity", "objects_position", "objects_velocity", "objects_cooperative"]
+            )
+        )
         if name in ("position", "velocity"):
             kw[name] = np.ones(draw(BAD_SHAPES))
         elif name == "objects_cooperative":
@@ -224,8 +251,9 @@ def malformed(draw):
         kw["route"], expected = corrupt_corridor(draw, kw["route"])
     elif fault == "index":
         n_route = len(kw["route"])
-        kw["corridor_index"] = draw(st.sampled_from([-1, n_route, n_route + 3, 10 ** 9, 0.0, 1.5, "0", None,
-                                                     True, np.nan]))
+        kw["corridor_index"] = draw(
+            st.sampled_from([-1, n_route, n_route + 3, 10**9, 0.0, 1.5, "0", None, True, np.nan])
+        )
         expected = "corridor_index"
     else:
         which = draw(st.sampled_from(["velocity_rows", "coop_len", "coop_dtype", "text"]))
@@ -260,8 +288,10 @@ def test_malformed_input_strict_raises_fail_safe_brakes(case):
 
 
 BAD_PARAMETERS = {
-    "length": [0.0, -1.0, np.nan, np.inf], "radius": [0.0, -2.0, np.nan, np.inf],
-    "angle": [0.0, -0.5, 2 * np.pi, np.nan], "orientation": [np.zeros(3), np.array([np.nan, 0.0, 1.0])],
+    "length": [0.0, -1.0, np.nan, np.inf],
+    "radius": [0.0, -2.0, np.nan, np.inf],
+    "angle": [0.0, -0.5, 2 * np.pi, np.nan],
+    "orientation": [np.zeros(3), np.array([np.nan, 0.0, 1.0])],
     "anchor": [np.array([np.nan, 0.0, 0.0]), np.array([0.0, np.inf, 0.0])],
     "end_center": [np.array([0.0, 0.0, np.nan])],
 }
@@ -273,8 +303,12 @@ def test_every_bad_corridor_parameter_of_every_corridor_is_named():
         for j, c in enumerate(route):
             point, tangent = route[0].point_at(1.0)
             for param, values in BAD_PARAMETERS.items():
-                if param == "length" and isinstance(c, Torus) or param in ("angle", "end_center") and \
-                        isinstance(c, Cylinder):
+                if (
+                    param == "length"
+                    and isinstance(c, Torus)
+                    or param in ("angle", "end_center")
+                    and isinstance(c, Cylinder)
+                ):
                     continue
                 for value in values:
                     bad = copy.copy(c)
@@ -326,14 +360,25 @@ def test_object_speed_limit_is_on_the_norm_not_the_components():
     far = point + np.array([[50.0, 0.0, 0.0], [60.0, 0.0, 0.0]])  # beyond the sensing range
 
     def observe(v):
-        return FlightObservation(point, tangent, route, 0, far, np.array([[0.0, 0.0, 0.0], v]), [False, False])
+        return FlightObservation(
+            point, tangent, route, 0, far, np.array([[0.0, 0.0, 0.0], v]), [False, False]
+        )
 
     assert STRICT.act(observe([700.0, 700.0, 0.0])).status in ("nominal", "solved_closed_form", "solved")
     with pytest.raises(ObservationError, match=r"observation.objects_velocity\[1\]: speed beyond"):
         STRICT.act(observe([800.0, 800.0, 0.0]))
     with pytest.raises(ObservationError, match=r"observation.objects_position\[1\]: coordinate beyond"):
-        STRICT.act(FlightObservation(point, tangent, route, 0, np.array([[0.0, 0, 0], [0, 2e6, 0]]),
-                                     np.zeros((2, 3)), [False, False]))
+        STRICT.act(
+            FlightObservation(
+                point,
+                tangent,
+                route,
+                0,
+                np.array([[0.0, 0, 0], [0, 2e6, 0]]),
+                np.zeros((2, 3)),
+                [False, False],
+            )
+        )
 
 
 def test_corridor_changed_after_construction_is_caught():

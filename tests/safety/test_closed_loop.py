@@ -6,10 +6,10 @@ CI flies 2 episodes per setting; the closing note of the shield issue has the 30
 import functools
 
 import pytest
+from corridor_safe.shields import CBFShield
 
 from corridor_safe.controllers import FullThrustController, RandomController, ScriptedController
 from corridor_safe.evaluation import evaluate_setting
-from corridor_safe.shields import CBFShield
 
 POLICIES = {
     "random": functools.partial(RandomController, seed=11),
@@ -26,8 +26,11 @@ def test_shielded_flight_has_no_violations(policy, uavs, path):
     assert r["breaches"] == 0, r
     assert r["collisions_uav"] == 0, r
     assert r["collisions_ncfo_static"] == 0, r
-    assert r["collisions_ncfo"] == (r["collisions_ncfo_static"] + r["collisions_ncfo_mobile_avoidable"]
-                                    + r["collisions_ncfo_mobile_unavoidable"])
+    assert r["collisions_ncfo"] == (
+        r["collisions_ncfo_static"]
+        + r["collisions_ncfo_mobile_avoidable"]
+        + r["collisions_ncfo_mobile_unavoidable"]
+    )
     assert r["shield_interventions"] > 0
 
 

@@ -3,12 +3,12 @@
 import math
 
 import numpy as np
+from corridor_safe.shields import CBFShield
 
 from corridor_safe import CorridorEnv
 from corridor_safe.controllers import FullThrustController, ScriptedController
 from corridor_safe.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV
 from corridor_safe.geometry import Cylinder, Route, Torus
-from corridor_safe.shields import CBFShield
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -25,8 +25,11 @@ def fly(env, controller, steps=500):
 
 
 def violations(status):
-    return {"breaches": int((status == BREACHED).sum()), "uav": int((status == COLLIDED_UAV).sum()),
-            "ncfo": int((status == COLLIDED_NCFO).sum())}
+    return {
+        "breaches": int((status == BREACHED).sum()),
+        "uav": int((status == COLLIDED_UAV).sum()),
+        "ncfo": int((status == COLLIDED_NCFO).sum()),
+    }
 
 
 def head_on_controller(env):
@@ -39,7 +42,9 @@ def head_on_controller(env):
 def test_two_uavs_flying_at_each_other_from_sensing_range():
     route = Route([Cylinder([0, 0, 30], Z, 60.0)])
     env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("c",), static_ncfos=0, mobile_ncfos=0)
-    env.load_episode(0, route, [[0.05, 0, 20.0], [0.0, 0, 25.95]], [[0, 0, 1.5], [0, 0, -1.5]])  # 5.95 m apart
+    env.load_episode(
+        0, route, [[0.05, 0, 20.0], [0.0, 0, 25.95]], [[0, 0, 1.5], [0, 0, -1.5]]
+    )  # 5.95 m apart
     events, status = fly(env, head_on_controller, steps=40)
     assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}, status
 
@@ -82,8 +87,13 @@ def test_ncfo_crossing_the_corridor():
     route = Route([Cylinder([0, 0, 20], Z, 40.0)])
     env = CorridorEnv(num_envs=1, num_uavs=3, patterns=("c",), static_ncfos=0, mobile_ncfos=1)
     # Crosses the tube at z = 14 m, perpendicular to it at 0.8 m/s, reaching the axis after ~12.5 s.
-    env.load_episode(0, route, [[0, 0, 0.5], [0.6, 0, 0.5], [-0.6, 0, 0.5]],
-                     ncfo_pos=[[-10.0, 0.0, 14.0]], ncfo_vel=[[0.8, 0.0, 0.0]])
+    env.load_episode(
+        0,
+        route,
+        [[0, 0, 0.5], [0.6, 0, 0.5], [-0.6, 0, 0.5]],
+        ncfo_pos=[[-10.0, 0.0, 14.0]],
+        ncfo_vel=[[0.8, 0.0, 0.0]],
+    )
     _, status = fly(env, ScriptedController())
     assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}
     assert (status == ARRIVED).sum() == 3
@@ -108,5 +118,7 @@ def test_junctions_after_a_torus_rarely_force_the_braking_backup():
     assert not env.flying.any()
     assert violations(env.status) == {"breaches": 0, "uav": 0, "ncfo": 0}
     commands = sum(counts.values())
-    assert counts["backup_braking"] + counts["backup_emergency"] + counts["relaxed"] <= 0.002 * commands, counts
+    assert counts["backup_braking"] + counts["backup_emergency"] + counts["relaxed"] <= 0.002 * commands, (
+        counts
+    )
     assert counts["solved"] + counts["solved_polished"] <= 0.002 * commands, counts

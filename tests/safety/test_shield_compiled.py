@@ -4,11 +4,8 @@ closed form."""
 
 import numpy as np
 import pytest
-
-from corridor_safe.shields import CBFShield
+from corridor_safe.shields import COMPILED, CBFShield
 from corridor_safe.shields.bench import record_views
-from corridor_safe.shields import COMPILED
-
 from helpers import random_safe_state
 from test_shield_invariance import NOMINALS, nominal
 
@@ -40,9 +37,21 @@ def compare(views_or_states, call):
 @pytest.mark.parametrize("objects", [0, 6, 20])
 def test_compiled_and_numpy_paths_agree_on_simulated_views(objects):
     views = record_views(objects, 400, seed=1)
-    statuses = compare(views, lambda shield, v: shield._filter_one(
-        v["pos"], v["vel"], v["a_nom"], v["route_arrays"], 0, v["corridor"], v["obj_pos"], v["obj_vel"], v["coop"],
-        v["mobile"]))
+    statuses = compare(
+        views,
+        lambda shield, v: shield._filter_one(
+            v["pos"],
+            v["vel"],
+            v["a_nom"],
+            v["route_arrays"],
+            0,
+            v["corridor"],
+            v["obj_pos"],
+            v["obj_vel"],
+            v["coop"],
+            v["mobile"],
+        ),
+    )
     assert statuses.get("solved_closed_form", 0) >= 200
 
 
@@ -56,9 +65,20 @@ def test_compiled_and_numpy_paths_agree_on_random_safe_states_and_adversarial_no
         mobile = (rng.uniform(size=len(state["coop"])) < 0.3) & ~state["coop"]
         state["obj_vel"] = np.where(mobile[:, None], rng.normal(size=(len(mobile), 3)), state["obj_vel"])
         cases.append((state, nominal(NOMINALS[i % len(NOMINALS)], state, rng), mobile))
-    statuses = compare(cases, lambda shield, case: shield.filter(
-        case[0]["pos"], case[0]["vel"], case[1], case[0]["route"], case[0]["corridor"], case[0]["obj_pos"],
-        case[0]["obj_vel"], case[0]["coop"], case[2]))
+    statuses = compare(
+        cases,
+        lambda shield, case: shield.filter(
+            case[0]["pos"],
+            case[0]["vel"],
+            case[1],
+            case[0]["route"],
+            case[0]["corridor"],
+            case[0]["obj_pos"],
+            case[0]["obj_vel"],
+            case[0]["coop"],
+            case[2],
+        ),
+    )
     assert statuses.get("solved_closed_form", 0) >= 500 and statuses.get("nominal", 0) >= 50
 
 
@@ -68,10 +88,26 @@ def test_non_contiguous_inputs_are_copied_not_refused():
     state = random_safe_state(shield, np.random.default_rng(3), max_objects=3)
     wide = np.zeros((len(state["obj_pos"]), 6))
     wide[:, ::2] = state["obj_pos"]
-    a = shield.filter(state["pos"], state["vel"], np.array([0.3, 0.0, 0.0]), state["route"], state["corridor"],
-                      wide[:, ::2], state["obj_vel"], state["coop"])
-    b = shield.filter(state["pos"], state["vel"], np.array([0.3, 0.0, 0.0]), state["route"], state["corridor"],
-                      state["obj_pos"], state["obj_vel"], state["coop"])
+    a = shield.filter(
+        state["pos"],
+        state["vel"],
+        np.array([0.3, 0.0, 0.0]),
+        state["route"],
+        state["corridor"],
+        wide[:, ::2],
+        state["obj_vel"],
+        state["coop"],
+    )
+    b = shield.filter(
+        state["pos"],
+        state["vel"],
+        np.array([0.3, 0.0, 0.0]),
+        state["route"],
+        state["corridor"],
+        state["obj_pos"],
+        state["obj_vel"],
+        state["coop"],
+    )
     assert np.array_equal(a.accel, b.accel) and a.status == b.status
 
 
@@ -104,8 +140,16 @@ print(json.dumps({{"compiled": COMPILED, "uses_c": shield.compiled, "results": r
     shield, rng = CBFShield(), np.random.default_rng(5)
     for status, accel in got["results"]:
         s = random_safe_state(shield, rng, max_objects=3)
-        r = shield.filter(s["pos"], s["vel"], rng.uniform(-0.3, 0.3, 3), s["route"], s["corridor"], s["obj_pos"],
-                          s["obj_vel"], s["coop"])
+        r = shield.filter(
+            s["pos"],
+            s["vel"],
+            rng.uniform(-0.3, 0.3, 3),
+            s["route"],
+            s["corridor"],
+            s["obj_pos"],
+            s["obj_vel"],
+            s["coop"],
+        )
         assert status == r.status and np.max(np.abs(np.array(accel) - r.accel)) <= 1e-12
 
 
@@ -116,8 +160,17 @@ def test_the_extension_refuses_a_configuration_vector_of_the_wrong_length():
     shield = CBFShield()
     state = random_safe_state(shield, np.random.default_rng(4), max_objects=0)
     ra = shield._route_arrays(state["route"])
-    args = ((shield._shapes(ra, 0, state["corridor"]).packed,), False, state["pos"], state["vel"], np.zeros(3),
-            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0, bool))
+    args = (
+        (shield._shapes(ra, 0, state["corridor"]).packed,),
+        False,
+        state["pos"],
+        state["vel"],
+        np.zeros(3),
+        np.zeros((0, 3)),
+        np.zeros((0, 3)),
+        np.zeros(0, bool),
+        np.zeros(0, bool),
+    )
     assert _fast.filter(shield._compiled_config, *args)[0] in (0, 1, 2)
     for bad in (shield._compiled_config[:-3], np.append(shield._compiled_config, 0.0)):
         with pytest.raises(ValueError, match="configuration vector"):

@@ -2,13 +2,11 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.constraints import ShieldConfig
-
 from helpers import random_safe_state, step_checks
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 SHIELD = CBFShield(ShieldConfig())
 NOMINALS = ("random", "outward", "toward_object", "forward", "backward")
@@ -36,8 +34,17 @@ def nominal(kind: str, state, rng) -> np.ndarray:
 
 def shielded_step(state, kind, rng):
     a_nom = nominal(kind, state, rng)
-    res = SHIELD.filter(state["pos"], state["vel"], a_nom, state["route"], state["corridor"], state["obj_pos"],
-                        state["obj_vel"], state["coop"], np.zeros(len(state["coop"]), bool))
+    res = SHIELD.filter(
+        state["pos"],
+        state["vel"],
+        a_nom,
+        state["route"],
+        state["corridor"],
+        state["obj_pos"],
+        state["obj_vel"],
+        state["coop"],
+        np.zeros(len(state["coop"]), bool),
+    )
     # Each cooperative neighbour runs the same shield on what it senses (this UAV and the others).
     obj_accel = np.zeros_like(state["obj_vel"])
     for j in np.flatnonzero(state["coop"]):
@@ -45,15 +52,28 @@ def shielded_step(state, kind, rng):
         o_pos = np.vstack([state["pos"][None], state["obj_pos"][others]])
         o_vel = np.vstack([state["vel"][None], state["obj_vel"][others]])
         o_coop = np.concatenate([[True], state["coop"][others]])
-        r = SHIELD.filter(state["obj_pos"][j], state["obj_vel"][j], nominal("random", state, rng), state["route"],
-                          state["corridor"], o_pos, o_vel, o_coop, np.zeros(len(o_coop), bool))
+        r = SHIELD.filter(
+            state["obj_pos"][j],
+            state["obj_vel"][j],
+            nominal("random", state, rng),
+            state["route"],
+            state["corridor"],
+            o_pos,
+            o_vel,
+            o_coop,
+            np.zeros(len(o_coop), bool),
+        )
         obj_accel[j] = r.accel
     return res, obj_accel
 
 
 @pytest.mark.parametrize("max_objects", [0, 3], ids=["alone", "with_neighbours_and_static_objects"])
-@settings(max_examples=5000, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(
+    max_examples=5000,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 @given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
 def test_one_step_invariance(max_objects, seed, kind):
     """5,000 examples per case, 10,000 in all: a safe state has a safe shielded successor."""
@@ -64,8 +84,7 @@ def test_one_step_invariance(max_objects, seed, kind):
     assert not problems, (res.status, problems)
 
 
-@settings(max_examples=2000, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=2000, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
 def test_an_object_first_sensed_after_a_step_is_clear_of_the_new_stop_segment(seed, kind):
     """The sensing horizon: a static object just beyond the sensing radius (unseen by the shield) in any
@@ -80,7 +99,7 @@ def test_an_object_first_sensed_after_a_step_is_clear_of_the_new_stop_segment(se
     ahead /= max(np.linalg.norm(ahead), 1e-9)
     obstacle = pos + ahead * (cfg.scenario.sensing_radius + 1e-6)
     res, _ = shielded_step(state, kind, rng)  # no objects sensed yet
-    p1 = pos + vel * cfg.scenario.dt + 0.5 * res.accel * cfg.scenario.dt ** 2
+    p1 = pos + vel * cfg.scenario.dt + 0.5 * res.accel * cfg.scenario.dt**2
     v1 = vel + res.accel * cfg.scenario.dt
     sensed = np.linalg.norm(obstacle - p1) <= cfg.scenario.sensing_radius
     rel_start, rel_end = p1 - obstacle, p1 - obstacle + cfg.t_stop * v1

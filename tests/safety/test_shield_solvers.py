@@ -2,10 +2,8 @@
 
 import numpy as np
 import pytest
-
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.qp import QPProblem, solve_closed_form, solve_qpsolvers, solve_spec
-
 from helpers import random_safe_state
 
 SHIELD = CBFShield()
@@ -23,14 +21,18 @@ def random_problems(n, seed=0):
         mobile = rng.uniform(size=len(s["coop"])) < 0.3
         mobile &= ~s["coop"]
         vel_obj = np.where(mobile[:, None], rng.normal(size=(len(mobile), 3)), s["obj_vel"])
-        problem, is_object = SHIELD.build_problem(s["pos"], s["vel"], a_nom, s["ra"], 0, s["corridor"],
-                                                  s["obj_pos"], vel_obj, s["coop"], mobile)
+        problem, is_object = SHIELD.build_problem(
+            s["pos"], s["vel"], a_nom, s["ra"], 0, s["corridor"], s["obj_pos"], vel_obj, s["coop"], mobile
+        )
         if problem.violation(a_nom) <= 0:
             continue  # the nominal is feasible: nothing to solve
         out.append(problem)
         if len(out) % 4 == 0:
-            out.append(QPProblem(problem.a_nominal, problem.g, problem.h, problem.soft | is_object,
-                                 problem.slack_weight))
+            out.append(
+                QPProblem(
+                    problem.a_nominal, problem.g, problem.h, problem.soft | is_object, problem.slack_weight
+                )
+            )
     return out[:n]
 
 
@@ -90,8 +92,13 @@ def test_the_closed_form_answers_every_problem_whose_optimum_binds_at_most_three
 
 def test_the_closed_form_declines_four_binding_rows():
     # a >= (1, 1, 1) (hard) and a_x + a_y + a_z <= sigma (soft): all four rows bind at the optimum.
-    g = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0], [1.0, 1.0, 1.0]]) / np.array([1, 1, 1, np.sqrt(3)])[:, None]
-    p = QPProblem(np.zeros(3), g, np.array([-1.0, -1.0, -1.0, 0.0]), np.array([False, False, False, True]), 10.0)
+    g = (
+        np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0], [1.0, 1.0, 1.0]])
+        / np.array([1, 1, 1, np.sqrt(3)])[:, None]
+    )
+    p = QPProblem(
+        np.zeros(3), g, np.array([-1.0, -1.0, -1.0, 0.0]), np.array([False, False, False, True]), 10.0
+    )
     assert solve_closed_form(p) is None
     spec = solve_spec(p)
     assert spec.ok and np.allclose(spec.a, 1.0, atol=1e-6) and spec.sigma > 1.0
@@ -101,11 +108,15 @@ def test_the_closed_form_declines_four_binding_rows():
 
 def test_an_infeasible_problem_costs_one_osqp_solve_and_is_declined(monkeypatch):
     # a_x >= 1 and a_x <= -1 (hard): no solution; OSQP says so, and polishing could not change that.
-    p = QPProblem(np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0)
+    p = QPProblem(
+        np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0
+    )
     shield = CBFShield()
     calls = []
     solve = shield._solve
-    monkeypatch.setattr(shield, "_solve", lambda problem, polish: calls.append(polish) or solve(problem, polish))
+    monkeypatch.setattr(
+        shield, "_solve", lambda problem, polish: calls.append(polish) or solve(problem, polish)
+    )
     assert shield.solve_accepted(p) == (None, False)
     assert calls == [False]
 
@@ -154,8 +165,16 @@ def test_the_solver_writes_nothing_to_stdout(capfd):
     rng = np.random.default_rng(9)
     for _ in range(50):
         s = random_safe_state(SHIELD, rng, max_objects=2)
-        SHIELD.filter(s["pos"], s["vel"], rng.normal(size=3), s["route"], s["corridor"], s["obj_pos"], s["obj_vel"],
-                      s["coop"])
+        SHIELD.filter(
+            s["pos"],
+            s["vel"],
+            rng.normal(size=3),
+            s["route"],
+            s["corridor"],
+            s["obj_pos"],
+            s["obj_vel"],
+            s["coop"],
+        )
     out, _ = capfd.readouterr()
     assert out == ""
 
@@ -164,7 +183,9 @@ def test_the_solver_writes_nothing_to_stdout(capfd):
 def test_a_qpsolvers_backend_reports_an_infeasible_problem_in_its_status_not_as_a_warning(solver, capfd):
     import warnings
 
-    p = QPProblem(np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0)
+    p = QPProblem(
+        np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any warning fails the test
         result = solve_qpsolvers(p, solver)
@@ -182,7 +203,9 @@ def test_osqp_is_set_up_at_construction_not_at_the_first_problem_that_needs_it()
     ready = dict(shield._osqp)
     assert sorted(ready) == sorted(OSQP_ROWS_AT_CONSTRUCTION)
     for m in (1, 31, 40, 100):
-        p = QPProblem(np.zeros(3), np.tile([[1.0, 0.0, 0.0]], (m, 1)), np.full(m, -0.1), np.zeros(m, bool), 10.0)
+        p = QPProblem(
+            np.zeros(3), np.tile([[1.0, 0.0, 0.0]], (m, 1)), np.full(m, -0.1), np.zeros(m, bool), 10.0
+        )
         sol = shield._solve(p)
         assert sol.ok and abs(sol.a[0] + 0.1) <= 1e-5
     assert shield._osqp == ready  # the same instances served every size up to 128 rows
