@@ -1,11 +1,17 @@
 """corridor_safe: many UAVs through 3D air corridors with a learned policy and a CBF-QP safety shield."""
 
-from .env import CorridorEnv, EpisodeOutcome, StepResult
-from .errors import ObservationError
-from .geometry import Cylinder, Route, Torus
-from .observation import OBS_SPEC_VERSION, EncodedObservation, encode
-from .policy import FlightObservation, SafeAction, SafePolicy, ScriptedActor, encode_flight
-from .scenario import DEFAULT_SCENARIO, Scenario
+from corridor_safe.core.env import CorridorEnv, EpisodeOutcome, StepResult
+from corridor_safe.core.errors import ObservationError
+from corridor_safe.core.geometry import Cylinder, Route, Torus
+from corridor_safe.core.observation import OBS_SPEC_VERSION, EncodedObservation, encode
+from corridor_safe.runtime.policy import (
+    FlightObservation,
+    SafeAction,
+    SafePolicy,
+    ScriptedActor,
+    encode_flight,
+)
+from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
     "CorridorEnv",

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .bench import bench_sim, cpu_name, machine_speed
-from .env import INCIDENT_CHECKS
-from .geometry import PATTERNS_EVALUATION
-from .io import write_json_atomic
-from .metrics import format_table
+from corridor_safe.runtime.bench import bench_sim, cpu_name, machine_speed
+from corridor_safe.core.env import INCIDENT_CHECKS
+from corridor_safe.core.geometry import PATTERNS_EVALUATION
+from corridor_safe.core.io import write_json_atomic
+from corridor_safe.core.metrics import format_table
 
 __all__ = ["main"]
 
@@ -29,7 +29,12 @@ class CliError(Exception):
 
 def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     """Zero-argument factory of a fresh controller per evaluation batch."""
-    from .controllers import FullThrustController, LearnedController, RandomController, ScriptedController
+    from corridor_safe.core.controllers import (
+        FullThrustController,
+        LearnedController,
+        RandomController,
+        ScriptedController,
+    )
 
     if name == "scripted":
         return ScriptedController
@@ -43,7 +48,7 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
         return lambda: LearnedController(actor.action_mean_batch, one_at_a_time=True)
     if Path(name).exists():  # a training run directory or its checkpoint.pt (needs the train extra)
         try:
-            from .export.exporter import load_trained, torch_action_mean
+            from corridor_safe.export.exporter import load_trained, torch_action_mean
         except ImportError as exc:
             raise CliError(
                 f"flying a torch checkpoint needs the train extra ({exc}); export it to ONNX "
@@ -59,9 +64,9 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
 
 def load_onnx_actor(name: str):
     """The shipped int8 actor (``default``) or an ONNX file; PolicyFileError becomes a CLI error."""
-    from .errors import PolicyFileError
-    from .onnx_actor import OnnxActor
-    from .policy import SafePolicy
+    from corridor_safe.core.errors import PolicyFileError
+    from corridor_safe.runtime.onnx_actor import OnnxActor
+    from corridor_safe.runtime.policy import SafePolicy
 
     try:
         if name == "default":
@@ -122,8 +127,8 @@ def _evaluate_records(
 ) -> tuple[list[dict], list]:
     """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
     by a rerun of the same command (returns the stores, to be cleared once the results are written)."""
-    from .evaluation import BatchStore, evaluate_setting
-    from .shields import CBFShield
+    from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
+    from corridor_safe.shields import CBFShield
 
     factory = make_controller_factory(controller, seed)
     model = Path(controller)
@@ -211,9 +216,9 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_demo(args) -> None:
-    from .errors import PolicyFileError
-    from .evaluation import SafePolicyController, evaluate_setting
-    from .policy import SafePolicy
+    from corridor_safe.core.errors import PolicyFileError
+    from corridor_safe.runtime.evaluation import SafePolicyController, evaluate_setting
+    from corridor_safe.runtime.policy import SafePolicy
 
     try:
         policy = SafePolicy.default()
@@ -329,8 +334,8 @@ def _render(
     fps: int,
     max_steps: int | None,
 ) -> None:
-    from .env import CorridorEnv
-    from .render import record_episode, write_animation, write_snapshot
+    from corridor_safe.core.env import CorridorEnv
+    from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
 
     env = CorridorEnv(
         num_envs=1, num_uavs=uavs, patterns=(path,), zeta=zeta, static_ncfos=static, mobile_ncfos=mobile
@@ -378,7 +383,7 @@ def cmd_bench(args) -> None:
             write_json_atomic(args.json, result)
             print(f"wrote {args.json}")
     elif args.target == "shield":
-        from .shields.bench import bench_shield
+        from corridor_safe.shields.bench import bench_shield
 
         records = bench_shield(count=args.samples, seed=args.seed)
         rows = [
@@ -403,7 +408,7 @@ def cmd_bench(args) -> None:
             )
             print(f"wrote {args.json}")
     else:
-        from .export.bench import bench_act
+        from corridor_safe.export.bench import bench_act
 
         models = _shipped_models() if not args.model else dict(_labelled(m) for m in args.model)
         records = bench_act(models, calls=args.calls, views=args.views, threads=args.threads, seed=args.seed)
@@ -435,8 +440,8 @@ def _labelled(text: str) -> tuple[str, str]:
 
 
 def _shipped_models() -> dict[str, str]:
-    from .errors import PolicyFileError
-    from .policy import shipped_models
+    from corridor_safe.core.errors import PolicyFileError
+    from corridor_safe.runtime.policy import shipped_models
 
     try:
         return {label: str(file) for label, (file, _) in shipped_models().items()}
@@ -449,8 +454,8 @@ PARITY_TOL = 1e-5  # export: largest action |difference| and alpha/beta relative
 
 def cmd_export(args) -> None:
     try:
-        from .export.exporter import export_onnx, load_trained
-        from .export.parity import parity_report
+        from corridor_safe.export.exporter import export_onnx, load_trained
+        from corridor_safe.export.parity import parity_report
     except ImportError as exc:
         raise CliError(
             f"export needs the export extra: pip install 'corridor-safe[export]' ({exc})"
@@ -473,7 +478,7 @@ def cmd_export(args) -> None:
 
 
 def cmd_report(args) -> None:
-    from .export.ship import training_report
+    from corridor_safe.export.ship import training_report
 
     run = Path(args.run)
     if not (run / "progress.jsonl").is_file():
@@ -493,7 +498,7 @@ def cmd_report(args) -> None:
 
 def cmd_quantize(args) -> None:
     try:
-        from .export.quantize import quantize_model
+        from corridor_safe.export.quantize import quantize_model
     except ImportError as exc:
         raise CliError(
             f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})"
@@ -579,7 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.set_defaults(func=cmd_render)
 
-    from .train.cli import add_train_parser  # imports torch only when the command runs
+    from corridor_safe.train.cli import add_train_parser  # imports torch only when the command runs
 
     add_train_parser(sub)
 

@@ -20,9 +20,9 @@ import numpy as np
 from corridor_safe.shields import CBFShield, mobile_flags
 from corridor_safe.shields.bench import record_views
 
-from corridor_safe.bench import cpu_name
-from corridor_safe.onnx_actor import OnnxActor
-from corridor_safe.policy import FlightObservation, SafePolicy, encode_flight
+from corridor_safe.runtime.bench import cpu_name
+from corridor_safe.runtime.onnx_actor import OnnxActor
+from corridor_safe.runtime.policy import FlightObservation, SafePolicy, encode_flight
 
 __all__ = ["bench_act", "view_observation"]
 

@@ -1,7 +1,7 @@
 """``corridor-safe export``: a trained actor to ONNX, with its provenance in the file's metadata.
 
 The graph holds the actor only (no value head output, no sampling: ``torch.distributions.Beta`` does not
-export).  Inputs are exactly the encoder's tensors (:class:`corridor_safe.observation.EncodedObservation`),
+export).  Inputs are exactly the encoder's tensors (:class:`corridor_safe.core.observation.EncodedObservation`),
 with a symbolic batch axis ``batch`` and a symbolic object axis ``objects``:
 
     self_state (batch, 6) float32, corridors (batch, 4, 15) float32, corridor_valid (batch, 4) bool,
@@ -10,7 +10,7 @@ with a symbolic batch axis ``batch`` and a symbolic object axis ``objects``:
 Outputs: ``alpha`` and ``beta`` (batch, 3) (> 1) and ``action_mean`` (batch, 3) = alpha / (alpha + beta),
 the deterministic Beta-domain action in [0, 1]^3 (paper Eq. 12 turns it into the local acceleration).
 
-Metadata (``metadata_props``; :data:`corridor_safe.onnx_actor.REQUIRED_METADATA`): observation-spec version,
+Metadata (``metadata_props``; :data:`corridor_safe.runtime.onnx_actor.REQUIRED_METADATA`): observation-spec version,
 model family, SHA-256 of the canonical config JSON, curriculum level reached, training iteration and
 agent-steps, SHA-256 of the weights (the state dict's tensors in name order, float32 bytes), precision,
 and ``fused_attention``: how many attention blocks run as one onnxruntime ``com.microsoft.MultiHeadAttention``
@@ -35,9 +35,9 @@ from corridor_safe.train.config import TrainConfig
 from corridor_safe.train.models import PolicyNet, make_model, to_tensors
 from torch import nn
 
-from corridor_safe.io import atomic_path
-from corridor_safe.observation import OBS_SPEC_VERSION, EncodedObservation
-from corridor_safe.onnx_actor import INPUT_NAMES, OUTPUT_NAMES
+from corridor_safe.core.io import atomic_path
+from corridor_safe.core.observation import OBS_SPEC_VERSION, EncodedObservation
+from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OUTPUT_NAMES
 
 __all__ = [
     "TrainedActor",

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from corridor_safe.controllers import ScriptedController
-from corridor_safe.env import CorridorEnv
-from corridor_safe.observation import EncodedObservation, concat_observations, trim_objects
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.env import CorridorEnv
+from corridor_safe.core.observation import EncodedObservation, concat_observations, trim_objects
 
 __all__ = ["CLASSES", "simulator_observations"]
 

@@ -8,8 +8,8 @@ import numpy as np
 import torch
 from corridor_safe.train.models import PolicyNet, to_tensors
 
-from corridor_safe.observation import trim_objects
-from corridor_safe.onnx_actor import OnnxActor
+from corridor_safe.core.observation import trim_objects
+from corridor_safe.runtime.onnx_actor import OnnxActor
 
 from .observations import CLASSES, simulator_observations
 

@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from corridor_safe.controllers import LearnedController
-from corridor_safe.env import CorridorEnv
-from corridor_safe.evaluation import episode_seeds
-from corridor_safe.observation import EncodedObservation, trim_objects
-from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor
+from corridor_safe.core.controllers import LearnedController
+from corridor_safe.core.env import CorridorEnv
+from corridor_safe.runtime.evaluation import episode_seeds
+from corridor_safe.core.observation import EncodedObservation, trim_objects
+from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor
 
 from .exporter import save_model, set_metadata
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from corridor_safe.shields.bench import record_views
 
-from corridor_safe.bench import cpu_name, machine_speed
-from corridor_safe.onnx_actor import OnnxActor
-from corridor_safe.policy import encode_flight
+from corridor_safe.runtime.bench import cpu_name, machine_speed
+from corridor_safe.runtime.onnx_actor import OnnxActor
+from corridor_safe.runtime.policy import encode_flight
 from export.bench import view_observation
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.bench import record_views
 
-from corridor_safe.bench import cpu_name, machine_speed
+from corridor_safe.runtime.bench import cpu_name, machine_speed
 
 REPO = Path(__file__).resolve().parents[1]
 

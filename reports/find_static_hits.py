@@ -13,7 +13,7 @@ import json
 import numpy as np
 from corridor_safe.shields import STATUSES, CBFShield
 
-import corridor_safe.evaluation as evaluation
+import corridor_safe.runtime.evaluation as evaluation
 from corridor_safe.cli import make_controller_factory
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

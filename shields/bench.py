@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from corridor_safe.controllers import ScriptedController
-from corridor_safe.env import CorridorEnv
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.env import CorridorEnv
 
 from .cbf import CBFShield
 from .constraints import mobile_flags
@@ -82,7 +82,7 @@ def bench_shield(
 ) -> list[dict]:
     """One record per (backend, objects): p50/p99/max of the whole per-UAV ``filter`` call and of the
     solver alone (``solve_*``), in microseconds.  ``slow_count`` views for cvxpy."""
-    from corridor_safe.bench import cpu_name
+    from corridor_safe.runtime.bench import cpu_name
 
     records = []
     for k in objects:

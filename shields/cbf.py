@@ -32,9 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.env import GEOMETRY_TOL
-from corridor_safe.geometry import Route, RouteArrays, local_metrics, rotate_into
-from corridor_safe.kinematics import clip_norm, norm3, segment_min_distance, time_powers
+from corridor_safe.core.geometry import GEOMETRY_TOL, Route, RouteArrays, local_metrics, rotate_into
+from corridor_safe.core.kinematics import clip_norm, norm3, segment_min_distance, time_powers
 
 from .constraints import (
     CorridorShapes,

@@ -44,9 +44,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from corridor_safe.geometry import PARAM_END, TORUS, RouteArrays, span_and_wall_one
-from corridor_safe.kinematics import dot3, norm3
-from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
+from corridor_safe.core.geometry import PARAM_END, TORUS, RouteArrays, span_and_wall_one
+from corridor_safe.core.kinematics import dot3, norm3
+from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
     "ShieldConfig",

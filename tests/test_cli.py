@@ -115,8 +115,8 @@ def test_render_writes_a_png(tmp_path):
 
 
 def test_an_interrupted_evaluation_resumes_from_its_finished_batches(tmp_path):
-    from corridor_safe.controllers import ScriptedController
-    from corridor_safe.evaluation import BatchStore, evaluate_setting
+    from corridor_safe.core.controllers import ScriptedController
+    from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
 
     setting = dict(controller="scripted", path="cttcttc", uavs=6, episodes=6, seed=4, batch=2)
     kwargs = dict(path="cttcttc", uavs=6, episodes=6, seed=4, batch=2)

@@ -23,12 +23,12 @@ from corridor_safe.train.config import TrainConfig, load_config
 from corridor_safe.train.models import make_model
 
 from corridor_safe.cli import main
-from corridor_safe.controllers import LearnedController
-from corridor_safe.env import CorridorEnv
-from corridor_safe.errors import PolicyFileError
-from corridor_safe.evaluation import SafePolicyController
-from corridor_safe.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
-from corridor_safe.policy import ASSETS_DIR, MANIFEST, SafePolicy
+from corridor_safe.core.controllers import LearnedController
+from corridor_safe.core.env import CorridorEnv
+from corridor_safe.core.errors import PolicyFileError
+from corridor_safe.runtime.evaluation import SafePolicyController
+from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
+from corridor_safe.runtime.policy import ASSETS_DIR, MANIFEST, SafePolicy
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = load_config(REPO / "configs" / "smoke.toml")
@@ -245,7 +245,7 @@ DEFAULT_NO_TORCH = textwrap.dedent("""
     sys.meta_path.insert(0, BlockTorch())
     import numpy as np
     from corridor_safe import FlightObservation, SafePolicy
-    from corridor_safe.geometry import Route
+    from corridor_safe.core.geometry import Route
 
     route = Route.generate("cttcttc", 1.0, np.random.default_rng(0))
     point, tangent = route[0].point_at(2.0)

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from corridor_safe.geometry import (
+from corridor_safe.core.geometry import (
     CYLINDER,
     PATTERNS_EVALUATION,
     PATTERNS_TRAINING,
@@ -13,7 +13,7 @@ from corridor_safe.geometry import (
     Torus,
     span_and_wall,
 )
-from corridor_safe.scenario import DEFAULT_SCENARIO
+from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
 
 def random_rotation(rng):

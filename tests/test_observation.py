@@ -2,9 +2,9 @@ import numpy as np
 from test_geometry import random_rotation
 
 from corridor_safe import CorridorEnv
-from corridor_safe.geometry import CORRIDOR_PARAMS, TORUS, Cylinder, Route, Torus
-from corridor_safe.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
-from corridor_safe.scenario import DEFAULT_SCENARIO as S
+from corridor_safe.core.geometry import CORRIDOR_PARAMS, TORUS, Cylinder, Route, Torus
+from corridor_safe.core.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
+from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
 
 
 def moved_route(route, rot, shift):
@@ -33,7 +33,7 @@ def moved_route(route, rot, shift):
 def test_observations_do_not_depend_on_where_the_route_sits():
     env = CorridorEnv(num_envs=1, num_uavs=8, patterns=("cttcttc",))
     env.reset(seed=4)
-    from corridor_safe.controllers import ScriptedController
+    from corridor_safe.core.controllers import ScriptedController
 
     ctrl = ScriptedController()
     for _ in range(35):  # fly into the first torus so corridor tokens and objects are all in play
@@ -118,7 +118,7 @@ def test_capacity_keeps_the_nearest_and_nothing_sensed_is_all_masked():
 def test_nearest_first_for_one_uav_equals_its_row_of_a_batch_and_a_stable_sort():
     """SafePolicy ranks one UAV's objects (1-D input, its own fast path); the simulator ranks batches.  Both
     must give the stable order by distance, ties included, for every capacity."""
-    from corridor_safe.observation import nearest_first
+    from corridor_safe.core.observation import nearest_first
 
     rng = np.random.default_rng(11)
     r = S.sensing_radius

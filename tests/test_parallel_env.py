@@ -1,4 +1,4 @@
-"""Tests of the PettingZoo parallel facade :mod:`corridor_safe.parallel`."""
+"""Tests of the PettingZoo parallel facade :mod:`corridor_safe.core.parallel`."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from corridor_safe.env import CorridorEnv
-from corridor_safe.parallel import CorridorParallelEnv, parallel_env
-from corridor_safe.scenario import DEFAULT_SCENARIO
+from corridor_safe.core.env import CorridorEnv
+from corridor_safe.core.parallel import CorridorParallelEnv, parallel_env
+from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
 SMALL = dict(num_uavs=4)
 SHORT = dict(num_uavs=4, scenario=DEFAULT_SCENARIO.with_(t_max=40))

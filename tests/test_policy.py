@@ -13,11 +13,11 @@ from corridor_safe.shields import CBFShield
 
 import corridor_safe
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy, encode_flight
-from corridor_safe.controllers import ScriptedController
-from corridor_safe.env import policy_action_to_local_accel
-from corridor_safe.errors import PolicyFileError, PolicyUnavailableError
-from corridor_safe.geometry import CYLINDER, TORUS, Route
-from corridor_safe.policy import Actor, BetaActor, ScriptedActor, register_actor_loader, sensed_objects
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.env import policy_action_to_local_accel
+from corridor_safe.core.errors import PolicyFileError, PolicyUnavailableError
+from corridor_safe.core.geometry import CYLINDER, TORUS, Route
+from corridor_safe.runtime.policy import Actor, BetaActor, ScriptedActor, register_actor_loader, sensed_objects
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -231,7 +231,7 @@ def test_load_names_missing_and_unknown_files(tmp_path):
 
 
 def test_loader_registry_is_the_extension_point(tmp_path, monkeypatch):
-    from corridor_safe import policy as policy_module
+    from corridor_safe.runtime import policy as policy_module
 
     monkeypatch.setattr(policy_module, "_LOADERS", {})
     model = tmp_path / "actor.fake"
@@ -267,7 +267,7 @@ NO_TORCH = textwrap.dedent("""
     import numpy as np
     import corridor_safe
     from corridor_safe import FlightObservation, SafePolicy, ScriptedActor
-    from corridor_safe.geometry import Route
+    from corridor_safe.core.geometry import Route
     from corridor_safe.shields import CBFShield
 
     route = Route.generate("ctc", 1.0, np.random.default_rng(0))

@@ -9,9 +9,9 @@ import pytest
 pytest.importorskip("matplotlib")
 PIL_Image = pytest.importorskip("PIL.Image")
 
-from corridor_safe.env import ABSENT, FLYING, CorridorEnv  # noqa: E402
-from corridor_safe.geometry import Route  # noqa: E402
-from corridor_safe.render import record_episode, tube_surface, write_animation, write_snapshot  # noqa: E402
+from corridor_safe.core.env import ABSENT, FLYING, CorridorEnv  # noqa: E402
+from corridor_safe.core.geometry import Route  # noqa: E402
+from corridor_safe.runtime.render import record_episode, tube_surface, write_animation, write_snapshot  # noqa: E402
 
 
 def follow_centerline(env, speed=1.0):

@@ -11,8 +11,8 @@ from corridor_safe.train.models import beta_distribution, make_model, parameter_
 from corridor_safe.train.ppo import beta_action_from_local_accel  # noqa: E402
 
 from corridor_safe import CorridorEnv  # noqa: E402
-from corridor_safe.controllers import RandomController  # noqa: E402
-from corridor_safe.env import policy_action_to_local_accel  # noqa: E402
+from corridor_safe.core.controllers import RandomController  # noqa: E402
+from corridor_safe.core.env import policy_action_to_local_accel  # noqa: E402
 
 FAMILIES = ["HTransRL-T", "HTransRL-F", "HD-T", "HD-F", "DS-T", "DS-F", "NNO-T", "NNO-F"]
 SMALL = TrainConfig(d_model=16, n_heads=2, ffn_dim=16, embed_hidden=(16,), head_hidden=(16, 16, 16))

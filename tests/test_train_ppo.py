@@ -29,8 +29,8 @@ from corridor_safe.train.ppo import (
 )
 
 from corridor_safe import CorridorEnv  # noqa: E402
-from corridor_safe.env import ARRIVED, EpisodeOutcome  # noqa: E402
-from corridor_safe.geometry import Cylinder, Route, Torus  # noqa: E402
+from corridor_safe.core.env import ARRIVED, EpisodeOutcome  # noqa: E402
+from corridor_safe.core.geometry import Cylinder, Route, Torus  # noqa: E402
 
 SMOKE = load_config(CONFIGS / "smoke.toml")
 
@@ -402,7 +402,7 @@ def test_rollout_with_the_shield_in_the_loop_flies_shielded_commands():
     collide with another UAV, and the stored actions are the policy's own (pre-shield) samples."""
     from corridor_safe.shields import CBFShield
 
-    from corridor_safe.env import BREACHED, COLLIDED_UAV
+    from corridor_safe.core.env import BREACHED, COLLIDED_UAV
 
     config = replace(
         SMOKE,

@@ -11,7 +11,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from corridor_safe.geometry import PATTERNS_TRAINING
+from corridor_safe.core.geometry import PATTERNS_TRAINING
 
 __all__ = ["TrainConfig", "load_config"]
 

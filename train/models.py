@@ -1,11 +1,11 @@
 """HTransRL (paper section IV-A/B) and its baselines HD, DS and NNO (section V-B), each -T or -F.
 
-Input: the five arrays of :class:`corridor_safe.observation.EncodedObservation` as torch tensors (see
+Input: the five arrays of :class:`corridor_safe.core.observation.EncodedObservation` as torch tensors (see
 :func:`to_tensors`), all in the UAV's current-corridor frame and scaled to O(1) by the encoder:
 self_state (B, 6), corridors (B, 4, 15), corridor_valid (B, 4), objects (B, K, 10), object_valid (B, K).
 Output: Beta parameters alpha, beta (B, 3) = softplus + 1 (> 1; float32 rounds to exactly 1 only for very
 negative logits), for the Beta-domain action u in [0, 1]^3 (rho, theta,
-phi of paper Eq. 12 after the affine maps in :func:`corridor_safe.env.policy_action_to_local_accel`), and the
+phi of paper Eq. 12 after the affine maps in :func:`corridor_safe.core.env.policy_action_to_local_accel`), and the
 state value (B,) in scaled-reward units.
 
 Shared by all families (the paper's "same embedding networks and actor-critic network"):
@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Beta
 
-from corridor_safe.observation import (
+from corridor_safe.core.observation import (
     CORRIDOR_DIM,
     CORRIDOR_TOKENS,
     OBJECT_DIM,

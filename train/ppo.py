@@ -39,12 +39,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from corridor_safe.controllers import ScriptedController
-from corridor_safe.env import ARRIVED, CorridorEnv, EpisodeOutcome, policy_action_to_local_accel
-from corridor_safe.geometry import rotate_into, span_and_wall
-from corridor_safe.kinematics import norm3
-from corridor_safe.observation import EncodedObservation, concat_observations, trim_objects
-from corridor_safe.scenario import DEFAULT_SCENARIO, Scenario
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.env import ARRIVED, CorridorEnv, EpisodeOutcome, policy_action_to_local_accel
+from corridor_safe.core.geometry import rotate_into, span_and_wall
+from corridor_safe.core.kinematics import norm3
+from corridor_safe.core.observation import EncodedObservation, concat_observations, trim_objects
+from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 from .config import TrainConfig
 from .models import PolicyNet, beta_distribution, to_tensors

@@ -34,9 +34,9 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 
-from corridor_safe.env import ARRIVED
-from corridor_safe.io import atomic_path, write_json_atomic
-from corridor_safe.observation import OBS_SPEC_VERSION
+from corridor_safe.core.env import ARRIVED
+from corridor_safe.core.io import atomic_path, write_json_atomic
+from corridor_safe.core.observation import OBS_SPEC_VERSION
 
 from .config import TrainConfig
 from .models import make_model, parameter_count

@@ -11,11 +11,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy
-from corridor_safe.controllers import ScriptedController
-from corridor_safe.errors import ActorError, ShieldError
-from corridor_safe.evaluation import flight_observation
-from corridor_safe.geometry import Cylinder, Route, Torus
-from corridor_safe.policy import ScriptedActor, braking_command
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.errors import ActorError, ShieldError
+from corridor_safe.runtime.evaluation import flight_observation
+from corridor_safe.core.geometry import Cylinder, Route, Torus
+from corridor_safe.runtime.policy import ScriptedActor, braking_command
 
 A_MAX = 0.3
 H_A = ShieldConfig().accel_offset

@@ -8,8 +8,8 @@ import functools
 import pytest
 from corridor_safe.shields import CBFShield
 
-from corridor_safe.controllers import FullThrustController, RandomController, ScriptedController
-from corridor_safe.evaluation import evaluate_setting
+from corridor_safe.core.controllers import FullThrustController, RandomController, ScriptedController
+from corridor_safe.runtime.evaluation import evaluate_setting
 
 POLICIES = {
     "random": functools.partial(RandomController, seed=11),
@@ -40,8 +40,8 @@ def test_known_pair_collision_episode_stays_collision_free():
     segment (the speed cap ignored one step of travel toward it), its relaxed escape broke a pair row and
     UAVs 3 and 6 collided at step 10.  The speed cap now includes that step."""
     from corridor_safe import CorridorEnv
-    from corridor_safe.env import COLLIDED_UAV
-    from corridor_safe.evaluation import episode_seeds
+    from corridor_safe.core.env import COLLIDED_UAV
+    from corridor_safe.runtime.evaluation import episode_seeds
 
     env = CorridorEnv(num_envs=1, num_uavs=12, patterns=("cttcttcttc",))
     env.reset(episode_seeds=episode_seeds(0, 300)[81:82])

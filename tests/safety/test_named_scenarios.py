@@ -6,9 +6,9 @@ import numpy as np
 from corridor_safe.shields import CBFShield
 
 from corridor_safe import CorridorEnv
-from corridor_safe.controllers import FullThrustController, ScriptedController
-from corridor_safe.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV
-from corridor_safe.geometry import Cylinder, Route, Torus
+from corridor_safe.core.controllers import FullThrustController, ScriptedController
+from corridor_safe.core.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV
+from corridor_safe.core.geometry import Cylinder, Route, Torus
 
 Z = np.array([0.0, 0.0, 1.0])
 

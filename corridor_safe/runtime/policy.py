@@ -10,11 +10,11 @@ One call per UAV per control period::
 Pipeline of :meth:`SafePolicy.act`
 ----------------------------------
 1. **Validate** the :class:`FlightObservation` (the input contract, below).  ``mode="strict"`` (default)
-   raises :class:`~corridor_safe.errors.ObservationError` naming the field and the reason;
+   raises :class:`~corridor_safe.core.errors.ObservationError` naming the field and the reason;
    ``mode="fail_safe"`` returns the braking command below with ``status = "fault:<field>"``.
-2. **Encode** with :func:`encode_flight`: the very same :func:`corridor_safe.observation.encode` and
-   :func:`~corridor_safe.observation.select_sensed` the simulator uses, so the model sees in flight exactly
-   what it saw in training (tested against :meth:`corridor_safe.env.CorridorEnv.observe`).
+2. **Encode** with :func:`encode_flight`: the very same :func:`corridor_safe.core.observation.encode` and
+   :func:`~corridor_safe.core.observation.select_sensed` the simulator uses, so the model sees in flight exactly
+   what it saw in training (tested against :meth:`corridor_safe.core.env.CorridorEnv.observe`).
 3. **Actor** proposes the nominal global-frame acceleration (timed: ``inference_us``).
 4. **Shield** (:class:`corridor_safe.shields.CBFShield`) filters it against the corridor and every sensed
    object (timed: ``shield_us``).  Its status is passed through (``nominal``, ``solved``, ...,
@@ -26,8 +26,8 @@ Input contract (checked by :meth:`FlightObservation.validate`)
 ---------------------------------------------------------------
 * ``position``, ``velocity``: real numbers of shape exactly (3,), finite, |coordinate| <= 1e6 m and
   speed <= 1e3 m/s (finite but absurd values are sensor faults; they would overflow the geometry).
-* ``route``: a :class:`~corridor_safe.geometry.Route` or a non-empty list of
-  :class:`~corridor_safe.geometry.Cylinder` / :class:`~corridor_safe.geometry.Torus` (joined into a Route:
+* ``route``: a :class:`~corridor_safe.core.geometry.Route` or a non-empty list of
+  :class:`~corridor_safe.core.geometry.Cylinder` / :class:`~corridor_safe.core.geometry.Torus` (joined into a Route:
   consecutive corridors must meet end plane to start plane with a continuous tangent).  Every corridor is
   re-checked with the geometry constructors (finite anchors, non-zero orientations, positive lengths and
   radii, torus angle in (0, 2 pi), tube radius below the ring radius, ...) and against its own derived
@@ -45,7 +45,7 @@ Objects and the model's capacity
 The *sensed* objects are those within the sensing radius, ordered nearest first (ties keep input order).
 The shield always gets **all** of them.  The model gets the nearest ``object_capacity`` (``None``: all);
 beyond the capacity the farthest sensed objects are dropped from the model input only; below it the
-object tokens are padded and masked.  This is the rule of :func:`corridor_safe.observation.select_sensed`
+object tokens are padded and masked.  This is the rule of :func:`corridor_safe.core.observation.select_sensed`
 and of ``CorridorEnv(object_capacity=...)``.
 
 Fail-safe braking (``mode="fail_safe"``, and for faults of the actor or the shield)
@@ -56,7 +56,7 @@ is not a finite 3-vector or is zero.  Always finite with |a| <= h_a <= a_max; it
 ``status`` is ``"fault:<field>"`` (e.g. ``"fault:velocity"``, ``"fault:route[2].radius"``), or
 ``"fault:actor"`` (the actor raised or returned no finite (3,) command) or ``"fault:shield"`` (the shield
 raised or returned a command that is not finite or leaves the a_max ball).  In strict mode those raise:
-:class:`~corridor_safe.errors.ActorError` / :class:`~corridor_safe.errors.ShieldError` (exceptions raised
+:class:`~corridor_safe.core.errors.ActorError` / :class:`~corridor_safe.core.errors.ShieldError` (exceptions raised
 inside the actor or the shield propagate unchanged).
 
 Actors
@@ -69,13 +69,13 @@ view, and the return value the *global-frame* nominal acceleration (3,) in m/s^2
 declares ``object_capacity`` (the number of object tokens its model takes), used when SafePolicy is not
 given one.
 
-* :class:`ScriptedActor` wraps :class:`corridor_safe.controllers.ScriptedController`, which works on the
+* :class:`ScriptedActor` wraps :class:`corridor_safe.core.controllers.ScriptedController`, which works on the
   global state (context.observation, context.route_arrays, all sensed objects) and ignores ``encoded``.
 * Learned actors subclass :class:`BetaActor` and implement only ``beta_action(encoded) -> (3,)`` in
   [0, 1]^3 (the Beta sample or mean); BetaActor maps it with
-  :func:`corridor_safe.env.policy_action_to_local_accel` (paper Eq. 12) and rotates it into the global
+  :func:`corridor_safe.core.env.policy_action_to_local_accel` (paper Eq. 12) and rotates it into the global
   frame with the current corridor's frame, exactly as the simulator does.
-  :class:`corridor_safe.onnx_actor.OnnxActor` runs an exported ``.onnx`` file (fp32 or int8) with
+  :class:`corridor_safe.runtime.onnx_actor.OnnxActor` runs an exported ``.onnx`` file (fp32 or int8) with
   onnxruntime; :meth:`SafePolicy.load` reads such files, and other formats plug in through
   :func:`register_actor_loader` (suffix -> ``loader(path) -> Actor``).
 
@@ -83,7 +83,7 @@ The shipped policy
 ------------------
 ``corridor_safe/assets/policy.json`` (the manifest) names the shipped int8 ONNX file and its SHA-256;
 :meth:`SafePolicy.default` checks the hash, the observation-spec version and the model's inputs and raises
-:class:`~corridor_safe.errors.PolicyFileError` naming the file and what is wrong.
+:class:`~corridor_safe.core.errors.PolicyFileError` naming the file and what is wrong.
 
 Nothing here imports torch; the shield is imported lazily (the core does not depend on it at import).
 A SafePolicy (its shield holds OSQP workspaces) is not thread-safe: use one per thread or per UAV.
@@ -103,12 +103,12 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .controllers import ScriptedController
-from .env import policy_action_to_local_accel
-from .errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
-from .geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
-from .kinematics import clip_norm, dot3
-from .observation import (
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.env import policy_action_to_local_accel
+from corridor_safe.core.errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
+from corridor_safe.core.geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
+from corridor_safe.core.kinematics import clip_norm, dot3
+from corridor_safe.core.observation import (
     EncodedObservation,
     corridor_token_slots,
     encode_corridors,
@@ -117,10 +117,10 @@ from .observation import (
     object_features,
     select_sensed,
 )
-from .scenario import DEFAULT_SCENARIO, Scenario
+from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 if TYPE_CHECKING:  # the shield is imported lazily at run time
-    from .shields import CBFShield
+    from corridor_safe.shields import CBFShield
 
 __all__ = [
     "POSITION_LIMIT",
@@ -145,7 +145,7 @@ __all__ = [
 POSITION_LIMIT = 1.0e6  # m: |coordinate| beyond this is a sensor or data fault
 SPEED_LIMIT = 1.0e3  # m/s: speeds beyond this are a sensor fault
 MODES = ("strict", "fail_safe")
-ASSETS_DIR = Path(__file__).resolve().parent / "assets"
+ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 _NOMINAL_TOL = 1e-9  # relative slack on the a_max ball when checking the shield's output
 _BETA_TOL = 1e-6  # Beta actions may exceed [0, 1] by this much (rounding); clipped
 
@@ -502,7 +502,7 @@ class ActorContext:
     """What an actor may use besides the model input.  Global frame, validated.
 
     observation:    the validated :class:`FlightObservation` (numpy arrays, ``route`` a Route).
-    route_arrays:   the route as one row of :class:`~corridor_safe.geometry.RouteArrays` (E = 1; read-only,
+    route_arrays:   the route as one row of :class:`~corridor_safe.core.geometry.RouteArrays` (E = 1; read-only,
                     shared between calls).
     frame_origin:   (3,) origin of the current corridor's standard local frame.
     frame_rotation: (3, 3) its local axes as columns: ``global = frame_rotation @ local`` for vectors.
@@ -536,7 +536,7 @@ class BetaActor(ABC):
     (a sample or the Beta mean); this class turns it into the global-frame acceleration exactly as the
     simulator does (paper Eq. 12 in the current corridor's frame, then rotated to global).
 
-    :class:`corridor_safe.onnx_actor.OnnxActor` is one; others implement :meth:`beta_action` and, for a
+    :class:`corridor_safe.runtime.onnx_actor.OnnxActor` is one; others implement :meth:`beta_action` and, for a
     file format, register a loader with :func:`register_actor_loader`.
     """
 
@@ -557,7 +557,7 @@ class BetaActor(ABC):
 @dataclass
 class ScriptedActor:
     """The scripted corridor follower as an actor.  It uses the global state (context) and every sensed
-    object, as :class:`~corridor_safe.controllers.ScriptedController` does in the simulator; it ignores the
+    object, as :class:`~corridor_safe.core.controllers.ScriptedController` does in the simulator; it ignores the
     encoded observation."""
 
     controller: ScriptedController = field(default_factory=ScriptedController)
@@ -627,10 +627,10 @@ MANIFEST = "policy.json"
 
 def shipped_models() -> dict[str, tuple[Path, str]]:
     """The shipped model files from the manifest ``assets/policy.json``: precision label -> (file, SHA-256).
-    Raises :class:`~corridor_safe.errors.PolicyFileError` naming the manifest when it is missing or bad."""
+    Raises :class:`~corridor_safe.core.errors.PolicyFileError` naming the manifest when it is missing or bad."""
     import json
 
-    from .errors import PolicyFileError
+    from corridor_safe.core.errors import PolicyFileError
 
     manifest = ASSETS_DIR / MANIFEST
     try:
@@ -673,7 +673,7 @@ def _shield_argument(shield):
     """``"default"`` -> a fresh ``CBFShield()``; anything else (a shield, or None) as given."""
     if shield != "default":
         return shield
-    from .shields import CBFShield
+    from corridor_safe.shields import CBFShield
 
     return CBFShield()
 
@@ -713,7 +713,9 @@ class SafePolicy:
         if shield is not None:
             config = shield.config
         else:
-            from .shields import ShieldConfig  # only for the braking authority of the fail-safe command
+            from corridor_safe.shields import (
+                ShieldConfig,
+            )  # only for the braking authority of the fail-safe command
 
             config = ShieldConfig()
         self.scenario: Scenario = config.scenario
@@ -729,13 +731,13 @@ class SafePolicy:
     def load(
         cls, path, shield: Any = "default", mode: str = "strict", object_capacity: int | None = None
     ) -> SafePolicy:
-        """A policy from a model file (``.onnx``: :class:`~corridor_safe.onnx_actor.OnnxActor`), under
+        """A policy from a model file (``.onnx``: :class:`~corridor_safe.runtime.onnx_actor.OnnxActor`), under
         ``CBFShield()`` unless ``shield`` is given (None: unshielded).
 
-        Raises :class:`~corridor_safe.errors.PolicyFileError` for a missing, unreadable or mismatched file
+        Raises :class:`~corridor_safe.core.errors.PolicyFileError` for a missing, unreadable or mismatched file
         and :class:`PolicyUnavailableError` for a format without a loader.
         """
-        from .errors import PolicyFileError
+        from corridor_safe.core.errors import PolicyFileError
 
         p = Path(path)
         if not p.is_file():
@@ -754,10 +756,10 @@ class SafePolicy:
         """The shipped policy (``corridor_safe/assets/``, ``precision`` "int8" or "fp32") under the shield.
 
         Reads the manifest ``policy.json``, checks the model file's SHA-256 against it, then its metadata
-        and inputs (:class:`~corridor_safe.onnx_actor.OnnxActor`); raises
-        :class:`~corridor_safe.errors.PolicyFileError` naming the file and what is wrong.
+        and inputs (:class:`~corridor_safe.runtime.onnx_actor.OnnxActor`); raises
+        :class:`~corridor_safe.core.errors.PolicyFileError` naming the file and what is wrong.
         """
-        from .errors import PolicyFileError
+        from corridor_safe.core.errors import PolicyFileError
         from .onnx_actor import OnnxActor
 
         models = shipped_models()
@@ -893,7 +895,7 @@ class SafePolicy:
 @functools.cache
 def _mobile_flags():
     """:func:`corridor_safe.shields.mobile_flags` (the core does not import the shield at import time)."""
-    from .shields import mobile_flags
+    from corridor_safe.shields import mobile_flags
 
     return mobile_flags
 

@@ -28,6 +28,8 @@ import numpy as np
 from .kinematics import cross3
 from .scenario import DEFAULT_SCENARIO, Scenario
 
+GEOMETRY_TOL = 1e-9  # m: tolerance on plane and wall tests (release spots lie exactly on a plane)
+
 __all__ = [
     "CYLINDER",
     "TORUS",

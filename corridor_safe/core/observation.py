@@ -1,7 +1,7 @@
 """The one observation encoder, shared by the simulator, the trainer and the onboard runtime.
 
 Inputs are global-frame quantities; outputs are in the standard local frame of the UAV's current corridor
-(see :mod:`corridor_safe.geometry`), scaled to O(1), as float32 arrays with any leading batch shape:
+(see :mod:`corridor_safe.core.geometry`), scaled to O(1), as float32 arrays with any leading batch shape:
 
 * ``self_state``      (..., 6):  position / 10 m, velocity / v_max.
 * ``corridors``       (..., 4, 15): tokens for the previous, current, next and next-but-one corridor:
@@ -122,7 +122,7 @@ def encode(
 
     Shapes: self_pos, self_vel, frame_origin (..., 3); frame_rotation (..., 3, 3) with the current
     corridor's local axes as columns; corridor_params (..., 4, 15) global rows from
-    :func:`corridor_safe.geometry.corridor_params`; corridor_valid (..., 4); object_pos, object_vel
+    :func:`corridor_safe.core.geometry.corridor_params`; corridor_valid (..., 4); object_pos, object_vel
     (..., K, 3); object_valid (..., K).
     """
     self_pos = np.asarray(self_pos, dtype=float)

@@ -1,7 +1,7 @@
 """Non-learned controllers: the scripted corridor follower (the baseline and fallback) and a random one.
 
 A controller is a callable ``controller(env) -> accel`` returning global-frame accelerations (E, M, 3) in
-m/s^2 for a :class:`corridor_safe.env.CorridorEnv`.  :class:`LearnedController` flies a trained policy
+m/s^2 for a :class:`corridor_safe.core.env.CorridorEnv`.  :class:`LearnedController` flies a trained policy
 (an ONNX file or a torch checkpoint) through the same interface.
 """
 
@@ -201,7 +201,7 @@ class LearnedController:
     ``action_mean(encoded) -> (B, 3)`` maps a flat batch of encoded observations (objects trimmed to the
     batch's largest sensed count) to Beta-domain actions in [0, 1]^3, e.g. ``OnnxActor.action_mean_batch``;
     they become local accelerations by paper Eq. 12 and are rotated into each UAV's global frame, exactly
-    as in training and in :class:`corridor_safe.policy.BetaActor`.
+    as in training and in :class:`corridor_safe.runtime.policy.BetaActor`.
     """
 
     action_mean: Callable[[EncodedObservation], np.ndarray]

@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from .controllers import ScriptedController
-from .env import CorridorEnv
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.core.env import CorridorEnv
 
 __all__ = ["cpu_name", "machine_speed", "bench_sim"]
 

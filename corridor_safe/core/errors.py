@@ -1,7 +1,7 @@
-"""Errors raised by the onboard runtime (:mod:`corridor_safe.policy`).
+"""Errors raised by the onboard runtime (:mod:`corridor_safe.runtime.policy`).
 
 Every error names *what* was wrong in terms flight-software engineers use: the observation field (as
-written in :class:`corridor_safe.policy.FlightObservation`, with indices such as ``route[2].radius`` or
+written in :class:`corridor_safe.runtime.policy.FlightObservation`, with indices such as ``route[2].radius`` or
 ``objects_velocity[17]``) and the reason in plain words.
 """
 
@@ -11,7 +11,7 @@ __all__ = ["ObservationError", "ActorError", "ShieldError", "PolicyUnavailableEr
 
 
 class ObservationError(ValueError):
-    """A :class:`~corridor_safe.policy.FlightObservation` violates the input contract of ``act()``.
+    """A :class:`~corridor_safe.runtime.policy.FlightObservation` violates the input contract of ``act()``.
 
     Attributes:
         field:  the offending field, e.g. ``"velocity"``, ``"objects_position[3]"``, ``"route[1].radius"``.

@@ -2,7 +2,7 @@
 
 Agents are ``"uav_0" ... "uav_{M-1}"``, one per UAV slot.  Per agent:
 
-* observation: a ``gymnasium.spaces.Dict`` with the encoder's fields (see :mod:`corridor_safe.observation`;
+* observation: a ``gymnasium.spaces.Dict`` with the encoder's fields (see :mod:`corridor_safe.core.observation`;
   local frame of the UAV's current corridor, scaled to O(1), float32) and the masks as int8;
   ``objects`` always has ``K = (M - 1) + number of NCFOs`` rows (every other body), padding rows zero.
 * action: the paper's Beta-domain action ``u`` in ``[0, 1]^3`` (Eq. 12), mapped to a local-frame
@@ -171,7 +171,7 @@ class CorridorParallelEnv(ParallelEnv[AgentID, ObsDict, np.ndarray]):
         return out
 
     def _infos(self, agents: list[AgentID]) -> dict[AgentID, dict]:
-        """``{"status": name}`` per agent from :data:`corridor_safe.env.STATUS_NAMES`."""
+        """``{"status": name}`` per agent from :data:`corridor_safe.core.env.STATUS_NAMES`."""
         status = self.core.status[0]
         return {a: {"status": STATUS_NAMES.get(int(status[self._index[a]]), "absent")} for a in agents}
 

@@ -29,7 +29,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import CORRIDOR_PARAMS, PATTERNS_EVALUATION, TORUS, Route, RouteArrays, span_and_wall_xyz
+from .geometry import (
+    CORRIDOR_PARAMS,
+    GEOMETRY_TOL,
+    PATTERNS_EVALUATION,
+    TORUS,
+    Route,
+    RouteArrays,
+    span_and_wall_xyz,
+)
 from .kinematics import (
     clip_norm,
     cross3,
@@ -80,7 +88,6 @@ STATUS_NAMES = {
     TIMED_OUT: "timed_out",
 }
 
-GEOMETRY_TOL = 1e-9  # m: tolerance on plane and wall tests (release spots lie exactly on a plane)
 NCFO_WAYPOINTS = 64  # waypoints drawn per mobile NCFO at reset, cycled
 RELEASE_INSET = 1e-3  # m: release spots sit this far past the first start plane, strictly inside
 INCIDENT_CHECKS = ("in_step", "endpoint")

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
-from .io import write_json_atomic
-from .kinematics import integrate, positions_in_step, segment_min_distance
-from .metrics import summarize
+from corridor_safe.core.env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
+from corridor_safe.core.io import write_json_atomic
+from corridor_safe.core.kinematics import integrate, positions_in_step, segment_min_distance
+from corridor_safe.core.metrics import summarize
 
 __all__ = [
     "episode_seeds",
@@ -143,7 +143,7 @@ def flight_observation(env: CorridorEnv, e: int, m: int):
 
 
 class SafePolicyController:
-    """Flies every UAV with its own :meth:`corridor_safe.policy.SafePolicy.act` call on the flight-software
+    """Flies every UAV with its own :meth:`corridor_safe.runtime.policy.SafePolicy.act` call on the flight-software
     view (:func:`flight_observation`), as on board.  With a shield, returns a BatchShieldResult (the
     shield ran inside ``act``), so :func:`run_episodes` counts its interventions; without, the accelerations.
     ``timings``: a list to which each call appends (objects sensed, encode_us, inference_us, shield_us)."""
@@ -153,7 +153,7 @@ class SafePolicyController:
         self.timings = timings
 
     def __call__(self, env: CorridorEnv):
-        from .shields import BACKUP_STATUSES, STATUSES, BatchShieldResult
+        from corridor_safe.shields import BACKUP_STATUSES, STATUSES, BatchShieldResult
 
         accel = np.zeros(env.flying.shape + (3,))
         shape = env.flying.shape
@@ -206,7 +206,7 @@ def run_batch(
     :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown.  ``on_step``,
     if given, is called after every step with the environment (state after the step) and a
     :class:`StepRecord` (for diagnostics such as ``reports/find_static_hits.py``)."""
-    from .shields import STATUSES, BatchShieldResult
+    from corridor_safe.shields import STATUSES, BatchShieldResult
 
     relaxed_code = STATUSES.index("relaxed")
     stats, hits = ShieldStats(), NcfoHits()

@@ -26,9 +26,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .env import ABSENT, ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV, FLYING, TIMED_OUT, CorridorEnv
-from .geometry import CYLINDER, TORUS, Route
-from .io import atomic_path
+from corridor_safe.core.env import (
+    ABSENT,
+    ARRIVED,
+    BREACHED,
+    COLLIDED_NCFO,
+    COLLIDED_UAV,
+    FLYING,
+    TIMED_OUT,
+    CorridorEnv,
+)
+from corridor_safe.core.geometry import CYLINDER, TORUS, Route
+from corridor_safe.core.io import atomic_path
 
 __all__ = ["Recording", "record_episode", "tube_surface", "write_animation", "write_snapshot"]
 

@@ -6,7 +6,7 @@
 The file must be one written by ``corridor-safe export`` / ``corridor-safe quantize``: the encoder's five
 input tensors (:data:`INPUT_NAMES`, symbolic batch and object axes), the outputs :data:`OUTPUT_NAMES`, and
 the metadata :data:`REQUIRED_METADATA` with this package's observation-spec version.  A file that is
-missing, truncated, not ONNX, or mismatched raises :class:`~corridor_safe.errors.PolicyFileError` naming
+missing, truncated, not ONNX, or mismatched raises :class:`~corridor_safe.core.errors.PolicyFileError` naming
 the file and what is wrong.  With ``expected_sha256`` (what the shipped-asset manifest gives) the file's
 bytes are hashed and compared first.
 
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PolicyFileError
-from .observation import (
+from corridor_safe.core.errors import PolicyFileError
+from corridor_safe.core.observation import (
     CORRIDOR_DIM,
     CORRIDOR_TOKENS,
     OBJECT_DIM,
@@ -76,7 +76,7 @@ def session_options(threads: int = 1):
 
 
 class OnnxActor(BetaActor):
-    """A :class:`~corridor_safe.policy.BetaActor` backed by an onnxruntime session.
+    """A :class:`~corridor_safe.runtime.policy.BetaActor` backed by an onnxruntime session.
 
     ``beta_action(encoded)``: the deterministic Beta-domain action (3,) of one UAV (the Beta mean, as
     trained policies are flown); ``action_mean_batch(encoded)``: (B, 3) for a flat batch (evaluation).
