@@ -18,6 +18,8 @@ __all__ = [
     "positions_in_step",
     "segment_min_distance",
     "first_true",
+    "linear_braking",
+    "fail_safe_braking",
 ]
 
 
@@ -67,7 +69,8 @@ def motion_rows(pos, vel, accel_eff) -> np.ndarray:
 
 
 def time_powers(taus: np.ndarray, dt: float = 1.0) -> np.ndarray:
-    """(S+1, 3) rows [1, t, t^2/2] at fractions ``taus`` (S+1,) of the step: positions = powers @ motion rows."""
+    """(S+1, 3) rows [1, t, t^2/2] at fractions ``taus`` (S+1,) of the step (t in s for a step of ``dt`` s):
+    positions = powers @ motion rows."""
     t = np.asarray(taus, dtype=float) * dt
     return np.stack([np.ones_like(t), t, 0.5 * t * t], axis=-1)
 
@@ -98,3 +101,32 @@ def first_true(mask: np.ndarray, axis: int = -1) -> np.ndarray:
     """Index of the first True along ``axis``; ``mask.shape[axis]`` where there is none."""
     n = mask.shape[axis]
     return np.where(mask.any(axis=axis), np.argmax(mask, axis=axis), n)
+
+
+def linear_braking(vel: np.ndarray, kappa: float) -> np.ndarray:
+    """The shield's backup policy B(v) = -kappa v: acceleration (..., 3) in m/s^2, in the frame of ``vel``
+    (..., 3) in m/s, for a braking gain ``kappa`` in 1/s.  Under it a UAV stops on a straight line."""
+    return -kappa * vel
+
+
+def fail_safe_braking(velocity, accel_limit: float, dt: float = DEFAULT_SCENARIO.dt) -> np.ndarray:
+    """The bounded fail-safe brake ``-v/|v| * min(accel_limit, |v|/dt)`` (m/s^2, frame of ``velocity``):
+    full braking along -v, never reversing within a step of ``dt`` seconds.
+
+    ``velocity`` is a 3-vector in m/s of any provenance: zeros if it is not a finite 3-vector or is zero.
+    The result is always finite with norm <= ``accel_limit`` (m/s^2), also for huge finite speeds.
+    """
+    try:
+        v = np.asarray(velocity, dtype=float)
+    except (TypeError, ValueError):
+        return np.zeros(3)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        return np.zeros(3)
+    scale = float(np.max(np.abs(v)))
+    if scale == 0.0:
+        return np.zeros(3)
+    unit = v / scale  # scaled first: no overflow for huge finite speeds
+    length = float(np.sqrt(unit @ unit))
+    speed = scale * length  # may be inf for absurd speeds: min() below still finite
+    direction = unit / length
+    return -direction * min(float(accel_limit), speed / dt)

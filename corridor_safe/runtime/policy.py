@@ -107,7 +107,7 @@ from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import policy_action_to_local_accel
 from corridor_safe.core.errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
 from corridor_safe.core.geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
-from corridor_safe.core.kinematics import clip_norm, dot3
+from corridor_safe.core.kinematics import clip_norm, dot3, fail_safe_braking
 from corridor_safe.core.observation import (
     EncodedObservation,
     corridor_token_slots,
@@ -139,7 +139,6 @@ __all__ = [
     "SafePolicy",
     "register_actor_loader",
     "shipped_models",
-    "braking_command",
 ]
 
 POSITION_LIMIT = 1.0e6  # m: |coordinate| beyond this is a sensor or data fault
@@ -650,25 +649,6 @@ def register_actor_loader(suffix: str, loader: Callable[[Path], Any]) -> None:
     _LOADERS[suffix.lower()] = loader
 
 
-def braking_command(velocity, accel_limit: float, dt: float = DEFAULT_SCENARIO.dt) -> np.ndarray:
-    """``-v/|v| * min(accel_limit, |v|/dt)``; zeros if ``velocity`` is not a finite 3-vector or is zero.
-    Always finite with norm <= accel_limit."""
-    try:
-        v = np.asarray(velocity, dtype=float)
-    except (TypeError, ValueError):
-        return np.zeros(3)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        return np.zeros(3)
-    scale = float(np.max(np.abs(v)))
-    if scale == 0.0:
-        return np.zeros(3)
-    unit = v / scale  # scaled first: no overflow for huge finite speeds
-    length = float(np.sqrt(unit @ unit))
-    speed = scale * length  # may be inf for absurd speeds: min() below still finite
-    direction = unit / length
-    return -direction * min(float(accel_limit), speed / dt)
-
-
 def _shield_argument(shield):
     """``"default"`` -> a fresh ``CBFShield()``; anything else (a shield, or None) as given."""
     if shield != "default":
@@ -874,7 +854,7 @@ class SafePolicy:
         objects_to_model: int = 0,
     ) -> SafeAction:
         velocity = getattr(observation, "velocity", None)
-        accel = braking_command(velocity, self.braking_accel, self.scenario.dt)
+        accel = fail_safe_braking(velocity, self.braking_accel, self.scenario.dt)
         if encode_us is None:
             encode_us = (time.perf_counter() - t0) * 1e6
         return SafeAction(

@@ -13,9 +13,10 @@ from hypothesis import strategies as st
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.errors import ActorError, ShieldError
-from corridor_safe.runtime.evaluation import flight_observation
 from corridor_safe.core.geometry import Cylinder, Route, Torus
-from corridor_safe.runtime.policy import ScriptedActor, braking_command
+from corridor_safe.core.kinematics import fail_safe_braking
+from corridor_safe.runtime.evaluation import flight_observation
+from corridor_safe.runtime.policy import ScriptedActor
 
 A_MAX = 0.3
 H_A = ShieldConfig().accel_offset
@@ -284,7 +285,7 @@ def test_malformed_input_strict_raises_fail_safe_brakes(case):
     action = FAIL_SAFE.act(obs)
     assert action.status == f"fault:{err.field}" and action.fault == err.field
     assert within_ball(action.accel, H_A) and action.intervened and action.state_safe is False
-    np.testing.assert_array_equal(action.accel, braking_command(obs.velocity, H_A))
+    np.testing.assert_array_equal(action.accel, fail_safe_braking(obs.velocity, H_A))
 
 
 BAD_PARAMETERS = {
@@ -325,21 +326,21 @@ def test_every_bad_corridor_parameter_of_every_corridor_is_named():
     assert checked > 100
 
 
-def test_braking_command_is_the_documented_one():
+def test_fail_safe_braking_is_the_documented_one():
     v = np.array([0.6, -0.8, 0.0])  # |v| = 1
-    np.testing.assert_allclose(braking_command(v, H_A), -v * H_A)
-    np.testing.assert_allclose(braking_command(0.1 * v, H_A), -0.1 * v)  # stops, does not reverse
-    assert not braking_command(np.zeros(3), H_A).any()
-    assert not braking_command([np.nan, 0, 0], H_A).any() and not braking_command([1, 2], H_A).any()
-    huge = braking_command([1e308, 1e308, 0.0], H_A)  # finite, full braking along -v
+    np.testing.assert_allclose(fail_safe_braking(v, H_A), -v * H_A)
+    np.testing.assert_allclose(fail_safe_braking(0.1 * v, H_A), -0.1 * v)  # stops, does not reverse
+    assert not fail_safe_braking(np.zeros(3), H_A).any()
+    assert not fail_safe_braking([np.nan, 0, 0], H_A).any() and not fail_safe_braking([1, 2], H_A).any()
+    huge = fail_safe_braking([1e308, 1e308, 0.0], H_A)  # finite, full braking along -v
     assert np.all(np.isfinite(huge)) and np.isclose(np.linalg.norm(huge), H_A) and huge[0] < 0
     assert H_A <= A_MAX
 
 
 @settings(max_examples=100, deadline=None, derandomize=True)
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=0, max_size=4))
-def test_braking_command_always_bounded(v):
-    a = braking_command(v, H_A)
+def test_fail_safe_braking_always_bounded(v):
+    a = fail_safe_braking(v, H_A)
     assert a.shape == (3,) and np.all(np.isfinite(a)) and np.linalg.norm(a) <= H_A * (1 + 1e-12)
 
 
@@ -440,7 +441,7 @@ def test_actor_faults(output):
         SafePolicy(BadActor(output), CBFShield()).act(obs)
     action = SafePolicy(BadActor(output), CBFShield(), mode="fail_safe").act(obs)
     assert action.status == "fault:actor" and within_ball(action.accel, H_A)
-    np.testing.assert_allclose(action.accel, braking_command(obs.velocity, H_A))
+    np.testing.assert_allclose(action.accel, fail_safe_braking(obs.velocity, H_A))
     crash = BadActor(exc=RuntimeError("model crashed"))
     with pytest.raises(RuntimeError, match="model crashed"):
         SafePolicy(crash, CBFShield()).act(obs)
