@@ -16,14 +16,6 @@ from corridor_safe.core.geometry import (
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
 
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
-
-
 def random_corridors(rng, n=40):
     out = []
     for _ in range(n):

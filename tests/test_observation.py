@@ -1,10 +1,10 @@
 import numpy as np
-from test_geometry import random_rotation
 
 from corridor_safe import CorridorEnv
 from corridor_safe.core.geometry import CORRIDOR_PARAMS, TORUS, Cylinder, Route, Torus
 from corridor_safe.core.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
 from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
+from tests.builders import random_rotation
 
 
 def moved_route(route, rot, shift):

@@ -7,6 +7,7 @@ from corridor_safe.shields import CBFShield
 
 from corridor_safe.core.geometry import Route, RouteArrays
 from corridor_safe.core.kinematics import integrate, positions_in_step, segment_min_distance
+from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
 PATTERNS = ("c", "t", "ct", "tc", "tt", "ctc", "ttc")
 
@@ -122,3 +123,26 @@ def step_checks(shield, state, accel, obj_accel):
     if not shield.state_is_safe(p1, v1, ra, 0, k1, q1, u1, state["coop"], np.zeros(len(q1), bool)):
         problems.append("successor outside the safe set")
     return problems
+
+
+NOMINALS = ("random", "outward", "toward_object", "forward", "backward")
+
+
+def nominal(kind: str, state, rng) -> np.ndarray:
+    a_max = DEFAULT_SCENARIO.a_max
+    pos = state["pos"]
+    if kind == "random":
+        v = rng.normal(size=3)
+        return v / np.linalg.norm(v) * a_max * rng.uniform(0.0, 1.5)
+    if kind == "toward_object" and len(state["obj_pos"]):
+        d = state["obj_pos"][0] - pos
+        return d / max(np.linalg.norm(d), 1e-9) * a_max
+    route, k = state["route"], state["corridor"]
+    centre = route[k].closest_centerline_point(pos)
+    tangent = route[k].centerline_tangent(pos)
+    if kind == "outward":
+        d = pos - centre + 1e-6 * rng.normal(size=3)
+        return d / np.linalg.norm(d) * a_max
+    if kind == "backward":
+        return -tangent * a_max
+    return tangent * a_max  # forward (and toward_object without objects)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from corridor_safe.shields import COMPILED, CBFShield
 from corridor_safe.shields.bench import record_views
-from helpers import random_safe_state
-from test_shield_invariance import NOMINALS, nominal
+
+from tests.safety.helpers import NOMINALS, nominal, random_safe_state
 
 ANSWERED_IN_C = ("nominal", "solved_closed_form")
 

@@ -4,32 +4,12 @@ import numpy as np
 import pytest
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.constraints import ShieldConfig
-from helpers import random_safe_state, step_checks
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.safety.helpers import NOMINALS, nominal, random_safe_state, step_checks
+
 SHIELD = CBFShield(ShieldConfig())
-NOMINALS = ("random", "outward", "toward_object", "forward", "backward")
-
-
-def nominal(kind: str, state, rng) -> np.ndarray:
-    a_max = SHIELD.config.scenario.a_max
-    pos = state["pos"]
-    if kind == "random":
-        v = rng.normal(size=3)
-        return v / np.linalg.norm(v) * a_max * rng.uniform(0.0, 1.5)
-    if kind == "toward_object" and len(state["obj_pos"]):
-        d = state["obj_pos"][0] - pos
-        return d / max(np.linalg.norm(d), 1e-9) * a_max
-    route, k = state["route"], state["corridor"]
-    centre = route[k].closest_centerline_point(pos)
-    tangent = route[k].centerline_tangent(pos)
-    if kind == "outward":
-        d = pos - centre + 1e-6 * rng.normal(size=3)
-        return d / np.linalg.norm(d) * a_max
-    if kind == "backward":
-        return -tangent * a_max
-    return tangent * a_max  # forward (and toward_object without objects)
 
 
 def shielded_step(state, kind, rng):

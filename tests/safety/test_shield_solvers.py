@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.qp import QPProblem, solve_closed_form, solve_qpsolvers, solve_spec
-from helpers import random_safe_state
+
+from tests.safety.helpers import random_safe_state
 
 SHIELD = CBFShield()
 OSQP_ONLY = CBFShield(closed_form=False)

@@ -1,0 +1,1 @@
+"""The test suite: specifications of corridor_safe through its public API."""
