@@ -1,0 +1,231 @@
+/* corridor_shield: the CBF-QP safety shield of corridor_safe for one UAV, in plain C99 + libm.
+
+   No Python, no global state, no allocation: every function reads its inputs, writes its outputs and,
+   where it needs scratch memory, uses a caller-provided workspace whose size cs_workspace_bytes() gives.
+   There is no fixed cap on facets, cones, corridors or objects.
+
+   Frames and units.  Everything is in the global frame, SI units: positions m, velocities m/s,
+   accelerations m/s^2, times s, angles rad (ring_facet_deg: degrees).  A corridor's rotation holds its
+   standard local frame's axes as the COLUMNS of a row-major 3x3 matrix (local -> global: p = R x + origin):
+   a cylinder's axis is local +z, its centre at the origin, spanning z in [-length/2, length/2]; a torus's
+   ring axis is local +z, the ring centre at the origin, the arc spanning polar angle [pi/2 - angle, pi/2],
+   flown counter-clockwise, its end-plane centre on local +y.
+
+   The shield (see corridor_safe/shields/cbf.py for the orchestration in Python):
+   1. a UAV outside its route (cs_inside_route) gets cs_recovery's acceleration (status "recovery");
+   2. rows g . a <= h keep the next position and next stop point of the linear-braking backup
+      B(v) = -kappa v inside a convex subset of the route and away from sensed objects (cs_build_problem);
+   3. the nominal command is flown when it satisfies every row ("nominal");
+   4. else the closed-form optimum with at most three binding rows (cs_closed_form), re-checked on the true
+      next state (cs_recheck) ("solved_closed_form");
+   5. else (CS_NEEDS_SOLVER) a QP solver of the caller's choosing on the same rows, its answer accepted
+      only when every row holds to accept_tol and cs_recheck passes;
+   6. else, when cs_state_safe: linear braking a = -kappa v ("backup_braking");
+   7. else the rows again with every object row soft (cs_closed_form, then the solver), re-checked without
+      objects ("relaxed"); else the bounded brake -v/|v| min(accel_offset, |v|/dt) ("backup_emergency").
+   cs_filter runs steps 1-4 in one call.  Steps 5-7 need a QP solver and are the caller's (the Python
+   package uses OSQP and corridor_safe.core.kinematics for the two brakes). */
+
+#ifndef CORRIDOR_SHIELD_H
+#define CORRIDOR_SHIELD_H
+
+#include <stddef.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ------------------------------------------------------------------ codes */
+enum cs_error {
+    CS_OK = 0,
+    CS_ERR_SETTINGS = -1,  /* a settings field is out of range (cs_shield_init names it) */
+    CS_ERR_ROUTE = -2,     /* a corridor of the route is malformed, or the corridor index is out of range */
+    CS_ERR_WORKSPACE = -3, /* the workspace is smaller than cs_workspace_bytes() asks for */
+    CS_ERR_ARGUMENT = -4   /* a NULL pointer or a negative count */
+};
+
+/* Outcomes of cs_filter (steps 1-4 above). */
+enum cs_outcome {
+    CS_NOMINAL = 0,              /* accel = the nominal command */
+    CS_CLOSED_FORM = 1,          /* accel (and sigma) = the closed-form optimum, re-checked */
+    CS_RECOVERY = 2,             /* outside the route: accel = cs_recovery's command */
+    CS_NEEDS_SOLVER = 3,         /* the closed form declined: result.problem holds the rows for a solver */
+    CS_CLOSED_FORM_REJECTED = 4  /* the closed-form optimum failed cs_recheck: go to step 6 (no solver) */
+};
+
+enum cs_corridor_kind { CS_CYLINDER = 0, CS_TORUS = 1 };
+
+/* ------------------------------------------------------------------ inputs */
+
+/* Settings, all named (defaults are corridor_safe's DEFAULT_SCENARIO and ShieldConfig()). */
+typedef struct cs_settings {
+    /* The scenario. */
+    double dt;                 /* s, control period (> 0) */
+    double a_max;              /* m/s^2, acceleration ball radius (> 0) */
+    double v_max;              /* m/s, speed bound (> 0) */
+    double collision_distance; /* m, centre distance at which two bodies collide (> 0; re-check) */
+    double sensing_radius;     /* m (> 0) */
+    double tube_radius;        /* m, nominal tube radius of the corridors (the rows' walls) */
+    /* The shield (ShieldConfig). */
+    double wall_margin;        /* m kept from the tube wall (>= 0, < tube_radius) */
+    double collision_margin;   /* m added to collision_distance for the rows and the safe set (>= 0) */
+    int sensing_guarantee;     /* 1: cap the speed so that the next stop segment + D fits the sensing radius */
+    double sensing_margin;     /* m of the sensing radius not relied upon (>= 0) */
+    int accel_faces;           /* faces of the polytope inside the |a| <= a_max ball: 14 or 26 */
+    int tube_facets;           /* facets of the polygon inscribed in the tube cross-section (>= 3) */
+    double ring_facet_deg;     /* deg, half-spacing of the angular facets bounding a torus ring (0, 90) */
+    double slack_weight;       /* cost of the slack of the soft rows (> 0) */
+    double accept_tol;         /* m/s^2: rows must hold to this after a solve; rows tightened by 2x (>= 0) */
+    /* Numerics of the route test and the closed form. */
+    double geometry_tol;       /* m, tolerance of the inside-route test (>= 0; corridor_safe: 1e-9) */
+    int max_candidate_rows;    /* rows the closed form combines into active sets (>= 1; 12) */
+    int initial_pool_rows;     /* of them, rows the nominal violates most (>= 1; 6) */
+    int search_steps;          /* local-search steps of the closed form (>= 0; 6) */
+    double closed_form_tol;    /* m/s^2, largest row residual the closed form accepts (>= 0; 1e-9) */
+    int in_step_samples;       /* positions per step the re-check tests, both ends included (>= 2; 9) */
+} cs_settings;
+
+/* One corridor of a route (global frame). */
+typedef struct cs_corridor {
+    int kind;              /* CS_CYLINDER or CS_TORUS */
+    double origin[3];      /* m: a cylinder's centre, a torus's ring centre */
+    double rotation[9];    /* row-major 3x3, columns = the local frame's axes (orthonormal) */
+    double length;         /* m, a cylinder's full length (unused for a torus) */
+    double major_radius;   /* m, a torus's ring radius (unused for a cylinder) */
+    double angle;          /* rad, a torus's arc angle in (0, 2 pi] (unused for a cylinder) */
+    double tube_radius;    /* m, this corridor's tube radius (membership tests) */
+    double end_center[3];  /* m, centre of the end plane */
+} cs_corridor;
+
+typedef struct cs_route {
+    const cs_corridor *corridors; /* in flight order */
+    int n_corridors;              /* >= 1 */
+} cs_route;
+
+/* Sensed objects (K may be 0, then the pointers may be NULL). */
+typedef struct cs_objects {
+    int count;                        /* K */
+    const double *pos;                /* (K, 3) m */
+    const double *vel;                /* (K, 3) m/s */
+    const unsigned char *cooperative; /* (K,) 1: a UAV running this shield */
+    const unsigned char *mobile;      /* (K,) 1: a moving non-cooperative object (soft rows) */
+} cs_objects;
+
+/* ------------------------------------------------------------------ derived state */
+
+/* Settings plus what init derives from them once.  Read-only after cs_shield_init. */
+typedef struct cs_shield {
+    cs_settings settings;
+    double accel_normals[26][3]; /* unit normals of the acceleration polytope N a <= accel_offset */
+    int n_accel;                 /* accel_faces */
+    double accel_offset;         /* m/s^2, h_a: the polytope's inradius (every |a| <= h_a is admissible) */
+    double v_cap;                /* m/s, speed of the safe set */
+    double kappa;                /* 1/s, braking gain of the backup B(v) = -kappa v */
+    double t_stop;               /* s, T_b: the stop point is p + T_b v */
+    double row_distance;         /* m, D = collision_distance + collision_margin */
+    double tube_inner_radius;    /* m, tube_radius - wall_margin */
+} cs_shield;
+
+/* Validate the settings and derive the rest.  Returns CS_OK, or CS_ERR_SETTINGS with *bad_field (when
+   bad_field is not NULL) set to the name of the first field out of range (a static string). */
+int cs_shield_init(cs_shield *shield, const cs_settings *settings, const char **bad_field);
+
+/* Check a route: kinds, finite numbers, positive radii and lengths, torus angle in (0, 2 pi], torus
+   major radius above its tube radius.  CS_OK or CS_ERR_ROUTE. */
+int cs_route_check(const cs_route *route);
+
+/* ------------------------------------------------------------------ workspace */
+typedef struct cs_workspace {
+    void *memory;  /* at least cs_workspace_bytes() bytes, aligned for double (malloc's alignment) */
+    size_t bytes;
+    /* Optional clock, microseconds, any origin: when set, cs_filter reports the closed form's time. */
+    double (*clock_us)(void);
+} cs_workspace;
+
+/* Bytes of workspace any call with this shield, a route of this route's corridors (or any of them) and at
+   most max_objects objects needs.  0 for a malformed route. */
+size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int max_objects);
+
+/* ------------------------------------------------------------------ the QP */
+
+/* The pruned, unit-normalised, tightened rows of one UAV: g a - soft sigma <= h (sigma >= 0 the slack,
+   minimise |a - a_nominal|^2 + slack_weight sigma^2).  Order: the acceleration polytope, the speed row
+   (when present), then the corridor and object rows that some |a| <= a_max can violate.  The arrays
+   point into the workspace (valid until its next use). */
+typedef struct cs_problem {
+    int n_rows;
+    double *g;                /* (n_rows, 3), unit rows */
+    double *h;                /* (n_rows,) m/s^2 */
+    unsigned char *soft;      /* (n_rows,) 1: the row carries the slack (mobile objects) */
+    unsigned char *is_object; /* (n_rows,) 1: an object row (made soft when relaxing) */
+    double a_nominal[3];      /* m/s^2 */
+    double slack_weight;
+} cs_problem;
+
+/* Rows of a UAV at pos (m), vel (m/s) in corridor `corridor` (0-based) of `route`, sensed `objects`,
+   nominal command accel_nominal (m/s^2).  Returns CS_OK or an error. */
+int cs_build_problem(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                     const double vel[3], const double accel_nominal[3], const cs_objects *objects,
+                     cs_workspace *ws, cs_problem *problem);
+
+/* Largest row violation max_i (g_i a - soft_i sigma - h_i) (-INFINITY without rows; <= 0: all hold). */
+double cs_violation(const cs_problem *problem, const double a[3], double sigma);
+
+/* The exact optimum when at most three rows bind at it (proved by the KKT conditions), else declined.
+   Returns 1 with accel (m/s^2) and *sigma set, 0 when declined, or an error code (< 0).  Its workspace
+   needs cs_workspace_bytes() for problem->n_rows rows. */
+int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
+                   double *sigma);
+
+/* ------------------------------------------------------------------ route and safety checks */
+
+/* The simulator's membership formulas for one global point in one corridor: progress along the centre
+   line from the start plane (m; a torus's wrapped around the arc), the span length (m), and the distance
+   inside the tube wall (m, > 0 inside). */
+void cs_span_and_wall(const cs_corridor *corridor, const double point[3], double *progress, double *span,
+                      double *wall);
+
+/* 1 when the global point lies in corridor `corridor` or one of the three after it (within geometry_tol),
+   or past the route's final end plane inside the straight extension of the last tube; else 0. */
+int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor, const double point[3]);
+
+/* 1 when acceleration a (m/s^2) from (pos, vel) passes the re-check of the true next state: |a| <= a_max
+   and |v + a dt| <= v_max (each + 1e-9), the in-step samples after the start inside the route, and the
+   in-step relative motion to every object farther than collision_distance (cooperative objects assumed
+   to brake at least as hard as -kappa v, the others at constant velocity).  Pass no objects for the
+   relaxed re-check. */
+int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+               const double vel[3], const double a[3], const cs_objects *objects);
+
+/* 1 when (pos, vel) is in the safe set on the true geometry: |v| <= v_cap (+ 1e-9), the stop segment
+   [p, p + T_b v] inside the route (sampled every 0.1 m, at least 9 points), and the relative stop segment
+   to every static object and cooperative UAV at least D from it (- 1e-9); mobile objects are ignored. */
+int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                  const double vel[3], const cs_objects *objects);
+
+/* A bounded acceleration (m/s^2, |.| <= accel_offset) back toward the closest centre-line point of the
+   current corridor, damping velocity: clip(0.3 (closest - p) - 0.8 v, accel_offset). */
+void cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                 const double vel[3], double accel[3]);
+
+/* ------------------------------------------------------------------ the common path */
+typedef struct cs_result {
+    int outcome;        /* enum cs_outcome */
+    double accel[3];    /* m/s^2 (NOMINAL, CLOSED_FORM, RECOVERY) */
+    double sigma;       /* slack of the closed form (>= 0) */
+    int rows;           /* rows of the problem (0 for RECOVERY) */
+    double closed_form_us; /* time in cs_closed_form when ws->clock_us is set, else 0 */
+    cs_problem problem; /* the rows (not for RECOVERY), in the workspace */
+} cs_result;
+
+/* Steps 1-4 for one UAV.  use_closed_form 0 skips step 4 (CS_NEEDS_SOLVER whenever the nominal fails).
+   Returns CS_OK with *result filled, or an error code. */
+int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+              const double vel[3], const double accel_nominal[3], const cs_objects *objects,
+              int use_closed_form, cs_workspace *ws, cs_result *result);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* CORRIDOR_SHIELD_H */
