@@ -325,7 +325,6 @@ def test_the_shipped_recipe_is_the_first_one_less_bc_plus_fine_tuning_then_a_war
     default = load_config(CONFIGS / "default.toml")
     differs = {k for k, v in curriculum.to_dict().items() if default.to_dict()[k] != v}
     assert differs == {
-        "init_from",
         "curriculum",
         "zeta_start",
         "total_iterations",
@@ -334,11 +333,18 @@ def test_the_shipped_recipe_is_the_first_one_less_bc_plus_fine_tuning_then_a_war
         "critic_lr",
         "num_uavs",
     }
-    start = trainer.load_checkpoint(CONFIGS.parent / default.init_from)  # committed with the repository
-    assert TrainConfig.from_dict(start["config"]) == curriculum and start["curriculum"]["finished"]
+    runs = CONFIGS.parent / "lab" / "runs"  # the finished runs' records: the second phase was warm-started
+    phase2 = json.loads((runs / "finetune-dense" / "config.json").read_text())["config"]
+    phase2 = TrainConfig.from_dict(phase2)
+    assert phase2 == replace(default, init_from=phase2.init_from)
+    assert Path(phase2.init_from).parts[-3:] == ("no-bc-finetune", "selected", "checkpoint.pt")
+    phase1 = json.loads((runs / "no-bc-finetune" / "config.json").read_text())["config"]
+    assert TrainConfig.from_dict(phase1) == curriculum
 
 
-def test_shipped_configs_load():
+def test_shipped_configs_load_and_name_no_checkpoint():
+    for path in CONFIGS.rglob("*.toml"):
+        assert load_config(path).init_from == "", path
     for name in ("smoke", "default", "paper"):
         config = load_config(CONFIGS / f"{name}.toml")
         make_model(config.model, config)
@@ -470,6 +476,32 @@ def test_init_from_starts_a_run_from_another_runs_weights(tmp_path):
         trainer.run_training(replace(warm, head_hidden=(32,)), tmp_path / "misfit", max_iterations=0)
     with pytest.raises(ValueError, match="two warm starts"):
         replace(warm, bc_steps=10)
+
+
+def test_the_warm_start_is_a_command_line_argument_recorded_in_the_run(tmp_path, capsys):
+    source = tmp_path / "source"
+    trainer.run_training(replace(SMOKE, bc_steps=0, total_iterations=1), source)
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text(f'base = "{CONFIGS / "smoke.toml"}"\nbc_steps = 0\ntotal_iterations = 1\n')
+    (tmp_path / "named.toml").write_text(f'base = "{recipe}"\ninit_from = "{source / trainer.CHECKPOINT}"\n')
+    with pytest.raises(ValueError, match="names no checkpoint"):
+        load_config(tmp_path / "named.toml")
+    parser = argparse.ArgumentParser()
+    add_train_parser(parser.add_subparsers(dest="command"))
+    out, start = tmp_path / "warm", str(source / trainer.CHECKPOINT)
+    args = parser.parse_args(["train", "--config", str(recipe), "--out", str(out), "--init-from", start])
+    args.func(args)
+    assert trainer.load_checkpoint(out / trainer.CHECKPOINT)["config"]["init_from"] == start
+    assert json.loads((out / "config.json").read_text())["config"]["init_from"] == start
+    args = parser.parse_args(["train", "--resume", str(out), "--config", str(recipe)])
+    args.func(args)  # the recorded warm start is no difference from the recipe; nothing to repeat
+    args = parser.parse_args(["train", "--resume", str(out), "--init-from", start])
+    with pytest.raises(ValueError, match="keeps the warm start it recorded"):
+        args.func(args)
+    args = parser.parse_args(["train", "--config", str(recipe), "--init-from", str(tmp_path / "gone.pt")])
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        args.func(args)
+    capsys.readouterr()
 
 
 def test_a_missing_or_broken_config_file_is_named(tmp_path):

@@ -1,10 +1,12 @@
 """``corridor-safe train``: the subcommand the main CLI mounts with :func:`add_train_parser`.
 
-    corridor-safe train --config configs/default.toml [--out DIR]
+    corridor-safe train --config configs/default.toml [--out DIR] [--init-from CHECKPOINT]
     corridor-safe train --resume DIR [--config configs/default.toml] [--keep-training] [--snapshot-every N]
 
-A fresh run refuses a directory that already holds a checkpoint; ``--resume DIR`` continues the run in DIR
-with the config stored in its checkpoint (``--config``, if also given, must match it).
+A fresh run refuses a directory that already holds a checkpoint; ``--init-from CHECKPOINT`` starts it from
+the model weights of another run's checkpoint (or snapshot), and the run's stored config records that
+path.  ``--resume DIR`` continues the run in DIR with the config stored in its checkpoint, warm start
+included (``--config``, if also given, must match it apart from that warm start).
 """
 
 from __future__ import annotations
@@ -24,6 +26,13 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="TOML config (configs/smoke.toml, default.toml, paper.toml)")
     p.add_argument("--out", type=Path, help="output directory (default: runs/<config name>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the run whose checkpoint is in DIR")
+    p.add_argument(
+        "--init-from",
+        type=Path,
+        metavar="CHECKPOINT",
+        help="start a fresh run from the model weights of CHECKPOINT (a run's checkpoint.pt, "
+        "selected/checkpoint.pt or snapshot); recorded in the run, so --resume needs no repeat",
+    )
     p.add_argument(
         "--shield",
         action=argparse.BooleanOptionalAction,
@@ -58,8 +67,10 @@ def cmd_train(args: argparse.Namespace) -> None:
             raise ValueError("--out and --resume name different directories; a resumed run stays in its own")
         if not (args.resume / CHECKPOINT).exists():
             raise ValueError(f"{args.resume} holds no {CHECKPOINT} to resume from")
+        if args.init_from is not None:
+            raise ValueError("--init-from starts a fresh run; a resumed run keeps the warm start it recorded")
         config = TrainConfig.from_dict(load_checkpoint(args.resume / CHECKPOINT)["config"])
-        if args.config is not None and load_config(args.config) != config:
+        if args.config is not None and load_config(args.config) != dataclasses.replace(config, init_from=""):
             raise ValueError(f"{args.config} differs from the config stored in {args.resume / CHECKPOINT}")
         out = args.resume
     else:
@@ -70,6 +81,10 @@ def cmd_train(args: argparse.Namespace) -> None:
         config = load_config(args.config)
         if args.shield is not None:
             config = dataclasses.replace(config, shield=args.shield)
+        if args.init_from is not None:
+            if not args.init_from.is_file():
+                raise ValueError(f"--init-from {args.init_from}: no such checkpoint file")
+            config = dataclasses.replace(config, init_from=str(args.init_from))
         out = args.out if args.out is not None else Path("runs") / args.config.stem
         if (out / CHECKPOINT).exists():
             raise ValueError(

@@ -81,7 +81,10 @@ class TrainConfig:
     bc_lr: float = 1e-3
     bc_minibatch: int = 1024
     bc_margin: float = 0.02  # scripted targets are clamped to [margin, 1 - margin]
-    # --- warm start from a trained run instead (fine-tuning); the path is relative to the working directory
+    # --- warm start from a trained run instead (fine-tuning).  Never read from a TOML file: set by
+    # `corridor-safe train --init-from CHECKPOINT` and recorded with the run's config (checkpoint.pt,
+    # config.json), so a resumed run and an export find it there; the path as given, relative to the
+    # working directory of that command
     init_from: str = ""  # a checkpoint.pt whose model weights start this run; "" = off
 
     def __post_init__(self):
@@ -127,8 +130,15 @@ class TrainConfig:
 def load_config(path: str | Path) -> TrainConfig:
     """Read a flat TOML file of TrainConfig fields (missing keys keep their defaults).  A ``base = "FILE"``
     key (relative to this file) reads that config first and overrides it with this file's keys, so a
-    variant (e.g. an ablation) states only what it changes."""
-    return TrainConfig.from_dict(_read_toml(Path(path), ()))
+    variant (e.g. an ablation) states only what it changes.  A config names no checkpoint: ``init_from``
+    in a file is refused (the warm start is a command-line argument, ``--init-from``)."""
+    data = _read_toml(Path(path), ())
+    if "init_from" in data:
+        raise ValueError(
+            f"training config {path} sets init_from: a config names no checkpoint; give the warm start "
+            "on the command line (corridor-safe train --init-from CHECKPOINT)"
+        )
+    return TrainConfig.from_dict(data)
 
 
 def _read_toml(path: Path, chain: tuple[Path, ...]) -> dict:
