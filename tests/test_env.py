@@ -12,12 +12,12 @@ from corridor_safe.core.env import (
     COLLIDED_UAV,
     FLYING,
     TIMED_OUT,
-    policy_action_to_local_accel,
     release_spots,
 )
-from corridor_safe.runtime.evaluation import evaluate_setting
 from corridor_safe.core.geometry import Cylinder, Route, Torus
+from corridor_safe.core.kinematics import policy_action_to_local_accel
 from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
+from corridor_safe.runtime.evaluation import evaluate_setting
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -133,7 +133,6 @@ def test_corridor_end_reward_and_handover():
 def test_speed_never_exceeds_v_max_and_truncation_is_separate():
     env = CorridorEnv(num_envs=8, num_uavs=6, patterns=("cttcttc",), static_ncfos=0, mobile_ncfos=0)
     env.reset(seed=3)
-    env.scenario  # default
     ctrl = ScriptedController()
     rng = np.random.default_rng(0)
     steps = 0
@@ -265,8 +264,8 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
 def test_run_batch_reports_every_step_to_its_hook():
     from corridor_safe.shields import CBFShield
 
-    from corridor_safe.runtime.evaluation import run_batch
     from corridor_safe.core.kinematics import integrate
+    from corridor_safe.runtime.evaluation import run_batch
 
     steps = []
     outcomes, _, hits = run_batch(

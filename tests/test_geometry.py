@@ -10,8 +10,12 @@ from corridor_safe.core.geometry import (
     TORUS,
     Cylinder,
     Route,
+    RouteArrays,
     Torus,
+    inside_corridor,
     span_and_wall,
+    within_span,
+    within_wall,
 )
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
@@ -185,9 +189,48 @@ def test_span_and_wall_of_one_corridor_equals_the_batched_formulas(kind):
     # The scalar-kind fast path (the shield's) and the mixed-batch selects are the same formulas.
     rng = np.random.default_rng(3)
     p = rng.normal(size=(50, 3)) * 4.0
-    one = span_and_wall(p, kind, 7.0, 5.0, 1.2, 1.0)
+    one = span_and_wall(*p.T, kind, 7.0, 5.0, 1.2, 1.0)
     kinds = np.where(np.arange(50) % 2 == 0, kind, 1 - kind)  # a mixed batch around the same rows
-    batch = span_and_wall(p, kinds, np.full(50, 7.0), np.full(50, 5.0), np.full(50, 1.2), 1.0)
+    batch = span_and_wall(*p.T, kinds, np.full(50, 7.0), np.full(50, 5.0), np.full(50, 1.2), 1.0)
     same = kinds == kind
     for a, b in zip(one, batch):
-        np.testing.assert_array_equal(a[same], b[same])
+        np.testing.assert_array_equal((a + np.zeros(50))[same], b[same])
+
+
+def test_remaining_length_of_route_arrays_along_a_hand_built_route():
+    z = np.array([0.0, 0.0, 1.0])
+    cyl = Cylinder([0, 0, 5.0], z, 10.0)  # z from 0 to 10
+    torus = Torus([7.0, 0, 10.0], [0, 1.0, 0], 2.0, [7.0, 0, 17.0], np.pi / 2)  # quarter ring of radius 7
+    route = Route([cyl, torus])
+    arrays = RouteArrays.stack([route])
+    pos = np.array([[[0.5, 0, 0.001], [0.0, 0.3, 6.0], [0.0, 0.0, -1.0], [7.0, 0.0, 17.0]]])
+    corridor = np.array([[0, 0, 0, 1]])
+    total = 10.0 + 7.0 * np.pi / 2
+    remaining = arrays.remaining_length(pos, corridor)[0]
+    np.testing.assert_allclose(remaining, [total - 0.001, total - 6.0, total, 0.0], atol=1e-9)
+    for point, k, expected in zip(pos[0], corridor[0], remaining):
+        assert route.remaining_length(point, k) == pytest.approx(expected, abs=1e-9)
+
+
+def test_membership_predicates_count_the_boundary_within_the_tolerance():
+    progress = np.array([-2e-9, -5e-10, 0.0, 10.0, 10.0 + 5e-10, 10.0 + 2e-9])
+    assert within_span(progress, 10.0).tolist() == [False, True, True, True, True, False]
+    assert within_span(progress, 10.0, tol=0.0).tolist() == [False, False, True, True, False, False]
+    wall = np.array([-2e-9, -5e-10, 0.0, 1.0])
+    assert within_wall(wall).tolist() == [False, True, True, True]
+    assert inside_corridor(progress[:4], 10.0, wall).tolist() == [False, True, True, True]
+
+
+def test_span_and_wall_is_what_a_corridor_reports():
+    rng = np.random.default_rng(5)
+    for c in random_corridors(rng, n=10):
+        points = c.anchor + rng.normal(size=(30, 3)) * 6.0
+        x, y, z = np.moveaxis(c.to_local(points), -1, 0)
+        a = RouteArrays.stack([Route([c])])
+        shape = a.kind[0, 0], a.length[0, 0], a.major_radius[0, 0], a.angle[0, 0], a.tube_radius[0, 0]
+        progress, span, wall = span_and_wall(x, y, z, *shape)
+        m = c.metrics(points)
+        np.testing.assert_array_equal(progress, m.progress)
+        np.testing.assert_array_equal(wall, m.wall_distance)
+        assert span == pytest.approx(c.centerline_length)
+        np.testing.assert_array_equal(c.contains(points), inside_corridor(progress, span, wall, tol=0.0))

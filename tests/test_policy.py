@@ -14,10 +14,16 @@ from corridor_safe.shields import CBFShield
 import corridor_safe
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy, encode_flight
 from corridor_safe.core.controllers import ScriptedController
-from corridor_safe.core.env import policy_action_to_local_accel
 from corridor_safe.core.errors import PolicyFileError, PolicyUnavailableError
 from corridor_safe.core.geometry import CYLINDER, TORUS, Route
-from corridor_safe.runtime.policy import Actor, BetaActor, ScriptedActor, register_actor_loader, sensed_objects
+from corridor_safe.core.kinematics import policy_action_to_local_accel
+from corridor_safe.runtime.policy import (
+    Actor,
+    BetaActor,
+    ScriptedActor,
+    register_actor_loader,
+    sensed_objects,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -8,11 +8,10 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
 from corridor_safe.train.models import beta_distribution, make_model, parameter_count, to_tensors  # noqa: E402
-from corridor_safe.train.ppo import beta_action_from_local_accel  # noqa: E402
 
 from corridor_safe import CorridorEnv  # noqa: E402
 from corridor_safe.core.controllers import RandomController  # noqa: E402
-from corridor_safe.core.env import policy_action_to_local_accel  # noqa: E402
+from corridor_safe.core.kinematics import beta_action_from_local_accel, policy_action_to_local_accel  # noqa: E402
 
 FAMILIES = ["HTransRL-T", "HTransRL-F", "HD-T", "HD-F", "DS-T", "DS-F", "NNO-T", "NNO-F"]
 SMALL = TrainConfig(d_model=16, n_heads=2, ffn_dim=16, embed_hidden=(16,), head_hidden=(16, 16, 16))
@@ -141,7 +140,7 @@ def test_make_model_rejects_unknown_names():
 
 
 def test_paper_config_parameter_count():
-    """The paper's sizes; 501,575 vs the paper's 1,226,822 (the difference is explained in train/models.py)."""
+    """The paper's sizes: 501,575 parameters (the paper reports 1,226,822; train/models.py says why)."""
     config = load_config(CONFIGS / "paper.toml")
     assert parameter_count(make_model("HTransRL-T", config)) == 501_575
     # -F drops the 4-dim one-hot from the corridor embedding's first layer (4 x 64 weights).

@@ -23,14 +23,11 @@ from corridor_safe.train.ppo import (
     make_env,  # noqa: E402
     make_optimizer,
     ppo_update,
-    remaining_route_length,
     scripted_dataset,
     set_learning_rate,
 )
 
-from corridor_safe import CorridorEnv  # noqa: E402
 from corridor_safe.core.env import ARRIVED, EpisodeOutcome  # noqa: E402
-from corridor_safe.core.geometry import Cylinder, Route, Torus  # noqa: E402
 
 SMOKE = load_config(CONFIGS / "smoke.toml")
 
@@ -192,17 +189,6 @@ def test_curriculum_follows_algorithm_1():
     restored = Curriculum(c.config)
     restored.load_state_dict(json.loads(json.dumps(c.state_dict())))
     assert restored.state_dict() == c.state_dict()
-
-
-def test_remaining_route_length_along_a_hand_built_route():
-    z = np.array([0.0, 0.0, 1.0])
-    cyl = Cylinder([0, 0, 5.0], z, 10.0)  # z from 0 to 10
-    torus = Torus([7.0, 0, 10.0], [0, 1.0, 0], 2.0, [7.0, 0, 17.0], np.pi / 2)  # quarter ring of radius 7
-    route = Route([cyl, torus])
-    env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("ct",), static_ncfos=0, mobile_ncfos=0)
-    env.load_episode(0, route, [[0.5, 0, 0.001], [0.0, 0.3, 6.0]])
-    total = 10.0 + 7.0 * np.pi / 2
-    np.testing.assert_allclose(remaining_route_length(env)[0], [total - 0.001, total - 6.0], atol=1e-9)
 
 
 # --------------------------------------------------------------------------- behaviour cloning

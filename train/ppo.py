@@ -21,9 +21,10 @@ One iteration (:func:`collect_rollout` then :func:`ppo_update`):
 
 Tricks, each named where it happens: **reward scaling** (a constant ``reward_scale``; the paper standardises
 raw rewards), **Beta clamping** (stored samples in [eps, 1 - eps] so log-probabilities stay finite),
-**progress shaping** (``shaping_coef`` per metre of centre-line progress, see :func:`remaining_route_length`),
-**behaviour-cloning warm start** (:func:`behaviour_cloning`), **object trimming** (each forward pass drops
-object columns beyond its batch's largest sensed count) and optional **object bucketing** (:func:`_minibatches`).
+**progress shaping** (``shaping_coef`` per metre of centre-line progress, see
+:meth:`corridor_safe.core.geometry.RouteArrays.remaining_length`), **behaviour-cloning warm start**
+(:func:`behaviour_cloning`), **object trimming** (each forward pass drops object columns beyond its batch's
+largest sensed count) and optional **object bucketing** (:func:`_minibatches`).
 
 Frames and units: the policy acts in each UAV's current-corridor frame (Beta domain, paper Eq. 12); actions
 are rotated into the global frame for the simulator.  Accelerations m/s^2, lengths m.
@@ -40,18 +41,14 @@ import torch
 from torch import nn
 
 from corridor_safe.core.controllers import ScriptedController
-from corridor_safe.core.env import ARRIVED, CorridorEnv, EpisodeOutcome, policy_action_to_local_accel
-from corridor_safe.core.geometry import rotate_into, span_and_wall
-from corridor_safe.core.kinematics import norm3
+from corridor_safe.core.env import ARRIVED, CorridorEnv, EpisodeOutcome
+from corridor_safe.core.kinematics import beta_action_from_local_accel, policy_action_to_local_accel
 from corridor_safe.core.observation import EncodedObservation, concat_observations, trim_objects
-from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 from .config import TrainConfig
 from .models import PolicyNet, beta_distribution, to_tensors
 
 __all__ = [
-    "beta_action_from_local_accel",
-    "remaining_route_length",
     "make_env",
     "Curriculum",
     "Rollout",
@@ -63,35 +60,6 @@ __all__ = [
     "behaviour_cloning",
     "iteration_seed",
 ]
-
-
-# ----------------------------------------------------------------------------- action and reward helpers
-def beta_action_from_local_accel(
-    accel_local: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO
-) -> np.ndarray:
-    """Inverse of paper Eq. 12: local-frame acceleration (..., 3) m/s^2 -> Beta-domain action in [0, 1]^3.
-
-    rho = |a| / a_max (clipped to 1); theta in [-pi, pi] takes the sign of a_y so that phi = the azimuth
-    stays in [0, pi] (sin(phi) >= 0): (theta, phi) and (-theta, phi + pi) are the same direction.
-    """
-    a = np.asarray(accel_local, dtype=float) / scenario.a_max
-    r = norm3(a)
-    theta = np.arccos(np.clip(a[..., 2] / np.maximum(r, 1e-12), -1.0, 1.0))
-    sign = np.where(a[..., 1] < 0.0, -1.0, 1.0)
-    phi = np.arctan2(np.abs(a[..., 1]), sign * a[..., 0])
-    return np.stack([np.minimum(r, 1.0), 0.5 * (sign * theta / np.pi + 1.0), phi / np.pi], axis=-1)
-
-
-def remaining_route_length(env: CorridorEnv) -> np.ndarray:
-    """Centre-line length (m) from each UAV's position to its route's end, (E, M); meaningful for flying
-    UAVs.  Progress in the current corridor is clipped to [0, its centre-line length]."""
-    ra = env.route_arrays
-    e, k = np.arange(env.num_envs)[:, None], env.corridor
-    local = rotate_into(env.pos - ra.origin[e, k], ra.rotation[e, k])
-    progress, span, _ = span_and_wall(
-        local, ra.kind[e, k], ra.length[e, k], ra.major_radius[e, k], ra.angle[e, k], ra.tube_radius[e, k]
-    )
-    return ra.lengths_after[e, k] + span - np.clip(progress, 0.0, span)
 
 
 def make_env(config: TrainConfig, zeta: float) -> CorridorEnv:
@@ -251,7 +219,7 @@ def collect_rollout(
         a_local = np.zeros((e_n * m_n, 3))
         a_local[rows] = policy_action_to_local_accel(u.numpy().astype(float), env.scenario)
         accel = env.local_to_global(a_local.reshape(e_n, m_n, 3))
-        before = remaining_route_length(env) if config.shaping_coef else None
+        before = env.route_arrays.remaining_length(env.pos, env.corridor) if config.shaping_coef else None
         penalty = 0.0
         if shield is not None:
             safe = shield.filter_batch(env, accel).accel
@@ -262,7 +230,7 @@ def collect_rollout(
         term, trunc = res.terminated.ravel()[rows], res.truncated.ravel()[rows]
         shaped = reward - penalty
         if config.shaping_coef:  # progress shaping, only on steps after which the UAV is still flying
-            progress = (before - remaining_route_length(env)).ravel()[rows]
+            progress = (before - env.route_arrays.remaining_length(env.pos, env.corridor)).ravel()[rows]
             shaped += config.shaping_coef * np.where(term | trunc, 0.0, progress)
         steps.append(
             dict(

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .env import CorridorEnv, policy_action_to_local_accel
+from .env import CorridorEnv
 from .geometry import TORUS, RouteArrays, local_metrics, rotate_into
-from .kinematics import clip_norm, dot3, norm3
+from .kinematics import clip_norm, dot3, norm3, policy_action_to_local_accel
 from .observation import EncodedObservation, trim_objects
 from .scenario import DEFAULT_SCENARIO, Scenario
 

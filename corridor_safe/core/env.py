@@ -31,12 +31,13 @@ import numpy as np
 
 from .geometry import (
     CORRIDOR_PARAMS,
-    GEOMETRY_TOL,
     PATTERNS_EVALUATION,
     TORUS,
     Route,
     RouteArrays,
-    span_and_wall_xyz,
+    span_and_wall,
+    within_span,
+    within_wall,
 )
 from .kinematics import (
     clip_norm,
@@ -74,7 +75,6 @@ __all__ = [
     "StepResult",
     "EpisodeOutcome",
     "release_spots",
-    "policy_action_to_local_accel",
 ]
 
 FLYING, ARRIVED, COLLIDED_UAV, COLLIDED_NCFO, BREACHED, TIMED_OUT = 0, 1, 2, 3, 4, 5
@@ -101,19 +101,6 @@ def release_spots(scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
     xy = np.stack([pitch * (q + 0.5 * r), pitch * (np.sqrt(3.0) / 2.0) * r], axis=-1).reshape(-1, 2)
     xy = xy[np.linalg.norm(xy, axis=1) <= limit + 1e-9]
     return xy[np.lexsort((xy[:, 1], xy[:, 0]))]
-
-
-def policy_action_to_local_accel(action: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
-    """Paper Eq. 12: Beta-domain action (..., 3) in [0, 1]^3 -> local-frame acceleration (m/s^2).
-
-    rho = u0 in [0, 1], theta = -pi + 2 pi u1 in [-pi, pi], phi = pi u2 in [0, pi]; all three are used.
-    """
-    u = np.asarray(action, dtype=float)
-    rho, theta, phi = u[..., 0], np.pi * (2.0 * u[..., 1] - 1.0), np.pi * u[..., 2]
-    planar = rho * np.sin(theta)
-    return scenario.a_max * np.stack(
-        [planar * np.cos(phi), planar * np.sin(phi), rho * np.cos(theta)], axis=-1
-    )
 
 
 @dataclass
@@ -491,8 +478,8 @@ class CorridorEnv:
             order = np.argsort(corridor_kind, kind="stable")
             rows, k, last, chain, corridor = rows[order], k[order], last[order], chain[order], corridor[order]
             n_cylinders = np.count_nonzero(corridor_kind != TORUS)
-            # Shift and rotate the motion rows into the corridor frame, then sample them there, component-major:
-            # x, y, z (n, S) each.
+            # Shift and rotate the motion rows into the corridor frame, then sample them there,
+            # component-major: x, y, z (n, S) each.
             local_rows = motion.reshape(-1, 3, 3)[rows]
             local_rows[:, 0] -= ra.origin.reshape(-1, 3)[corridor]
             local_rows = np.matmul(local_rows, ra.rotation.reshape(-1, 3, 3)[corridor])
@@ -502,13 +489,12 @@ class CorridorEnv:
                 for a in (ra.kind, ra.length, ra.major_radius, ra.angle, ra.tube_radius)
             ]
             groups = [
-                span_and_wall_xyz(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
+                span_and_wall(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
                 for rows_of_kind in (slice(None, n_cylinders), slice(n_cylinders, None))
             ]
             progress, span, wall = (np.concatenate(parts) for parts in zip(*groups))
-            in_wall = wall >= -GEOMETRY_TOL
-            beyond = progress > span
-            inside[rows] |= (progress >= -GEOMETRY_TOL) & (progress <= span + GEOMETRY_TOL) & in_wall
+            in_wall, beyond = within_wall(wall), progress > span
+            inside[rows] |= within_span(progress, span) & in_wall
             arrived[rows] |= (k == last)[:, None] & beyond & in_wall
             chain &= beyond[:, -1]
             passed[rows] += chain
@@ -530,12 +516,12 @@ class CorridorEnv:
         uav_at = np.full(flying.shape, n_seg)
         ncfo_at = np.full(flying.shape, n_seg)
         bodies = np.concatenate([motion, ncfo_motion], axis=1)  # (E, B, 3, 3)
-        # A pair can meet in the step only if its distance minus its reach (|v_rel| + |a_rel| / 2) dt is within
-        # the collision distance.  All pairs are first screened with a bound: by the triangle inequality the
-        # bodies' reaches relative to a common motion (their environment's mean UAV motion) add up to at least
-        # the pair's, and squared distances come cheaply as |p|^2 + |q|^2 - 2 p.q (positions taken relative to
-        # one UAV of the environment), with slack for the rounding of both.  The pairs left then take the exact
-        # test with their own distance and reach.
+        # A pair can meet in the step only if its distance minus its reach (|v_rel| + |a_rel| / 2) dt is
+        # within the collision distance.  All pairs are first screened with a bound: by the triangle
+        # inequality the bodies' reaches relative to a common motion (their environment's mean UAV motion) add
+        # up to at least the pair's, and squared distances come cheaply as |p|^2 + |q|^2 - 2 p.q (positions
+        # taken relative to one UAV of the environment), with slack for the rounding of both.  The pairs left
+        # then take the exact test with their own distance and reach.
         limit = s.collision_distance + 1e-9
         pos = bodies[:, :, 0] - bodies[:, :1, 0]
         sq = dot3(pos, pos)

@@ -1,8 +1,8 @@
 """Errors raised by the onboard runtime (:mod:`corridor_safe.runtime.policy`).
 
 Every error names *what* was wrong in terms flight-software engineers use: the observation field (as
-written in :class:`corridor_safe.runtime.policy.FlightObservation`, with indices such as ``route[2].radius`` or
-``objects_velocity[17]``) and the reason in plain words.
+written in :class:`corridor_safe.runtime.flight.FlightObservation`, with indices such as
+``route[2].radius`` or ``objects_velocity[17]``) and the reason in plain words.
 """
 
 from __future__ import annotations

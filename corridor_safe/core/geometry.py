@@ -36,6 +36,10 @@ __all__ = [
     "RigidTransform",
     "LocalMetrics",
     "local_metrics",
+    "span_and_wall",
+    "within_span",
+    "within_wall",
+    "inside_corridor",
     "Cylinder",
     "Torus",
     "Route",
@@ -55,7 +59,7 @@ _AXES = np.eye(3)
 
 # --------------------------------------------------------------------------- validation helpers
 def _norm(v: np.ndarray) -> float:
-    """Euclidean norm of one 3-vector; equals np.linalg.norm (sqrt of the dot product) without its overhead."""
+    """Euclidean norm of one 3-vector: np.linalg.norm (sqrt of the dot product) without its overhead."""
     return math.sqrt(v.dot(v))
 
 
@@ -163,12 +167,12 @@ class LocalMetrics(NamedTuple):
     radial_offset: np.ndarray
 
     def within_span(self, tol: float = 0.0) -> np.ndarray:
-        """Between the start and end planes (Eq. 4 first row / Eq. 6 second row), within ``tol`` metres."""
-        return (self.progress >= -tol) & (self.progress <= self.span_length + tol)
+        """:func:`within_span` of these points, within ``tol`` metres."""
+        return within_span(self.progress, self.span_length, tol)
 
     def inside(self, tol: float = 0.0) -> np.ndarray:
-        """Eq. 4 / Eq. 6: inside the tube and between its planes (boundary counts as inside)."""
-        return self.within_span(tol) & (self.wall_distance >= -tol)
+        """:func:`inside_corridor` of these points, within ``tol`` metres."""
+        return inside_corridor(self.progress, self.span_length, self.wall_distance, tol)
 
     def passed_end(self) -> np.ndarray:
         """Beyond the end plane along the centre line (hand-over to the next corridor)."""
@@ -190,12 +194,6 @@ def _torus_polar(x, y, mu):
     return np.mod(np.arctan2(y, x) - alpha0 - 0.5 * mu + np.pi, 2.0 * np.pi) - np.pi + 0.5 * mu
 
 
-def span_and_wall(p_local, kind, length, major_radius, angle, tube_radius):
-    """The membership subset of :func:`local_metrics`: (progress, span_length, wall_distance)."""
-    p = np.asarray(p_local, dtype=float)
-    return span_and_wall_xyz(p[..., 0], p[..., 1], p[..., 2], kind, length, major_radius, angle, tube_radius)
-
-
 def _torus_span(x, y, z, rho, big_r, mu):
     """(progress, span length, centre-line distance) by the torus formulas."""
     return big_r * _torus_polar(x, y, mu), big_r * mu, np.hypot(rho - big_r, z)
@@ -206,25 +204,23 @@ def _cylinder_span(z, rho, length):
     return z + 0.5 * np.asarray(length), length, rho
 
 
-def span_and_wall_one(
-    x, y, z, kind: int, length: float, major_radius: float, angle: float, tube_radius: float
-):
-    """:func:`span_and_wall_xyz` of one corridor (scalar parameters), the span length as a scalar: the
-    shield's case, a few points at a time, where every numpy call counts."""
-    rho = np.hypot(x, y)
-    progress, span, centre_distance = (
-        _torus_span(x, y, z, rho, major_radius, angle) if kind == TORUS else _cylinder_span(z, rho, length)
-    )
-    return progress, span, tube_radius - centre_distance
+def span_and_wall(x, y, z, kind, length, major_radius, angle, tube_radius):
+    """The membership quantities of local-frame points: ``(progress, span_length, wall_distance)`` in m.
 
-
-def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
-    """:func:`span_and_wall` of local coordinates given as separate arrays (contiguous ones keep numpy's
-    loops fast).  Only the formulas of the kinds present are evaluated."""
-    if np.ndim(kind) == 0:  # one corridor: plain branching, no selects
-        progress, span, wall = span_and_wall_one(x, y, z, kind, length, major_radius, angle, tube_radius)
-        return progress, span + np.zeros_like(x), wall
+    ``x, y, z`` are the point coordinates in the corridor's standard local frame as separate arrays (...)
+    (contiguous ones keep numpy's loops fast); the corridor parameters (see :func:`local_metrics`) are
+    scalars (one corridor: plain branching, the span length a scalar) or arrays broadcasting against the
+    points (a batch of corridors, mixed kinds allowed: only the formulas of the kinds present run).
+    ``span_length`` has the shape of the parameters.  Test membership with :func:`inside_corridor`.
+    """
     rho = np.hypot(x, y)
+    if np.ndim(kind) == 0:
+        progress, span, centre_distance = (
+            _torus_span(x, y, z, rho, major_radius, angle)
+            if kind == TORUS
+            else _cylinder_span(z, rho, length)
+        )
+        return progress, span, tube_radius - centre_distance
     is_torus = np.asarray(kind) == TORUS
     has_torus, has_cylinder = bool(is_torus.any()), not bool(is_torus.all())
     if has_torus:  # (1.0 on cylinder rows avoids 0-division)
@@ -239,7 +235,28 @@ def span_and_wall_xyz(x, y, z, kind, length, major_radius, angle, tube_radius):
         progress, span, centre_distance = torus
     else:
         progress, span, centre_distance = (np.where(is_torus, t, c) for t, c in zip(torus, cylinder))
-    return progress, span + np.zeros_like(x), tube_radius - centre_distance
+    return progress, span, tube_radius - centre_distance
+
+
+# The shield's name for the one-corridor case (shields/constraints.py); same function.
+span_and_wall_one = span_and_wall
+
+
+def within_span(progress, span_length, tol: float = GEOMETRY_TOL) -> np.ndarray:
+    """Between the start and the end plane (paper Eq. 4 first row / Eq. 6 second row), within ``tol`` m:
+    ``-tol <= progress <= span_length + tol`` (progress and span length in m, from :func:`span_and_wall`)."""
+    return (progress >= -tol) & (progress <= span_length + tol)
+
+
+def within_wall(wall_distance, tol: float = GEOMETRY_TOL) -> np.ndarray:
+    """Inside the tube wall within ``tol`` m: ``wall_distance >= -tol`` (m, positive inside)."""
+    return wall_distance >= -tol
+
+
+def inside_corridor(progress, span_length, wall_distance, tol: float = GEOMETRY_TOL) -> np.ndarray:
+    """Corridor membership (paper Eq. 4 / Eq. 6; the boundary counts as inside), within ``tol`` m, from the
+    quantities of :func:`span_and_wall`."""
+    return within_span(progress, span_length, tol) & within_wall(wall_distance, tol)
 
 
 def centerline_local(s, kind, length, major_radius, angle) -> tuple[np.ndarray, np.ndarray]:
@@ -275,7 +292,8 @@ def local_metrics(p_local, kind, length, major_radius, angle, tube_radius) -> Lo
     half = 0.5 * np.asarray(length, dtype=float)
     big_r = np.where(is_torus, major_radius, 1.0)
     mu = np.where(is_torus, angle, 1.0)
-    progress, span, wall = span_and_wall(p, kind, length, major_radius, angle, tube_radius)
+    progress, span, wall = span_and_wall(x, y, z, kind, length, major_radius, angle, tube_radius)
+    span = span + np.zeros_like(x)
 
     alpha0 = 0.5 * np.pi - mu
     start = np.where(is_torus, x * -np.sin(alpha0) + y * np.cos(alpha0), z + half)
@@ -535,7 +553,8 @@ class Torus(_Corridor):
 
     def __repr__(self) -> str:
         return (
-            f"Torus(anchor={self.anchor.round(3).tolist()}, orientation={self.orientation.round(4).tolist()}, "
+            f"Torus(anchor={self.anchor.round(3).tolist()}, "
+            f"orientation={self.orientation.round(4).tolist()}, "
             f"radius={self.radius}, R={self.major_radius:.3f}, angle={self.angle:.4f})"
         )
 
@@ -651,7 +670,7 @@ class Route:
 
         specs = []  # first pass: (kind, params) so cylinders can take their roll from a neighbouring torus
         major = None
-        for k, ch in enumerate(pattern):
+        for ch in pattern:
             if ch == "c":
                 specs.append(("c", s.cylinder_min_length + rng.uniform(0.0, s.cylinder_length_span * zeta)))
                 major = None
@@ -761,6 +780,24 @@ class RouteArrays:
         self.tube_radius[i, :n] = [c.tube_radius for c in route.corridors]
         self.centerline_length[i, :n] = route._lengths
         self.lengths_after[i, :n] = route.lengths_after
+
+    def remaining_length(self, pos: np.ndarray, corridor: np.ndarray) -> np.ndarray:
+        """Centre-line length (m) from each point to its route's end, (E, M), for global positions
+        ``pos`` (E, M, 3) m in the corridors ``corridor`` (E, M) of the routes; the progress in the current
+        corridor is clipped to [0, its centre-line length] (the batched :meth:`Route.remaining_length`)."""
+        e, k = np.arange(len(self.kind))[:, None], corridor
+        x, y, z = np.moveaxis(rotate_into(pos - self.origin[e, k], self.rotation[e, k]), -1, 0)
+        progress, span, _ = span_and_wall(
+            x,
+            y,
+            z,
+            self.kind[e, k],
+            self.length[e, k],
+            self.major_radius[e, k],
+            self.angle[e, k],
+            self.tube_radius[e, k],
+        )
+        return self.lengths_after[e, k] + span - np.clip(progress, 0.0, span)
 
 
 # Global-frame parameter row of one corridor: what the observation encoder moves into a UAV's frame.

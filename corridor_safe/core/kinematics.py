@@ -18,6 +18,8 @@ __all__ = [
     "positions_in_step",
     "segment_min_distance",
     "first_true",
+    "policy_action_to_local_accel",
+    "beta_action_from_local_accel",
     "linear_braking",
     "fail_safe_braking",
 ]
@@ -101,6 +103,37 @@ def first_true(mask: np.ndarray, axis: int = -1) -> np.ndarray:
     """Index of the first True along ``axis``; ``mask.shape[axis]`` where there is none."""
     n = mask.shape[axis]
     return np.where(mask.any(axis=axis), np.argmax(mask, axis=axis), n)
+
+
+def policy_action_to_local_accel(action: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
+    """Paper Eq. 12: Beta-domain action (..., 3) in [0, 1]^3 -> acceleration (..., 3) in m/s^2 in the
+    current corridor's standard local frame.
+
+    rho = u0 in [0, 1], theta = -pi + 2 pi u1 in [-pi, pi], phi = pi u2 in [0, pi]; all three are used.
+    """
+    u = np.asarray(action, dtype=float)
+    rho, theta, phi = u[..., 0], np.pi * (2.0 * u[..., 1] - 1.0), np.pi * u[..., 2]
+    planar = rho * np.sin(theta)
+    return scenario.a_max * np.stack(
+        [planar * np.cos(phi), planar * np.sin(phi), rho * np.cos(theta)], axis=-1
+    )
+
+
+def beta_action_from_local_accel(
+    accel_local: np.ndarray, scenario: Scenario = DEFAULT_SCENARIO
+) -> np.ndarray:
+    """Inverse of paper Eq. 12: local-frame acceleration (..., 3) in m/s^2 -> Beta-domain action (..., 3)
+    in [0, 1]^3.
+
+    rho = |a| / a_max (clipped to 1); theta in [-pi, pi] takes the sign of a_y so that phi = the azimuth
+    stays in [0, pi] (sin(phi) >= 0): (theta, phi) and (-theta, phi + pi) are the same direction.
+    """
+    a = np.asarray(accel_local, dtype=float) / scenario.a_max
+    r = norm3(a)
+    theta = np.arccos(np.clip(a[..., 2] / np.maximum(r, 1e-12), -1.0, 1.0))
+    sign = np.where(a[..., 1] < 0.0, -1.0, 1.0)
+    phi = np.arctan2(np.abs(a[..., 1]), sign * a[..., 0])
+    return np.stack([np.minimum(r, 1.0), 0.5 * (sign * theta / np.pi + 1.0), phi / np.pi], axis=-1)
 
 
 def linear_braking(vel: np.ndarray, kappa: float) -> np.ndarray:

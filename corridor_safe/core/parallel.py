@@ -2,8 +2,9 @@
 
 Agents are ``"uav_0" ... "uav_{M-1}"``, one per UAV slot.  Per agent:
 
-* observation: a ``gymnasium.spaces.Dict`` with the encoder's fields (see :mod:`corridor_safe.core.observation`;
-  local frame of the UAV's current corridor, scaled to O(1), float32) and the masks as int8;
+* observation: a ``gymnasium.spaces.Dict`` with the encoder's fields (see
+  :mod:`corridor_safe.core.observation`; local frame of the UAV's current corridor, scaled to O(1),
+  float32) and the masks as int8;
   ``objects`` always has ``K = (M - 1) + number of NCFOs`` rows (every other body), padding rows zero.
 * action: the paper's Beta-domain action ``u`` in ``[0, 1]^3`` (Eq. 12), mapped to a local-frame
   acceleration (m/s^2, norm <= a_max) by :func:`policy_action_to_local_accel` and rotated into the
@@ -22,7 +23,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .env import STATUS_NAMES, CorridorEnv, policy_action_to_local_accel
+from .env import STATUS_NAMES, CorridorEnv
+from .kinematics import policy_action_to_local_accel
 from .observation import CORRIDOR_DIM, CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM
 
 __all__ = ["CorridorParallelEnv", "parallel_env"]
@@ -94,7 +96,7 @@ class CorridorParallelEnv(ParallelEnv[AgentID, ObsDict, np.ndarray]):
     def reset(
         self, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[AgentID, ObsDict], dict[AgentID, dict]]:
-        """Start a new episode; returns observations and infos of every agent in it.  ``options`` is unused."""
+        """Start a new episode; returns observations and infos of every agent in it (``options`` unused)."""
         if seed is not None:
             self._seed_stream = np.random.SeedSequence(seed)
             encoded = self.core.reset(seed=seed)

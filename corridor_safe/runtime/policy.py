@@ -73,7 +73,7 @@ given one.
   global state (context.observation, context.route_arrays, all sensed objects) and ignores ``encoded``.
 * Learned actors subclass :class:`BetaActor` and implement only ``beta_action(encoded) -> (3,)`` in
   [0, 1]^3 (the Beta sample or mean); BetaActor maps it with
-  :func:`corridor_safe.core.env.policy_action_to_local_accel` (paper Eq. 12) and rotates it into the global
+  :func:`corridor_safe.core.kinematics.policy_action_to_local_accel` (paper Eq. 12) and rotates it into the global
   frame with the current corridor's frame, exactly as the simulator does.
   :class:`corridor_safe.runtime.onnx_actor.OnnxActor` runs an exported ``.onnx`` file (fp32 or int8) with
   onnxruntime; :meth:`SafePolicy.load` reads such files, and other formats plug in through
@@ -104,10 +104,9 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from corridor_safe.core.controllers import ScriptedController
-from corridor_safe.core.env import policy_action_to_local_accel
 from corridor_safe.core.errors import ActorError, ObservationError, PolicyUnavailableError, ShieldError
 from corridor_safe.core.geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
-from corridor_safe.core.kinematics import clip_norm, dot3, fail_safe_braking
+from corridor_safe.core.kinematics import clip_norm, dot3, fail_safe_braking, policy_action_to_local_accel
 from corridor_safe.core.observation import (
     EncodedObservation,
     corridor_token_slots,
