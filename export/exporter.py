@@ -1,8 +1,9 @@
 """``corridor-safe export``: a trained actor to ONNX, with its provenance in the file's metadata.
 
 The graph holds the actor only (no value head output, no sampling: ``torch.distributions.Beta`` does not
-export).  Inputs are exactly the encoder's tensors (:class:`corridor_safe.core.observation.EncodedObservation`),
-with a symbolic batch axis ``batch`` and a symbolic object axis ``objects``:
+export).  Inputs are exactly the encoder's tensors
+(:class:`corridor_safe.core.observation.EncodedObservation`), with a symbolic batch axis ``batch`` and a
+symbolic object axis ``objects``:
 
     self_state (batch, 6) float32, corridors (batch, 4, 15) float32, corridor_valid (batch, 4) bool,
     objects (batch, objects, 10) float32, object_valid (batch, objects) bool
@@ -10,14 +11,15 @@ with a symbolic batch axis ``batch`` and a symbolic object axis ``objects``:
 Outputs: ``alpha`` and ``beta`` (batch, 3) (> 1) and ``action_mean`` (batch, 3) = alpha / (alpha + beta),
 the deterministic Beta-domain action in [0, 1]^3 (paper Eq. 12 turns it into the local acceleration).
 
-Metadata (``metadata_props``; :data:`corridor_safe.runtime.onnx_actor.REQUIRED_METADATA`): observation-spec version,
-model family, SHA-256 of the canonical config JSON, curriculum level reached, training iteration and
-agent-steps, SHA-256 of the weights (the state dict's tensors in name order, float32 bytes), precision,
-and ``fused_attention``: how many attention blocks run as one onnxruntime ``com.microsoft.MultiHeadAttention``
-node.  The exporter writes each block as ~20 small reshaping nodes; onnxscript's onnxruntime fusions
-(``onnxscript.rewriter.ort_fusions``) fold them into one, which onnxruntime's own optimiser does not, and
-the actor runs ~17 % faster (measured on the shipped HTransRL-T, identical outputs).  The file then needs
-onnxruntime (the contrib domain), as the flight runtime does anyway.
+Metadata (``metadata_props``; :data:`corridor_safe.runtime.onnx_actor.REQUIRED_METADATA`): observation-spec
+version, model family, SHA-256 of the canonical config JSON, curriculum level reached, training iteration
+and agent-steps, SHA-256 of the weights (the state dict's tensors in name order, float32 bytes), precision,
+``lineage`` (JSON list: the exported checkpoint with its run, iteration and config hash, then each warm
+start back along the chain; see :func:`load_trained`) and ``fused_attention``: how many attention blocks
+run as one onnxruntime ``com.microsoft.MultiHeadAttention`` node.  The exporter writes each block as ~20
+small reshaping nodes; onnxscript's onnxruntime fusions (``onnxscript.rewriter.ort_fusions``) fold them
+into one, which onnxruntime's own optimiser does not, and the actor runs faster with identical outputs.
+The file then needs onnxruntime (the contrib domain), as the flight runtime does anyway.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ import numpy as np
 import torch
 from corridor_safe.train.config import TrainConfig
 from corridor_safe.train.models import PolicyNet, make_model, to_tensors
+from corridor_safe.train.ppo import Curriculum
+from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint
 from torch import nn
 
 from corridor_safe.core.io import atomic_path
@@ -43,6 +47,7 @@ __all__ = [
     "TrainedActor",
     "ActorGraph",
     "load_trained",
+    "run_directory",
     "weights_sha256",
     "config_sha256",
     "export_onnx",
@@ -64,15 +69,24 @@ class TrainedActor:
     zeta: float
     curriculum_finished: bool  # here or in the run it was warm-started from
     warm_start: str = ""  # "CHECKPOINT (iteration N)" of init_from, or ""
+    lineage: tuple[dict, ...] = ()  # this checkpoint, then each warm start: run, checkpoint, iteration,
+    # config_sha256 (paths as recorded, relative to the working directory of the command that wrote them)
+
+
+def run_directory(checkpoint: Path) -> Path:
+    """The run a checkpoint belongs to: the directory holding ``progress.jsonl`` among the checkpoint's
+    folder (``RUN/checkpoint.pt``) and the one above it (``RUN/selected/``, ``RUN/snapshots/``); the
+    checkpoint's folder when neither holds one."""
+    checkpoint = Path(checkpoint)
+    folders = (checkpoint.parent, checkpoint.parent.parent)
+    return next((d for d in folders if (d / "progress.jsonl").is_file()), checkpoint.parent)
 
 
 def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActor:
     """Read a run directory or its ``checkpoint.pt`` (written by
     :func:`corridor_safe.train.trainer.run_training`; tensors loaded with ``weights_only=True``).  A run
-    warm-started from another (``init_from``) adds that run's agent steps, back along the chain."""
-    from corridor_safe.train.ppo import Curriculum
-    from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint
-
+    warm-started from another (``init_from``) adds that run's agent steps, and its link of the lineage,
+    back along the chain."""
     p = Path(path)
     if p.is_dir():
         p = p / CHECKPOINT
@@ -90,6 +104,13 @@ def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActo
     model.load_state_dict(state["model"])
     model.eval()
     agent_steps, finished, warm_start = int(state.get("agent_steps", -1)), curriculum.finished, ""
+    link = {
+        "run": str(run_directory(p)),
+        "checkpoint": str(p),
+        "iteration": int(state["iteration"]),
+        "config_sha256": config_sha256(config),
+    }
+    lineage = (link,)
     if config.init_from:
         try:
             parent = load_trained(config.init_from, _chain + (p.resolve(),))
@@ -100,8 +121,9 @@ def load_trained(path: str | Path, _chain: tuple[Path, ...] = ()) -> TrainedActo
         agent_steps += parent.agent_steps
         finished = finished or parent.curriculum_finished
         warm_start = f"{config.init_from} (iteration {parent.iteration})"
+        lineage += parent.lineage
     return TrainedActor(
-        model, config, p, int(state["iteration"]), agent_steps, curriculum.zeta, finished, warm_start
+        model, config, p, int(state["iteration"]), agent_steps, curriculum.zeta, finished, warm_start, lineage
     )
 
 
@@ -198,6 +220,7 @@ def export_onnx(trained: TrainedActor, out: str | Path) -> dict:
         "training_iteration": str(trained.iteration),
         "training_agent_steps": str(trained.agent_steps),
         "warm_start": trained.warm_start,
+        "lineage": json.dumps(list(trained.lineage)),
         "weights_sha256": weights_sha256(trained.model),
         "object_capacity": str(trained.config.object_capacity),
         "precision": "fp32",

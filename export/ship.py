@@ -1,10 +1,14 @@
 """Package a trained run as the shipped policy: ONNX export, int8 quantization, the asset manifest, and
 the training report (curves as PNG, figures as JSON), all under ``corridor_safe/assets/``.
 
-    python -m corridor_safe.export.ship --run training/finetune-dense [--checkpoint training/finetune-dense/selected/checkpoint.pt]
+    python -m corridor_safe.export.ship --run RUN_DIR [--checkpoint RUN_DIR/selected/checkpoint.pt]
 
-``--checkpoint`` ships another checkpoint of the run (e.g. the one selected on validation seeds) and marks
-its iteration in the report; by default the run's latest checkpoint ships.
+``--run`` names the training run directory (``corridor-safe train --out``); ``--checkpoint`` ships another
+checkpoint of the run (e.g. the one selected on validation seeds, ``lab/scripts/select_checkpoint.sh``) and
+marks its iteration in the report; by default the run's latest checkpoint ships.  The ONNX files record the
+run, its warm-start chain, config hashes and checkpoint in their ``lineage`` metadata.  Once shipped, a run
+is finished: its config, progress log and selection record are kept in ``lab/runs/<run>/``, its
+checkpoints are not (git keeps checkpoints of runs in progress only).
 """
 
 from __future__ import annotations
@@ -50,9 +54,11 @@ def lineage(run: Path, _chain: tuple[Path, ...] = ()) -> list[dict]:
         return records
     from corridor_safe.train.trainer import load_checkpoint
 
+    from .exporter import run_directory
+
     start = Path(init_from)
-    parent = next((d for d in (start.parent, start.parent.parent) if (d / "progress.jsonl").is_file()), None)
-    if parent is None:
+    parent = run_directory(start)
+    if not (parent / "progress.jsonl").is_file():
         raise ValueError(
             f"{run} was warm-started from {init_from}, but no progress.jsonl of its run was found"
         )
@@ -122,8 +128,8 @@ def training_report(run: Path, out_png: Path, out_json: Path, shipped_iteration:
         ax.grid(alpha=0.3)
     last = records[-1]
     fig.suptitle(
-        f"{' + '.join(Path(p['run']).name for p in phases)}: {last['iteration']} iterations, {last['agent_steps'] / 1e6:.2f} M agent-steps, "
-        f"{last['seconds'] / 3600:.2f} h"
+        f"{' + '.join(Path(p['run']).name for p in phases)}: {last['iteration']} iterations, "
+        f"{last['agent_steps'] / 1e6:.2f} M agent-steps, {last['seconds'] / 3600:.2f} h"
     )
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)

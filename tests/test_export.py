@@ -61,6 +61,14 @@ def test_exported_graph_has_symbolic_dims_metadata_and_passes_the_checker(export
     assert stored["model_family"] == "HTransRL-T" and stored["obs_spec_version"] == "1"
     assert stored["weights_sha256"] == metadata["weights_sha256"] and len(stored["weights_sha256"]) == 64
     assert stored["training_iteration"] == "1" and stored["precision"] == "fp32"
+    assert json.loads(stored["lineage"]) == [  # a cold start: the chain is the exported checkpoint alone
+        {
+            "run": str(trained.source.parent),
+            "checkpoint": str(trained.source),
+            "iteration": 1,
+            "config_sha256": stored["config_sha256"],
+        }
+    ]
     # every encoder and decoder attention block is one onnxruntime MultiHeadAttention node
     blocks = trained.config.n_encoders + trained.config.n_decoders
     assert sum(n.op_type == "MultiHeadAttention" for n in model.graph.node) == blocks > 0
@@ -300,6 +308,12 @@ def test_a_warm_started_run_reports_and_exports_its_whole_lineage(exported, tmp_
     trained = load_trained(tmp_path / "warm")
     assert trained.agent_steps == records[1]["agent_steps"] and trained.iteration == 1
     assert trained.warm_start == f"{source} (iteration 1)"
+    assert [(link["run"], link["checkpoint"], link["iteration"]) for link in trained.lineage] == [
+        (str(tmp_path / "warm"), str(tmp_path / "warm" / trainer.CHECKPOINT), 1),
+        (str(source.parent), str(source), 1),
+    ]
+    assert trained.lineage[0]["config_sha256"] == config_sha256(warm)
+    assert trained.lineage[1]["config_sha256"] == config_sha256(exported[0].config)
     report = training_report(tmp_path / "warm", tmp_path / "r.png", tmp_path / "r.json", shipped_iteration=1)
     assert [p["first_iteration"] for p in report["phases"]] == [1, 2] and report["shipped_at"][
         "iteration"
@@ -338,11 +352,12 @@ def test_bench_act_writes_one_record_per_target_precision_and_object_count(tmp_p
 
 
 def test_the_config_hash_survives_a_new_config_field_and_tracks_every_change():
-    shipped = load_config(ASSETS_DIR.parents[1] / "configs" / "default.toml")
+    recorded = json.loads((ASSETS_DIR / MANIFEST).read_text())["metadata"]
+    warm_start = recorded["warm_start"].rsplit(" (iteration ", 1)[0]  # the recipe's --init-from, as recorded
+    shipped = replace(load_config(ASSETS_DIR.parents[1] / "configs" / "default.toml"), init_from=warm_start)
     defaults = TrainConfig().to_dict()
     for field in (k for k, v in shipped.to_dict().items() if v == defaults[k]):
         older = TrainConfig.from_dict({k: v for k, v in shipped.to_dict().items() if k != field})
         assert config_sha256(older) == config_sha256(shipped), field  # a checkpoint written before the field
     assert config_sha256(replace(shipped, epochs=shipped.epochs + 1)) != config_sha256(shipped)
-    stored = json.loads((ASSETS_DIR / MANIFEST).read_text())["metadata"]["config_sha256"]
-    assert stored == config_sha256(shipped)  # the shipped policy was trained with configs/default.toml
+    assert recorded["config_sha256"] == config_sha256(shipped)  # trained with configs/default.toml
