@@ -48,12 +48,15 @@ class OracleProblem:
 
 @dataclass
 class OracleResult:
-    """The shield's answer for one UAV: acceleration (m/s^2, global), slack, status, pruned rows."""
+    """The shield's answer for one UAV: acceleration (m/s^2, global), slack, status, pruned rows, and
+    whether the command is an iterative QP solver's answer (OSQP or cvxpy: exact only to the solver's
+    tolerance) rather than a closed-form or rule-based one."""
 
     accel: np.ndarray
     slack: float
     status: str
     rows: int
+    from_solver: bool = False
 
 
 @dataclass
@@ -169,13 +172,13 @@ class OracleShield:
             return OracleResult(case.accel_nominal.copy(), 0.0, "nominal", rows)
         solution, status = self.solve_accepted(qp)
         if solution is not None and self.recheck(case, solution.a):
-            return OracleResult(solution.a, solution.sigma, status, rows)
+            return OracleResult(solution.a, solution.sigma, status, rows, status != "solved_closed_form")
         if self.state_is_safe(case):
             return OracleResult(-c.kappa * case.vel, 0.0, "backup_braking", rows)
         relaxed = QPProblem(qp.a_nominal, qp.g, qp.h, qp.soft | problem.is_object, qp.slack_weight)
-        solution, _ = self.solve_accepted(relaxed)
+        solution, how = self.solve_accepted(relaxed)
         if solution is not None and self.recheck(case, solution.a, with_objects=False):
-            return OracleResult(solution.a, solution.sigma, "relaxed", rows)
+            return OracleResult(solution.a, solution.sigma, "relaxed", rows, how != "solved_closed_form")
         speed = float(np.linalg.norm(case.vel))
         brake = -case.vel / speed * min(c.accel_offset, speed / c.scenario.dt) if speed > 0.0 else np.zeros(3)
         return OracleResult(brake, 0.0, "backup_emergency", rows)
