@@ -153,6 +153,8 @@ def route_text(route: Route) -> list[str]:
 
 @dataclasses.dataclass
 class Expected:
+    """The golden answer of one case (see the file format above)."""
+
     outcome: str
     status: str
     inside: bool
@@ -195,8 +197,8 @@ def expected(oracle: OracleShield, case: OracleCase) -> Expected | None:
 
 
 def _on_a_tie(oracle: OracleShield, case: OracleCase, qp) -> bool:
-    """A row within TIE of its pruning threshold |g| a_max = h (before normalisation the same test up to
-    a factor), or the nominal within TIE of a row."""
+    """A raw row within TIE (per unit of |g|) of its pruning threshold |g| a_max = h, or the nominal
+    within TIE of a pruned row: decisions that rounding alone could flip."""
     c = oracle.config
     g, h = corridor_rows(case.pos, case.vel, oracle.shapes(case.route), case.corridor, c)
     if len(case.obj_pos):
