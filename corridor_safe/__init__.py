@@ -4,14 +4,10 @@ from corridor_safe.core.env import CorridorEnv, EpisodeOutcome, StepResult
 from corridor_safe.core.errors import ObservationError
 from corridor_safe.core.geometry import Cylinder, Route, Torus
 from corridor_safe.core.observation import OBS_SPEC_VERSION, EncodedObservation, encode
-from corridor_safe.runtime.policy import (
-    FlightObservation,
-    SafeAction,
-    SafePolicy,
-    ScriptedActor,
-    encode_flight,
-)
 from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
+from corridor_safe.runtime.actors import ScriptedActor
+from corridor_safe.runtime.flight import FlightObservation, encode_flight
+from corridor_safe.runtime.policy import SafeAction, SafePolicy
 
 __all__ = [
     "CorridorEnv",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.metadata
 import sys
 import time
 from collections.abc import Callable
@@ -11,14 +12,29 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from corridor_safe.runtime.bench import bench_sim, cpu_name, machine_speed
-from corridor_safe.core.env import INCIDENT_CHECKS
+from corridor_safe.core.controllers import (
+    FullThrustController,
+    LearnedController,
+    RandomController,
+    ScriptedController,
+)
+from corridor_safe.core.env import INCIDENT_CHECKS, CorridorEnv
+from corridor_safe.core.errors import PolicyFileError
 from corridor_safe.core.geometry import PATTERNS_EVALUATION
 from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.metrics import format_table
+from corridor_safe.runtime.bench import bench_act, bench_shield, bench_sim, cpu_name, machine_speed
+from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, evaluate_setting
+from corridor_safe.runtime.onnx_actor import OnnxActor
+from corridor_safe.runtime.policy import SafePolicy
+from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
+from corridor_safe.runtime.shipped import shipped_models
+from corridor_safe.shields import CBFShield
+from corridor_safe.train.cli import add_train_parser
 
 __all__ = ["main"]
+
+VERSION = importlib.metadata.version("corridor-safe")
 
 CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 
@@ -29,13 +45,6 @@ class CliError(Exception):
 
 def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     """Zero-argument factory of a fresh controller per evaluation batch."""
-    from corridor_safe.core.controllers import (
-        FullThrustController,
-        LearnedController,
-        RandomController,
-        ScriptedController,
-    )
-
     if name == "scripted":
         return ScriptedController
     if name == "full-thrust":
@@ -64,10 +73,6 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
 
 def load_onnx_actor(name: str):
     """The shipped int8 actor (``default``) or an ONNX file; PolicyFileError becomes a CLI error."""
-    from corridor_safe.core.errors import PolicyFileError
-    from corridor_safe.runtime.onnx_actor import OnnxActor
-    from corridor_safe.runtime.policy import SafePolicy
-
     try:
         if name == "default":
             return SafePolicy.default(shield=None).actor
@@ -127,8 +132,6 @@ def _evaluate_records(
 ) -> tuple[list[dict], list]:
     """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
     by a rerun of the same command (returns the stores, to be cleared once the results are written)."""
-    from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
-    from corridor_safe.shields import CBFShield
 
     factory = make_controller_factory(controller, seed)
     model = Path(controller)
@@ -142,7 +145,7 @@ def _evaluate_records(
                 store = BatchStore(
                     batch_dir,
                     dict(
-                        version=__version__,
+                        version=VERSION,
                         controller=controller,
                         model_sha256=model_sha,
                         path=path,
@@ -189,7 +192,7 @@ def _evaluate_records(
 def _write_json(path: str | None, command: str, records: list[dict], **meta) -> None:
     if path:
         write_json_atomic(
-            path, {"command": command, "version": __version__, "cpu": cpu_name(), **meta, "results": records}
+            path, {"command": command, "version": VERSION, "cpu": cpu_name(), **meta, "results": records}
         )
         print(f"wrote {path}")
 
@@ -216,10 +219,6 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_demo(args) -> None:
-    from corridor_safe.core.errors import PolicyFileError
-    from corridor_safe.runtime.evaluation import SafePolicyController, evaluate_setting
-    from corridor_safe.runtime.policy import SafePolicy
-
     try:
         policy = SafePolicy.default()
     except PolicyFileError as exc:
@@ -230,8 +229,8 @@ def cmd_demo(args) -> None:
         f"{args.static_ncfos} static + {args.mobile_ncfos} mobile NCFOs, {args.episodes} seeded episodes."
     )
     print(
-        f"Policy: the shipped {meta['model_family']} ({meta['precision']}, {policy.actor.path.name}), each UAV "
-        f"flown by its own SafePolicy.act() call, without and with the CBF-QP shield."
+        f"Policy: the shipped {meta['model_family']} ({meta['precision']}, {policy.actor.path.name}), "
+        f"each UAV flown by its own SafePolicy.act() call, without and with the CBF-QP shield."
     )
     records, timings = [], []
     for shield in (False, True):
@@ -241,7 +240,7 @@ def cmd_demo(args) -> None:
         bar = _Progress(args.episodes, f"shipped policy{' + shield' if shield else ''}")
         t0 = time.perf_counter()
         record = evaluate_setting(
-            lambda: controller,
+            lambda controller=controller: controller,
             "cttcttc",
             12,
             args.episodes,
@@ -262,7 +261,8 @@ def cmd_demo(args) -> None:
     print(format_table(records))
     latency = latency_table(timings)
     print(
-        f"SafePolicy.act() latency inside the shielded flights ({len(timings)} calls, one thread, {cpu_name()}):"
+        f"SafePolicy.act() latency inside the shielded flights ({len(timings)} calls, one thread, "
+        f"{cpu_name()}):"
     )
     print(format_table(latency, columns=tuple(latency[0])))
     if args.animate:
@@ -334,9 +334,6 @@ def _render(
     fps: int,
     max_steps: int | None,
 ) -> None:
-    from corridor_safe.core.env import CorridorEnv
-    from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
-
     env = CorridorEnv(
         num_envs=1, num_uavs=uavs, patterns=(path,), zeta=zeta, static_ncfos=static, mobile_ncfos=mobile
     )
@@ -383,8 +380,6 @@ def cmd_bench(args) -> None:
             write_json_atomic(args.json, result)
             print(f"wrote {args.json}")
     elif args.target == "shield":
-        from corridor_safe.shields.bench import bench_shield
-
         records = bench_shield(count=args.samples, seed=args.seed)
         rows = [
             {
@@ -408,8 +403,6 @@ def cmd_bench(args) -> None:
             )
             print(f"wrote {args.json}")
     else:
-        from corridor_safe.export.bench import bench_act
-
         models = _shipped_models() if not args.model else dict(_labelled(m) for m in args.model)
         records = bench_act(models, calls=args.calls, views=args.views, threads=args.threads, seed=args.seed)
         rows = [
@@ -440,9 +433,6 @@ def _labelled(text: str) -> tuple[str, str]:
 
 
 def _shipped_models() -> dict[str, str]:
-    from corridor_safe.core.errors import PolicyFileError
-    from corridor_safe.runtime.policy import shipped_models
-
     try:
         return {label: str(file) for label, (file, _) in shipped_models().items()}
     except PolicyFileError as exc:
@@ -529,7 +519,7 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="corridor-safe", description=__doc__)
-    parser.add_argument("--version", action="version", version=f"corridor-safe {__version__}")
+    parser.add_argument("--version", action="version", version=f"corridor-safe {VERSION}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("demo", help="fly the paper's test scenario and print the metrics")
@@ -583,8 +573,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="flight.gif")
     _add_scenario_args(p)
     p.set_defaults(func=cmd_render)
-
-    from corridor_safe.train.cli import add_train_parser  # imports torch only when the command runs
 
     add_train_parser(sub)
 

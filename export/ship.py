@@ -19,7 +19,7 @@ from pathlib import Path
 
 from corridor_safe.core.io import write_json_atomic
 from corridor_safe.runtime.onnx_actor import file_sha256
-from corridor_safe.runtime.policy import ASSETS_DIR, MANIFEST
+from corridor_safe.runtime.shipped import ASSETS_DIR, MANIFEST
 
 __all__ = ["write_manifest", "training_report", "ship"]
 

@@ -28,7 +28,8 @@ from corridor_safe.core.env import CorridorEnv
 from corridor_safe.core.errors import PolicyFileError
 from corridor_safe.runtime.evaluation import SafePolicyController
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
-from corridor_safe.runtime.policy import ASSETS_DIR, MANIFEST, SafePolicy
+from corridor_safe.runtime.policy import SafePolicy
+from corridor_safe.runtime.shipped import ASSETS_DIR, MANIFEST
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = load_config(REPO / "configs" / "smoke.toml")

@@ -1,8 +1,16 @@
 import numpy as np
 
 from corridor_safe import CorridorEnv
+from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.geometry import CORRIDOR_PARAMS, TORUS, Cylinder, Route, Torus
-from corridor_safe.core.observation import CORRIDOR_TOKENS, OBJECT_DIM, SELF_DIM, encode, select_sensed
+from corridor_safe.core.observation import (
+    CORRIDOR_TOKENS,
+    OBJECT_DIM,
+    SELF_DIM,
+    encode,
+    route_corridor_tokens,
+    select_sensed,
+)
 from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
 from tests.builders import random_rotation
 
@@ -33,8 +41,6 @@ def moved_route(route, rot, shift):
 def test_observations_do_not_depend_on_where_the_route_sits():
     env = CorridorEnv(num_envs=1, num_uavs=8, patterns=("cttcttc",))
     env.reset(seed=4)
-    from corridor_safe.core.controllers import ScriptedController
-
     ctrl = ScriptedController()
     for _ in range(35):  # fly into the first torus so corridor tokens and objects are all in play
         env.step(ctrl(env))
@@ -95,21 +101,9 @@ def test_capacity_keeps_the_nearest_and_nothing_sensed_is_all_masked():
     sensed = np.flatnonzero(d <= 6.0)
     want = sensed[np.argsort(d[sensed])][:5]
     assert list(idx[0]) == list(want) and ok.all()
-    # Far away bodies: nothing sensed, every object row masked (the model keeps its self token).
+    # Far away bodies: nothing sensed, every object slot padding.
     idx, ok = select_sensed(self_pos, bodies + 100.0, valid, 6.0, capacity=4)
     assert idx.shape == (1, 4) and not ok.any()
-    enc = encode(
-        self_pos,
-        np.zeros((1, 3)),
-        np.zeros((1, 3)),
-        np.eye(3)[None],
-        np.zeros((1, 4, CORRIDOR_PARAMS)),
-        np.zeros((1, 4), bool),
-        bodies[:, idx[0]],
-        np.zeros((1, 4, 3)),
-        ok,
-    )
-    assert not enc.object_valid.any() and np.all(enc.objects == 0)
     # Capacity above the number of bodies pads.
     idx, ok = select_sensed(self_pos, bodies[:, :3], valid[:, :3], 6.0, capacity=8)
     assert idx.shape == (1, 8) and ok[0, 3:].sum() == 0
@@ -134,3 +128,44 @@ def test_nearest_first_for_one_uav_equals_its_row_of_a_batch_and_a_stable_sort()
         sensed = valid & (d2 <= r * r)
         stable = [i for i in np.argsort(np.where(sensed, d2, np.inf), kind="stable") if sensed[i]]
         assert list(one[0][one[1]]) == stable[: len(one[0])]
+
+
+def test_the_simulators_observation_is_the_encoder_applied_to_the_global_state():
+    """CorridorEnv.observe is encode() of each UAV's global-frame state, bit for bit: its current
+    corridor's frame and tokens, and its sensed bodies (other flying UAVs and NCFOs) nearest first."""
+    env = CorridorEnv(num_envs=2, num_uavs=12, patterns=("cttcttc",), object_capacity=5)
+    env.reset(seed=6)
+    ctrl = ScriptedController()
+    checked, empty_slots = 0, 0
+    for steps in (5, 30):
+        for _ in range(steps):
+            env.step(ctrl(env))
+        obs = env.observe()
+        origin, rotation = env.current_frames()
+        bodies = np.concatenate([env.pos, env.ncfo_pos], axis=1)
+        velocities = np.concatenate([env.vel, env.ncfo_vel], axis=1)
+        for e, m in zip(*np.nonzero(env.flying)):
+            present = np.concatenate([env.flying[e], np.ones(env.n_ncfos, bool)])
+            present[m] = False
+            index, valid = select_sensed(env.pos[e, m], bodies[e], present, S.sensing_radius, capacity=5)
+            offsets = np.where(valid[:, None], bodies[e, index] - env.pos[e, m], 0.0)
+            rows = np.where(valid[:, None], np.concatenate([velocities[e, index], np.ones((5, 1))], 1), 0.0)
+            tokens, token_valid = route_corridor_tokens(env.route_arrays, e)
+            k = env.corridor[e, m]
+            mine = encode(
+                env.pos[e, m],
+                env.vel[e, m],
+                origin[e, m],
+                rotation[e, m],
+                tokens[k],
+                token_valid[k],
+                offsets,
+                rows,
+                np.sqrt((offsets**2).sum(-1)),
+                valid,
+            )
+            for key, value in mine.as_dict().items():
+                np.testing.assert_array_equal(value, obs.as_dict()[key][e, m], err_msg=key)
+            checked += 1
+            empty_slots += int((~valid).sum())
+    assert checked > 15 and empty_slots > 0

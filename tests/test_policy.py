@@ -17,13 +17,9 @@ from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.errors import PolicyFileError, PolicyUnavailableError
 from corridor_safe.core.geometry import CYLINDER, TORUS, Route
 from corridor_safe.core.kinematics import policy_action_to_local_accel
-from corridor_safe.runtime.policy import (
-    Actor,
-    BetaActor,
-    ScriptedActor,
-    register_actor_loader,
-    sensed_objects,
-)
+from corridor_safe.runtime import actors
+from corridor_safe.runtime.actors import Actor, BetaActor, ScriptedActor, register_actor_loader
+from corridor_safe.runtime.flight import sensed_objects
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -62,16 +58,16 @@ def fly(env: CorridorEnv, steps: int):
 
 
 def assert_same_observation(mine, ref, capacity):
-    """``mine`` (one UAV, K_own objects) against the simulator's row ``ref`` (K_batch objects)."""
+    """``mine`` (one UAV, K_own objects) equals the simulator's row ``ref`` (K_batch objects) bit for bit."""
     for key in ("self_state", "corridors", "corridor_valid"):
         a, b = getattr(mine, key), getattr(ref, key)
         assert a.shape == b.shape and a.dtype == b.dtype, key
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6, err_msg=key)
+        np.testing.assert_array_equal(a, b, err_msg=key)
     if capacity is not None:
         assert mine.objects.shape == ref.objects.shape
     k = mine.objects.shape[0]
     np.testing.assert_array_equal(mine.object_valid, ref.object_valid[:k])
-    np.testing.assert_allclose(mine.objects, ref.objects[:k], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(mine.objects, ref.objects[:k])
     assert not ref.object_valid[k:].any() and not ref.objects[k:].any()  # the batch's padding only
 
 
@@ -237,9 +233,7 @@ def test_load_names_missing_and_unknown_files(tmp_path):
 
 
 def test_loader_registry_is_the_extension_point(tmp_path, monkeypatch):
-    from corridor_safe.runtime import policy as policy_module
-
-    monkeypatch.setattr(policy_module, "_LOADERS", {})
+    monkeypatch.setattr(actors, "_LOADERS", {})
     model = tmp_path / "actor.fake"
     model.write_text("0.5 0.5 0.5")
     register_actor_loader(".fake", lambda p: ConstantBeta(np.array(p.read_text().split(), float)))

@@ -51,15 +51,7 @@ from .kinematics import (
     segment_min_distance,
     time_powers,
 )
-from .observation import (
-    CORRIDOR_TOKENS,
-    EncodedObservation,
-    corridor_token_slots,
-    encode_corridors,
-    encode_self,
-    nearest_first,
-    object_features,
-)
+from .observation import CORRIDOR_TOKENS, EncodedObservation, encode, nearest_first, route_corridor_tokens
 from .scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
@@ -274,13 +266,9 @@ class CorridorEnv:
 
     def _set_route(self, e: int, route: Route) -> None:
         """Load ``route`` into row e of the route arrays and encode its corridor tokens as seen from each of
-        its corridors (a UAV's tokens depend only on its current corridor)."""
-        ra = self.route_arrays
-        ra.set_route(e, route)
-        index, valid = corridor_token_slots(np.arange(ra.kind.shape[1]), int(ra.n_corridors[e]))
-        self._corridor_tokens[e], self._corridor_token_valid[e] = encode_corridors(
-            ra.origin[e], ra.rotation[e], ra.params[e, index], valid
-        )
+        its corridors."""
+        self.route_arrays.set_route(e, route)
+        self._corridor_tokens[e], self._corridor_token_valid[e] = route_corridor_tokens(self.route_arrays, e)
 
     def _place_ncfos(self, e: int, route: Route, rng: np.random.Generator) -> None:
         """Static NCFOs inside the corridors (clear of the release plane); mobile ones on random waypoints
@@ -432,11 +420,16 @@ class CorridorEnv:
             np.where(ok, index + b * np.arange(e)[:, None, None], e * b), axis=0
         )
         frames = self._frame_rows()
-        return EncodedObservation(
-            encode_self(self.pos, self.vel, origin, rot),
+        return encode(
+            self.pos,
+            self.vel,
+            origin,
+            rot,
             self._corridor_tokens.reshape((-1,) + self._corridor_tokens.shape[2:]).take(frames, axis=0),
             self._corridor_token_valid.reshape(-1, CORRIDOR_TOKENS).take(frames, axis=0),
-            object_features(rel_pos, velocity_rows, np.sqrt(d2), self.vel, rot),
+            rel_pos,
+            velocity_rows,
+            np.sqrt(d2),
             ok,
         )
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import CORRIDOR_PARAMS, PARAM_ANCHOR, PARAM_END, PARAM_ORIENTATION
+from .geometry import CORRIDOR_PARAMS, PARAM_ANCHOR, PARAM_END, PARAM_ORIENTATION, RouteArrays
 from .kinematics import dot3
 from .scenario import DEFAULT_SCENARIO
 
@@ -38,6 +38,7 @@ __all__ = [
     "encode_self",
     "encode_corridors",
     "corridor_token_slots",
+    "route_corridor_tokens",
     "object_features",
     "select_sensed",
     "nearest_first",
@@ -112,28 +113,35 @@ def encode(
     self_vel,
     frame_origin,
     frame_rotation,
-    corridor_params,
+    corridor_tokens,
     corridor_valid,
-    object_pos,
-    object_vel,
+    object_offsets,
+    object_velocity_rows,
+    object_distances,
     object_valid,
 ) -> EncodedObservation:
-    """Encode global-frame quantities into the model input.
+    """The model input from global-frame quantities: the one encoder of the simulator
+    (:meth:`~corridor_safe.core.env.CorridorEnv.observe`) and the onboard runtime
+    (:meth:`~corridor_safe.runtime.policy.SafePolicy.act`).
 
-    Shapes: self_pos, self_vel, frame_origin (..., 3); frame_rotation (..., 3, 3) with the current
-    corridor's local axes as columns; corridor_params (..., 4, 15) global rows from
-    :func:`corridor_safe.core.geometry.corridor_params`; corridor_valid (..., 4); object_pos, object_vel
-    (..., K, 3); object_valid (..., K).
+    Shapes, any leading batch shape (...):
+
+    * self_pos (..., 3) m, self_vel (..., 3) m/s, frame_origin (..., 3) m: the UAV and the origin of its
+      current corridor's standard local frame; frame_rotation (..., 3, 3): that frame's axes as columns;
+    * corridor_tokens (..., 4, 15) float32 and corridor_valid (..., 4): the ``corridors`` and
+      ``corridor_valid`` fields as :func:`route_corridor_tokens` encodes them for the current corridor
+      (passed through: callers cache them per route);
+    * the sensed objects in their model slots, nearest first, every array zero in padding slots:
+      object_offsets (..., K, 3) m, the object's global position minus the UAV's; object_velocity_rows
+      (..., K, 4), rows [global velocity (m/s), 1]; object_distances (..., K) m, the norms of the offsets;
+      object_valid (..., K) bool.
     """
-    self_pos = np.asarray(self_pos, dtype=float)
-    ovalid = np.asarray(object_valid, dtype=bool)
-    mask = ovalid[..., None]
-    corridors, cvalid = encode_corridors(frame_origin, frame_rotation, corridor_params, corridor_valid)
-    rel = (np.asarray(object_pos, dtype=float) - self_pos[..., None, :]) * mask
-    velocity_rows = np.concatenate([np.asarray(object_vel, dtype=float) * mask, mask], axis=-1)
-    objects = object_features(rel, velocity_rows, np.sqrt(dot3(rel, rel)), self_vel, frame_rotation)
     return EncodedObservation(
-        encode_self(self_pos, self_vel, frame_origin, frame_rotation), corridors, cvalid, objects, ovalid
+        encode_self(self_pos, self_vel, frame_origin, frame_rotation),
+        corridor_tokens,
+        corridor_valid,
+        object_features(object_offsets, object_velocity_rows, object_distances, self_vel, frame_rotation),
+        object_valid,
     )
 
 
@@ -173,6 +181,15 @@ def corridor_token_slots(current, n_corridors):
     after the last of the route's ``n_corridors``)."""
     slots = np.asarray(current)[..., None] + np.arange(-1, CORRIDOR_TOKENS - 1)
     return np.clip(slots, 0, n_corridors - 1), (slots >= 0) & (slots < n_corridors)
+
+
+def route_corridor_tokens(route_arrays: RouteArrays, e: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``corridors`` (K, 4, 15) float32 and ``corridor_valid`` (K, 4) fields seen from each corridor
+    slot k of route ``e`` of ``route_arrays`` (a UAV's corridor tokens depend on its current corridor
+    alone, so they are encoded once per route)."""
+    ra = route_arrays
+    index, valid = corridor_token_slots(np.arange(ra.kind.shape[1]), int(ra.n_corridors[e]))
+    return encode_corridors(ra.origin[e], ra.rotation[e], ra.params[e, index], valid)
 
 
 def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation) -> np.ndarray:

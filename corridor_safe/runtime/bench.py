@@ -1,16 +1,50 @@
-"""Benchmarks (``corridor-safe bench ...``): throughput and latency figures, never asserted in tests."""
+"""Benchmarks (``corridor-safe bench sim|shield|act``): throughput and latency figures, never asserted in
+tests.
+
+* ``sim`` (:func:`bench_sim`): agent-steps per second of the batched simulator.
+* ``shield`` (:func:`bench_shield`): per-UAV shield latency with 0, 6 and 20 sensed objects, per backend.
+  Views (one UAV's position, velocity, nominal command and sensed objects; :func:`record_views`) are
+  recorded from seeded simulated flights of 36 UAVs with NCFOs under the scripted controller and the
+  shield; each view is trimmed to its k nearest sensed objects.  Two times per call: the whole
+  per-UAV filter (rows, solve, checks: what a flight loop pays) and the solver alone.  Backend labels:
+  ``osqp`` is the default shield (the compiled common path - rows and the exact closed form for at most
+  three binding rows - then OSQP for what it defers); ``osqp-numpy`` is the same without the compiled
+  path; ``osqp-only`` sends every problem to OSQP (numpy rows); the qpsolvers solvers (``daqp``,
+  ``clarabel``) come after the compiled closed form; ``cvxpy`` is the specification alone (numpy rows).
+* ``act`` (:func:`bench_act`): onboard latency of one UAV's control period, one thread; rows (each
+  p50/p99/max over ``calls`` timed calls, cycling over recorded views with exactly 0, 6 or 20 sensed
+  objects): ``actor`` (``OnnxActor.beta_action`` on the encoded observation, fp32 and int8 files),
+  ``shield`` (``CBFShield.filter`` on the actor's nominal command) and ``act`` (the whole
+  ``SafePolicy.act``: validate + encode + actor + shield).  Nothing else runs in the process while
+  timing; the CPU model and the thread count are recorded.  Needs no torch.
+"""
 
 from __future__ import annotations
 
+import gc
 import platform
 import time
 
 import numpy as np
+from corridor_safe.shields import CBFShield, mobile_flags
 
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import CorridorEnv
 
-__all__ = ["cpu_name", "machine_speed", "bench_sim"]
+from .flight import FlightObservation, encode_flight
+from .onnx_actor import OnnxActor
+from .policy import SafePolicy
+
+__all__ = [
+    "cpu_name",
+    "machine_speed",
+    "bench_sim",
+    "record_views",
+    "shield_for",
+    "bench_shield",
+    "view_observation",
+    "bench_act",
+]
 
 
 def cpu_name() -> str:
@@ -100,3 +134,235 @@ def bench_sim(
         "cpu": cpu_name(),
         "numpy": np.__version__,
     }
+
+
+def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> list[dict]:
+    """``count`` single-UAV views with exactly ``objects`` sensed objects (nearest kept)."""
+    views: list[dict] = []
+    shield, ctrl = CBFShield(), ScriptedController()
+    episode = 0
+    while len(views) < count:
+        env = CorridorEnv(num_envs=1, num_uavs=uavs, patterns=("cttcttc",))
+        env.reset(seed=seed + episode)
+        episode += 1
+        for _ in range(200):
+            if not env.flying.any() or len(views) >= count:
+                break
+            a_nom = ctrl(env)
+            index, valid, body_pos, body_vel, is_uav = env.sensed()
+            for m in np.flatnonzero(env.flying[0]):
+                idx = index[0, m][valid[0, m]]
+                if len(idx) < objects:
+                    continue
+                idx = idx[:objects]
+                vel = body_vel[0, idx]
+                views.append(
+                    dict(
+                        pos=env.pos[0, m].copy(),
+                        vel=env.vel[0, m].copy(),
+                        a_nom=a_nom[0, m].copy(),
+                        route=env.routes[0],
+                        route_arrays=env.route_arrays,
+                        corridor=int(env.corridor[0, m]),
+                        obj_pos=body_pos[0, idx].copy(),
+                        obj_vel=vel.copy(),
+                        coop=is_uav[idx].copy(),
+                        mobile=mobile_flags(vel, is_uav[idx]),
+                    )
+                )
+                if len(views) >= count:
+                    break
+            env.step(shield.filter_batch(env, a_nom).accel)
+    return views
+
+
+def shield_for(label: str) -> CBFShield:
+    """The shield a bench label names (see the module docstring)."""
+    backend = label.removesuffix("-only").removesuffix("-numpy")
+    return CBFShield(
+        backend=backend, closed_form=not label.endswith("-only"), compiled=not label.endswith("-numpy")
+    )
+
+
+def bench_shield(
+    backends=("osqp", "osqp-numpy", "osqp-only", "daqp", "clarabel", "cvxpy"),
+    objects=(0, 6, 20),
+    count: int = 2000,
+    slow_count: int = 200,
+    seed: int = 0,
+) -> list[dict]:
+    """One record per (backend, objects): p50/p99/max of the whole per-UAV ``filter`` call and of the
+    solver alone (``solve_*``), in microseconds.  ``slow_count`` views for cvxpy."""
+    records = []
+    for k in objects:
+        views = record_views(k, count, seed)
+        for backend in backends:
+            shield = shield_for(backend)
+            sample = views if backend != "cvxpy" else views[:slow_count]
+            for v in sample[:20]:  # warm-up: solver set-up, caches
+                shield._filter_one(
+                    v["pos"],
+                    v["vel"],
+                    v["a_nom"],
+                    v["route_arrays"],
+                    0,
+                    v["corridor"],
+                    v["obj_pos"],
+                    v["obj_vel"],
+                    v["coop"],
+                    v["mobile"],
+                )
+            shield.deferred = 0
+            total, solve, statuses = [], [], {}
+            for v in sample:
+                t0 = time.perf_counter()
+                r = shield._filter_one(
+                    v["pos"],
+                    v["vel"],
+                    v["a_nom"],
+                    v["route_arrays"],
+                    0,
+                    v["corridor"],
+                    v["obj_pos"],
+                    v["obj_vel"],
+                    v["coop"],
+                    v["mobile"],
+                )
+                total.append((time.perf_counter() - t0) * 1e6)
+                if r.solve_us > 0:
+                    solve.append(r.solve_us)
+                statuses[r.status] = statuses.get(r.status, 0) + 1
+            total, solve = np.array(total), np.array(solve if solve else [0.0])
+            records.append(
+                {
+                    "target": "shield",
+                    "backend": backend,
+                    "objects": k,
+                    "samples": len(sample),
+                    "p50_us": float(np.percentile(total, 50)),
+                    "p99_us": float(np.percentile(total, 99)),
+                    "max_us": float(total.max()),
+                    "solve_p50_us": float(np.percentile(solve, 50)),
+                    "solve_p99_us": float(np.percentile(solve, 99)),
+                    "solve_max_us": float(solve.max()),
+                    "statuses": statuses,
+                    "compiled": shield.compiled,
+                    "deferred": shield.deferred,
+                    "cpu": cpu_name(),
+                }
+            )
+    return records
+
+
+def view_observation(view: dict) -> FlightObservation:
+    """The flight-software view of a recorded shield-bench view."""
+    return FlightObservation(
+        view["pos"],
+        view["vel"],
+        view["route"],
+        view["corridor"],
+        view["obj_pos"],
+        view["obj_vel"],
+        view["coop"],
+    )
+
+
+def _stats(times_us: list[float]) -> dict:
+    t = np.asarray(times_us)
+    return {
+        "p50_us": float(np.percentile(t, 50)),
+        "p99_us": float(np.percentile(t, 99)),
+        "max_us": float(t.max()),
+        "mean_us": float(t.mean()),
+    }
+
+
+def _timed(fn, items, calls: int, warmup: int = 50) -> list[float]:
+    for i in range(warmup):
+        fn(items[i % len(items)])
+    out = []
+    gc.disable()  # a collection inside a timed call is real but not the code under test; counted apart
+    try:
+        for i in range(calls):
+            item = items[i % len(items)]
+            t0 = time.perf_counter()
+            fn(item)
+            out.append((time.perf_counter() - t0) * 1e6)
+    finally:
+        gc.enable()
+    return out
+
+
+def bench_act(
+    models: dict[str, str],
+    objects=(0, 6, 20),
+    calls: int = 10_000,
+    views: int = 1000,
+    threads: int = 1,
+    seed: int = 0,
+) -> list[dict]:
+    """One record per (target, precision, objects); ``models`` maps a precision label ("fp32", "int8") to
+    an ONNX file."""
+    actors = {label: OnnxActor(path, threads=threads) for label, path in models.items()}
+    records = []
+    for k in objects:
+        sample = record_views(k, views, seed)
+        observations = [view_observation(v) for v in sample]
+        base = {
+            "objects": k,
+            "calls": calls,
+            "distinct_views": len(sample),
+            "threads": threads,
+            "cpu": cpu_name(),
+        }
+        for label, actor in actors.items():
+            encoded = [encode_flight(o, actor.object_capacity) for o in observations]
+            records.append(
+                {
+                    "target": "actor",
+                    "precision": label,
+                    "model": str(actor.path),
+                    **_stats(_timed(actor.beta_action, encoded, calls)),
+                    **base,
+                }
+            )
+        shield = CBFShield()
+        policy = SafePolicy(next(iter(actors.values())), shield)
+        nominals = [policy.act(o).nominal for o in observations]
+        items = list(zip(observations, nominals))
+
+        def shield_call(item, shield=shield):
+            o, a = item
+            shield.filter(
+                o.position,
+                o.velocity,
+                a,
+                o.route,
+                o.corridor_index,
+                o.objects_position,
+                o.objects_velocity,
+                o.objects_cooperative,
+                mobile_flags(o.objects_velocity, o.objects_cooperative),
+            )
+
+        records.append(
+            {
+                "target": "shield",
+                "precision": "-",
+                "model": "-",
+                **_stats(_timed(shield_call, items, calls)),
+                **base,
+            }
+        )
+        for label, actor in actors.items():
+            policy = SafePolicy(actor, CBFShield())
+            records.append(
+                {
+                    "target": "act",
+                    "precision": label,
+                    "model": str(actor.path),
+                    **_stats(_timed(policy.act, observations, calls)),
+                    **base,
+                }
+            )
+    return records

@@ -17,6 +17,9 @@ from corridor_safe.core.env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
 from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.kinematics import integrate, positions_in_step, segment_min_distance
 from corridor_safe.core.metrics import summarize
+from corridor_safe.shields import BACKUP_STATUSES, STATUSES, BatchShieldResult
+
+from .flight import FlightObservation
 
 __all__ = [
     "episode_seeds",
@@ -129,8 +132,6 @@ class ShieldStats:
 def flight_observation(env: CorridorEnv, e: int, m: int):
     """What flight software would hand UAV m of environment e: its state, route and current corridor, and
     every other body in the airspace (flying UAVs flagged cooperative, NCFOs not), unfiltered."""
-    from .policy import FlightObservation
-
     flying = env.flying[e].copy()
     flying[m] = False
     others = np.flatnonzero(flying)
@@ -143,9 +144,10 @@ def flight_observation(env: CorridorEnv, e: int, m: int):
 
 
 class SafePolicyController:
-    """Flies every UAV with its own :meth:`corridor_safe.runtime.policy.SafePolicy.act` call on the flight-software
-    view (:func:`flight_observation`), as on board.  With a shield, returns a BatchShieldResult (the
-    shield ran inside ``act``), so :func:`run_episodes` counts its interventions; without, the accelerations.
+    """Flies every UAV with its own :meth:`corridor_safe.runtime.policy.SafePolicy.act` call on the
+    flight-software view (:func:`flight_observation`), as on board.  With a shield, returns a
+    BatchShieldResult (the shield ran inside ``act``), so :func:`run_episodes` counts its interventions;
+    without, the accelerations.
     ``timings``: a list to which each call appends (objects sensed, encode_us, inference_us, shield_us)."""
 
     def __init__(self, policy, timings: list | None = None):
@@ -153,8 +155,6 @@ class SafePolicyController:
         self.timings = timings
 
     def __call__(self, env: CorridorEnv):
-        from corridor_safe.shields import BACKUP_STATUSES, STATUSES, BatchShieldResult
-
         accel = np.zeros(env.flying.shape + (3,))
         shape = env.flying.shape
         intervened, backup = np.zeros(shape, bool), np.zeros(shape, bool)
@@ -205,9 +205,7 @@ def run_batch(
     """Fly the episodes of ``seeds`` together with a fresh controller; with a ``shield`` (a
     :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown.  ``on_step``,
     if given, is called after every step with the environment (state after the step) and a
-    :class:`StepRecord` (for diagnostics such as ``reports/find_static_hits.py``)."""
-    from corridor_safe.shields import STATUSES, BatchShieldResult
-
+    :class:`StepRecord` (for diagnostics such as ``lab/scripts/find_static_hits.py``)."""
     relaxed_code = STATUSES.index("relaxed")
     stats, hits = ShieldStats(), NcfoHits()
     env = CorridorEnv(num_envs=len(seeds), **env_kwargs)

@@ -20,6 +20,7 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 
 from corridor_safe.core.errors import PolicyFileError
 from corridor_safe.core.observation import (
@@ -30,7 +31,8 @@ from corridor_safe.core.observation import (
     SELF_DIM,
     EncodedObservation,
 )
-from .policy import BetaActor
+
+from .actors import BetaActor, register_actor_loader
 
 __all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "REQUIRED_METADATA", "OnnxActor", "file_sha256", "session_options"]
 
@@ -64,8 +66,6 @@ def file_sha256(path: str | Path) -> str:
 
 def session_options(threads: int = 1):
     """onnxruntime session options for low-latency single-UAV inference."""
-    import onnxruntime as ort
-
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
@@ -76,7 +76,7 @@ def session_options(threads: int = 1):
 
 
 class OnnxActor(BetaActor):
-    """A :class:`~corridor_safe.runtime.policy.BetaActor` backed by an onnxruntime session.
+    """A :class:`~corridor_safe.runtime.actors.BetaActor` backed by an onnxruntime session.
 
     ``beta_action(encoded)``: the deterministic Beta-domain action (3,) of one UAV (the Beta mean, as
     trained policies are flown); ``action_mean_batch(encoded)``: (B, 3) for a flat batch (evaluation).
@@ -91,8 +91,6 @@ class OnnxActor(BetaActor):
         expected_sha256: str | None = None,
         warmup: int = WARMUP_CALLS,
     ):
-        import onnxruntime as ort
-
         self.path = Path(path)
         if not self.path.is_file():
             raise PolicyFileError(self.path, "does not exist")
@@ -185,3 +183,6 @@ class OnnxActor(BetaActor):
     def beta_action(self, encoded: EncodedObservation) -> np.ndarray:
         """(3,) deterministic action of one UAV's unbatched model input."""
         return self.action_mean_batch(encoded.reshape(1))[0]
+
+
+register_actor_loader(".onnx", OnnxActor)

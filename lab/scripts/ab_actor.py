@@ -3,7 +3,7 @@
     python lab/scripts/ab_actor.py A.onnx B.onnx [--calls 3000] [--json F]
 
 Both ``OnnxActor`` sessions (one thread) run the same encoded views of ``bench act``
-(``corridor_safe.shields.bench.record_views``, 0/6/20 sensed objects), interleaved call by call, so
+(``corridor_safe.runtime.bench.record_views``, 0/6/20 sensed objects), interleaved call by call, so
 machine-speed drift hits both alike; the outputs are compared too.
 """
 
@@ -13,12 +13,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from corridor_safe.export.bench import view_observation
-from corridor_safe.shields.bench import record_views
 
-from corridor_safe.runtime.bench import cpu_name, machine_speed
+from corridor_safe.runtime.bench import cpu_name, machine_speed, record_views, view_observation
+from corridor_safe.runtime.flight import encode_flight
 from corridor_safe.runtime.onnx_actor import OnnxActor
-from corridor_safe.runtime.policy import encode_flight
 
 
 def main() -> None:

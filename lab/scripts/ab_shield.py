@@ -3,7 +3,7 @@
     python lab/scripts/ab_shield.py REV [--samples 2000] [--json F]
 
 The shield package of REV is read from git into a temporary directory and imported beside the current
-one; both filter the same recorded views (``corridor_safe.shields.bench.record_views``), interleaved call
+one; both filter the same recorded views (``corridor_safe.runtime.bench.record_views``), interleaved call
 by call, so machine-speed drift (this 2-core host varies by 2x within minutes) hits both alike.
 """
 
@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 from corridor_safe.shields import CBFShield
-from corridor_safe.shields.bench import record_views
 
-from corridor_safe.runtime.bench import cpu_name, machine_speed
+from corridor_safe.runtime.bench import cpu_name, machine_speed, record_views
 
 REPO = Path(__file__).resolve().parents[2]
 

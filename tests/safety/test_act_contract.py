@@ -15,8 +15,8 @@ from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.errors import ActorError, ShieldError
 from corridor_safe.core.geometry import Cylinder, Route, Torus
 from corridor_safe.core.kinematics import fail_safe_braking
+from corridor_safe.runtime.actors import ScriptedActor
 from corridor_safe.runtime.evaluation import flight_observation
-from corridor_safe.runtime.policy import ScriptedActor
 
 A_MAX = 0.3
 H_A = ShieldConfig().accel_offset

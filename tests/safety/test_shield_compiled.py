@@ -5,7 +5,7 @@ closed form."""
 import numpy as np
 import pytest
 from corridor_safe.shields import COMPILED, CBFShield
-from corridor_safe.shields.bench import record_views
+from corridor_safe.runtime.bench import record_views
 
 from tests.safety.helpers import NOMINALS, nominal, random_safe_state
 
