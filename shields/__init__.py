@@ -1,7 +1,8 @@
-"""corridor_safe.shields: the decentralised CBF-QP safety shield (OSQP), its cvxpy specification and
-qpsolvers backends; its common path compiled (``COMPILED``: whether the extension is built).  See :mod:`.constraints` for the safe set and why it is invariant at dt = 1 s."""
+"""corridor_safe.shields: the decentralised CBF-QP safety shield.  Its rows, closed-form QP and checks are
+the C core's (shields/core/corridor_shield.h, shipped in this package for flight software); OSQP or a
+qpsolvers backend solves what the closed form declines."""
 
-from .cbf import BACKUP_STATUSES, COMPILED, STATUSES, BatchShieldResult, CBFShield, ShieldResult
+from .cbf import BACKUP_STATUSES, STATUSES, BatchShieldResult, CBFShield, ShieldResult
 from .constraints import ShieldConfig, mobile_flags
 
 __all__ = [
@@ -12,5 +13,4 @@ __all__ = [
     "STATUSES",
     "BACKUP_STATUSES",
     "mobile_flags",
-    "COMPILED",
 ]

@@ -188,7 +188,7 @@ def test_learned_controller_and_safe_policy_fly_the_same_commands(exported, whic
         flying = env.flying
         if not flying.any():
             break
-        reference = shield.filter_batch(env, batched(env))
+        reference = shield.filter_batch(env.traffic(), batched(env))
         onboard = per_uav(env)
         # float32 rounding in the actor, then OSQP's own tolerance (its warm starts differ between the two)
         assert np.abs(reference.accel - onboard.accel)[flying].max() < 1e-4

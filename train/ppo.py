@@ -222,7 +222,7 @@ def collect_rollout(
         before = env.route_arrays.remaining_length(env.pos, env.corridor) if config.shaping_coef else None
         penalty = 0.0
         if shield is not None:
-            safe = shield.filter_batch(env, accel).accel
+            safe = shield.filter_batch(env.traffic(), accel).accel
             penalty = config.intervention_penalty * np.sum((safe - accel) ** 2, axis=-1).ravel()[rows]
             accel = safe
         res = env.step(accel)
@@ -402,15 +402,7 @@ def scripted_dataset(
 
 def behaviour_cloning(model: PolicyNet, config: TrainConfig, rng: np.random.Generator) -> dict[str, float]:
     """Warm start: ``bc_steps`` Adam steps maximising the Beta log-likelihood of the scripted controller's
-    actions (targets clamped to [bc_margin, 1 - bc_margin] so the concentrations stay moderate).
-
-    Measured with the default.toml model on 40k scripted transitions at zeta 1: 300 / 1000 steps reach a
-    NLL of -4.3 / -6.8, yet the Beta-mean policy then arrives for only 13% / 18% of UAVs at zeta 0.1
-    (untrained: 4.5%) and about 1% at zeta 1, mostly by breaching.  Plain BC compounds its errors off the
-    scripted states, and Eq. 12 is awkward to imitate: braking (theta = +-pi) sits at both edges of u1, and
-    crossing a_y = 0 flips (u1, u2) to (1 - u1, 1 - u2), so a unimodal Beta must learn sharp switches.
-    DAgger-style relabelling of the policy's own states is the next lever to try.
-    """
+    actions (targets clamped to [bc_margin, 1 - bc_margin] so the concentrations stay moderate)."""
     obs, targets = scripted_dataset(config, config.bc_transitions, int(rng.integers(2**63)))
     targets = torch.from_numpy(np.clip(targets, config.bc_margin, 1.0 - config.bc_margin))
     optimizer = torch.optim.Adam(model.parameters(), lr=config.bc_lr, eps=config.adam_eps)

@@ -53,6 +53,7 @@ from .kinematics import (
 )
 from .observation import CORRIDOR_TOKENS, EncodedObservation, encode, nearest_first, route_corridor_tokens
 from .scenario import DEFAULT_SCENARIO, Scenario
+from .traffic import TrafficState
 
 __all__ = [
     "FLYING",
@@ -399,6 +400,23 @@ class CorridorEnv:
         index, ok, _ = self._sense(_offsets(self.pos, body_pos), capacity)
         is_uav = np.arange(self.num_uavs + self.n_ncfos) < self.num_uavs
         return index, ok, body_pos, body_vel, is_uav
+
+    def traffic(self) -> TrafficState:
+        """What a shield reads of this batch (:class:`TrafficState`): UAV states, routes and the sensed
+        bodies (views of the simulator's arrays; do not write to them)."""
+        index, valid, body_pos, body_vel, is_uav = self.sensed()
+        return TrafficState(
+            self.pos,
+            self.vel,
+            self.corridor,
+            self.flying,
+            self.route_arrays,
+            body_pos,
+            body_vel,
+            is_uav,
+            index,
+            valid,
+        )
 
     def observe(self) -> EncodedObservation:
         """Encoded observations (E, M, ...) of every slot; rows of non-flying UAVs are meaningless."""

@@ -6,11 +6,11 @@ tests.
   Views (one UAV's position, velocity, nominal command and sensed objects; :func:`record_views`) are
   recorded from seeded simulated flights of 36 UAVs with NCFOs under the scripted controller and the
   shield; each view is trimmed to its k nearest sensed objects.  Two times per call: the whole
-  per-UAV filter (rows, solve, checks: what a flight loop pays) and the solver alone.  Backend labels:
-  ``osqp`` is the default shield (the compiled common path - rows and the exact closed form for at most
-  three binding rows - then OSQP for what it defers); ``osqp-numpy`` is the same without the compiled
-  path; ``osqp-only`` sends every problem to OSQP (numpy rows); the qpsolvers solvers (``daqp``,
-  ``clarabel``) come after the compiled closed form; ``cvxpy`` is the specification alone (numpy rows).
+  public ``CBFShield.filter`` (rows, solve, checks: what a flight loop pays) and the solver alone (the
+  closed form included).  Backend labels: ``osqp`` is the default shield (the C core's rows and exact
+  closed form for at most three binding rows, then OSQP for what it declines); ``osqp-only`` sends every
+  problem the nominal fails to OSQP; the qpsolvers solvers (``daqp``, ``clarabel``) come after the closed
+  form.
 * ``act`` (:func:`bench_act`): onboard latency of one UAV's control period, one thread; rows (each
   p50/p99/max over ``calls`` timed calls, cycling over recorded views with exactly 0, 6 or 20 sensed
   objects): ``actor`` (``OnnxActor.beta_action`` on the encoded observation, fp32 and int8 files),
@@ -26,10 +26,10 @@ import platform
 import time
 
 import numpy as np
-from corridor_safe.shields import CBFShield, mobile_flags
 
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import CorridorEnv
+from corridor_safe.shields import CBFShield, mobile_flags
 
 from .flight import FlightObservation, encode_flight
 from .onnx_actor import OnnxActor
@@ -172,62 +172,50 @@ def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> lis
                 )
                 if len(views) >= count:
                     break
-            env.step(shield.filter_batch(env, a_nom).accel)
+            env.step(shield.filter_batch(env.traffic(), a_nom).accel)
     return views
 
 
 def shield_for(label: str) -> CBFShield:
     """The shield a bench label names (see the module docstring)."""
-    backend = label.removesuffix("-only").removesuffix("-numpy")
-    return CBFShield(
-        backend=backend, closed_form=not label.endswith("-only"), compiled=not label.endswith("-numpy")
+    return CBFShield(backend=label.removesuffix("-only"), closed_form=not label.endswith("-only"))
+
+
+def filter_view(shield: CBFShield, view: dict):
+    """``shield.filter`` of one recorded view (see :func:`record_views`)."""
+    v = view
+    return shield.filter(
+        v["pos"],
+        v["vel"],
+        v["a_nom"],
+        v["route"],
+        v["corridor"],
+        v["obj_pos"],
+        v["obj_vel"],
+        v["coop"],
+        v["mobile"],
     )
 
 
 def bench_shield(
-    backends=("osqp", "osqp-numpy", "osqp-only", "daqp", "clarabel", "cvxpy"),
+    backends=("osqp", "osqp-only", "daqp", "clarabel"),
     objects=(0, 6, 20),
     count: int = 2000,
-    slow_count: int = 200,
     seed: int = 0,
 ) -> list[dict]:
     """One record per (backend, objects): p50/p99/max of the whole per-UAV ``filter`` call and of the
-    solver alone (``solve_*``), in microseconds.  ``slow_count`` views for cvxpy."""
+    solver alone (``solve_*``), in microseconds."""
     records = []
     for k in objects:
         views = record_views(k, count, seed)
         for backend in backends:
             shield = shield_for(backend)
-            sample = views if backend != "cvxpy" else views[:slow_count]
-            for v in sample[:20]:  # warm-up: solver set-up, caches
-                shield._filter_one(
-                    v["pos"],
-                    v["vel"],
-                    v["a_nom"],
-                    v["route_arrays"],
-                    0,
-                    v["corridor"],
-                    v["obj_pos"],
-                    v["obj_vel"],
-                    v["coop"],
-                    v["mobile"],
-                )
-            shield.deferred = 0
+            for v in views[:20]:  # warm-up: solver set-up, caches
+                filter_view(shield, v)
             total, solve, statuses = [], [], {}
-            for v in sample:
+            for v in views:
                 t0 = time.perf_counter()
-                r = shield._filter_one(
-                    v["pos"],
-                    v["vel"],
-                    v["a_nom"],
-                    v["route_arrays"],
-                    0,
-                    v["corridor"],
-                    v["obj_pos"],
-                    v["obj_vel"],
-                    v["coop"],
-                    v["mobile"],
-                )
+                r = filter_view(shield, v)
                 total.append((time.perf_counter() - t0) * 1e6)
                 if r.solve_us > 0:
                     solve.append(r.solve_us)
@@ -238,7 +226,7 @@ def bench_shield(
                     "target": "shield",
                     "backend": backend,
                     "objects": k,
-                    "samples": len(sample),
+                    "samples": len(views),
                     "p50_us": float(np.percentile(total, 50)),
                     "p99_us": float(np.percentile(total, 99)),
                     "max_us": float(total.max()),
@@ -246,8 +234,6 @@ def bench_shield(
                     "solve_p99_us": float(np.percentile(solve, 99)),
                     "solve_max_us": float(solve.max()),
                     "statuses": statuses,
-                    "compiled": shield.compiled,
-                    "deferred": shield.deferred,
                     "cpu": cpu_name(),
                 }
             )

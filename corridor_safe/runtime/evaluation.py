@@ -222,7 +222,7 @@ def run_batch(
         if isinstance(accel, BatchShieldResult):  # the controller shielded its own commands
             shielded = accel
         else:
-            shielded = shield.filter_batch(env, accel) if shield is not None else None
+            shielded = shield.filter_batch(env.traffic(), accel) if shield is not None else None
         if shielded is not None:
             accel = shielded.accel
             stats.interventions += int(shielded.intervened.sum())

@@ -124,6 +124,8 @@ typedef struct cs_shield {
     double t_stop;               /* s, T_b: the stop point is p + T_b v */
     double row_distance;         /* m, D = collision_distance + collision_margin */
     double tube_inner_radius;    /* m, tube_radius - wall_margin */
+    int n_outer_facets;          /* tube facets whose normal points away from a torus's ring axis */
+    int n_inner_facets;          /* tube facets whose normal points toward it (the inner cones) */
 } cs_shield;
 
 /* Validate the settings and derive the rest.  Returns CS_OK, or CS_ERR_SETTINGS with *bad_field (when

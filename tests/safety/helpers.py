@@ -29,7 +29,7 @@ def random_safe_state(shield: CBFShield, rng: np.random.Generator, max_objects: 
         offset -= tangent * (offset @ tangent)
         offset *= rng.uniform(0.0, 1.85) / max(np.linalg.norm(offset), 1e-9)
         pos = point + offset
-        if not shield._inside_route(pos[None], ra, 0, k)[0]:
+        if not shield.inside_route(pos[None], ra, 0, k)[0]:
             continue
         direction = tangent + rng.normal(scale=rng.choice([0.1, 0.5, 2.0]), size=3)
         direction /= np.linalg.norm(direction)
@@ -90,7 +90,7 @@ def _largest_safe(shield, pos, direction, speed, ra, k):
 def corridor_after(shield, ra, corridor, pos) -> int:
     """Corridor index after hand-over: the furthest of corridor.. corridor+2 whose span holds ``pos``."""
     for k in range(min(corridor + 2, int(ra.n_corridors[0]) - 1), corridor - 1, -1):
-        if shield._inside_route(pos[None], ra, 0, k)[0]:
+        if shield.inside_route(pos[None], ra, 0, k)[0]:
             return k
     return corridor
 
@@ -108,7 +108,7 @@ def step_checks(shield, state, accel, obj_accel):
         problems.append("|v+| > v_max before clipping")
     taus = np.linspace(0.0, 1.0, 33)
     samples = positions_in_step(pos, vel, a_eff, taus, s.dt)
-    if not np.all(shield._inside_route(samples, ra, 0, k)):
+    if not np.all(shield.inside_route(samples, ra, 0, k)):
         problems.append("in-step sample outside the route")
     obj_pos, obj_vel = state["obj_pos"], state["obj_vel"]
     if len(obj_pos):

@@ -47,5 +47,5 @@ def test_known_pair_collision_episode_stays_collision_free():
     env.reset(episode_seeds=episode_seeds(0, 300)[81:82])
     shield, controller = CBFShield(), ScriptedController()
     for _ in range(40):
-        env.step(shield.filter_batch(env, controller(env)).accel)
+        env.step(shield.filter_batch(env.traffic(), controller(env)).accel)
     assert not (env.status == COLLIDED_UAV).any()

@@ -19,7 +19,7 @@ def fly(env, controller, steps=500):
     for _ in range(steps):
         if not env.flying.any():
             break
-        r = env.step(shield.filter_batch(env, controller(env)).accel)
+        r = env.step(shield.filter_batch(env.traffic(), controller(env)).accel)
         events.append(r.event.copy())
     return np.array(events), env.status.copy()
 
@@ -111,7 +111,7 @@ def test_junctions_after_a_torus_rarely_force_the_braking_backup():
     for _ in range(400):
         if not env.flying.any():
             break
-        result = shield.filter_batch(env, controller(env))
+        result = shield.filter_batch(env.traffic(), controller(env))
         for status, n in result.counts.items():
             counts[status] = counts.get(status, 0) + n
         env.step(result.accel)

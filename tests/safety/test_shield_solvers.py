@@ -1,10 +1,12 @@
-"""The OSQP path against the cvxpy specification and the qpsolvers backends; silence on stdout."""
+"""The OSQP path and the core's closed form against the cvxpy specification (tests/oracle) and the
+qpsolvers backends; silence on stdout."""
 
 import numpy as np
 import pytest
 from corridor_safe.shields import CBFShield
-from corridor_safe.shields.qp import QPProblem, solve_closed_form, solve_qpsolvers, solve_spec
+from corridor_safe.shields.qp import QPProblem, solve_qpsolvers
 
+from tests.oracle import solve_spec
 from tests.safety.helpers import random_safe_state
 
 SHIELD = CBFShield()
@@ -23,7 +25,7 @@ def random_problems(n, seed=0):
         mobile &= ~s["coop"]
         vel_obj = np.where(mobile[:, None], rng.normal(size=(len(mobile), 3)), s["obj_vel"])
         problem, is_object = SHIELD.build_problem(
-            s["pos"], s["vel"], a_nom, s["ra"], 0, s["corridor"], s["obj_pos"], vel_obj, s["coop"], mobile
+            s["pos"], s["vel"], a_nom, s["route"], s["corridor"], s["obj_pos"], vel_obj, s["coop"], mobile
         )
         if problem.violation(a_nom) <= 0:
             continue  # the nominal is feasible: nothing to solve
@@ -61,19 +63,16 @@ def test_osqp_agrees_with_the_cvxpy_specification(shield):
 
 
 def test_the_closed_form_is_the_optimum_or_declines():
-    answered = {1: 0, 3: 0}
+    answered = 0
     for p in PROBLEMS:
-        spec = None
-        for max_active in answered:
-            sol = solve_closed_form(p, max_active=max_active)
-            if sol is None:
-                continue
-            answered[max_active] += 1
-            spec = spec or solve_spec(p)
-            assert spec.ok and np.max(np.abs(sol.a - spec.a)) <= 1e-4, (max_active, sol.a, spec.a)
-            assert p.violation(sol.a, sol.sigma) <= 1e-9  # rounding only
-    # One binding row is the common case, but not the only one; up to three answers strictly more.
-    assert 200 <= answered[1] < answered[3] <= len(PROBLEMS)
+        sol = SHIELD.solve_closed_form(p)
+        if sol is None:
+            continue
+        answered += 1
+        spec = solve_spec(p)
+        assert spec.ok and np.max(np.abs(sol.a - spec.a)) <= 1e-4, (sol.a, spec.a)
+        assert p.violation(sol.a, sol.sigma) <= 1e-9  # rounding only
+    assert answered >= 900
 
 
 def test_the_closed_form_answers_every_problem_whose_optimum_binds_at_most_three_rows():
@@ -87,7 +86,7 @@ def test_the_closed_form_answers_every_problem_whose_optimum_binds_at_most_three
         binding = int(np.sum(lhs > p.h - 1e-7)) + int(bool(p.soft.any()) and exact.sigma <= 1e-9)
         if binding <= 3:
             required += 1
-            assert solve_closed_form(p) is not None, binding
+            assert SHIELD.solve_closed_form(p) is not None, binding
     assert required >= 900
 
 
@@ -100,7 +99,7 @@ def test_the_closed_form_declines_four_binding_rows():
     p = QPProblem(
         np.zeros(3), g, np.array([-1.0, -1.0, -1.0, 0.0]), np.array([False, False, False, True]), 10.0
     )
-    assert solve_closed_form(p) is None
+    assert SHIELD.solve_closed_form(p) is None
     spec = solve_spec(p)
     assert spec.ok and np.allclose(spec.a, 1.0, atol=1e-6) and spec.sigma > 1.0
     fast, _ = SHIELD.solve_accepted(p)  # OSQP takes it
@@ -114,9 +113,9 @@ def test_an_infeasible_problem_costs_one_osqp_solve_and_is_declined(monkeypatch)
     )
     shield = CBFShield()
     calls = []
-    solve = shield._solve
+    solve = shield.solve
     monkeypatch.setattr(
-        shield, "_solve", lambda problem, polish: calls.append(polish) or solve(problem, polish)
+        shield, "solve", lambda problem, polish: calls.append(polish) or solve(problem, polish)
     )
     assert shield.solve_accepted(p) == (None, False)
     assert calls == [False]
@@ -127,9 +126,9 @@ def test_an_osqp_answer_depends_on_its_problem_alone():
     # reset each call, and rho adapts every 25 iterations.  (With OSQP's default, adaptation timed from
     # the set-up time, answers here differed by up to 8.6e-7.)
     problems = PROBLEMS[:200]
-    forward = [OSQP_ONLY._solve(p) for p in problems]
-    backward = [OSQP_ONLY._solve(p) for p in problems[::-1]][::-1]
-    fresh = [CBFShield(closed_form=False)._solve(p) for p in problems]
+    forward = [OSQP_ONLY.solve(p) for p in problems]
+    backward = [OSQP_ONLY.solve(p) for p in problems[::-1]][::-1]
+    fresh = [CBFShield(closed_form=False).solve(p) for p in problems]
     for f, b, n in zip(forward, backward, fresh):
         assert f.status == b.status == n.status
         assert np.abs(f.a - b.a).max() <= 1e-12 and np.abs(f.a - n.a).max() <= 1e-12
@@ -145,7 +144,12 @@ def test_qpsolvers_backends_agree_with_the_specification(solver):
             assert other.ok and np.max(np.abs(other.a - spec.a)) <= 1e-4, (solver, other.a, spec.a)
 
 
-@pytest.mark.parametrize("backend", ["cvxpy", "daqp"])
+def test_a_backend_that_is_not_a_solver_is_refused():
+    with pytest.raises(ValueError, match="backend"):
+        CBFShield(backend="cvxpy")  # the specification lives in tests/oracle, not in the shield
+
+
+@pytest.mark.parametrize("backend", ["daqp", "clarabel"])
 def test_shield_backends_give_the_same_accelerations(backend):
     shield = CBFShield(backend=backend)
     rng = np.random.default_rng(5)
@@ -161,8 +165,8 @@ def test_shield_backends_give_the_same_accelerations(backend):
 def test_the_solver_writes_nothing_to_stdout(capfd):
     # Polished re-solves are the ones OSQP 1.x would print from; force them and look at fd 1 itself.
     for p in PROBLEMS[:50]:
-        SHIELD._solve(p, polish=True)
-        SHIELD._solve(p, polish=False)
+        SHIELD.solve(p, polish=True)
+        SHIELD.solve(p, polish=False)
     rng = np.random.default_rng(9)
     for _ in range(50):
         s = random_safe_state(SHIELD, rng, max_objects=2)
@@ -201,13 +205,13 @@ def test_osqp_is_set_up_at_construction_not_at_the_first_problem_that_needs_it()
     from corridor_safe.shields.cbf import OSQP_ROWS_AT_CONSTRUCTION
 
     shield = CBFShield(closed_form=False)
-    ready = dict(shield._osqp)
-    assert sorted(ready) == sorted(OSQP_ROWS_AT_CONSTRUCTION)
+    ready = shield.osqp_capacities
+    assert ready == tuple(sorted(OSQP_ROWS_AT_CONSTRUCTION))
     for m in (1, 31, 40, 100):
         p = QPProblem(
             np.zeros(3), np.tile([[1.0, 0.0, 0.0]], (m, 1)), np.full(m, -0.1), np.zeros(m, bool), 10.0
         )
-        sol = shield._solve(p)
+        sol = shield.solve(p)
         assert sol.ok and abs(sol.a[0] + 0.1) <= 1e-5
-    assert shield._osqp == ready  # the same instances served every size up to 128 rows
-    assert CBFShield(backend="daqp")._osqp == {}
+    assert shield.osqp_capacities == ready  # the same instances served every size up to 128 rows
+    assert CBFShield(backend="daqp").osqp_capacities == ()

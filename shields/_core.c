@@ -1,0 +1,541 @@
+/* corridor_safe.shields._core: the CPython binding of the C shield core (shields/core/corridor_shield.h).
+
+   The only Python-aware C of the package: it converts arguments (contiguous arrays through the buffer
+   protocol, no numpy headers), owns a workspace per Shield object, and calls the core.  Routes cross as
+   float64 arrays of PACKED_CORRIDOR numbers per corridor (see shields/cbf.py pack_routes):
+   kind, origin (3), rotation (9, row-major), length, major_radius, angle, tube_radius, end_center (3). */
+
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "core/corridor_shield.h"
+
+#define PACKED_CORRIDOR 20
+
+static double monotonic_us(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return t.tv_sec * 1e6 + t.tv_nsec * 1e-3;
+}
+
+/* ------------------------------------------------------------------ settings */
+static const char *SETTING_NAMES[] = {"dt", "a_max", "v_max", "collision_distance", "sensing_radius",
+                                      "tube_radius", "wall_margin", "collision_margin", "sensing_guarantee",
+                                      "sensing_margin", "accel_faces", "tube_facets", "ring_facet_deg",
+                                      "slack_weight", "accept_tol", "geometry_tol", "max_candidate_rows",
+                                      "initial_pool_rows", "search_steps", "closed_form_tol", "in_step_samples",
+                                      NULL};
+
+/* cs_shield from keyword arguments (every field of cs_settings by name); 0 with ValueError set. */
+static int shield_from_kwargs(PyObject *args, PyObject *kwargs, cs_shield *shield) {
+    cs_settings s;
+    memset(&s, 0, sizeof(s));
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "$ddddddddpdiiddddiiidi", (char **)SETTING_NAMES, &s.dt,
+                                     &s.a_max, &s.v_max, &s.collision_distance, &s.sensing_radius, &s.tube_radius,
+                                     &s.wall_margin, &s.collision_margin, &s.sensing_guarantee, &s.sensing_margin,
+                                     &s.accel_faces, &s.tube_facets, &s.ring_facet_deg, &s.slack_weight,
+                                     &s.accept_tol, &s.geometry_tol, &s.max_candidate_rows, &s.initial_pool_rows,
+                                     &s.search_steps, &s.closed_form_tol, &s.in_step_samples))
+        return 0;
+    const char *field = "?";
+    if (cs_shield_init(shield, &s, &field) != CS_OK) {
+        PyErr_Format(PyExc_ValueError, "shield settings: %s is out of range", field);
+        return 0;
+    }
+    return 1;
+}
+
+/* ------------------------------------------------------------------ buffers */
+typedef struct {
+    Py_buffer views[24]; /* the most any call holds: filter_batch, 17 */
+    int held;
+} buffers;
+
+static void release(buffers *b) {
+    for (int i = 0; i < b->held; i++) PyBuffer_Release(&b->views[i]);
+    b->held = 0;
+}
+
+/* A C-contiguous buffer of `format` with `count` items (count < 0: any), or NULL with an exception set. */
+static void *get(buffers *b, PyObject *obj, const char *format, Py_ssize_t count, const char *name, int writable) {
+    Py_buffer *v = &b->views[b->held];
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, v, flags) < 0) return NULL;
+    b->held++;
+    int int64 = strcmp(format, "q") == 0; /* numpy's int64 is 'l' on LP64 hosts, 'q' elsewhere */
+    Py_ssize_t itemsize = (format[0] == 'd' || int64) ? 8 : 1;
+    int same = v->format && (strcmp(v->format, format) == 0 || (int64 && strcmp(v->format, "l") == 0));
+    if (v->itemsize != itemsize || !same) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a contiguous array of format '%s', got '%s'", name, format,
+                     v->format ? v->format : "?");
+        return NULL;
+    }
+    if (count >= 0 && v->len != count * itemsize) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd items, got %zd", name, count, v->len / itemsize);
+        return NULL;
+    }
+    return v->buf;
+}
+
+/* ------------------------------------------------------------------ the Shield type */
+typedef struct {
+    PyObject_HEAD cs_shield shield;
+    void *memory; /* the workspace */
+    size_t bytes;
+    cs_corridor *corridors; /* the route of the current call */
+    int corridor_capacity;
+    double *objects; /* gathered objects of the batch: pos, vel (K, 3) each */
+    unsigned char *flags; /* cooperative, mobile (K,) each */
+    int object_capacity;
+} ShieldObject;
+
+static void shield_dealloc(ShieldObject *self) {
+    free(self->memory);
+    free(self->corridors);
+    free(self->objects);
+    free(self->flags);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int shield_init(ShieldObject *self, PyObject *args, PyObject *kwargs) {
+    return shield_from_kwargs(args, kwargs, &self->shield) ? 0 : -1;
+}
+
+/* The packed route (n, PACKED_CORRIDOR) as cs_corridor records; 0 with an exception set. */
+static int unpack_route(ShieldObject *self, const double *packed, Py_ssize_t n, cs_route *route) {
+    if (n < 1 || n > 1 << 20) {
+        PyErr_SetString(PyExc_ValueError, "a route needs at least one corridor");
+        return 0;
+    }
+    if (n > self->corridor_capacity) {
+        cs_corridor *grown = realloc(self->corridors, sizeof(cs_corridor) * (size_t)n);
+        if (!grown) {
+            PyErr_NoMemory();
+            return 0;
+        }
+        self->corridors = grown;
+        self->corridor_capacity = (int)n;
+    }
+    for (Py_ssize_t k = 0; k < n; k++) {
+        const double *p = packed + PACKED_CORRIDOR * k;
+        cs_corridor *c = &self->corridors[k];
+        c->kind = (int)p[0];
+        memcpy(c->origin, p + 1, sizeof(c->origin));
+        memcpy(c->rotation, p + 4, sizeof(c->rotation));
+        c->length = p[13];
+        c->major_radius = p[14];
+        c->angle = p[15];
+        c->tube_radius = p[16];
+        memcpy(c->end_center, p + 17, sizeof(c->end_center));
+    }
+    route->corridors = self->corridors;
+    route->n_corridors = (int)n;
+    return 1;
+}
+
+/* A workspace for this route and object count; 0 with an exception set. */
+static int workspace(ShieldObject *self, const cs_route *route, int n_objects, cs_workspace *ws) {
+    size_t need = cs_workspace_bytes(&self->shield, route, n_objects);
+    if (need == 0) {
+        PyErr_SetString(PyExc_ValueError, "malformed route (cs_route_check)");
+        return 0;
+    }
+    if (need > self->bytes) {
+        void *grown = realloc(self->memory, need);
+        if (!grown) {
+            PyErr_NoMemory();
+            return 0;
+        }
+        self->memory = grown;
+        self->bytes = need;
+    }
+    ws->memory = self->memory;
+    ws->bytes = self->bytes;
+    ws->clock_us = monotonic_us;
+    return 1;
+}
+
+static int raise_core(int code) {
+    if (code == CS_ERR_ROUTE) PyErr_SetString(PyExc_ValueError, "corridor index out of range or malformed route");
+    else if (code == CS_ERR_WORKSPACE) PyErr_SetString(PyExc_RuntimeError, "shield workspace too small");
+    else PyErr_Format(PyExc_ValueError, "shield core error %d", code);
+    return 0;
+}
+
+/* Route, corridor, pos, vel and objects of a one-UAV call. */
+typedef struct {
+    cs_route route;
+    int corridor;
+    const double *pos, *vel;
+    cs_objects objects;
+} one_uav;
+
+static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corridor, PyObject *pos_o, PyObject *vel_o,
+                     PyObject *op_o, PyObject *ov_o, PyObject *coop_o, PyObject *mob_o, one_uav *u) {
+    const double *packed = get(b, route_o, "d", -1, "route", 0);
+    if (!packed) return 0;
+    if (b->views[b->held - 1].len % (8 * PACKED_CORRIDOR)) {
+        PyErr_SetString(PyExc_ValueError, "route: expected rows of 20 numbers (pack_routes)");
+        return 0;
+    }
+    if (!unpack_route(self, packed, b->views[b->held - 1].len / (8 * PACKED_CORRIDOR), &u->route)) return 0;
+    if (corridor < 0 || corridor >= u->route.n_corridors) {
+        PyErr_SetString(PyExc_ValueError, "corridor index out of range");
+        return 0;
+    }
+    u->corridor = corridor;
+    if (!(u->pos = get(b, pos_o, "d", 3, "pos", 0)) || !(u->vel = get(b, vel_o, "d", 3, "vel", 0))) return 0;
+    const unsigned char *coop = get(b, coop_o, "?", -1, "cooperative", 0);
+    if (!coop) return 0;
+    Py_ssize_t k = b->views[b->held - 1].len;
+    u->objects.count = (int)k;
+    u->objects.cooperative = coop;
+    if (!(u->objects.pos = get(b, op_o, "d", 3 * k, "obj_pos", 0)) ||
+        !(u->objects.vel = get(b, ov_o, "d", 3 * k, "obj_vel", 0)))
+        return 0;
+    if (mob_o == Py_None) {
+        u->objects.mobile = coop; /* unused by the callers that pass None (the re-check) */
+    } else if (!(u->objects.mobile = get(b, mob_o, "?", k, "mobile", 0))) {
+        return 0;
+    }
+    return 1;
+}
+
+static PyObject *problem_tuple(const cs_problem *p) {
+    Py_ssize_t n = p->n_rows;
+    return Py_BuildValue("(y#y#y#y#)", (const char *)p->g, 24 * n, (const char *)p->h, 8 * n, (const char *)p->soft,
+                         n, (const char *)p->is_object, n);
+}
+
+static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
+    PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
+    int corridor, closed_form;
+    if (!PyArg_ParseTuple(args, "OiOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o, &ov_o, &coop_o,
+                          &mob_o, &closed_form))
+        return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    one_uav u;
+    cs_workspace ws;
+    cs_result r;
+    const double *a_nom;
+    if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u)) goto done;
+    if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
+    if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
+    int code = cs_filter(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, closed_form, &ws, &r);
+    if (code != CS_OK) {
+        raise_core(code);
+        goto done;
+    }
+    if (r.outcome == CS_NEEDS_SOLVER || r.outcome == CS_CLOSED_FORM_REJECTED) {
+        PyObject *problem = problem_tuple(&r.problem);
+        if (problem)
+            out = Py_BuildValue("iddddidN", r.outcome, r.accel[0], r.accel[1], r.accel[2], r.sigma, r.rows,
+                                r.closed_form_us, problem);
+    } else {
+        out = Py_BuildValue("iddddidO", r.outcome, r.accel[0], r.accel[1], r.accel[2], r.sigma, r.rows,
+                            r.closed_form_us, Py_None);
+    }
+done:
+    release(&b);
+    return out;
+}
+
+static PyObject *shield_build_problem(ShieldObject *self, PyObject *args) {
+    PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
+    int corridor;
+    if (!PyArg_ParseTuple(args, "OiOOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o, &ov_o, &coop_o,
+                          &mob_o))
+        return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    one_uav u;
+    cs_workspace ws;
+    cs_problem p;
+    const double *a_nom;
+    if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u)) goto done;
+    if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
+    if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
+    int code = cs_build_problem(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, &ws, &p);
+    if (code != CS_OK) raise_core(code);
+    else out = problem_tuple(&p);
+done:
+    release(&b);
+    return out;
+}
+
+static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
+    PyObject *g_o, *h_o, *soft_o, *anom_o;
+    if (!PyArg_ParseTuple(args, "OOOO", &g_o, &h_o, &soft_o, &anom_o)) return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    cs_problem p;
+    const double *a_nom;
+    const unsigned char *soft = get(&b, soft_o, "?", -1, "soft", 0);
+    if (!soft) goto done;
+    p.n_rows = (int)b.views[b.held - 1].len;
+    p.soft = (unsigned char *)soft;
+    p.is_object = NULL;
+    if (!(p.g = get(&b, g_o, "d", 3 * (Py_ssize_t)p.n_rows, "g", 0)) ||
+        !(p.h = get(&b, h_o, "d", p.n_rows, "h", 0)) || !(a_nom = get(&b, anom_o, "d", 3, "a_nominal", 0)))
+        goto done;
+    memcpy(p.a_nominal, a_nom, sizeof(p.a_nominal));
+    p.slack_weight = self->shield.settings.slack_weight;
+    /* The closed form's workspace: a route of one corridor sized for the rows handed in. */
+    cs_corridor one = {CS_CYLINDER, {0, 0, 0}, {1, 0, 0, 0, 1, 0, 0, 0, 1}, 1.0, 0.0, 0.0, 1.0, {0, 0, 0}};
+    cs_route route = {&one, 1};
+    cs_workspace ws;
+    if (!workspace(self, &route, p.n_rows, &ws)) goto done;
+    double a[3], sigma;
+    int found = cs_closed_form(&self->shield, &p, &ws, a, &sigma);
+    if (found < 0) raise_core(found);
+    else if (!found) out = Py_NewRef(Py_None);
+    else out = Py_BuildValue("dddd", a[0], a[1], a[2], sigma);
+done:
+    release(&b);
+    return out;
+}
+
+static PyObject *shield_recheck(ShieldObject *self, PyObject *args) {
+    PyObject *route_o, *pos_o, *vel_o, *a_o, *op_o, *ov_o, *coop_o;
+    int corridor;
+    if (!PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &a_o, &op_o, &ov_o, &coop_o))
+        return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    one_uav u;
+    const double *a;
+    if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, Py_None, &u)) goto done;
+    if (!(a = get(&b, a_o, "d", 3, "accel", 0))) goto done;
+    out = PyBool_FromLong(cs_recheck(&self->shield, &u.route, u.corridor, u.pos, u.vel, a, &u.objects));
+done:
+    release(&b);
+    return out;
+}
+
+static PyObject *shield_state_safe(ShieldObject *self, PyObject *args) {
+    PyObject *route_o, *pos_o, *vel_o, *op_o, *ov_o, *coop_o, *mob_o;
+    int corridor;
+    if (!PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &op_o, &ov_o, &coop_o, &mob_o))
+        return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    one_uav u;
+    if (parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u))
+        out = PyBool_FromLong(cs_state_safe(&self->shield, &u.route, u.corridor, u.pos, u.vel, &u.objects));
+    release(&b);
+    return out;
+}
+
+static PyObject *shield_inside_route(ShieldObject *self, PyObject *args) {
+    PyObject *route_o, *points_o, *out_o;
+    int corridor;
+    if (!PyArg_ParseTuple(args, "OiOO", &route_o, &corridor, &points_o, &out_o)) return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    cs_route route;
+    const double *packed = get(&b, route_o, "d", -1, "route", 0), *points;
+    unsigned char *inside;
+    if (!packed) goto done;
+    if (!unpack_route(self, packed, b.views[0].len / (8 * PACKED_CORRIDOR), &route)) goto done;
+    if (corridor < 0 || corridor >= route.n_corridors) {
+        PyErr_SetString(PyExc_ValueError, "corridor index out of range");
+        goto done;
+    }
+    if (!(points = get(&b, points_o, "d", -1, "points", 0))) goto done;
+    Py_ssize_t n = b.views[b.held - 1].len / 24;
+    if (!(inside = get(&b, out_o, "?", n, "inside", 1))) goto done;
+    for (Py_ssize_t i = 0; i < n; i++) inside[i] = (unsigned char)cs_inside_route(&self->shield, &route, corridor, points + 3 * i);
+    out = Py_NewRef(Py_None);
+done:
+    release(&b);
+    return out;
+}
+
+/* Every flying UAV of every environment.  Arrays (E environments, M UAVs, K sensed slots, B bodies, C
+   corridor slots): routes (E, C, 20), n_corridors (E,) int64, pos, vel, accel_nominal (E, M, 3),
+   corridor (E, M) int64, flying (E, M) bool, index (E, M, K) int64 into the bodies, valid (E, M, K) bool,
+   body_pos, body_vel (E, B, 3), body_cooperative (B,) bool, body_mobile (E, B) bool; outputs accel
+   (E, M, 3), outcome (E, M) int8, sigma (E, M), rows (E, M) int64 written for the flying UAVs.  Returns the
+   closed form's total time (us). */
+static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
+    PyObject *o[18];
+    int closed_form;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOpOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
+                          &o[8], &o[9], &o[10], &o[11], &o[12], &closed_form, &o[13], &o[14], &o[15], &o[16]))
+        return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    const double *routes = get(&b, o[0], "d", -1, "routes", 0);
+    if (!routes) goto done;
+    Py_buffer *rv = &b.views[0];
+    if (rv->ndim != 3 || rv->shape[2] != PACKED_CORRIDOR) {
+        PyErr_SetString(PyExc_ValueError, "routes: expected (E, C, 20)");
+        goto done;
+    }
+    Py_ssize_t e_n = rv->shape[0], c_n = rv->shape[1];
+    const long long *n_corr = get(&b, o[1], "q", e_n, "n_corridors", 0);
+    if (!n_corr) goto done;
+    const double *pos = get(&b, o[2], "d", -1, "pos", 0);
+    if (!pos) goto done;
+    Py_ssize_t m_n = b.views[b.held - 1].len / 24 / (e_n ? e_n : 1);
+    const double *vel = get(&b, o[3], "d", e_n * m_n * 3, "vel", 0);
+    const double *a_nom = vel ? get(&b, o[4], "d", e_n * m_n * 3, "accel_nominal", 0) : NULL;
+    const long long *corridor = a_nom ? get(&b, o[5], "q", e_n * m_n, "corridor", 0) : NULL;
+    const unsigned char *flying = corridor ? get(&b, o[6], "?", e_n * m_n, "flying", 0) : NULL;
+    const long long *index = flying ? get(&b, o[7], "q", -1, "index", 0) : NULL;
+    if (!index) goto done;
+    Py_ssize_t k_n = b.views[b.held - 1].len / 8 / ((e_n * m_n) != 0 ? e_n * m_n : 1);
+    const unsigned char *valid = get(&b, o[8], "?", e_n * m_n * k_n, "valid", 0);
+    const unsigned char *coop = valid ? get(&b, o[11], "?", -1, "body_cooperative", 0) : NULL;
+    if (!coop) goto done;
+    Py_ssize_t b_n = b.views[b.held - 1].len;
+    const double *body_pos = get(&b, o[9], "d", e_n * b_n * 3, "body_pos", 0);
+    const double *body_vel = body_pos ? get(&b, o[10], "d", e_n * b_n * 3, "body_vel", 0) : NULL;
+    const unsigned char *mobile = body_vel ? get(&b, o[12], "?", e_n * b_n, "body_mobile", 0) : NULL;
+    double *accel = mobile ? get(&b, o[13], "d", e_n * m_n * 3, "accel", 1) : NULL;
+    signed char *outcome = accel ? get(&b, o[14], "b", e_n * m_n, "outcome", 1) : NULL;
+    double *sigma = outcome ? get(&b, o[15], "d", e_n * m_n, "sigma", 1) : NULL;
+    long long *rows = sigma ? get(&b, o[16], "q", e_n * m_n, "rows", 1) : NULL;
+    if (!rows) goto done;
+    if (k_n > self->object_capacity) {
+        double *grown = realloc(self->objects, sizeof(double) * 6 * (size_t)k_n);
+        unsigned char *flags = grown ? realloc(self->flags, 2 * (size_t)k_n) : NULL;
+        if (grown) self->objects = grown;
+        if (!flags) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        self->flags = flags;
+        self->object_capacity = (int)k_n;
+    }
+    double total_us = 0.0;
+    for (Py_ssize_t e = 0; e < e_n; e++) {
+        cs_route route;
+        cs_workspace ws;
+        if (n_corr[e] < 1 || n_corr[e] > c_n) {
+            PyErr_SetString(PyExc_ValueError, "n_corridors out of range");
+            goto done;
+        }
+        if (!unpack_route(self, routes + PACKED_CORRIDOR * c_n * e, (Py_ssize_t)n_corr[e], &route)) goto done;
+        if (!workspace(self, &route, (int)k_n, &ws)) goto done;
+        for (Py_ssize_t m = 0; m < m_n; m++) {
+            Py_ssize_t u = e * m_n + m;
+            if (!flying[u]) continue;
+            double *obj_pos = self->objects, *obj_vel = self->objects + 3 * k_n;
+            unsigned char *obj_coop = self->flags, *obj_mobile = self->flags + k_n;
+            int k = 0;
+            for (Py_ssize_t s = 0; s < k_n; s++) {
+                if (!valid[u * k_n + s]) continue;
+                long long body = index[u * k_n + s];
+                if (body < 0 || body >= b_n) {
+                    PyErr_SetString(PyExc_ValueError, "index: a body out of range");
+                    goto done;
+                }
+                memcpy(obj_pos + 3 * k, body_pos + 3 * (e * b_n + body), 3 * sizeof(double));
+                memcpy(obj_vel + 3 * k, body_vel + 3 * (e * b_n + body), 3 * sizeof(double));
+                obj_coop[k] = coop[body];
+                obj_mobile[k] = mobile[e * b_n + body];
+                k++;
+            }
+            cs_objects objects = {k, obj_pos, obj_vel, obj_coop, obj_mobile};
+            cs_result r;
+            int code = cs_filter(&self->shield, &route, (int)corridor[u], pos + 3 * u, vel + 3 * u, a_nom + 3 * u,
+                                 &objects, closed_form, &ws, &r);
+            if (code != CS_OK) {
+                raise_core(code);
+                goto done;
+            }
+            outcome[u] = (signed char)r.outcome;
+            rows[u] = r.rows;
+            sigma[u] = r.sigma;
+            total_us += r.closed_form_us;
+            if (r.outcome == CS_NOMINAL || r.outcome == CS_CLOSED_FORM || r.outcome == CS_RECOVERY)
+                memcpy(accel + 3 * u, r.accel, sizeof(r.accel));
+        }
+    }
+    out = PyFloat_FromDouble(total_us);
+done:
+    release(&b);
+    return out;
+}
+
+static PyMethodDef shield_methods[] = {
+    {"filter", (PyCFunction)shield_filter, METH_VARARGS,
+     "filter(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile, closed_form) -> "
+     "(outcome, ax, ay, az, sigma, rows, closed_form_us, problem): cs_filter; problem (g, h, soft, is_object as "
+     "bytes) for the outcomes needs_solver and closed_form_rejected, else None."},
+    {"build_problem", (PyCFunction)shield_build_problem, METH_VARARGS,
+     "build_problem(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile) -> "
+     "(g, h, soft, is_object) as bytes: cs_build_problem."},
+    {"closed_form", (PyCFunction)shield_closed_form, METH_VARARGS,
+     "closed_form(g, h, soft, a_nominal) -> (ax, ay, az, sigma) or None: cs_closed_form."},
+    {"recheck", (PyCFunction)shield_recheck, METH_VARARGS,
+     "recheck(route, corridor, pos, vel, accel, obj_pos, obj_vel, cooperative) -> bool: cs_recheck."},
+    {"state_safe", (PyCFunction)shield_state_safe, METH_VARARGS,
+     "state_safe(route, corridor, pos, vel, obj_pos, obj_vel, cooperative, mobile) -> bool: cs_state_safe."},
+    {"inside_route", (PyCFunction)shield_inside_route, METH_VARARGS,
+     "inside_route(route, corridor, points (n, 3), out (n,) bool) -> None: cs_inside_route per point."},
+    {"filter_batch", (PyCFunction)shield_filter_batch, METH_VARARGS,
+     "filter_batch(routes, n_corridors, pos, vel, accel_nominal, corridor, flying, index, valid, body_pos, "
+     "body_vel, body_cooperative, body_mobile, closed_form, accel, outcome, sigma, rows) -> closed_form_us: "
+     "cs_filter for every flying UAV (outputs written in place)."},
+    {NULL, NULL, 0, NULL}};
+
+static PyObject *shield_derived(ShieldObject *self, void *closure) {
+    (void)closure;
+    const cs_shield *s = &self->shield;
+    PyObject *normals = PyTuple_New(s->n_accel);
+    if (!normals) return NULL;
+    for (int i = 0; i < s->n_accel; i++) {
+        PyObject *row = Py_BuildValue("(ddd)", s->accel_normals[i][0], s->accel_normals[i][1], s->accel_normals[i][2]);
+        if (!row) {
+            Py_DECREF(normals);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(normals, i, row);
+    }
+    return Py_BuildValue("{s:N,s:d,s:d,s:d,s:d}", "accel_normals", normals, "accel_offset", s->accel_offset, "v_cap",
+                         s->v_cap, "kappa", s->kappa, "t_stop", s->t_stop);
+}
+
+static PyGetSetDef shield_getset[] = {
+    {"derived", (getter)shield_derived, NULL,
+     "What cs_shield_init derived: accel_normals, accel_offset (m/s^2), v_cap (m/s), kappa (1/s), t_stop (s).",
+     NULL},
+    {NULL, NULL, NULL, NULL, NULL}};
+
+static PyTypeObject ShieldType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "corridor_safe.shields._core.Shield",
+    .tp_basicsize = sizeof(ShieldObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Shield(**settings): the C shield core with its workspace; settings are the fields of cs_settings.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)shield_init,
+    .tp_dealloc = (destructor)shield_dealloc,
+    .tp_methods = shield_methods,
+    .tp_getset = shield_getset,
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_core", "The CPython binding of the C shield core.", -1,
+                                    NULL};
+
+PyMODINIT_FUNC PyInit__core(void) {
+    if (PyType_Ready(&ShieldType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (!m) return NULL;
+    if (PyModule_AddObjectRef(m, "Shield", (PyObject *)&ShieldType) < 0 ||
+        PyModule_AddIntConstant(m, "PACKED_CORRIDOR", PACKED_CORRIDOR) < 0 ||
+        PyModule_AddIntConstant(m, "NOMINAL", CS_NOMINAL) < 0 ||
+        PyModule_AddIntConstant(m, "CLOSED_FORM", CS_CLOSED_FORM) < 0 ||
+        PyModule_AddIntConstant(m, "RECOVERY", CS_RECOVERY) < 0 ||
+        PyModule_AddIntConstant(m, "NEEDS_SOLVER", CS_NEEDS_SOLVER) < 0 ||
+        PyModule_AddIntConstant(m, "CLOSED_FORM_REJECTED", CS_CLOSED_FORM_REJECTED) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -1,0 +1,1037 @@
+/* corridor_shield: the shield's rows, closed-form QP and checks (see corridor_shield.h for the contract).
+
+   The safe set and why it is invariant (dt = 1 s): the backup B(v) = -kappa v brings a UAV to rest at
+   p + T_b v, T_b = (1 - kappa dt / 2) dt / kappa, along its *stop segment* [p, p + T_b v].  The next
+   position p+ = p + v dt + a dt^2 / 2 and the next stop point p+ + T_b v+ = p + (dt + T_b) v +
+   (dt^2 / 2 + T_b dt) a are affine in a; the rows ask both to lie in a convex polyhedron inside the route
+   and, per sensed object, beyond a plane separating the relative stop segment from the object. */
+
+#include "corridor_shield.h"
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define PI 3.14159265358979323846
+#define SEGMENT_PROBES 9     /* points of the stop segment at which a torus's inner cones are probed */
+#define ROUTE_LOOKAHEAD 4    /* corridors of the inside-route test: the current one and three after it */
+
+static double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
+static double larger(double a, double b) { return a > b ? a : b; }
+
+/* ------------------------------------------------------------------ settings */
+static int bad(const char **bad_field, const char *name) {
+    if (bad_field) *bad_field = name;
+    return CS_ERR_SETTINGS;
+}
+
+/* Solve m x = 1 (m: three rows of normals) by Cramer's rule; 0 when |det| < 1e-9. */
+static int solve_ones(double m[3][3], double x[3]) {
+    double c0 = m[1][1] * m[2][2] - m[1][2] * m[2][1];
+    double c1 = m[1][2] * m[2][0] - m[1][0] * m[2][2];
+    double c2 = m[1][0] * m[2][1] - m[1][1] * m[2][0];
+    double det = m[0][0] * c0 + m[0][1] * c1 + m[0][2] * c2;
+    if (fabs(det) < 1e-9) return 0;
+    double cols[3][3];
+    for (int j = 0; j < 3; j++) {
+        memcpy(cols, m, sizeof(cols));
+        for (int i = 0; i < 3; i++) cols[i][j] = 1.0;
+        double d = cols[0][0] * (cols[1][1] * cols[2][2] - cols[1][2] * cols[2][1]) -
+                   cols[0][1] * (cols[1][0] * cols[2][2] - cols[1][2] * cols[2][0]) +
+                   cols[0][2] * (cols[1][0] * cols[2][1] - cols[1][1] * cols[2][0]);
+        x[j] = d / det;
+    }
+    return 1;
+}
+
+/* Unit normals of {x : N x <= 1} inside the unit ball's cube directions (14: faces and corners, 26: faces,
+   edges and corners), in itertools.product((-1, 0, 1), repeat=3) order, and the polytope's circumradius. */
+static double ball_polytope(int faces, double normals[26][3], int *count) {
+    int n = 0;
+    for (int a = -1; a <= 1; a++)
+        for (int b = -1; b <= 1; b++)
+            for (int c = -1; c <= 1; c++) {
+                int nonzero = (a != 0) + (b != 0) + (c != 0);
+                if (nonzero == 0 || (faces == 14 && nonzero == 2)) continue;
+                double len = sqrt((double)(a * a + b * b + c * c));
+                normals[n][0] = a / len;
+                normals[n][1] = b / len;
+                normals[n][2] = c / len;
+                n++;
+            }
+    *count = n;
+    double circum = 0.0;
+    for (int i = 0; i < n; i++)
+        for (int j = i + 1; j < n; j++)
+            for (int k = j + 1; k < n; k++) {
+                double m[3][3], x[3];
+                memcpy(m[0], normals[i], sizeof(m[0]));
+                memcpy(m[1], normals[j], sizeof(m[1]));
+                memcpy(m[2], normals[k], sizeof(m[2]));
+                if (!solve_ones(m, x)) continue;
+                int inside = 1;
+                for (int r = 0; r < n && inside; r++) inside = dot(normals[r], x) <= 1.0 + 1e-9;
+                if (inside) circum = larger(circum, sqrt(dot(x, x)));
+            }
+    return circum;
+}
+
+int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_field) {
+    if (!shield || !s) return CS_ERR_ARGUMENT;
+    if (!(s->dt > 0.0 && isfinite(s->dt))) return bad(bad_field, "dt");
+    if (!(s->a_max > 0.0 && isfinite(s->a_max))) return bad(bad_field, "a_max");
+    if (!(s->v_max > 0.0 && isfinite(s->v_max))) return bad(bad_field, "v_max");
+    if (!(s->collision_distance > 0.0 && isfinite(s->collision_distance))) return bad(bad_field, "collision_distance");
+    if (!(s->sensing_radius > 0.0 && isfinite(s->sensing_radius))) return bad(bad_field, "sensing_radius");
+    if (!(s->tube_radius > 0.0 && isfinite(s->tube_radius))) return bad(bad_field, "tube_radius");
+    if (!(s->wall_margin >= 0.0 && s->wall_margin < s->tube_radius)) return bad(bad_field, "wall_margin");
+    if (!(s->collision_margin >= 0.0 && isfinite(s->collision_margin))) return bad(bad_field, "collision_margin");
+    if (s->sensing_guarantee != 0 && s->sensing_guarantee != 1) return bad(bad_field, "sensing_guarantee");
+    if (!(s->sensing_margin >= 0.0 && isfinite(s->sensing_margin))) return bad(bad_field, "sensing_margin");
+    if (s->accel_faces != 14 && s->accel_faces != 26) return bad(bad_field, "accel_faces");
+    if (s->tube_facets < 3) return bad(bad_field, "tube_facets");
+    if (!(s->ring_facet_deg > 0.0 && s->ring_facet_deg < 90.0)) return bad(bad_field, "ring_facet_deg");
+    if (!(s->slack_weight > 0.0 && isfinite(s->slack_weight))) return bad(bad_field, "slack_weight");
+    if (!(s->accept_tol >= 0.0 && isfinite(s->accept_tol))) return bad(bad_field, "accept_tol");
+    if (!(s->geometry_tol >= 0.0 && isfinite(s->geometry_tol))) return bad(bad_field, "geometry_tol");
+    if (s->max_candidate_rows < 1) return bad(bad_field, "max_candidate_rows");
+    if (s->initial_pool_rows < 1) return bad(bad_field, "initial_pool_rows");
+    if (s->search_steps < 0) return bad(bad_field, "search_steps");
+    if (!(s->closed_form_tol >= 0.0 && isfinite(s->closed_form_tol))) return bad(bad_field, "closed_form_tol");
+    if (s->in_step_samples < 2) return bad(bad_field, "in_step_samples");
+    memset(shield, 0, sizeof(*shield));
+    shield->settings = *s;
+    double circum = ball_polytope(s->accel_faces, shield->accel_normals, &shield->n_accel);
+    double h_a = s->a_max / circum;
+    double d = s->collision_distance + s->collision_margin, v_cap = s->v_max;
+    if (s->sensing_guarantee) {
+        /* An object unsensed now is farther than R_s; after one step the UAV has moved up to
+           v_cap dt + a_max dt^2 / 2 and its new stop segment reaches T_b v_cap beyond that, so
+           (dt + T_b) v_cap <= R_s - margin - D - a_max dt^2 / 2 keeps it >= D from the new segment.
+           With kappa = h_a / v_cap, T_b = v_cap / h_a - dt / 2:  v_cap^2 / h_a + v_cap dt / 2 = reach. */
+        double reach = s->sensing_radius - s->sensing_margin - d - 0.5 * s->a_max * s->dt * s->dt;
+        if (!(reach > 0.0)) return bad(bad_field, "sensing_margin");
+        double half = 0.5 * s->dt;
+        double guaranteed = 0.5 * h_a * (-half + sqrt(half * half + 4.0 * reach / h_a));
+        v_cap = s->v_max < guaranteed ? s->v_max : guaranteed;
+    }
+    double kappa = h_a / v_cap; /* the strongest linear braking the polytope admits at v_cap */
+    shield->accel_offset = h_a;
+    shield->v_cap = v_cap;
+    shield->kappa = kappa;
+    shield->t_stop = (1.0 - 0.5 * kappa * s->dt) * s->dt / (kappa * s->dt);
+    shield->row_distance = d;
+    shield->tube_inner_radius = s->tube_radius - s->wall_margin;
+    for (int i = 0; i < s->tube_facets; i++) { /* the signs build_shape tests, facet by facet */
+        double radial = cos(2.0 * PI * (i + 0.5) / s->tube_facets);
+        shield->n_outer_facets += radial > 0.0;
+        shield->n_inner_facets += radial < 0.0;
+    }
+    return CS_OK;
+}
+
+/* ------------------------------------------------------------------ route */
+static int corridor_ok(const cs_corridor *c) {
+    for (int j = 0; j < 3; j++)
+        if (!isfinite(c->origin[j]) || !isfinite(c->end_center[j])) return 0;
+    for (int j = 0; j < 9; j++)
+        if (!isfinite(c->rotation[j])) return 0;
+    if (!(c->tube_radius > 0.0 && isfinite(c->tube_radius))) return 0;
+    if (c->kind == CS_CYLINDER) return c->length > 0.0 && isfinite(c->length);
+    if (c->kind == CS_TORUS)
+        return c->angle > 0.0 && c->angle <= 2.0 * PI && c->major_radius > c->tube_radius && isfinite(c->major_radius);
+    return 0;
+}
+
+int cs_route_check(const cs_route *route) {
+    if (!route || !route->corridors || route->n_corridors < 1) return CS_ERR_ROUTE;
+    for (int k = 0; k < route->n_corridors; k++)
+        if (!corridor_ok(&route->corridors[k])) return CS_ERR_ROUTE;
+    return CS_OK;
+}
+
+/* Local coordinates rotation^T (p - origin). */
+static void to_local(const cs_corridor *c, const double *p, double local[3]) {
+    double d0 = p[0] - c->origin[0], d1 = p[1] - c->origin[1], d2 = p[2] - c->origin[2];
+    const double *r = c->rotation;
+    local[0] = r[0] * d0 + r[3] * d1 + r[6] * d2;
+    local[1] = r[1] * d0 + r[4] * d1 + r[7] * d2;
+    local[2] = r[2] * d0 + r[5] * d1 + r[8] * d2;
+}
+
+/* rotation v: a local vector in global coordinates. */
+static void to_global(const cs_corridor *c, const double *v, double out[3]) {
+    const double *r = c->rotation;
+    for (int i = 0; i < 3; i++) out[i] = r[3 * i] * v[0] + r[3 * i + 1] * v[1] + r[3 * i + 2] * v[2];
+}
+
+/* Polar angle from a torus's start plane (rad), wrapped to [mu/2 - pi, mu/2 + pi). */
+static double torus_polar(double x, double y, double mu) {
+    double alpha0 = 0.5 * PI - mu;
+    double m = fmod(atan2(y, x) - alpha0 - 0.5 * mu + PI, 2.0 * PI);
+    if (m < 0.0) m += 2.0 * PI;
+    return m - PI + 0.5 * mu;
+}
+
+void cs_span_and_wall(const cs_corridor *c, const double point[3], double *progress, double *span, double *wall) {
+    double q[3];
+    to_local(c, point, q);
+    double rho = hypot(q[0], q[1]), centre;
+    if (c->kind == CS_TORUS) {
+        *progress = c->major_radius * torus_polar(q[0], q[1], c->angle);
+        *span = c->major_radius * c->angle;
+        centre = hypot(rho - c->major_radius, q[2]);
+    } else {
+        *progress = q[2] + 0.5 * c->length;
+        *span = c->length;
+        centre = rho;
+    }
+    *wall = c->tube_radius - centre;
+}
+
+int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor, const double p[3]) {
+    double tol = shield->settings.geometry_tol;
+    int last = route->n_corridors - 1;
+    int stop = corridor + ROUTE_LOOKAHEAD - 1 < last ? corridor + ROUTE_LOOKAHEAD - 1 : last;
+    for (int k = corridor; k <= stop; k++) {
+        double progress, span, wall;
+        cs_span_and_wall(&route->corridors[k], p, &progress, &span, &wall);
+        if (wall >= -tol && progress >= -tol && progress <= span + tol) return 1;
+    }
+    if (corridor + ROUTE_LOOKAHEAD - 1 >= last) { /* arrived: past the final end plane, in the tube's extension */
+        const cs_corridor *c = &route->corridors[last];
+        double end_t[3], rel[3] = {p[0] - c->end_center[0], p[1] - c->end_center[1], p[2] - c->end_center[2]};
+        if (c->kind == CS_TORUS) {
+            end_t[0] = -c->rotation[0]; end_t[1] = -c->rotation[3]; end_t[2] = -c->rotation[6];
+        } else {
+            end_t[0] = c->rotation[2]; end_t[1] = c->rotation[5]; end_t[2] = c->rotation[8];
+        }
+        double along = dot(rel, end_t);
+        double lat[3] = {rel[0] - along * end_t[0], rel[1] - along * end_t[1], rel[2] - along * end_t[2]};
+        if (along > 0.0 && sqrt(dot(lat, lat)) <= c->tube_radius) return 1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ workspace */
+/* The constant part of one corridor's rows (global frame): wall planes wall_g . q <= wall_h (a cylinder's
+   inscribed tube polygon; a torus's outer half over angular facets), a torus's inner cones
+   rho < cone_c0 + cone_k z about its ring axis, and the straight tube continuing a torus beyond its end. */
+typedef struct {
+    const cs_corridor *corridor;
+    double stretch; /* arc length per distance on the inner side of a torus (1 for a cylinder) */
+    double start_center[3], start_tangent[3];
+    int n_wall, n_cone, n_straight;
+    double *wall_g, *wall_h, *cone_c0, *cone_k, *straight_g, *straight_h;
+} shape;
+
+typedef struct {
+    unsigned char *next, *end;
+} arena;
+
+static void *take(arena *a, size_t bytes) {
+    bytes = (bytes + 7u) & ~(size_t)7u;
+    if ((size_t)(a->end - a->next) < bytes) return NULL;
+    void *p = a->next;
+    a->next += bytes;
+    return p;
+}
+
+static arena arena_of(cs_workspace *ws) {
+    arena a;
+    uintptr_t start = ((uintptr_t)ws->memory + 7u) & ~(uintptr_t)7u;
+    a.next = (unsigned char *)start;
+    a.end = (unsigned char *)ws->memory + ws->bytes;
+    if (a.next > a.end) a.next = a.end;
+    return a;
+}
+
+/* Facet counts of one corridor's shape. */
+typedef struct {
+    int n_wall, n_cone, n_straight, n_outer;
+} shape_counts;
+
+static int angular_facets(const cs_shield *shield, double angle) {
+    double psi = shield->settings.ring_facet_deg * PI / 180.0;
+    int n = (int)ceil(angle / (2.0 * psi));
+    return n < 1 ? 1 : n;
+}
+
+static shape_counts counts_of(const cs_shield *shield, const cs_corridor *c) {
+    shape_counts n;
+    int nf = shield->settings.tube_facets;
+    if (c->kind == CS_TORUS) {
+        n.n_outer = shield->n_outer_facets;
+        n.n_wall = (angular_facets(shield, c->angle) + 1) * shield->n_outer_facets;
+        n.n_cone = shield->n_inner_facets;
+        n.n_straight = nf;
+    } else {
+        n.n_outer = 0;
+        n.n_wall = nf;
+        n.n_cone = 0;
+        n.n_straight = 0;
+    }
+    return n;
+}
+
+static size_t doubles(size_t n) { return ((n * sizeof(double)) + 7u) & ~(size_t)7u; }
+static size_t bytes_of(size_t n) { return (n + 7u) & ~(size_t)7u; }
+
+/* Workspace of the closed form over n rows (the sigma row included in n). */
+static int pool_capacity(const cs_settings *s) {
+    int a = s->initial_pool_rows + 1, b = s->max_candidate_rows;
+    return (a > b ? a : b) + 1;
+}
+
+static size_t closed_form_bytes(const cs_shield *shield, size_t n) {
+    size_t pool = (size_t)pool_capacity(&shield->settings);
+    /* A, W (4 each), excess, row_worst, cross (pool), order, pool */
+    return 2 * doubles(4 * n) + 2 * doubles(n) + doubles(pool * n) + bytes_of(n * sizeof(int)) +
+           bytes_of(pool * sizeof(int)) + 64;
+}
+
+/* Rows, before pruning, of the whole route (an upper bound for any corridor and stop segment). */
+static size_t raw_rows(const cs_shield *shield, const cs_route *route, int n_objects, size_t *shape_doubles) {
+    size_t rows = 2 + (size_t)route->n_corridors + 2 * (size_t)n_objects, straight = 0, store = 0;
+    for (int k = 0; k < route->n_corridors; k++) {
+        shape_counts n = counts_of(shield, &route->corridors[k]);
+        rows += 2 * (size_t)(n.n_wall + n.n_cone);
+        if ((size_t)n.n_straight > straight) straight = n.n_straight;
+        store += 4 * (size_t)(n.n_wall + n.n_straight) + 2 * (size_t)n.n_cone;
+    }
+    if (shape_doubles) *shape_doubles = store;
+    return rows + 2 * straight;
+}
+
+size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int max_objects) {
+    if (!shield || cs_route_check(route) != CS_OK || max_objects < 0) return 0;
+    size_t store, raw = raw_rows(shield, route, max_objects, &store);
+    size_t rows = raw + (size_t)shield->n_accel + 1;
+    /* per corridor: its shape record, a stop-only flag, and six arrays each rounded up by one entry */
+    size_t shapes = (size_t)route->n_corridors * (sizeof(shape) + 8 + 8 * sizeof(double)) + doubles(store);
+    return shapes + doubles(4 * raw) + 2 * bytes_of(raw) + doubles(4 * rows) + 2 * bytes_of(rows) +
+           closed_form_bytes(shield, rows + 1) + 256;
+}
+
+/* ------------------------------------------------------------------ corridor shapes */
+
+
+/* Planes of the polygon inscribed in the tube of radius r_in along axis columns (ax, ay) through centre. */
+static void tube_planes(const cs_shield *shield, const double *ax, const double *ay, const double *centre,
+                        double *g, double *h) {
+    int nf = shield->settings.tube_facets;
+    double bound = shield->tube_inner_radius * cos(PI / nf);
+    for (int i = 0; i < nf; i++) {
+        double ang = 2.0 * PI * (i + 0.5) / nf, ca = cos(ang), sa = sin(ang);
+        double *gi = g + 3 * i;
+        for (int j = 0; j < 3; j++) gi[j] = ca * ax[j] + sa * ay[j];
+        h[i] = bound + dot(gi, centre);
+    }
+}
+
+static int build_shape(const cs_shield *shield, const cs_corridor *c, arena *a, shape *s) {
+    shape_counts n = counts_of(shield, c);
+    s->corridor = c;
+    s->n_wall = n.n_wall;
+    s->n_cone = n.n_cone;
+    s->n_straight = n.n_straight;
+    s->wall_g = take(a, sizeof(double) * 3 * (size_t)n.n_wall);
+    s->wall_h = take(a, sizeof(double) * (size_t)n.n_wall);
+    s->cone_c0 = take(a, sizeof(double) * (size_t)(n.n_cone + 1));
+    s->cone_k = take(a, sizeof(double) * (size_t)(n.n_cone + 1));
+    s->straight_g = take(a, sizeof(double) * 3 * (size_t)(n.n_straight + 1));
+    s->straight_h = take(a, sizeof(double) * (size_t)(n.n_straight + 1));
+    if (!s->wall_g || !s->wall_h || !s->cone_c0 || !s->cone_k || !s->straight_g || !s->straight_h)
+        return CS_ERR_WORKSPACE;
+    const double *r = c->rotation;
+    double ex[3] = {r[0], r[3], r[6]}, ey[3] = {r[1], r[4], r[7]}, ez[3] = {r[2], r[5], r[8]};
+    if (c->kind != CS_TORUS) {
+        tube_planes(shield, ex, ey, c->origin, s->wall_g, s->wall_h);
+        s->stretch = 1.0;
+        for (int j = 0; j < 3; j++) {
+            s->start_center[j] = c->origin[j] - 0.5 * c->length * ez[j];
+            s->start_tangent[j] = ez[j];
+        }
+        return CS_OK;
+    }
+    int nf = shield->settings.tube_facets;
+    double b = shield->tube_inner_radius * cos(PI / nf), big_r = c->major_radius, angle = c->angle;
+    double psi = shield->settings.ring_facet_deg * PI / 180.0, a0 = 0.5 * PI - angle;
+    int n_ang = angular_facets(shield, angle);
+    /* Outer half: al (w . (q - origin) / cos(psi) - R) + be ez . (q - origin) <= b over angular facets w
+       at most 2 psi apart, both ends included (numpy.linspace's spacing). */
+    double step = angle / n_ang;
+    int row = 0;
+    for (int wi = 0; wi <= n_ang; wi++) {
+        double phi = a0 + (wi == n_ang ? angle : wi * step), cp = cos(phi), sp = sin(phi);
+        double w[3] = {cp * ex[0] + sp * ey[0], cp * ex[1] + sp * ey[1], cp * ex[2] + sp * ey[2]};
+        for (int i = 0; i < nf; i++) {
+            double theta = 2.0 * PI * (i + 0.5) / nf, al = cos(theta), be = sin(theta);
+            if (!(al > 0.0)) continue;
+            double *g = s->wall_g + 3 * row;
+            for (int j = 0; j < 3; j++) g[j] = al / cos(psi) * w[j] + be * ez[j];
+            s->wall_h[row] = (b + al * big_r) + dot(g, c->origin);
+            row++;
+        }
+    }
+    /* Inner half: cones rho < c0 + k z about the ring axis. */
+    int cone = 0;
+    for (int i = 0; i < nf; i++) {
+        double theta = 2.0 * PI * (i + 0.5) / nf, al = cos(theta), be = sin(theta);
+        if (!(al < 0.0)) continue;
+        s->cone_c0[cone] = big_r - b / fabs(al);
+        s->cone_k[cone] = be / fabs(al);
+        cone++;
+    }
+    /* The straight tube beyond the end plane: frame (radial ey, ring axis ez, end tangent -ex). */
+    tube_planes(shield, ey, ez, c->end_center, s->straight_g, s->straight_h);
+    s->stretch = big_r / (big_r - c->tube_radius);
+    double start_local[3] = {big_r * cos(a0), big_r * sin(a0), 0.0}, tangent_local[3] = {-sin(a0), cos(a0), 0.0};
+    to_global(c, start_local, s->start_center);
+    for (int j = 0; j < 3; j++) s->start_center[j] += c->origin[j];
+    to_global(c, tangent_local, s->start_tangent);
+    return CS_OK;
+}
+
+/* ------------------------------------------------------------------ rows */
+typedef struct {
+    double *g, *h;
+    unsigned char *soft, *object;
+    int n;
+} rows;
+
+static void add_row(rows *r, double g0, double g1, double g2, double h, unsigned char soft, unsigned char object) {
+    double *g = r->g + 3 * r->n;
+    g[0] = g0;
+    g[1] = g1;
+    g[2] = g2;
+    r->h[r->n] = h;
+    r->soft[r->n] = soft;
+    r->object[r->n] = object;
+    r->n++;
+}
+
+/* Planes (g, h) held by the point q0 + c a:  (c g) . a <= h - g . q0. */
+static void add_planes(rows *r, const double *g, const double *h, int n, const double *q0, double c) {
+    for (int i = 0; i < n; i++) {
+        const double *gi = g + 3 * i;
+        add_row(r, c * gi[0], c * gi[1], c * gi[2], h[i] - dot(gi, q0), 0, 0);
+    }
+}
+
+/* Rows keeping the points q0 + c a out of a torus's inner cones: each cone's tangent plane along the
+   meridian of the current stop segment [seg0, seg1] closest to it (a plane that never admits a point of
+   the cone, wherever it is taken). */
+static void torus_inner_rows(rows *r, const shape *s, double q0[2][3], const double c[2], const double *seg0,
+                             const double *seg1) {
+    const cs_corridor *cor = s->corridor;
+    const double *rot = cor->rotation;
+    double ex[3] = {rot[0], rot[3], rot[6]}, ey[3] = {rot[1], rot[4], rot[7]}, ez[3] = {rot[2], rot[5], rot[8]};
+    double sx[SEGMENT_PROBES], sy[SEGMENT_PROBES], sz[SEGMENT_PROBES], rho[SEGMENT_PROBES];
+    for (int i = 0; i < SEGMENT_PROBES; i++) {
+        double f = (double)i / (SEGMENT_PROBES - 1), q[3];
+        for (int j = 0; j < 3; j++) q[j] = seg0[j] + f * (seg1[j] - seg0[j]) - cor->origin[j];
+        sx[i] = dot(ex, q);
+        sy[i] = dot(ey, q);
+        sz[i] = dot(ez, q);
+        rho[i] = hypot(sx[i], sy[i]);
+    }
+    for (int p = 0; p < 2; p++) {
+        double rel[3] = {q0[p][0] - cor->origin[0], q0[p][1] - cor->origin[1], q0[p][2] - cor->origin[2]};
+        for (int f = 0; f < s->n_cone; f++) {
+            int best = 0;
+            double k = s->cone_k[f], low = rho[0] - k * sz[0];
+            for (int i = 1; i < SEGMENT_PROBES; i++) {
+                double v = rho[i] - k * sz[i];
+                if (v < low) {
+                    low = v;
+                    best = i;
+                }
+            }
+            double scale = rho[best] > 1e-9 ? rho[best] : 1e-9, normal[3];
+            for (int j = 0; j < 3; j++) normal[j] = (sx[best] * ex[j] + sy[best] * ey[j]) / scale - k * ez[j];
+            add_row(r, -c[p] * normal[0], -c[p] * normal[1], -c[p] * normal[2], dot(rel, normal) - s->cone_c0[f], 0, 0);
+        }
+    }
+}
+
+/* Rows keeping the next position and next stop point inside the route: the intersection of the convex
+   sets of every corridor the next stop segment may reach (a cylinder: its infinite tube; a torus: its
+   outer facets and inner cones), and the current corridor's start plane.  A corridor entered from a torus
+   bounds the next stop point only with its walls: the next stop segment lies in the torus's set, so it
+   crosses the junction plane inside the end disc of radius r_in and runs from there to the stop point
+   (into a cylinder both ends lie in the straight tube of radius r_in, convex; into a torus inside the
+   ring's outer surface at r_in, also convex, and the inner cone rows, linear and held at both ends, hold
+   along the segment).  Past the final end plane the set continues as the straight tube there.  Near a
+   junction the next velocity may not point back across it (t_j . v+ >= 0). */
+static int corridor_rows(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                         const double *vel, arena *a, rows *r) {
+    const cs_settings *st = &shield->settings;
+    double dt = st->dt, t_stop = shield->t_stop;
+    double c[2] = {0.5 * dt * dt, 0.5 * dt * dt + t_stop * dt};
+    double q0[2][3], seg1[3];
+    for (int j = 0; j < 3; j++) {
+        q0[0][j] = pos[j] + vel[j] * dt;
+        q0[1][j] = pos[j] + vel[j] * (dt + t_stop);
+        seg1[j] = pos[j] + t_stop * vel[j];
+    }
+    double dilation = c[1] * st->a_max; /* how far one step can move the stop point */
+    int n_left = route->n_corridors - corridor;
+    shape *sh = take(a, sizeof(shape) * (size_t)n_left);
+    unsigned char *stop_only = take(a, (size_t)n_left);
+    if (!sh || !stop_only) return CS_ERR_WORKSPACE;
+    int spanned = 0, beyond_last = 0;
+    for (;;) {
+        int err = build_shape(shield, &route->corridors[corridor + spanned], a, &sh[spanned]);
+        if (err != CS_OK) return err;
+        spanned++;
+        const shape *s = &sh[spanned - 1];
+        double p0, p1, span, wall;
+        cs_span_and_wall(s->corridor, pos, &p0, &span, &wall);
+        cs_span_and_wall(s->corridor, seg1, &p1, &span, &wall);
+        /* Arc length grows faster than distance on the inner side of a torus: scale the dilation. */
+        if (larger(p0, p1) + dilation * s->stretch <= span) break;
+        if (spanned == n_left) {
+            beyond_last = 1;
+            break;
+        }
+    }
+    stop_only[0] = 0;
+    for (int k = 1; k < spanned; k++) stop_only[k] = sh[k - 1].corridor->kind == CS_TORUS && !stop_only[k - 1];
+    int straight = beyond_last && sh[spanned - 1].corridor->kind == CS_TORUS;
+    for (int p = 0; p < 2; p++) {
+        for (int k = 0; k < spanned; k++)
+            if (p == 1 || !stop_only[k]) add_planes(r, sh[k].wall_g, sh[k].wall_h, sh[k].n_wall, q0[p], c[p]);
+        if (straight) {
+            const shape *s = &sh[spanned - 1];
+            add_planes(r, s->straight_g, s->straight_h, s->n_straight, q0[p], c[p]);
+        }
+    }
+    for (int k = 0; k < spanned; k++)
+        if (sh[k].corridor->kind == CS_TORUS) torus_inner_rows(r, &sh[k], q0, c, pos, seg1);
+    const double *t = sh[0].start_tangent; /* start plane of the current corridor: t . (q - start) >= 0 */
+    for (int p = 0; p < 2; p++) {
+        double rel[3] = {q0[p][0] - sh[0].start_center[0], q0[p][1] - sh[0].start_center[1],
+                         q0[p][2] - sh[0].start_center[2]};
+        add_row(r, -c[p] * t[0], -c[p] * t[1], -c[p] * t[2], dot(rel, t), 0, 0);
+    }
+    for (int k = 1; k < spanned; k++) {
+        const double *tk = sh[k].start_tangent;
+        add_row(r, -dt * tk[0], -dt * tk[1], -dt * tk[2], dot(tk, vel), 0, 0);
+    }
+    return CS_OK;
+}
+
+/* Closest point to the origin of the segment [start, start + w]. */
+static void closest_to_origin(const double *start, const double *w, double out[3]) {
+    double ww = dot(w, w), t = clip(-dot(start, w) / (ww > 1e-300 ? ww : 1e-300), 0.0, 1.0);
+    for (int j = 0; j < 3; j++) out[j] = start[j] + t * w[j];
+}
+
+/* Rows for sensed objects: first every object's next-position row, then its next-stop-point rows.  The
+   separating plane comes from the closest point n of the relative stop segment to the object (the same
+   for both UAVs of a cooperative pair); objects are assumed to follow: cooperative UAVs their own linear
+   braking, static objects nothing, mobile objects their constant velocity (soft rows).  The UAV's
+   deviation delta = a + kappa v covers ``share`` of the remaining margin (1/2 for a cooperative pair):
+   -c n . a <= share (n . q - D) + c kappa n . v, q = rel_p + rel_v t - c kappa w (w: the UAV's own velocity
+   for a mobile object, else rel_v). */
+static void object_rows(const cs_shield *shield, const double *pos, const double *vel, const cs_objects *o, rows *r) {
+    double dt = shield->settings.dt, t_stop = shield->t_stop, kappa = shield->kappa, d = shield->row_distance;
+    double c[2] = {0.5 * dt * dt, 0.5 * dt * dt + t_stop * dt}, t[2] = {dt, dt + t_stop};
+    for (int p = 0; p < 2; p++) {
+        for (int i = 0; i < o->count; i++) {
+            const double *op = o->pos + 3 * i, *ov = o->vel + 3 * i;
+            int mobile = o->mobile[i] != 0, coop = o->cooperative[i] != 0;
+            double follow = (mobile || coop) ? 1.0 : 0.0, share = coop ? 0.5 : 1.0;
+            double rp[3], rv[3], w[3], n[3], closest[3];
+            for (int j = 0; j < 3; j++) {
+                rp[j] = pos[j] - op[j];
+                rv[j] = vel[j] - ov[j] * follow;
+            }
+            for (int j = 0; j < 3; j++) w[j] = (rp[j] + t_stop * rv[j]) - rp[j];
+            closest_to_origin(rp, w, closest);
+            double dist = sqrt(dot(closest, closest));
+            if (dist <= 1e-9) { /* the segment passes through the object: away from it, else a fixed direction */
+                double gap = sqrt(dot(rp, rp));
+                if (gap > 1e-9) {
+                    for (int j = 0; j < 3; j++) n[j] = rp[j] / gap;
+                } else {
+                    n[0] = 1.0;
+                    n[1] = 0.0;
+                    n[2] = 0.0;
+                }
+            } else {
+                for (int j = 0; j < 3; j++) n[j] = closest[j] / dist;
+            }
+            double n_rel_v = dot(n, rv), n_vel = dot(n, vel), n_w = mobile ? n_vel : n_rel_v;
+            double h = share * (dot(n, rp) + t[p] * n_rel_v - c[p] * kappa * n_w - d) + c[p] * kappa * n_vel;
+            add_row(r, -c[p] * n[0], -c[p] * n[1], -c[p] * n[2], h, (unsigned char)mobile, 1);
+        }
+    }
+}
+
+static int objects_ok(const cs_objects *o) {
+    if (!o) return 1;
+    if (o->count < 0) return 0;
+    return o->count == 0 || (o->pos && o->vel && o->cooperative && o->mobile);
+}
+
+static int build_problem(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                         const double *vel, const double *a_nom, const cs_objects *objects, arena *a,
+                         cs_problem *problem) {
+    const cs_settings *st = &shield->settings;
+    int n_obj = objects ? objects->count : 0;
+    size_t cap = raw_rows(shield, route, n_obj, NULL);
+    rows raw = {take(a, sizeof(double) * 3 * cap), take(a, sizeof(double) * cap), take(a, cap), take(a, cap), 0};
+    if (!raw.g || !raw.h || !raw.soft || !raw.object) return CS_ERR_WORKSPACE;
+    arena shapes = *a; /* shapes are scratch: their memory is reused below */
+    int err = corridor_rows(shield, route, corridor, pos, vel, &shapes, &raw);
+    if (err != CS_OK) return err;
+    if (n_obj) object_rows(shield, pos, vel, objects, &raw);
+    size_t n_max = (size_t)raw.n + (size_t)shield->n_accel + 1;
+    problem->g = take(a, sizeof(double) * 3 * n_max);
+    problem->h = take(a, sizeof(double) * n_max);
+    problem->soft = take(a, n_max);
+    problem->is_object = take(a, n_max);
+    if (!problem->g || !problem->h || !problem->soft || !problem->is_object) return CS_ERR_WORKSPACE;
+    /* Rows are tightened by twice the acceptance tolerance, so a solution accepted within it still
+       satisfies the untightened rows exactly.  The input bounds first: the acceleration polytope's unit
+       rows and the speed row. */
+    double dt = st->dt, a_max = st->a_max, tight = 2.0 * st->accept_tol;
+    int n = 0;
+    for (int i = 0; i < shield->n_accel; i++, n++) {
+        memcpy(problem->g + 3 * n, shield->accel_normals[i], 3 * sizeof(double));
+        problem->h[n] = shield->accel_offset - tight;
+        problem->soft[n] = problem->is_object[n] = 0;
+    }
+    /* Speed: v_hat . v+ <= sqrt(v_cap^2 - a_max^2) bounds |v+| by v_cap for every |a| <= a_max; redundant
+       where |v| + a_max dt <= v_cap.  Above v_cap the row asks for a deceleration of half the guaranteed
+       authority instead, which keeps it feasible and leaves room to steer. */
+    double speed = sqrt(dot(vel, vel));
+    if (speed + a_max * dt > shield->v_cap) {
+        double v_cap = shield->v_cap;
+        double bound = larger(sqrt(v_cap * v_cap - a_max * a_max) - speed, -0.5 * shield->accel_offset * dt);
+        for (int j = 0; j < 3; j++) problem->g[3 * n + j] = vel[j] / speed * dt / dt;
+        problem->h[n] = bound / dt - tight;
+        problem->soft[n] = problem->is_object[n] = 0;
+        n++;
+    }
+    /* Unit rows: residuals and tolerances in m/s^2.  A row no |a| <= a_max can violate is dropped. */
+    for (int i = 0; i < raw.n; i++) {
+        const double *g = raw.g + 3 * i;
+        double norm = sqrt(dot(g, g));
+        if (!(norm * a_max > raw.h[i])) continue;
+        double inv = 1.0 / norm;
+        for (int j = 0; j < 3; j++) problem->g[3 * n + j] = g[j] * inv;
+        problem->h[n] = raw.h[i] * inv - tight;
+        problem->soft[n] = raw.soft[i];
+        problem->is_object[n] = raw.object[i];
+        n++;
+    }
+    problem->n_rows = n;
+    memcpy(problem->a_nominal, a_nom, sizeof(problem->a_nominal));
+    problem->slack_weight = st->slack_weight;
+    return CS_OK;
+}
+
+static int check_call(const cs_shield *shield, const cs_route *route, int corridor, const cs_objects *objects) {
+    if (!shield || !route || !route->corridors) return CS_ERR_ARGUMENT;
+    if (corridor < 0 || corridor >= route->n_corridors) return CS_ERR_ROUTE;
+    if (!objects_ok(objects)) return CS_ERR_ARGUMENT;
+    return CS_OK;
+}
+
+int cs_build_problem(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                     const double vel[3], const double accel_nominal[3], const cs_objects *objects,
+                     cs_workspace *ws, cs_problem *problem) {
+    int err = check_call(shield, route, corridor, objects);
+    if (err != CS_OK) return err;
+    if (!ws || !problem || !pos || !vel || !accel_nominal) return CS_ERR_ARGUMENT;
+    arena a = arena_of(ws);
+    return build_problem(shield, route, corridor, pos, vel, accel_nominal, objects, &a, problem);
+}
+
+double cs_violation(const cs_problem *problem, const double a[3], double sigma) {
+    double worst = -INFINITY;
+    for (int i = 0; i < problem->n_rows; i++) {
+        double lhs = dot(problem->g + 3 * i, a) - (problem->soft[i] ? sigma : 0.0);
+        double v = lhs - problem->h[i];
+        if (v > worst) worst = v;
+    }
+    return worst;
+}
+
+/* ------------------------------------------------------------------ closed form
+   Over x = (a, sigma) the rows are A x <= b (soft rows carry -sigma, and -sigma <= 0 is one more row;
+   without soft rows sigma stays 0) and the objective is (x - x0)' W (x - x0), x0 = (a_nom, 0),
+   W = diag(1, 1, 1, w).  For a set S of rows taken as equalities the minimiser is x = x0 - W^-1 A_S' mu
+   with (A_S W^-1 A_S') mu = A_S x0 - b_S.  If mu >= 0 and x satisfies every row, x is a KKT point of the
+   full problem, hence its unique optimum: the check proves the answer, however S was guessed.  Sets of 1,
+   2, 3 rows are tried in turn, drawn from the initial_pool_rows rows the nominal violates most and, for
+   larger sets, the rows the previous size's candidates violate (at most max_candidate_rows in all).  Then,
+   for at most search_steps steps, a local search: the row that the best dual-feasible candidate so far
+   (the least violating) violates most joins its set, and the subsets of that union which keep the new row
+   are tried. */
+typedef struct {
+    int n, pool_cap;       /* rows of A (the sigma row included), columns of cross */
+    const double *A, *W;   /* (n, 4): rows, rows of A W^-1 */
+    const double *ex;      /* A x0 - b */
+    double *cross;         /* (n, pool_cap): a_r . W^-1 a_q for the rows q of the current pool */
+} cf_state;
+
+typedef struct {
+    double worst, mu[3];
+    int set[3], k, top;
+} candidate;
+
+static void fill_cross(cf_state *cf, const int *pool, int np_) {
+    for (int r = 0; r < cf->n; r++) {
+        const double *a = cf->A + 4 * r;
+        for (int q = 0; q < np_; q++) {
+            const double *w = cf->W + 4 * pool[q];
+            cf->cross[(size_t)r * cf->pool_cap + q] = a[0] * w[0] + a[1] * w[1] + a[2] * w[2] + a[3] * w[3];
+        }
+    }
+}
+
+/* Multipliers of the set of pool positions s[0..k) by the explicit inverse of the symmetric Gram block;
+   0 when it is singular (determinant <= 1e-9; the Gram rows are about unit). */
+static int multipliers(const cf_state *cf, const int *pool, const int *s, int k, double *mu) {
+    const double *x = cf->cross;
+    size_t cap = (size_t)cf->pool_cap;
+#define GRAM(i, j) x[(size_t)pool[s[i]] * cap + s[j]]
+    if (k == 1) {
+        double det = GRAM(0, 0);
+        if (!(det > 1e-9)) return 0;
+        mu[0] = cf->ex[pool[s[0]]] / det;
+        return 1;
+    }
+    if (k == 2) {
+        double a = GRAM(0, 0), b = GRAM(1, 1), d = GRAM(0, 1), det = a * b - d * d;
+        if (!(det > 1e-9)) return 0;
+        double r1 = cf->ex[pool[s[0]]], r2 = cf->ex[pool[s[1]]];
+        mu[0] = (b * r1 - d * r2) / det;
+        mu[1] = (a * r2 - d * r1) / det;
+        return 1;
+    }
+    double a = GRAM(0, 0), b = GRAM(1, 1), c = GRAM(2, 2), d = GRAM(0, 1), e = GRAM(0, 2), f = GRAM(1, 2);
+#undef GRAM
+    double c11 = b * c - f * f, c12 = e * f - d * c, c13 = d * f - b * e; /* cofactors (symmetric) */
+    double c22 = a * c - e * e, c23 = d * e - a * f, c33 = a * b - d * d;
+    double det = a * c11 + d * c12 + e * c13;
+    if (!(det > 1e-9)) return 0;
+    double r1 = cf->ex[pool[s[0]]], r2 = cf->ex[pool[s[1]]], r3 = cf->ex[pool[s[2]]];
+    mu[0] = (c11 * r1 + c12 * r2 + c13 * r3) / det;
+    mu[1] = (c12 * r1 + c22 * r2 + c23 * r3) / det;
+    mu[2] = (c13 * r1 + c23 * r2 + c33 * r3) / det;
+    return 1;
+}
+
+/* Next k-subset of range(n) in lexicographic order (itertools.combinations); 0 after the last. */
+static int next_subset(int *s, int k, int n) {
+    int i = k - 1;
+    while (i >= 0 && s[i] == n - k + i) i--;
+    if (i < 0) return 0;
+    s[i]++;
+    for (int j = i + 1; j < k; j++) s[j] = s[j - 1] + 1;
+    return 1;
+}
+
+/* Every k-subset of ``pool`` (cross filled for it) taken as equalities, in combinations order.  Returns 1
+   with ``found`` set at the first KKT point (dual feasible, every residual <= tol); else updates ``best``
+   with the least violating dual-feasible candidate (``need``: a pool position the set must contain, or
+   -1) and, when ``row_worst`` is given, each row's largest residual over the dual-feasible candidates. */
+static int candidates(const cf_state *cf, const int *pool, int np_, int k, double tol, int need, candidate *best,
+                      candidate *found, double *row_worst) {
+    int s[3];
+    for (int i = 0; i < k; i++) s[i] = i;
+    do {
+        if (need >= 0) {
+            int has = 0;
+            for (int i = 0; i < k; i++) has |= s[i] == need;
+            if (!has) continue;
+        }
+        double mu[3];
+        if (!multipliers(cf, pool, s, k, mu)) continue;
+        int dual = 1;
+        for (int i = 0; i < k; i++) dual &= mu[i] >= 0.0;
+        if (!dual) continue;
+        double largest = -INFINITY;
+        int top = 0;
+        for (int r = 0; r < cf->n; r++) {
+            const double *x = cf->cross + (size_t)r * cf->pool_cap;
+            double res = cf->ex[r] - x[s[0]] * mu[0];
+            for (int i = 1; i < k; i++) res -= x[s[i]] * mu[i];
+            if (res > largest) {
+                largest = res;
+                top = r;
+            }
+            if (row_worst && res > row_worst[r]) row_worst[r] = res;
+        }
+        if (largest <= tol) {
+            found->k = k;
+            found->worst = largest;
+            for (int i = 0; i < k; i++) {
+                found->set[i] = pool[s[i]];
+                found->mu[i] = mu[i];
+            }
+            return 1;
+        }
+        if (largest < best->worst) {
+            best->worst = largest;
+            best->k = k;
+            best->top = top;
+            for (int i = 0; i < k; i++) best->set[i] = pool[s[i]];
+        }
+    } while (next_subset(s, k, np_));
+    return 0;
+}
+
+/* Sort indices by descending key, ties by position (a stable argsort of -key). */
+static void sort_desc(int *idx, int n, const double *key) {
+    for (int i = 1; i < n; i++) {
+        int v = idx[i], j = i - 1;
+        while (j >= 0 && key[idx[j]] < key[v]) {
+            idx[j + 1] = idx[j];
+            j--;
+        }
+        idx[j + 1] = v;
+    }
+}
+
+int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
+                   double *sigma) {
+    if (!shield || !problem || !ws || !accel || !sigma || problem->n_rows < 0) return CS_ERR_ARGUMENT;
+    const cs_settings *st = &shield->settings;
+    int m = problem->n_rows, with_slack = 0;
+    for (int i = 0; i < m; i++) with_slack |= problem->soft[i] != 0;
+    int n = m + with_slack, pool_cap = pool_capacity(st);
+    arena a = arena_of(ws);
+    double *A = take(&a, sizeof(double) * 4 * (size_t)n), *W = take(&a, sizeof(double) * 4 * (size_t)n);
+    double *ex = take(&a, sizeof(double) * (size_t)n), *row_worst = take(&a, sizeof(double) * (size_t)n);
+    double *cross = take(&a, sizeof(double) * (size_t)pool_cap * (size_t)n);
+    int *order = take(&a, sizeof(int) * (size_t)n), *pool = take(&a, sizeof(int) * (size_t)pool_cap);
+    if (n && (!A || !W || !ex || !row_worst || !cross || !order || !pool)) return CS_ERR_WORKSPACE;
+    double w_sigma = with_slack ? 1.0 / problem->slack_weight : 0.0;
+    for (int i = 0; i < m; i++) {
+        memcpy(A + 4 * i, problem->g + 3 * i, 3 * sizeof(double));
+        A[4 * i + 3] = problem->soft[i] ? -1.0 : 0.0;
+        memcpy(W + 4 * i, problem->g + 3 * i, 3 * sizeof(double));
+        W[4 * i + 3] = A[4 * i + 3] * w_sigma;
+    }
+    if (with_slack) { /* -sigma <= 0 */
+        A[4 * m] = A[4 * m + 1] = A[4 * m + 2] = 0.0;
+        A[4 * m + 3] = -1.0;
+        W[4 * m] = W[4 * m + 1] = W[4 * m + 2] = 0.0;
+        W[4 * m + 3] = -w_sigma;
+    }
+    double x0[4] = {problem->a_nominal[0], problem->a_nominal[1], problem->a_nominal[2], 0.0};
+    for (int i = 0; i < n; i++) {
+        double bound = i < m ? problem->h[i] : 0.0;
+        ex[i] = (A[4 * i] * x0[0] + A[4 * i + 1] * x0[1] + A[4 * i + 2] * x0[2] + A[4 * i + 3] * x0[3]) - bound;
+    }
+    cf_state cf = {n, pool_cap, A, W, ex, cross};
+    double tol = st->closed_form_tol;
+    int max_rows = st->max_candidate_rows, pool0 = st->initial_pool_rows, np_ = 0, n_viol = 0;
+    for (int r = 0; r < n; r++)
+        if (ex[r] > 0.0) order[n_viol++] = r;
+    if (n_viol == 0) {
+        memcpy(accel, problem->a_nominal, 3 * sizeof(double));
+        *sigma = 0.0;
+        return 1;
+    }
+    if (n_viol > pool0) sort_desc(order, n_viol, ex); /* the most violated rows: the likeliest to bind */
+    for (int i = 0; i < n_viol && i < pool0; i++) pool[np_++] = order[i];
+    candidate best = {INFINITY, {0.0, 0.0, 0.0}, {0, 0, 0}, 0, 0}, found;
+    int solved = 0;
+    for (int k = 1; k <= 3 && !solved; k++) {
+        if (k == 2 && with_slack) { /* with soft rows active, sigma >= 0 may bind too */
+            int has = 0;
+            for (int i = 0; i < np_; i++) has |= pool[i] == m;
+            if (!has) pool[np_++] = m;
+        }
+        if (np_ < k) break;
+        fill_cross(&cf, pool, np_);
+        for (int r = 0; r < n; r++) row_worst[r] = -INFINITY;
+        if (candidates(&cf, pool, np_, k, tol, -1, &best, &found, row_worst)) {
+            solved = 1;
+            break;
+        }
+        /* Grow the pool with the rows the dual-feasible candidates violate, most violated first. */
+        for (int i = 0; i < np_; i++) row_worst[pool[i]] = -INFINITY;
+        int n_extra = 0;
+        for (int r = 0; r < n; r++)
+            if (row_worst[r] > tol) order[n_extra++] = r;
+        sort_desc(order, n_extra, row_worst);
+        for (int i = 0; i < n_extra && np_ < max_rows; i++) pool[np_++] = order[i];
+        if (np_ > max_rows) np_ = max_rows;
+    }
+    for (int step = 0; step < st->search_steps && !solved; step++) {
+        if (best.worst == INFINITY) return 0;
+        int uni[4], nu = best.k;
+        for (int i = 0; i < nu; i++) uni[i] = best.set[i];
+        uni[nu++] = best.top;
+        best.worst = INFINITY;
+        fill_cross(&cf, uni, nu);
+        for (int k = 1; k <= 3 && k <= nu && !solved; k++)
+            solved = candidates(&cf, uni, nu, k, tol, nu - 1, &best, &found, NULL);
+    }
+    if (!solved) return 0;
+    double x[4];
+    for (int j = 0; j < 4; j++) {
+        x[j] = x0[j];
+        for (int i = 0; i < found.k; i++) x[j] -= found.mu[i] * W[4 * found.set[i] + j];
+    }
+    memcpy(accel, x, 3 * sizeof(double));
+    *sigma = with_slack && x[3] > 0.0 ? x[3] : 0.0;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ checks */
+
+/* [1, t, t^2 / 2] at sample i of n over one step (numpy.linspace(0, 1, n) * dt). */
+static void step_powers(const cs_settings *st, int i, double w[3]) {
+    int n = st->in_step_samples;
+    double tau = i == n - 1 ? 1.0 : i * (1.0 / (n - 1)), t = tau * st->dt;
+    w[0] = 1.0;
+    w[1] = t;
+    w[2] = 0.5 * t * t;
+}
+
+int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+               const double vel[3], const double a[3], const cs_objects *objects) {
+    const cs_settings *st = &shield->settings;
+    if (check_call(shield, route, corridor, objects) != CS_OK) return 0;
+    double dt = st->dt, vn[3] = {vel[0] + a[0] * dt, vel[1] + a[1] * dt, vel[2] + a[2] * dt};
+    if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(vn, vn)) > st->v_max + 1e-9) return 0;
+    int ns = st->in_step_samples;
+    for (int i = 1; i < ns; i++) {
+        double w[3], p[3];
+        step_powers(st, i, w);
+        for (int j = 0; j < 3; j++) p[j] = w[0] * pos[j] + w[1] * vel[j] + w[2] * a[j];
+        if (!cs_inside_route(shield, route, corridor, p)) return 0;
+    }
+    int n_obj = objects ? objects->count : 0;
+    for (int o = 0; o < n_obj; o++) {
+        /* Relative motion: cooperative UAVs brake at least as hard as their backup, others keep going. */
+        const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        double rp[3], rv[3], ra[3], prev[3] = {0.0, 0.0, 0.0};
+        for (int j = 0; j < 3; j++) {
+            rp[j] = pos[j] - op[j];
+            rv[j] = vel[j] - ov[j];
+            ra[j] = a[j] + (objects->cooperative[o] ? shield->kappa * ov[j] : 0.0);
+        }
+        for (int i = 0; i < ns; i++) {
+            double w[3], q[3];
+            step_powers(st, i, w);
+            for (int j = 0; j < 3; j++) q[j] = w[0] * rp[j] + w[1] * rv[j] + w[2] * ra[j];
+            if (i > 0) { /* the closest point of the chord prev -> q */
+                double chord[3] = {q[0] - prev[0], q[1] - prev[1], q[2] - prev[2]}, c[3];
+                closest_to_origin(prev, chord, c);
+                if (sqrt(dot(c, c)) <= st->collision_distance) return 0;
+            }
+            memcpy(prev, q, sizeof(prev));
+        }
+    }
+    return 1;
+}
+
+int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                  const double vel[3], const cs_objects *objects) {
+    if (check_call(shield, route, corridor, objects) != CS_OK) return 0;
+    if (sqrt(dot(vel, vel)) > shield->v_cap + 1e-9) return 0;
+    double t_stop = shield->t_stop, seg[3];
+    for (int j = 0; j < 3; j++) seg[j] = (pos[j] + t_stop * vel[j]) - pos[j];
+    int n = (int)ceil(sqrt(dot(seg, seg)) / 0.1) + 1;
+    if (n < 9) n = 9;
+    double step = 1.0 / (n - 1);
+    for (int i = 0; i < n; i++) {
+        double f = i == n - 1 ? 1.0 : i * step, p[3];
+        for (int j = 0; j < 3; j++) p[j] = pos[j] + f * seg[j];
+        if (!cs_inside_route(shield, route, corridor, p)) return 0;
+    }
+    int n_obj = objects ? objects->count : 0;
+    for (int o = 0; o < n_obj; o++) {
+        if (objects->mobile[o]) continue;
+        const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        double rp[3], rv[3], w[3], closest[3];
+        for (int j = 0; j < 3; j++) {
+            rp[j] = pos[j] - op[j];
+            rv[j] = vel[j] - (objects->cooperative[o] ? ov[j] : 0.0);
+        }
+        for (int j = 0; j < 3; j++) w[j] = (rp[j] + t_stop * rv[j]) - rp[j];
+        closest_to_origin(rp, w, closest);
+        if (sqrt(dot(closest, closest)) < shield->row_distance - 1e-9) return 0;
+    }
+    return 1;
+}
+
+void cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                 const double vel[3], double accel[3]) {
+    const cs_corridor *c = &route->corridors[corridor];
+    double local[3], closest[3], progress, span, wall;
+    to_local(c, pos, local);
+    cs_span_and_wall(c, pos, &progress, &span, &wall);
+    if (c->kind == CS_TORUS) {
+        double big_r = c->major_radius, mu = c->angle;
+        double ang = (0.5 * PI - mu) + clip(progress / big_r, 0.0, mu);
+        closest[0] = big_r * cos(ang);
+        closest[1] = big_r * sin(ang);
+        closest[2] = 0.0;
+    } else {
+        double half = 0.5 * c->length;
+        closest[0] = closest[1] = 0.0;
+        closest[2] = clip(local[2], -half, half);
+    }
+    double offset[3] = {closest[0] - local[0], closest[1] - local[1], closest[2] - local[2]}, toward[3];
+    to_global(c, offset, toward);
+    for (int j = 0; j < 3; j++) accel[j] = 0.3 * toward[j] - 0.8 * vel[j];
+    double norm = sqrt(dot(accel, accel)), limit = shield->accel_offset;
+    double scale = limit / (norm > 1e-300 ? norm : 1e-300);
+    if (scale < 1.0)
+        for (int j = 0; j < 3; j++) accel[j] *= scale;
+}
+
+/* ------------------------------------------------------------------ the common path */
+int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+              const double vel[3], const double accel_nominal[3], const cs_objects *objects,
+              int use_closed_form, cs_workspace *ws, cs_result *result) {
+    int err = check_call(shield, route, corridor, objects);
+    if (err != CS_OK) return err;
+    if (!ws || !result || !pos || !vel || !accel_nominal) return CS_ERR_ARGUMENT;
+    memset(result, 0, sizeof(*result));
+    if (!cs_inside_route(shield, route, corridor, pos)) {
+        result->outcome = CS_RECOVERY;
+        cs_recovery(shield, route, corridor, pos, vel, result->accel);
+        return CS_OK;
+    }
+    arena a = arena_of(ws);
+    err = build_problem(shield, route, corridor, pos, vel, accel_nominal, objects, &a, &result->problem);
+    if (err != CS_OK) return err;
+    cs_problem *problem = &result->problem;
+    result->rows = problem->n_rows;
+    if (cs_violation(problem, accel_nominal, 0.0) <= 0.0) {
+        result->outcome = CS_NOMINAL;
+        memcpy(result->accel, accel_nominal, sizeof(result->accel));
+        return CS_OK;
+    }
+    if (!use_closed_form) {
+        result->outcome = CS_NEEDS_SOLVER;
+        return CS_OK;
+    }
+    cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL};
+    double t0 = ws->clock_us ? ws->clock_us() : 0.0, sigma = 0.0;
+    int found = cs_closed_form(shield, problem, &rest, result->accel, &sigma);
+    if (ws->clock_us) result->closed_form_us = ws->clock_us() - t0;
+    if (found < 0) return found;
+    if (!found) {
+        result->outcome = CS_NEEDS_SOLVER;
+        memset(result->accel, 0, sizeof(result->accel));
+        return CS_OK;
+    }
+    result->sigma = sigma;
+    result->outcome = cs_recheck(shield, route, corridor, pos, vel, result->accel, objects) ? CS_CLOSED_FORM
+                                                                                           : CS_CLOSED_FORM_REJECTED;
+    return CS_OK;
+}
