@@ -23,6 +23,7 @@ from corridor_safe.core.errors import PolicyFileError
 from corridor_safe.core.geometry import PATTERNS_EVALUATION
 from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.metrics import format_table
+from corridor_safe.export.ship import training_report
 from corridor_safe.runtime.bench import bench_act, bench_shield, bench_sim, cpu_name, machine_speed
 from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, evaluate_setting
 from corridor_safe.runtime.onnx_actor import OnnxActor
@@ -468,8 +469,6 @@ def cmd_export(args) -> None:
 
 
 def cmd_report(args) -> None:
-    from corridor_safe.export.ship import training_report
-
     run = Path(args.run)
     if not (run / "progress.jsonl").is_file():
         raise CliError(f"{run} holds no progress.jsonl (not a training run directory)")

@@ -5,14 +5,11 @@
   are quantized per call, so no calibration); LayerNorm, Softmax, the attention's activation x activation
   MatMuls and the Beta output (softplus, division) stay in float.  Weights use 7 of the 8 bits
   (``reduce_range``, on by default): on x86 CPUs without VNNI onnxruntime multiplies uint8 activations by
-  int8 weights with ``VPMADDUBSW``, whose int16 pair sums saturate with full-range weights.  Measured on
-  the shipped model, 1000 observations: on such a CPU (AVX-512 without VNNI) the full-range file's action
-  error against fp32 was p50 0.032 / p99 0.29 / max 0.44 and its closed-loop arrival 1.1 points below
-  fp32; with 7-bit weights p50 0.0054 / p99 0.036 / max 0.067 and arrival within 0.6 points.  The
-  full-range file had p50 0.0037 / p99 0.030 / max 0.062 on the 2026-12-14 host.
+  int8 weights with ``VPMADDUBSW``, whose int16 pair sums saturate with full-range weights (lab/NOTES.md,
+  Quantization).
 * ``static``: QDQ format, calibrated (MinMax) on observations from the policy's own rollouts
   (:func:`calibration_observations`), with only MatMul/Gemm quantized - the attention's activation products
-  included (quantizing every op cost accuracy and time in the measurements of ``export-notes.md``).
+  included.
 
 Kept in float in both: the token-embedding layers (:data:`FLOAT_SCOPES`), whose inputs are the raw
 mixed-scale features.  The metadata of the source file is carried over, with ``precision`` set to
@@ -30,18 +27,18 @@ import numpy as np
 
 from corridor_safe.core.controllers import LearnedController
 from corridor_safe.core.env import CorridorEnv
-from corridor_safe.runtime.evaluation import episode_seeds
 from corridor_safe.core.observation import EncodedObservation, trim_objects
+from corridor_safe.runtime.evaluation import episode_seeds
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor
 
 from .exporter import save_model, set_metadata
+from .observations import simulator_observations
 
 __all__ = ["METHODS", "quantize_model", "count_ops", "calibration_observations", "action_error"]
 
 METHODS = ("dynamic", "static")
 # Layers kept in float: the corridor- and object-token embeddings see the raw, mixed-scale encoder features
-# of many tokens under one int8 activation scale.  Quantizing them too (measured on the shipped model, 1000
-# observations, dynamic): action error p99 0.052 and max 0.236, against 0.030 and 0.062 with them in float.
+# of many tokens under one int8 activation scale.
 FLOAT_SCOPES = ("model.corridor_embed", "model.object_embed")
 CALIBRATION_SEED = 1_000_003  # calibration episodes are seeded apart from evaluation seeds (0, 1, ...)
 
@@ -128,8 +125,6 @@ def action_error(
     """|difference| of the deterministic action (Beta domain, [0, 1]) between two ONNX actors on simulator
     observations, one call per observation (batch 1, as on board): p50 / p99 / max over observations of
     the largest component difference."""
-    from .observations import simulator_observations
-
     obs = simulator_observations(observations, seed)
     a, b = OnnxActor(reference, warmup=1), OnnxActor(candidate, warmup=1)
     singles = [trim_objects(obs[i : i + 1]) for i in range(len(obs.self_state))]

@@ -3,6 +3,8 @@ import json
 import pytest
 
 from corridor_safe.cli import main
+from corridor_safe.core.controllers import ScriptedController
+from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
 
 FIELDS = (
     "path",
@@ -115,9 +117,6 @@ def test_render_writes_a_png(tmp_path):
 
 
 def test_an_interrupted_evaluation_resumes_from_its_finished_batches(tmp_path):
-    from corridor_safe.core.controllers import ScriptedController
-    from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
-
     setting = dict(controller="scripted", path="cttcttc", uavs=6, episodes=6, seed=4, batch=2)
     kwargs = dict(path="cttcttc", uavs=6, episodes=6, seed=4, batch=2)
     calls = []

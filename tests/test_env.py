@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+from corridor_safe.shields import CBFShield
 
 from corridor_safe import CorridorEnv
 from corridor_safe.core.controllers import RandomController, ScriptedController
@@ -15,9 +16,15 @@ from corridor_safe.core.env import (
     release_spots,
 )
 from corridor_safe.core.geometry import Cylinder, Route, Torus
-from corridor_safe.core.kinematics import policy_action_to_local_accel
+from corridor_safe.core.kinematics import integrate, policy_action_to_local_accel
 from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
-from corridor_safe.runtime.evaluation import evaluate_setting
+from corridor_safe.runtime.evaluation import (
+    NcfoHits,
+    _classify_ncfo_hits,
+    evaluate_setting,
+    ncfo_in_step_distances,
+    run_batch,
+)
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -229,8 +236,6 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
     # A mobile NCFO ahead of the UAV reaches its waypoint within the step, so the simulator moves it only
     # 0.3 m (at 0.3 m/s over the step) and the UAV, at 1.5 m/s, runs into it.  At its constant 1.8 m/s it
     # would have stayed 0.9 m ahead, and a static object 0.6 m from the UAV's path would look closest.
-    from corridor_safe.runtime.evaluation import NcfoHits, _classify_ncfo_hits, ncfo_in_step_distances
-
     env = CorridorEnv(num_envs=1, num_uavs=1, static_ncfos=1, mobile_ncfos=1, patterns=("c",))
     env.load_episode(
         0,
@@ -262,11 +267,6 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
 
 
 def test_run_batch_reports_every_step_to_its_hook():
-    from corridor_safe.shields import CBFShield
-
-    from corridor_safe.core.kinematics import integrate
-    from corridor_safe.runtime.evaluation import run_batch
-
     steps = []
     outcomes, _, hits = run_batch(
         ScriptedController,

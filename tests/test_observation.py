@@ -8,6 +8,7 @@ from corridor_safe.core.observation import (
     OBJECT_DIM,
     SELF_DIM,
     encode,
+    nearest_first,
     route_corridor_tokens,
     select_sensed,
 )
@@ -112,8 +113,6 @@ def test_capacity_keeps_the_nearest_and_nothing_sensed_is_all_masked():
 def test_nearest_first_for_one_uav_equals_its_row_of_a_batch_and_a_stable_sort():
     """SafePolicy ranks one UAV's objects (1-D input, its own fast path); the simulator ranks batches.  Both
     must give the stable order by distance, ties included, for every capacity."""
-    from corridor_safe.core.observation import nearest_first
-
     rng = np.random.default_rng(11)
     r = S.sensing_radius
     for trial in range(3000):

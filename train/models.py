@@ -5,8 +5,9 @@ Input: the five arrays of :class:`corridor_safe.core.observation.EncodedObservat
 self_state (B, 6), corridors (B, 4, 15), corridor_valid (B, 4), objects (B, K, 10), object_valid (B, K).
 Output: Beta parameters alpha, beta (B, 3) = softplus + 1 (> 1; float32 rounds to exactly 1 only for very
 negative logits), for the Beta-domain action u in [0, 1]^3 (rho, theta,
-phi of paper Eq. 12 after the affine maps in :func:`corridor_safe.core.env.policy_action_to_local_accel`), and the
-state value (B,) in scaled-reward units.
+phi of paper Eq. 12 after the affine maps in
+:func:`corridor_safe.core.kinematics.policy_action_to_local_accel`), and the state value (B,) in
+scaled-reward units.
 
 Shared by all families (the paper's "same embedding networks and actor-critic network"):
 
@@ -17,17 +18,10 @@ Shared by all families (the paper's "same embedding networks and actor-critic ne
 * the actor-critic head: ``head_hidden`` ReLU layers, then 6 Beta logits (softplus + 1) and one value.
 
 The paper's sizes (configs/paper.toml: width 128, 4 heads, feed-forward 128, embeddings 64-64-128, head
-3 x 128, 2 encoders + 2 decoders) give 501,575 parameters for HTransRL-T here, against the paper's stated
-1,226,822.  What differs: (1) the paper's embeddings take inputs zero-padded to 32 ("an input layer with 32
-neurons"); weights on always-zero inputs do nothing, so they are left out (5,568 weights); (2) our decoders
-have no self-attention sub-layer: the query is a single token, and attention over one key is just a linear
-map of it (2 x 66,304 weights).  With both, the count would be 639,751, still about half the paper's.
-(3) The authors' public implementation
-(read for facts only) is not the paper's text: it pads embedding inputs to one of several sizes and keeps an
-input layer for each (only one is used), uses a 256-wide feed-forward, batch-norm layers, an extra residual
-fully connected block after the decoders, an unused decoder block and separate alpha/beta output layers; a
-hand count of its stored HTransRL-T network gives about 1.07 M, so the paper's figure probably comes from yet
-another version.  We follow the paper's text, without the weights that cannot affect the output.
+3 x 128, 2 encoders + 2 decoders) give 501,575 parameters for HTransRL-T.  Against the paper's text, two
+sets of weights that cannot affect the output are left out: those on the embedding inputs the paper
+zero-pads to 32, and the decoders' self-attention over their single query token (lab/NOTES.md compares
+the counts).
 """
 
 from __future__ import annotations
@@ -277,8 +271,9 @@ class DS(PolicyNet):
 
 class NNO(PolicyNet):
     """Nearest-neighbour observation: the ``nno_objects`` nearest objects (by the distance feature, so the
-    input order does not matter except among objects at exactly equal distance), zero embeddings for missing ones and for absent corridors, all tokens
-    concatenated with the self embedding into Linear + ReLU; no transformer."""
+    input order does not matter except among objects at exactly equal distance), zero embeddings for
+    missing ones and for absent corridors, all tokens concatenated with the self embedding into Linear +
+    ReLU; no transformer."""
 
     DISTANCE = OBJECT_DIM - 1  # distance / sensing radius column of an object token
 

@@ -36,8 +36,8 @@ def norm3(v: np.ndarray) -> np.ndarray:
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of 3-vectors (3,) or of rows (n, 3); the arithmetic of np.cross without its ~25 us of
-    overhead per call (route generation makes many)."""
+    """Cross product of 3-vectors (3,) or of rows (n, 3); the arithmetic of np.cross without its per-call
+    overhead (route generation makes many)."""
     a0, a1, a2 = a.T
     b0, b1, b2 = b.T
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]).T

@@ -10,7 +10,7 @@ missing, truncated, not ONNX, or mismatched raises :class:`~corridor_safe.core.e
 the file and what is wrong.  With ``expected_sha256`` (what the shipped-asset manifest gives) the file's
 bytes are hashed and compared first.
 
-Session settings for the flight computer (measured in ``corridor-safe bench act``): one intra-op and one
+Session settings for the flight computer (timed by ``corridor-safe bench act``): one intra-op and one
 inter-op thread, sequential execution, all graph optimisations, warm-up calls at construction.
 """
 
