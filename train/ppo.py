@@ -222,7 +222,7 @@ def collect_rollout(
         before = env.route_arrays.remaining_length(env.pos, env.corridor) if config.shaping_coef else None
         penalty = 0.0
         if shield is not None:
-            safe = shield.filter_batch(env, accel).accel
+            safe = shield.filter_batch(env.traffic(), accel).accel
             penalty = config.intervention_penalty * np.sum((safe - accel) ** 2, axis=-1).ravel()[rows]
             accel = safe
         res = env.step(accel)
