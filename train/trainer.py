@@ -9,7 +9,8 @@ Output directory layout:
   (then holding the state at the start of the interrupted iteration, so nothing half-done is saved; a
   signal during the behaviour-cloning warm start, before the first iteration, just stops the process).
 * ``model.safetensors`` + ``config.json``: the weights for export/runtime, with family, config and
-  ``OBS_SPEC_VERSION`` in the safetensors metadata and in the JSON beside it.
+  ``OBS_SPEC_VERSION`` in the safetensors metadata and in the JSON beside it.  The config records the warm
+  start (``init_from``, from ``corridor-safe train --init-from``), so a resumed run and an export find it.
 * ``progress.jsonl``: one record per iteration (iteration, agent steps, seconds, zeta, arrival rate, ...).
 * ``tb/``: TensorBoard scalars.
 * ``snapshots/iter_<i>.pt`` (with ``snapshot_every``): the weights, curriculum state and counters after
@@ -98,7 +99,7 @@ def _warm_start(model, path: str) -> None:
     try:
         model.load_state_dict(init["model"])
     except RuntimeError as exc:
-        raise ValueError(f"init_from {path}: its weights do not fit this config's model ({exc})") from None
+        raise ValueError(f"warm start {path}: its weights do not fit this config's model ({exc})") from None
     print(
         f"warm start: model weights of {path} (iteration {init['iteration']}, "
         f"{init['agent_steps']} agent-steps)",
@@ -124,7 +125,8 @@ def _capture(model, optimizer, rng, curriculum, counters) -> dict:
 
 
 def _save_state(path: Path, state: dict, config: TrainConfig) -> None:
-    """``state`` with the config beside it, written atomically to ``path`` (read by :func:`load_checkpoint`)."""
+    """``state`` with the config beside it, written atomically to ``path`` (read by
+    :func:`load_checkpoint`)."""
     with atomic_path(path) as tmp:
         torch.save(dict(state, config=config.to_dict()), tmp)
 
@@ -232,7 +234,8 @@ def run_training(
     if config.tensorboard:
         from torch.utils.tensorboard import SummaryWriter
 
-        # Scalars are indexed by agent steps; purging drops what an interrupted run logged after its checkpoint.
+        # Scalars are indexed by agent steps; purging drops what an interrupted run logged after its
+        # checkpoint.
         writer = SummaryWriter(str(out / "tb"), purge_step=counters["agent_steps"] + 1 if resume else None)
         writer.add_text("config", json.dumps(config.to_dict(), indent=1), counters["agent_steps"])
         writer.add_scalar("model/parameters", parameter_count(model), 0)
