@@ -16,7 +16,7 @@
 #define SEGMENT_PROBES 9     /* points of the stop segment at which a torus's inner cones are probed */
 #define ROUTE_LOOKAHEAD 4    /* corridors of the inside-route test: the current one and three after it */
 
-static double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+static inline double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
 static double larger(double a, double b) { return a > b ? a : b; }
 
@@ -249,7 +249,7 @@ static arena arena_of(cs_workspace *ws) {
 
 /* Facet counts of one corridor's shape. */
 typedef struct {
-    int n_wall, n_cone, n_straight, n_outer;
+    int n_wall, n_cone, n_straight;
 } shape_counts;
 
 static int angular_facets(const cs_shield *shield, double angle) {
@@ -262,12 +262,10 @@ static shape_counts counts_of(const cs_shield *shield, const cs_corridor *c) {
     shape_counts n;
     int nf = shield->settings.tube_facets;
     if (c->kind == CS_TORUS) {
-        n.n_outer = shield->n_outer_facets;
         n.n_wall = (angular_facets(shield, c->angle) + 1) * shield->n_outer_facets;
         n.n_cone = shield->n_inner_facets;
         n.n_straight = nf;
     } else {
-        n.n_outer = 0;
         n.n_wall = nf;
         n.n_cone = 0;
         n.n_straight = 0;
@@ -309,7 +307,8 @@ size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int ma
     size_t store, raw = raw_rows(shield, route, max_objects, &store);
     size_t rows = raw + (size_t)shield->n_accel + 1;
     /* per corridor: its shape record, a stop-only flag, and six arrays each rounded up by one entry */
-    size_t shapes = (size_t)route->n_corridors * (sizeof(shape) + 8 + 8 * sizeof(double)) + doubles(store);
+    size_t shapes = (size_t)route->n_corridors * (sizeof(shape) + 8 + 8 * sizeof(double)) + doubles(store) +
+                    doubles(2 * (size_t)shield->settings.tube_facets);
     return shapes + doubles(4 * raw) + 2 * bytes_of(raw) + doubles(4 * rows) + 2 * bytes_of(rows) +
            closed_form_bytes(shield, rows + 1) + 256;
 }
@@ -317,20 +316,30 @@ size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int ma
 /* ------------------------------------------------------------------ corridor shapes */
 
 
+/* cos and sin of the polygon's facet normal angles 2 pi (i + 1/2) / n, i < n (in the tube's cross-section). */
+static void facet_directions(int n, double *cos_sin) {
+    for (int i = 0; i < n; i++) {
+        double ang = 2.0 * PI * (i + 0.5) / n;
+        cos_sin[2 * i] = cos(ang);
+        cos_sin[2 * i + 1] = sin(ang);
+    }
+}
+
 /* Planes of the polygon inscribed in the tube of radius r_in along axis columns (ax, ay) through centre. */
-static void tube_planes(const cs_shield *shield, const double *ax, const double *ay, const double *centre,
-                        double *g, double *h) {
+static void tube_planes(const cs_shield *shield, const double *facets, const double *ax, const double *ay,
+                        const double *centre, double *g, double *h) {
     int nf = shield->settings.tube_facets;
     double bound = shield->tube_inner_radius * cos(PI / nf);
     for (int i = 0; i < nf; i++) {
-        double ang = 2.0 * PI * (i + 0.5) / nf, ca = cos(ang), sa = sin(ang);
+        double ca = facets[2 * i], sa = facets[2 * i + 1];
         double *gi = g + 3 * i;
         for (int j = 0; j < 3; j++) gi[j] = ca * ax[j] + sa * ay[j];
         h[i] = bound + dot(gi, centre);
     }
 }
 
-static int build_shape(const cs_shield *shield, const cs_corridor *c, arena *a, shape *s) {
+/* The shape of corridor c; ``facets``: facet_directions of the tube polygon. */
+static int build_shape(const cs_shield *shield, const double *facets, const cs_corridor *c, arena *a, shape *s) {
     shape_counts n = counts_of(shield, c);
     s->corridor = c;
     s->n_wall = n.n_wall;
@@ -347,7 +356,7 @@ static int build_shape(const cs_shield *shield, const cs_corridor *c, arena *a, 
     const double *r = c->rotation;
     double ex[3] = {r[0], r[3], r[6]}, ey[3] = {r[1], r[4], r[7]}, ez[3] = {r[2], r[5], r[8]};
     if (c->kind != CS_TORUS) {
-        tube_planes(shield, ex, ey, c->origin, s->wall_g, s->wall_h);
+        tube_planes(shield, facets, ex, ey, c->origin, s->wall_g, s->wall_h);
         s->stretch = 1.0;
         for (int j = 0; j < 3; j++) {
             s->start_center[j] = c->origin[j] - 0.5 * c->length * ez[j];
@@ -361,16 +370,16 @@ static int build_shape(const cs_shield *shield, const cs_corridor *c, arena *a, 
     int n_ang = angular_facets(shield, angle);
     /* Outer half: al (w . (q - origin) / cos(psi) - R) + be ez . (q - origin) <= b over angular facets w
        at most 2 psi apart, both ends included (numpy.linspace's spacing). */
-    double step = angle / n_ang;
+    double step = angle / n_ang, cos_psi = cos(psi);
     int row = 0;
     for (int wi = 0; wi <= n_ang; wi++) {
         double phi = a0 + (wi == n_ang ? angle : wi * step), cp = cos(phi), sp = sin(phi);
         double w[3] = {cp * ex[0] + sp * ey[0], cp * ex[1] + sp * ey[1], cp * ex[2] + sp * ey[2]};
         for (int i = 0; i < nf; i++) {
-            double theta = 2.0 * PI * (i + 0.5) / nf, al = cos(theta), be = sin(theta);
+            double al = facets[2 * i], be = facets[2 * i + 1];
             if (!(al > 0.0)) continue;
             double *g = s->wall_g + 3 * row;
-            for (int j = 0; j < 3; j++) g[j] = al / cos(psi) * w[j] + be * ez[j];
+            for (int j = 0; j < 3; j++) g[j] = al / cos_psi * w[j] + be * ez[j];
             s->wall_h[row] = (b + al * big_r) + dot(g, c->origin);
             row++;
         }
@@ -378,14 +387,14 @@ static int build_shape(const cs_shield *shield, const cs_corridor *c, arena *a, 
     /* Inner half: cones rho < c0 + k z about the ring axis. */
     int cone = 0;
     for (int i = 0; i < nf; i++) {
-        double theta = 2.0 * PI * (i + 0.5) / nf, al = cos(theta), be = sin(theta);
+        double al = facets[2 * i], be = facets[2 * i + 1];
         if (!(al < 0.0)) continue;
         s->cone_c0[cone] = big_r - b / fabs(al);
         s->cone_k[cone] = be / fabs(al);
         cone++;
     }
     /* The straight tube beyond the end plane: frame (radial ey, ring axis ez, end tangent -ex). */
-    tube_planes(shield, ey, ez, c->end_center, s->straight_g, s->straight_h);
+    tube_planes(shield, facets, ey, ez, c->end_center, s->straight_g, s->straight_h);
     s->stretch = big_r / (big_r - c->tube_radius);
     double start_local[3] = {big_r * cos(a0), big_r * sin(a0), 0.0}, tangent_local[3] = {-sin(a0), cos(a0), 0.0};
     to_global(c, start_local, s->start_center);
@@ -480,10 +489,12 @@ static int corridor_rows(const cs_shield *shield, const cs_route *route, int cor
     int n_left = route->n_corridors - corridor;
     shape *sh = take(a, sizeof(shape) * (size_t)n_left);
     unsigned char *stop_only = take(a, (size_t)n_left);
-    if (!sh || !stop_only) return CS_ERR_WORKSPACE;
+    double *facets = take(a, sizeof(double) * 2 * (size_t)st->tube_facets);
+    if (!sh || !stop_only || !facets) return CS_ERR_WORKSPACE;
+    facet_directions(st->tube_facets, facets);
     int spanned = 0, beyond_last = 0;
     for (;;) {
-        int err = build_shape(shield, &route->corridors[corridor + spanned], a, &sh[spanned]);
+        int err = build_shape(shield, facets, &route->corridors[corridor + spanned], a, &sh[spanned]);
         if (err != CS_OK) return err;
         spanned++;
         const shape *s = &sh[spanned - 1];
@@ -524,8 +535,12 @@ static int corridor_rows(const cs_shield *shield, const cs_route *route, int cor
 }
 
 /* Closest point to the origin of the segment [start, start + w]. */
-static void closest_to_origin(const double *start, const double *w, double out[3]) {
-    double ww = dot(w, w), t = clip(-dot(start, w) / (ww > 1e-300 ? ww : 1e-300), 0.0, 1.0);
+static inline void closest_to_origin(const double *start, const double *w, double out[3]) {
+    /* t = clip(-start . w / max(w . w, 1e-300), 0, 1), dividing only where the clip does not decide */
+    double ww = dot(w, w), denom = ww > 1e-300 ? ww : 1e-300, num = -dot(start, w), t;
+    if (num <= 0.0) t = 0.0;
+    else if (num >= denom) t = 1.0;
+    else t = num / denom;
     for (int j = 0; j < 3; j++) out[j] = start[j] + t * w[j];
 }
 
@@ -539,36 +554,39 @@ static void closest_to_origin(const double *start, const double *w, double out[3
 static void object_rows(const cs_shield *shield, const double *pos, const double *vel, const cs_objects *o, rows *r) {
     double dt = shield->settings.dt, t_stop = shield->t_stop, kappa = shield->kappa, d = shield->row_distance;
     double c[2] = {0.5 * dt * dt, 0.5 * dt * dt + t_stop * dt}, t[2] = {dt, dt + t_stop};
-    for (int p = 0; p < 2; p++) {
-        for (int i = 0; i < o->count; i++) {
-            const double *op = o->pos + 3 * i, *ov = o->vel + 3 * i;
-            int mobile = o->mobile[i] != 0, coop = o->cooperative[i] != 0;
-            double follow = (mobile || coop) ? 1.0 : 0.0, share = coop ? 0.5 : 1.0;
-            double rp[3], rv[3], w[3], n[3], closest[3];
-            for (int j = 0; j < 3; j++) {
-                rp[j] = pos[j] - op[j];
-                rv[j] = vel[j] - ov[j] * follow;
-            }
-            for (int j = 0; j < 3; j++) w[j] = (rp[j] + t_stop * rv[j]) - rp[j];
-            closest_to_origin(rp, w, closest);
-            double dist = sqrt(dot(closest, closest));
-            if (dist <= 1e-9) { /* the segment passes through the object: away from it, else a fixed direction */
-                double gap = sqrt(dot(rp, rp));
-                if (gap > 1e-9) {
-                    for (int j = 0; j < 3; j++) n[j] = rp[j] / gap;
-                } else {
-                    n[0] = 1.0;
-                    n[1] = 0.0;
-                    n[2] = 0.0;
-                }
+    int first = r->n, k = o->count;
+    for (int i = 0; i < k; i++) {
+        const double *op = o->pos + 3 * i, *ov = o->vel + 3 * i;
+        int mobile = o->mobile[i] != 0, coop = o->cooperative[i] != 0;
+        double follow = (mobile || coop) ? 1.0 : 0.0, share = coop ? 0.5 : 1.0;
+        double rp[3], rv[3], w[3], n[3], closest[3];
+        for (int j = 0; j < 3; j++) {
+            rp[j] = pos[j] - op[j];
+            rv[j] = vel[j] - ov[j] * follow;
+        }
+        for (int j = 0; j < 3; j++) w[j] = (rp[j] + t_stop * rv[j]) - rp[j];
+        closest_to_origin(rp, w, closest);
+        double dist = sqrt(dot(closest, closest));
+        if (dist <= 1e-9) { /* the segment passes through the object: away from it, else a fixed direction */
+            double gap = sqrt(dot(rp, rp));
+            if (gap > 1e-9) {
+                for (int j = 0; j < 3; j++) n[j] = rp[j] / gap;
             } else {
-                for (int j = 0; j < 3; j++) n[j] = closest[j] / dist;
+                n[0] = 1.0;
+                n[1] = 0.0;
+                n[2] = 0.0;
             }
-            double n_rel_v = dot(n, rv), n_vel = dot(n, vel), n_w = mobile ? n_vel : n_rel_v;
+        } else {
+            for (int j = 0; j < 3; j++) n[j] = closest[j] / dist;
+        }
+        double n_rel_v = dot(n, rv), n_vel = dot(n, vel), n_w = mobile ? n_vel : n_rel_v;
+        for (int p = 0; p < 2; p++) { /* row first + i: the next position's; first + k + i: the stop point's */
             double h = share * (dot(n, rp) + t[p] * n_rel_v - c[p] * kappa * n_w - d) + c[p] * kappa * n_vel;
+            r->n = first + p * k + i;
             add_row(r, -c[p] * n[0], -c[p] * n[1], -c[p] * n[2], h, (unsigned char)mobile, 1);
         }
     }
+    r->n = first + 2 * k;
 }
 
 static int objects_ok(const cs_objects *o) {
@@ -891,9 +909,8 @@ int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_worksp
 /* ------------------------------------------------------------------ checks */
 
 /* [1, t, t^2 / 2] at sample i of n over one step (numpy.linspace(0, 1, n) * dt). */
-static void step_powers(const cs_settings *st, int i, double w[3]) {
-    int n = st->in_step_samples;
-    double tau = i == n - 1 ? 1.0 : i * (1.0 / (n - 1)), t = tau * st->dt;
+static void step_powers(const cs_settings *st, int i, double spacing, double w[3]) {
+    double tau = i == st->in_step_samples - 1 ? 1.0 : i * spacing, t = tau * st->dt;
     w[0] = 1.0;
     w[1] = t;
     w[2] = 0.5 * t * t;
@@ -906,13 +923,15 @@ int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, con
     double dt = st->dt, vn[3] = {vel[0] + a[0] * dt, vel[1] + a[1] * dt, vel[2] + a[2] * dt};
     if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(vn, vn)) > st->v_max + 1e-9) return 0;
     int ns = st->in_step_samples;
+    double spacing = 1.0 / (ns - 1);
     for (int i = 1; i < ns; i++) {
         double w[3], p[3];
-        step_powers(st, i, w);
+        step_powers(st, i, spacing, w);
         for (int j = 0; j < 3; j++) p[j] = w[0] * pos[j] + w[1] * vel[j] + w[2] * a[j];
         if (!cs_inside_route(shield, route, corridor, p)) return 0;
     }
     int n_obj = objects ? objects->count : 0;
+    double d = st->collision_distance, far = d * d * (1.0 + 1e-12), near = d * d * (1.0 - 1e-12);
     for (int o = 0; o < n_obj; o++) {
         /* Relative motion: cooperative UAVs brake at least as hard as their backup, others keep going. */
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
@@ -924,12 +943,13 @@ int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, con
         }
         for (int i = 0; i < ns; i++) {
             double w[3], q[3];
-            step_powers(st, i, w);
+            step_powers(st, i, spacing, w);
             for (int j = 0; j < 3; j++) q[j] = w[0] * rp[j] + w[1] * rv[j] + w[2] * ra[j];
             if (i > 0) { /* the closest point of the chord prev -> q */
                 double chord[3] = {q[0] - prev[0], q[1] - prev[1], q[2] - prev[2]}, c[3];
                 closest_to_origin(prev, chord, c);
-                if (sqrt(dot(c, c)) <= st->collision_distance) return 0;
+                double squared = dot(c, c); /* |c| <= d, taking the square root only near d */
+                if (squared < near || (squared <= far && sqrt(squared) <= d)) return 0;
             }
             memcpy(prev, q, sizeof(prev));
         }
