@@ -201,7 +201,7 @@ class LearnedController:
     ``action_mean(encoded) -> (B, 3)`` maps a flat batch of encoded observations (objects trimmed to the
     batch's largest sensed count) to Beta-domain actions in [0, 1]^3, e.g. ``OnnxActor.action_mean_batch``;
     they become local accelerations by paper Eq. 12 and are rotated into each UAV's global frame, exactly
-    as in training and in :class:`corridor_safe.runtime.policy.BetaActor`.
+    as in training and in :class:`corridor_safe.runtime.actors.BetaActor`.
     """
 
     action_mean: Callable[[EncodedObservation], np.ndarray]

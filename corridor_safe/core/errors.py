@@ -11,7 +11,7 @@ __all__ = ["ObservationError", "ActorError", "ShieldError", "PolicyUnavailableEr
 
 
 class ObservationError(ValueError):
-    """A :class:`~corridor_safe.runtime.policy.FlightObservation` violates the input contract of ``act()``.
+    """A :class:`~corridor_safe.runtime.flight.FlightObservation` violates the input contract of ``act()``.
 
     Attributes:
         field:  the offending field, e.g. ``"velocity"``, ``"objects_position[3]"``, ``"route[1].radius"``.

@@ -238,10 +238,6 @@ def span_and_wall(x, y, z, kind, length, major_radius, angle, tube_radius):
     return progress, span, tube_radius - centre_distance
 
 
-# The shield's name for the one-corridor case (shields/constraints.py); same function.
-span_and_wall_one = span_and_wall
-
-
 def within_span(progress, span_length, tol: float = GEOMETRY_TOL) -> np.ndarray:
     """Between the start and the end plane (paper Eq. 4 first row / Eq. 6 second row), within ``tol`` m:
     ``-tol <= progress <= span_length + tol`` (progress and span length in m, from :func:`span_and_wall`)."""
