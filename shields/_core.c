@@ -136,13 +136,8 @@ static int unpack_route(ShieldObject *self, const double *packed, Py_ssize_t n, 
     return 1;
 }
 
-/* A workspace for this route and object count; 0 with an exception set. */
-static int workspace(ShieldObject *self, const cs_route *route, int n_objects, cs_workspace *ws) {
-    size_t need = cs_workspace_bytes(&self->shield, route, n_objects);
-    if (need == 0) {
-        PyErr_SetString(PyExc_ValueError, "malformed route (cs_route_check)");
-        return 0;
-    }
+/* A workspace of at least `need` bytes; 0 with an exception set. */
+static int workspace_of(ShieldObject *self, size_t need, cs_workspace *ws) {
     if (need > self->bytes) {
         void *grown = realloc(self->memory, need);
         if (!grown) {
@@ -156,6 +151,16 @@ static int workspace(ShieldObject *self, const cs_route *route, int n_objects, c
     ws->bytes = self->bytes;
     ws->clock_us = monotonic_us;
     return 1;
+}
+
+/* A workspace for this route and object count; 0 with an exception set. */
+static int workspace(ShieldObject *self, const cs_route *route, int n_objects, cs_workspace *ws) {
+    size_t need = cs_workspace_bytes(&self->shield, route, n_objects);
+    if (need == 0) {
+        PyErr_SetString(PyExc_ValueError, "malformed route (cs_route_check)");
+        return 0;
+    }
+    return workspace_of(self, need, ws);
 }
 
 static int raise_core(int code) {
@@ -284,11 +289,8 @@ static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
         goto done;
     memcpy(p.a_nominal, a_nom, sizeof(p.a_nominal));
     p.slack_weight = self->shield.settings.slack_weight;
-    /* The closed form's workspace: a route of one corridor sized for the rows handed in. */
-    cs_corridor one = {CS_CYLINDER, {0, 0, 0}, {1, 0, 0, 0, 1, 0, 0, 0, 1}, 1.0, 0.0, 0.0, 1.0, {0, 0, 0}};
-    cs_route route = {&one, 1};
     cs_workspace ws;
-    if (!workspace(self, &route, p.n_rows, &ws)) goto done;
+    if (!workspace_of(self, cs_closed_form_bytes(&self->shield, p.n_rows), &ws)) goto done;
     double a[3], sigma;
     int found = cs_closed_form(&self->shield, &p, &ws, a, &sigma);
     if (found < 0) raise_core(found);

@@ -302,6 +302,11 @@ static size_t raw_rows(const cs_shield *shield, const cs_route *route, int n_obj
     return rows + 2 * straight;
 }
 
+size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows) {
+    if (!shield || n_rows < 0) return 0;
+    return closed_form_bytes(shield, (size_t)n_rows + 1);
+}
+
 size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int max_objects) {
     if (!shield || cs_route_check(route) != CS_OK || max_objects < 0) return 0;
     size_t store, raw = raw_rows(shield, route, max_objects, &store);

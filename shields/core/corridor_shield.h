@@ -175,7 +175,9 @@ double cs_violation(const cs_problem *problem, const double a[3], double sigma);
 
 /* The exact optimum when at most three rows bind at it (proved by the KKT conditions), else declined.
    Returns 1 with accel (m/s^2) and *sigma set, 0 when declined, or an error code (< 0).  Its workspace
-   needs cs_workspace_bytes() for problem->n_rows rows. */
+   needs cs_closed_form_bytes(shield, problem->n_rows) bytes (cs_filter passes it what remains of its own). */
+size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows);
+
 int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
                    double *sigma);
 
