@@ -20,7 +20,7 @@ from corridor_safe.core.kinematics import integrate, policy_action_to_local_acce
 from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
 from corridor_safe.runtime.evaluation import (
     NcfoHits,
-    _classify_ncfo_hits,
+    classify_ncfo_hits,
     evaluate_setting,
     ncfo_in_step_distances,
     run_batch,
@@ -260,7 +260,7 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
     distances = ncfo_in_step_distances(env, *before[:2], accel, *before[2:4], 0, 0)
     assert distances[1] <= S.collision_distance < distances[0]
     hits = NcfoHits()
-    _classify_ncfo_hits(
+    classify_ncfo_hits(
         env, *before[:2], accel, *before[2:], result.event, np.zeros((1, 1, 2), np.int64), hits
     )
     assert (hits.static, hits.mobile_avoidable + hits.mobile_unavoidable) == (0, 1)

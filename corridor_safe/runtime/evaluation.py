@@ -25,6 +25,7 @@ __all__ = [
     "episode_seeds",
     "NcfoHits",
     "ncfo_in_step_distances",
+    "classify_ncfo_hits",
     "ShieldStats",
     "SafePolicyController",
     "flight_observation",
@@ -86,10 +87,13 @@ def ncfo_in_step_distances(
     return segment_min_distance(uav[None] - obj).min(axis=1)
 
 
-def _classify_ncfo_hits(
+def classify_ncfo_hits(
     env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits: NcfoHits
 ) -> None:
-    """Attribute this step's NCFO collisions to the NCFO with the smallest in-step distance."""
+    """Attribute this step's NCFO collisions (``event`` codes, (E, M)) to the NCFO with the smallest in-step
+    distance and count each in ``hits``: static, mobile unavoidable (UAV m first sensed NCFO j, at step
+    ``first_sensed[e, m, j]``, fewer than UNAVOIDABLE_STEPS steps before impact) or mobile avoidable.  The
+    state is the step start's (global frame; m, m/s, m/s^2)."""
     for e, m in zip(*np.nonzero(event == COLLIDED_NCFO)):
         j = int(np.argmin(ncfo_in_step_distances(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, e, m)))
         if np.linalg.norm(ncfo_vel0[e, j]) == 0.0:
@@ -246,7 +250,7 @@ def run_batch(
             env.ncfo_vel.copy(),
         )
         result = env.step(accel)
-        _classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, first_sensed, hits)
+        classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, first_sensed, hits)
         if on_step is not None:
             on_step(
                 env, StepRecord(*before[:2], np.asarray(accel), *before[2:], shielded, result.event, hits)
