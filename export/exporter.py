@@ -33,15 +33,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from corridor_safe.train.config import TrainConfig
-from corridor_safe.train.models import PolicyNet, make_model, to_tensors
-from corridor_safe.train.ppo import Curriculum
-from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint
 from torch import nn
 
 from corridor_safe.core.io import atomic_path
 from corridor_safe.core.observation import OBS_SPEC_VERSION, EncodedObservation
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OUTPUT_NAMES
+from corridor_safe.train.config import TrainConfig
+from corridor_safe.train.models import PolicyNet, make_model, to_tensors
+from corridor_safe.train.ppo import Curriculum
+from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint
 
 __all__ = [
     "TrainedActor",

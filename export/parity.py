@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from corridor_safe.train.models import PolicyNet, to_tensors
 
 from corridor_safe.core.observation import trim_objects
 from corridor_safe.runtime.onnx_actor import OnnxActor
+from corridor_safe.train.models import PolicyNet, to_tensors
 
 from .observations import CLASSES, simulator_observations
 

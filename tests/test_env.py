@@ -2,7 +2,6 @@ import math
 
 import numpy as np
 import pytest
-from corridor_safe.shields import CBFShield
 
 from corridor_safe import CorridorEnv
 from corridor_safe.core.controllers import RandomController, ScriptedController
@@ -25,6 +24,7 @@ from corridor_safe.runtime.evaluation import (
     ncfo_in_step_distances,
     run_batch,
 )
+from corridor_safe.shields import CBFShield
 
 Z = np.array([0.0, 0.0, 1.0])
 

@@ -13,23 +13,23 @@ import numpy as np
 import onnx
 import pytest
 import torch
-from corridor_safe.export.exporter import TrainedActor, config_sha256, export_onnx, load_trained, set_metadata
-from corridor_safe.export.observations import simulator_observations
-from corridor_safe.export.parity import parity_report
-from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
-from corridor_safe.shields import STATUSES, CBFShield
-from corridor_safe.train import trainer
-from corridor_safe.train.config import TrainConfig, load_config
-from corridor_safe.train.models import make_model
 
 from corridor_safe.cli import main
 from corridor_safe.core.controllers import LearnedController
 from corridor_safe.core.env import CorridorEnv
 from corridor_safe.core.errors import PolicyFileError
+from corridor_safe.export.exporter import TrainedActor, config_sha256, export_onnx, load_trained, set_metadata
+from corridor_safe.export.observations import simulator_observations
+from corridor_safe.export.parity import parity_report
+from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
 from corridor_safe.runtime.evaluation import SafePolicyController
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
 from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.shipped import ASSETS_DIR, MANIFEST
+from corridor_safe.shields import STATUSES, CBFShield
+from corridor_safe.train import trainer
+from corridor_safe.train.config import TrainConfig, load_config
+from corridor_safe.train.models import make_model
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = load_config(REPO / "configs" / "smoke.toml")
@@ -173,16 +173,21 @@ def test_wrong_truncated_and_mismatched_files_are_rejected_by_name(exported, tmp
 @pytest.mark.parametrize("which", ["fp32", "int8"])
 def test_learned_controller_and_safe_policy_fly_the_same_commands(exported, which):
     """On the same states, the batched evaluation path (LearnedController + filter_batch) and per-UAV
-    SafePolicy.act() give the same commands up to rounding and solver tolerance, and the same shield statuses (how
-    the QP optimum was reached aside; int8: one call per UAV, since dynamic quantization scales activations per
-    call).  Whole episodes are not
-    compared: rounding differences grow along a trajectory."""
+    SafePolicy.act() give the same commands up to rounding and solver tolerance, and the same shield
+    statuses (how the QP optimum was reached aside; int8: one call per UAV, since dynamic quantization
+    scales activations per call).  Whole episodes are not compared: rounding differences grow along a
+    trajectory."""
     actor = OnnxActor(exported[1] if which == "fp32" else exported[2])
     batched = LearnedController(actor.action_mean_batch, one_at_a_time=which == "int8")
     shield = CBFShield()
     per_uav = SafePolicyController(SafePolicy(actor, CBFShield()))
     env = CorridorEnv(num_envs=2, num_uavs=6, patterns=("cttct",), static_ncfos=2, mobile_ncfos=1)
     env.reset(seed=3)
+    solved = [STATUSES.index(s) for s in ("solved_closed_form", "solved_polished")]
+
+    def same_kind(status):  # the QP optimum, however reached (closed form, OSQP, OSQP polished)
+        return np.where(np.isin(status, solved), STATUSES.index("solved"), status)
+
     compared = 0
     for _ in range(60):
         flying = env.flying
@@ -192,9 +197,6 @@ def test_learned_controller_and_safe_policy_fly_the_same_commands(exported, whic
         onboard = per_uav(env)
         # float32 rounding in the actor, then OSQP's own tolerance (its warm starts differ between the two)
         assert np.abs(reference.accel - onboard.accel)[flying].max() < 1e-4
-        # The QP optimum, however reached (closed form, OSQP, OSQP polished), is one kind of answer.
-        solved = [STATUSES.index(s) for s in ("solved_closed_form", "solved_polished")]
-        same_kind = lambda status: np.where(np.isin(status, solved), STATUSES.index("solved"), status)
         assert np.array_equal(same_kind(reference.status[flying]), same_kind(onboard.status[flying]))
         compared += int(flying.sum())
         env.step(reference.accel)

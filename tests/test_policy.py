@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from corridor_safe.shields import CBFShield
 
 import corridor_safe
 from corridor_safe import CorridorEnv, FlightObservation, ObservationError, SafePolicy, encode_flight
@@ -20,6 +19,7 @@ from corridor_safe.core.kinematics import policy_action_to_local_accel
 from corridor_safe.runtime import actors
 from corridor_safe.runtime.actors import Actor, BetaActor, ScriptedActor, register_actor_loader
 from corridor_safe.runtime.flight import sensed_objects
+from corridor_safe.shields import CBFShield
 
 REPO = Path(__file__).resolve().parents[1]
 

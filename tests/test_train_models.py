@@ -6,12 +6,11 @@ import pytest
 torch = pytest.importorskip("torch")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
-from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
-from corridor_safe.train.models import beta_distribution, make_model, parameter_count, to_tensors  # noqa: E402
-
 from corridor_safe import CorridorEnv  # noqa: E402
 from corridor_safe.core.controllers import RandomController  # noqa: E402
 from corridor_safe.core.kinematics import beta_action_from_local_accel, policy_action_to_local_accel  # noqa: E402
+from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
+from corridor_safe.train.models import beta_distribution, make_model, parameter_count, to_tensors  # noqa: E402
 
 FAMILIES = ["HTransRL-T", "HTransRL-F", "HD-T", "HD-F", "DS-T", "DS-F", "NNO-T", "NNO-F"]
 SMALL = TrainConfig(d_model=16, n_heads=2, ffn_dim=16, embed_hidden=(16,), head_hidden=(16, 16, 16))

@@ -11,23 +11,22 @@ import pytest
 torch = pytest.importorskip("torch")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
+from corridor_safe.core.env import ARRIVED, EpisodeOutcome  # noqa: E402
 from corridor_safe.train import trainer  # noqa: E402
 from corridor_safe.train.cli import add_train_parser  # noqa: E402
 from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
 from corridor_safe.train.models import beta_distribution, make_model, to_tensors  # noqa: E402
-from corridor_safe.train.ppo import (
+from corridor_safe.train.ppo import (  # noqa: E402
     Curriculum,
-    _gae,
     behaviour_cloning,
     collect_rollout,
-    make_env,  # noqa: E402
+    generalized_advantages,
+    make_env,
     make_optimizer,
     ppo_update,
     scripted_dataset,
     set_learning_rate,
 )
-
-from corridor_safe.core.env import ARRIVED, EpisodeOutcome  # noqa: E402
 
 SMOKE = load_config(CONFIGS / "smoke.toml")
 
@@ -44,7 +43,7 @@ def assert_same_state(a, b):
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    """The smoke run in one go (with TensorBoard on, which must not change the result): its final checkpoint."""
+    """The smoke run in one go, its final checkpoint (TensorBoard on, which must not change the result)."""
     out = tmp_path_factory.mktemp("full")
     summary = trainer.run_training(replace(SMOKE, tensorboard=True), out)
     assert summary["iteration"] == SMOKE.total_iterations and not summary["interrupted"]
@@ -55,7 +54,8 @@ def uninterrupted(tmp_path_factory):
 # --------------------------------------------------------------------------- GAE
 def test_gae_per_slot_with_termination_truncation_and_autoreset():
     g, lam = 0.9, 0.8
-    # Slot 0: t0, t1 (terminated). Slot 1: t0, t1, t2 (truncated). Slot 0 again: t2 (new trajectory, terminated).
+    # Slot 0: t0, t1 (terminated). Slot 1: t0, t1, t2 (truncated).
+    # Slot 0 again: t2 (a new trajectory, terminated).
     steps = [
         dict(
             rows=np.array([0, 1]),
@@ -79,7 +79,7 @@ def test_gae_per_slot_with_termination_truncation_and_autoreset():
             trunc=np.array([False, True]),
         ),
     ]
-    adv = _gae(steps, 3, g, lam)
+    adv = generalized_advantages(steps, 3, g, lam)
     # slot 0, first trajectory
     d01 = -1.0 - 3.0
     d00 = 0.5 + g * 3.0 - 1.0
@@ -293,14 +293,14 @@ def test_fine_tuning_ends_the_run_its_iterations_after_the_last_milestone():
     config = replace(SMOKE, finetune_iterations=3)
     curriculum = Curriculum(config)
     curriculum.finished, curriculum.finished_at = True, 5
-    assert [trainer._curriculum_done(config, curriculum, i, True) for i in (5, 7, 8)] == [False, False, True]
-    assert not trainer._curriculum_done(config, curriculum, 7, False)  # --keep-training cannot outlast it
+    assert [trainer.curriculum_done(config, curriculum, i, True) for i in (5, 7, 8)] == [False, False, True]
+    assert not trainer.curriculum_done(config, curriculum, 7, False)  # --keep-training cannot outlast it
     plain = replace(config, finetune_iterations=0)
-    assert trainer._curriculum_done(plain, curriculum, 5, True) and not trainer._curriculum_done(
+    assert trainer.curriculum_done(plain, curriculum, 5, True) and not trainer.curriculum_done(
         plain, curriculum, 5, False
     )
     curriculum.finished = False
-    assert not trainer._curriculum_done(config, curriculum, 100, True)
+    assert not trainer.curriculum_done(config, curriculum, 100, True)
 
 
 def test_the_shipped_recipe_is_the_first_one_less_bc_plus_fine_tuning_then_a_warm_started_phase():
@@ -392,9 +392,8 @@ def test_ppo_learns_to_fly_one_uav_through_a_short_cylinder(tmp_path):
 def test_rollout_with_the_shield_in_the_loop_flies_shielded_commands():
     """An untrained policy breaches often; with the shield in the loop none of its UAVs may breach or
     collide with another UAV, and the stored actions are the policy's own (pre-shield) samples."""
-    from corridor_safe.shields import CBFShield
-
     from corridor_safe.core.env import BREACHED, COLLIDED_UAV
+    from corridor_safe.shields import CBFShield
 
     config = replace(
         SMOKE,

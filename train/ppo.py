@@ -156,7 +156,7 @@ class Rollout:
     seconds: float = 0.0
 
 
-def _gae(steps: list[dict], n_slots: int, gamma: float, lam: float) -> np.ndarray:
+def generalized_advantages(steps: list[dict], n_slots: int, gamma: float, lam: float) -> np.ndarray:
     """GAE over per-slot trajectories stored step by step; returns advantages in storage order.
 
     A slot that is valid at t and neither terminated nor truncated continues at t + 1; a truncated one
@@ -257,7 +257,7 @@ def collect_rollout(
         obs = res.observation
 
     values = np.concatenate([s["value"] for s in steps])
-    advantages = _gae(steps, e_n * m_n, config.gamma, config.gae_lambda).astype(np.float32)
+    advantages = generalized_advantages(steps, e_n * m_n, config.gamma, config.gae_lambda).astype(np.float32)
     return Rollout(
         obs=concat_observations([s["obs"] for s in steps]),
         actions=np.concatenate([s["action"] for s in steps]),

@@ -163,7 +163,7 @@ def _progress_bar(total: int, initial: int):
     return tqdm(total=total, initial=initial, unit="it", file=sys.stderr, dynamic_ncols=True)
 
 
-def _curriculum_done(
+def curriculum_done(
     config: TrainConfig, curriculum: Curriculum, iterations_done: int, stop_at_end: bool
 ) -> bool:
     """Whether the run ends here: with fine-tuning, once its iterations after the last milestone are done;
@@ -254,7 +254,7 @@ def run_training(
         with _interruptible():
             while (
                 counters["iteration"] < config.total_iterations
-                and not _curriculum_done(config, curriculum, counters["iteration"], stop_at_end)
+                and not curriculum_done(config, curriculum, counters["iteration"], stop_at_end)
                 and not (config.max_seconds and counters["seconds"] >= config.max_seconds)
                 and (max_iterations is None or counters["iteration"] - first < max_iterations)
             ):

@@ -16,9 +16,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from corridor_safe.shields import CBFShield
 
 from corridor_safe.runtime.bench import cpu_name, machine_speed, record_views
+from corridor_safe.shields import CBFShield
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -11,10 +11,10 @@ import argparse
 import json
 
 import numpy as np
-from corridor_safe.shields import STATUSES, CBFShield
 
 import corridor_safe.runtime.evaluation as evaluation
 from corridor_safe.cli import make_controller_factory
+from corridor_safe.shields import STATUSES, CBFShield
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 parser.add_argument("--controller", default="default")

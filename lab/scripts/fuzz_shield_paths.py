@@ -13,7 +13,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root, for tests/
 from corridor_safe.shields import CBFShield
-
 from tests.safety.helpers import random_safe_state
 
 SCALES = [float(x) for x in (sys.argv[3].split(",") if len(sys.argv) > 3 else ["0.1", "0.3", "3.0", "1e6"])]

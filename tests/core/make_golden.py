@@ -54,9 +54,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from corridor_safe.shields import ShieldConfig, mobile_flags
 
 from corridor_safe.core.geometry import GEOMETRY_TOL, PARAM_END, TORUS, Route, RouteArrays
+from corridor_safe.shields import ShieldConfig, mobile_flags
 from tests.oracle import OracleCase, OracleShield, corridor_rows, object_rows, solve_closed_form
 from tests.oracle.qp import CLOSED_FORM_TOL, INITIAL_POOL_ROWS, MAX_CANDIDATE_ROWS, SEARCH_STEPS
 from tests.oracle.shield import IN_STEP_SAMPLES

@@ -19,9 +19,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from corridor_safe.shields import ShieldConfig
 
 from corridor_safe.core.geometry import PARAM_END, TORUS, Route, RouteArrays
+from corridor_safe.shields import ShieldConfig
 
 SEGMENT_PROBES = 9  # points of the current stop segment at which the torus inner-half cones are probed
 DEGENERATE = 1e-9  # m: a closest point (or gap) at most this far from an object has no direction

@@ -17,10 +17,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from corridor_safe.shields import ShieldConfig
-from corridor_safe.shields.qp import OsqpQP
 
 from corridor_safe.core.geometry import GEOMETRY_TOL, Route
+from corridor_safe.shields import ShieldConfig
+from corridor_safe.shields.qp import OsqpQP
 
 from .qp import QPProblem, QPSolution, solve_closed_form, solve_spec
 from .rows import (

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from corridor_safe.shields import CBFShield
 
 from corridor_safe.core.geometry import Route, RouteArrays
 from corridor_safe.core.kinematics import integrate, positions_in_step, segment_min_distance
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
+from corridor_safe.shields import CBFShield
 
 PATTERNS = ("c", "t", "ct", "tc", "tt", "ctc", "ttc")
 

@@ -6,7 +6,6 @@ import copy
 
 import numpy as np
 import pytest
-from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -17,6 +16,7 @@ from corridor_safe.core.geometry import Cylinder, Route, Torus
 from corridor_safe.core.kinematics import fail_safe_braking
 from corridor_safe.runtime.actors import ScriptedActor
 from corridor_safe.runtime.evaluation import flight_observation
+from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 
 A_MAX = 0.3
 H_A = ShieldConfig().accel_offset

@@ -6,10 +6,10 @@ CI flies 2 episodes per setting; the closing note of the shield issue has the 30
 import functools
 
 import pytest
-from corridor_safe.shields import CBFShield
 
 from corridor_safe.core.controllers import FullThrustController, RandomController, ScriptedController
 from corridor_safe.runtime.evaluation import evaluate_setting
+from corridor_safe.shields import CBFShield
 
 POLICIES = {
     "random": functools.partial(RandomController, seed=11),

@@ -3,12 +3,12 @@
 import math
 
 import numpy as np
-from corridor_safe.shields import CBFShield
 
 from corridor_safe import CorridorEnv
 from corridor_safe.core.controllers import FullThrustController, ScriptedController
 from corridor_safe.core.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV
 from corridor_safe.core.geometry import Cylinder, Route, Torus
+from corridor_safe.shields import CBFShield
 
 Z = np.array([0.0, 0.0, 1.0])
 

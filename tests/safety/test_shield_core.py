@@ -6,11 +6,11 @@ from importlib import resources
 
 import numpy as np
 import pytest
-from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import CorridorEnv
 from corridor_safe.runtime.bench import record_views
+from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 from tests.oracle import OracleCase, OracleShield
 from tests.safety.helpers import NOMINALS, nominal, random_safe_state
 

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from corridor_safe.shields import CBFShield
-from corridor_safe.shields.constraints import ShieldConfig
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from corridor_safe.shields import CBFShield
+from corridor_safe.shields.constraints import ShieldConfig
 from tests.safety.helpers import NOMINALS, nominal, random_safe_state, step_checks
 
 SHIELD = CBFShield(ShieldConfig())

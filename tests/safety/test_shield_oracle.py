@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 
 from corridor_safe.core.geometry import Route
+from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 from tests.core.make_golden import CROWDED, PATTERNS, SPECIAL_KINDS, Draw
 from tests.oracle import OracleCase, OracleShield
 

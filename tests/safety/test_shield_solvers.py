@@ -3,9 +3,9 @@ qpsolvers backends; silence on stdout."""
 
 import numpy as np
 import pytest
+
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.qp import QPProblem, solve_qpsolvers
-
 from tests.oracle import solve_spec
 from tests.safety.helpers import random_safe_state
 
