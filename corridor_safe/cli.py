@@ -472,7 +472,7 @@ def cmd_report(args) -> None:
     run = Path(args.run)
     if not (run / "progress.jsonl").is_file():
         raise CliError(f"{run} holds no progress.jsonl (not a training run directory)")
-    out = Path(args.out)
+    out = Path(args.out) if args.out is not None else run
     summary = training_report(run, out / "training_report.png", out / "training_report.json")
     levels = ", ".join(
         f"{z}: {v['agent_steps'] / 1e6:.2f} M steps / {v['seconds'] / 60:.0f} min"
@@ -600,7 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="training report of a run: curves (PNG) and steps to each zeta (JSON)")
     p.add_argument("--run", required=True, help="training run directory")
-    p.add_argument("--out", default="reports", help="output directory")
+    p.add_argument("--out", help="output directory (default: the run directory)")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="throughput and latency benchmarks")
