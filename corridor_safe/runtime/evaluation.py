@@ -34,6 +34,7 @@ __all__ = [
     "run_episodes",
     "BatchStore",
     "evaluate_setting",
+    "setting_record",
 ]
 
 DEADLOCK_SPEED = 0.05  # m/s: a UAV this slow ...
@@ -379,7 +380,21 @@ def evaluate_setting(
         num_uavs=uavs,
         **env_kwargs,
     )
-    record = summarize(outcomes, path=path, uavs=uavs, seed=seed, shield=shield is not None)
+    return setting_record(outcomes, stats, hits, path, uavs, seed, shield is not None)
+
+
+def setting_record(
+    outcomes: list[EpisodeOutcome],
+    stats: ShieldStats,
+    hits: NcfoHits,
+    path: str,
+    uavs: int,
+    seed: int,
+    shield: bool,
+) -> dict:
+    """The record of one setting (what :func:`evaluate_setting` returns) from its episodes' outcomes, in
+    episode order, and its summed counters; also used by ``runtime.distributed``."""
+    record = summarize(outcomes, path=path, uavs=uavs, seed=seed, shield=shield)
     record.update(hits.as_record())
     record.update(stats.as_record())
     return record
