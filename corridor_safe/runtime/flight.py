@@ -2,7 +2,8 @@
 
 Input contract (checked by :meth:`FlightObservation.validate`)
 ---------------------------------------------------------------
-* ``position``, ``velocity``: real numbers of shape exactly (3,), finite, |coordinate| <= 1e6 m and
+* ``position``, ``velocity``: real numbers (integer or floating dtypes; booleans, complex numbers,
+  strings and objects refused) of shape exactly (3,), finite, |coordinate| <= 1e6 m and
   speed <= 1e3 m/s (finite but absurd values are sensor faults; they would overflow the geometry).
 * ``route``: a :class:`~corridor_safe.core.geometry.Route` or a non-empty list of
   :class:`~corridor_safe.core.geometry.Cylinder` / :class:`~corridor_safe.core.geometry.Torus` (joined
@@ -13,9 +14,10 @@ Input contract (checked by :meth:`FlightObservation.validate`)
   ``route[k].<parameter>``.  Corridors are treated as immutable: a validated corridor is remembered by
   the bytes of its parameters, so an unchanged route is not validated again.
 * ``corridor_index``: an integer (not a bool or a float) with 0 <= index < len(route).
-* ``objects_position``, ``objects_velocity``: (K, 3), ``objects_cooperative``: (K,) booleans (True = a
-  UAV running this shield, which shares the avoidance; False = a non-cooperative object).  K may be 0
-  (an empty list or a (0, 3) array) or large; all three must agree on K.  Objects need not be
+* ``objects_position``, ``objects_velocity``: (K, 3) real numbers (as ``position``),
+  ``objects_cooperative``: (K,) booleans (True = a UAV running this shield, which shares the avoidance;
+  False = a non-cooperative object).  K may be 0 (an empty list or a (0, 3) array) or large; all three
+  must agree on K (a disagreement names the field out of step with the other two).  Objects need not be
   pre-filtered: those farther than the sensing radius (6 m) are ignored, exactly as in the simulator.
 
 Objects and the model's capacity
@@ -117,19 +119,48 @@ def validate_flight(obs: FlightObservation) -> tuple[FlightObservation, FlightRo
     velocity = _vector3("velocity", obs.velocity, SPEED_LIMIT, "m/s", speed=True)
     info = _validate_route(obs.route)
     index = _corridor_index(obs.corridor_index, len(info.route))
-    obj_pos = _rows3("objects_position", obs.objects_position, None, POSITION_LIMIT)
-    obj_vel = _rows3("objects_velocity", obs.objects_velocity, len(obj_pos), SPEED_LIMIT, speed=True)
+    obj_pos = _rows3("objects_position", obs.objects_position, POSITION_LIMIT)
+    obj_vel = _rows3("objects_velocity", obs.objects_velocity, SPEED_LIMIT, speed=True)
     k = len(obj_pos)
+    if len(obj_vel) != k:
+        # The field out of step with the other two is the wrong one.
+        if _length(obs.objects_cooperative) == len(obj_vel):
+            raise ObservationError(
+                "objects_position",
+                f"has {k} rows but objects_velocity and objects_cooperative have {len(obj_vel)}",
+            )
+        raise ObservationError("objects_velocity", f"has {len(obj_vel)} rows but objects_position has {k}")
     coop = _flags("objects_cooperative", obs.objects_cooperative, k)
     return FlightObservation(position, velocity, info.route, index, obj_pos, obj_vel, coop), info
 
 
+def _length(value) -> int | None:
+    """len(value) of a sequence or array, None when it has none."""
+    try:
+        return len(value)
+    except TypeError:
+        return None
+
+
+def _holds_bool(value) -> bool:
+    """A list or tuple (of lists or tuples) holding a bool anywhere: numpy would read True as 1.0."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    return isinstance(value, (list, tuple)) and any(map(_holds_bool, value))
+
+
 def _numeric(name: str, value) -> np.ndarray:
+    """``value`` as a float64 array of real numbers: integer or floating dtypes only (booleans, complex
+    numbers, strings and objects are refused naming the field)."""
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged nested lists and the like
         raise ObservationError(name, f"is not a numeric array ({exc})") from None
-    if arr.dtype.kind not in "biuf":
+    if arr.dtype.kind == "b" or (
+        arr.dtype.kind in "iuf" and isinstance(value, (list, tuple)) and _holds_bool(value)
+    ):
+        raise ObservationError(name, f"must hold real numbers, got booleans ({type(value).__name__})")
+    if arr.dtype.kind not in "iuf":
         raise ObservationError(
             name, f"must hold real numbers, got dtype {arr.dtype} ({type(value).__name__})"
         )
@@ -162,15 +193,13 @@ def _vector3(name: str, value, limit: float, unit: str, speed: bool = False) -> 
     return arr
 
 
-def _rows3(name: str, value, k: int | None, limit: float, speed: bool = False) -> np.ndarray:
+def _rows3(name: str, value, limit: float, speed: bool = False) -> np.ndarray:
     """(K, 3) finite rows, each coordinate (or, with ``speed``, each row's norm) within ``limit``."""
     arr = _numeric(name, value)
     if arr.size == 0 and arr.shape in ((0,), (0, 3)):
         arr = arr.reshape(0, 3)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ObservationError(name, f"must have shape (K, 3), got {arr.shape}")
-    if k is not None and len(arr) != k:
-        raise ObservationError(name, f"has {len(arr)} rows but objects_position has {k}")
     # Fast path: every coordinate within limit / sqrt(3) bounds every norm by the limit.
     if not float(np.abs(arr).max(initial=0.0)) <= (limit / math.sqrt(3.0) if speed else limit):
         _check_finite(name, arr, rows=True)

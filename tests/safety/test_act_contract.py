@@ -224,7 +224,7 @@ def malformed(draw):
     """(observation, expected field) with exactly one fault."""
     kw = base_observation(draw)
     n = len(kw["objects_position"])
-    fault = draw(st.sampled_from(["nonfinite", "shape", "route", "corridor", "index", "objects"]))
+    fault = draw(st.sampled_from(["nonfinite", "shape", "not_real", "route", "corridor", "index", "objects"]))
     if fault == "nonfinite":
         name = draw(st.sampled_from(["position", "velocity", "objects_position", "objects_velocity"]))
         arr = np.array(kw[name], float)
@@ -245,6 +245,15 @@ def malformed(draw):
         else:
             kw[name] = np.ones(draw(st.sampled_from([(n, 2), (n, 4), (n,), (n, 3, 1)])))
         expected = name
+    elif fault == "not_real":  # booleans ([True, False, False] is no position), complex, objects
+        name = draw(st.sampled_from(["position", "velocity", "objects_position", "objects_velocity"]))
+        shape = np.shape(kw[name])
+        as_bool = np.zeros(shape, bool)
+        as_bool.reshape(-1)[0] = True
+        kw[name] = draw(
+            st.sampled_from([as_bool, as_bool.tolist(), np.zeros(shape, complex), np.zeros(shape, object)])
+        )
+        expected = name
     elif fault == "route":
         kw["route"] = draw(st.sampled_from([[], (), None, "cttc", 3.0, [None], [ROUTES[0][0], "torus"]]))
         expected = "route"
@@ -257,8 +266,11 @@ def malformed(draw):
         )
         expected = "corridor_index"
     else:
-        which = draw(st.sampled_from(["velocity_rows", "coop_len", "coop_dtype", "text"]))
-        if which == "velocity_rows":
+        which = draw(st.sampled_from(["position_rows", "velocity_rows", "coop_len", "coop_dtype", "text"]))
+        if which == "position_rows":
+            kw["objects_position"] = np.ones((n + draw(st.sampled_from([1, 5])), 3))
+            expected = "objects_position"
+        elif which == "velocity_rows":
             kw["objects_velocity"] = np.zeros((n + draw(st.sampled_from([-1, 1, 5])), 3))
             expected = "objects_velocity"
         elif which == "coop_len":
@@ -457,3 +469,32 @@ def test_shield_faults_are_never_flown(accel):
         SafePolicy(ScriptedActor(), BadShield(accel)).act(obs)
     action = SafePolicy(ScriptedActor(), BadShield(accel), mode="fail_safe").act(obs)
     assert action.status == "fault:shield" and within_ball(action.accel, H_A)
+
+
+@pytest.mark.parametrize("name", ["position", "velocity", "objects_position", "objects_velocity"])
+def test_booleans_are_not_coordinates(name):
+    kw = dict(position=np.array([0.0, 0.0, 1.0]), velocity=np.zeros(3), route=ROUTES[0], corridor_index=0)
+    kw.update(
+        objects_position=[[0.0, 0.0, 4.0]], objects_velocity=[[0.0, 0.0, 0.0]], objects_cooperative=[False]
+    )
+    flag = [True, False, False]
+    for value in (flag, np.array(flag), [flag] if name.startswith("objects") else [0.5, True, 0.0]):
+        obs = FlightObservation(**{**kw, name: value})
+        with pytest.raises(
+            ObservationError, match=rf"observation\.{name}: must hold real numbers, got booleans"
+        ):
+            STRICT.act(obs)
+        assert FAIL_SAFE.act(obs).status == f"fault:{name}"
+
+
+def test_a_row_count_error_names_the_field_out_of_step():
+    kw = dict(position=np.array([0.0, 0.0, 1.0]), velocity=np.zeros(3), route=ROUTES[0], corridor_index=0)
+    three = dict(
+        objects_position=np.ones((3, 3)), objects_velocity=np.zeros((3, 3)), objects_cooperative=[0, 1, 0]
+    )
+    for field, wrong in [("objects_position", np.ones((4, 3))), ("objects_velocity", np.zeros((2, 3)))]:
+        obs = FlightObservation(**kw, **{**three, field: wrong})
+        with pytest.raises(ObservationError) as info:
+            STRICT.act(obs)
+        assert info.value.field == field, info.value
+        assert FAIL_SAFE.act(obs).status == f"fault:{field}"
