@@ -51,8 +51,7 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     if name == "full-thrust":
         return FullThrustController
     if name == "random":
-        counter = iter(range(1 << 30))
-        return lambda: RandomController(seed=np.random.SeedSequence([seed, next(counter)]))
+        return lambda: RandomController(seed=seed)  # its streams are per episode (see RandomController)
     if name == "default" or name.lower().endswith(".onnx"):
         actor = load_onnx_actor(name)  # one call per UAV, as on board (see LearnedController.one_at_a_time)
         return lambda: LearnedController(actor.action_mean_batch, one_at_a_time=True)

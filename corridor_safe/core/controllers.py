@@ -20,6 +20,9 @@ from .scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = ["ScriptedController", "RandomController", "FullThrustController", "LearnedController"]
 
+RANDOM_CONTROLLER_STREAM = 1  # spawn-key word that separates the random controller's streams from an
+# episode's own (the simulator draws the episode from the episode's seed sequence itself)
+
 
 def _corridor_metrics(ra: RouteArrays, env_idx, k, points_global):
     """Local metrics of global points (E, M, 3) in corridors k (E, M), plus the rotation to go global."""
@@ -168,16 +171,24 @@ class ScriptedController:
 @dataclass
 class RandomController:
     """Uniform random Beta-domain actions (the paper's action space) mapped by Eq. 12 into each UAV's
-    current-corridor frame, then to the global frame."""
+    current-corridor frame, then to the global frame.
 
-    seed: int | None = None
+    The draws of step t of an environment's episode come from a stream of their own, spawned from the
+    episode's seed sequence (:meth:`CorridorEnv.episode_seed_sequence`) with the key (``seed``, t): an
+    episode's actions are a function of (``seed``, episode, step) alone, whatever episodes are batched
+    beside it or were flown before it.
+    """
+
+    seed: int = 0
     scenario: Scenario = DEFAULT_SCENARIO
 
-    def __post_init__(self):
-        self.rng = np.random.default_rng(self.seed)
-
     def __call__(self, env: CorridorEnv) -> np.ndarray:
-        u = self.rng.uniform(size=env.pos.shape)
+        u = np.empty(env.pos.shape)
+        for e in range(env.num_envs):
+            episode = env.episode_seed_sequence(e)
+            step_key = episode.spawn_key + (RANDOM_CONTROLLER_STREAM, self.seed, int(env.t[e]))
+            stream = np.random.default_rng(np.random.SeedSequence(episode.entropy, spawn_key=step_key))
+            u[e] = stream.uniform(size=env.pos.shape[1:])
         return env.local_to_global(policy_action_to_local_accel(u, self.scenario))
 
 

@@ -232,6 +232,16 @@ class CorridorEnv:
             self._new_episode(e)
         return self.observe()
 
+    def episode_seed_sequence(self, e: int) -> np.random.SeedSequence:
+        """The SeedSequence environment ``e``'s current episode was drawn from (see :meth:`reset`).  A
+        controller that needs randomness derives its own streams from it, so its draws depend on the episode
+        alone, not on the episodes batched beside it or flown before it."""
+        root = self._seed_root[e]
+        if root is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        k = int(self._episode_count[e]) - 1
+        return np.random.SeedSequence(root.entropy, spawn_key=root.spawn_key + (k,))
+
     def _episode_rng(self, e: int) -> np.random.Generator:
         # Episode k of a root gets spawn key root.spawn_key + (k,): (env, k) under ``seed``, (k,) under
         # ``episode_seeds``, so the two modes never share a stream.
