@@ -19,7 +19,17 @@ from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 from . import _core
 
-__all__ = ["ShieldConfig", "mobile_flags", "CLOSED_FORM_TOL", "MAX_CANDIDATE_ROWS", "INITIAL_POOL_ROWS"]
+__all__ = [
+    "ShieldConfig",
+    "mobile_flags",
+    "check_control_period",
+    "CONTROL_PERIOD",
+    "CLOSED_FORM_TOL",
+    "MAX_CANDIDATE_ROWS",
+    "INITIAL_POOL_ROWS",
+]
+
+CONTROL_PERIOD = 1.0  # s: the dt the shield's rows are exact for and the policy was trained at
 
 MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets (more go to the solver)
 INITIAL_POOL_ROWS = 6  # of them, rows violated by the nominal (the rest: rows its candidates violate)
@@ -67,6 +77,7 @@ class ShieldConfig:
     def __post_init__(self):
         if not isinstance(self.scenario, Scenario):
             raise ValueError(f"scenario must be a Scenario, got {type(self.scenario).__name__}")
+        check_control_period(self.scenario)
         if not isinstance(self.sensing_guarantee, bool | np.bool_):
             raise ValueError(f"sensing_guarantee must be a bool, got {self.sensing_guarantee!r}")
         for name, (test, must) in _CHECKS.items():
@@ -125,6 +136,18 @@ class ShieldConfig:
     def tube_inner_radius(self) -> float:
         """m: the tube radius the rows keep to (the scenario's minus the wall margin)."""
         return self.scenario.tube_radius - self.wall_margin
+
+
+def check_control_period(scenario: Scenario) -> None:
+    """ValueError naming ``dt`` unless ``scenario.dt`` is :data:`CONTROL_PERIOD` (1 s): the rows hold for
+    one step of the discrete dynamics at that period only, and the policy was trained at it."""
+    if scenario.dt != CONTROL_PERIOD:
+        raise ValueError(
+            f"scenario.dt must be {CONTROL_PERIOD} s, the control period the shield's rows are exact for "
+            f"and the policy was trained at; got {scenario.dt!r}. Call act() once per {CONTROL_PERIOD} s "
+            "and re-send its acceleration in between when the autopilot needs a faster setpoint stream "
+            "(README: Control rate)"
+        )
 
 
 def mobile_flags(obj_vel: np.ndarray, cooperative: np.ndarray) -> np.ndarray:

@@ -53,6 +53,7 @@ from corridor_safe.core.errors import ObservationError, ShieldError
 from corridor_safe.core.kinematics import clip_norm, fail_safe_braking
 from corridor_safe.core.scenario import Scenario
 from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
+from corridor_safe.shields.constraints import check_control_period
 
 from .actors import ActorContext, ScriptedActor, actor_output, load_actor
 from .flight import FlightObservation, check_capacity, encode_validated, validate_flight
@@ -140,6 +141,7 @@ class SafePolicy:
         # (without a shield, the default settings give the braking authority of the fail-safe command)
         config = shield.config if shield is not None else ShieldConfig()
         self.scenario: Scenario = config.scenario
+        check_control_period(self.scenario)  # (a shield other than CBFShield may carry any scenario)
         self.braking_accel = float(config.accel_offset)  # h_a, inside the a_max ball
 
     # ------------------------------------------------------------------ constructors
