@@ -11,7 +11,8 @@ import pytest
 torch = pytest.importorskip("torch")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
-from corridor_safe.core.env import ARRIVED, EpisodeOutcome  # noqa: E402
+from corridor_safe.core.env import ARRIVED, BREACHED, COLLIDED_UAV, EpisodeOutcome  # noqa: E402
+from corridor_safe.shields import CBFShield  # noqa: E402
 from corridor_safe.train import trainer  # noqa: E402
 from corridor_safe.train.cli import add_train_parser  # noqa: E402
 from corridor_safe.train.config import TrainConfig, load_config  # noqa: E402
@@ -392,8 +393,6 @@ def test_ppo_learns_to_fly_one_uav_through_a_short_cylinder(tmp_path):
 def test_rollout_with_the_shield_in_the_loop_flies_shielded_commands():
     """An untrained policy breaches often; with the shield in the loop none of its UAVs may breach or
     collide with another UAV, and the stored actions are the policy's own (pre-shield) samples."""
-    from corridor_safe.core.env import BREACHED, COLLIDED_UAV
-    from corridor_safe.shields import CBFShield
 
     config = replace(
         SMOKE,

@@ -15,33 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from corridor_safe.shields.qp import QPProblem, QPSolution
+
 MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets
 INITIAL_POOL_ROWS = 6  # of them, the rows the nominal violates most
 SEARCH_STEPS = 6  # local-search steps after the enumeration
 CLOSED_FORM_TOL = 1e-9  # m/s^2: the largest row residual accepted at a KKT point
 REGULAR_DET = 1e-9  # a Gram block with determinant at most this has no unique multipliers
-
-
-@dataclass
-class QPProblem:
-    a_nominal: np.ndarray  # (3,)
-    g: np.ndarray  # (n, 3)
-    h: np.ndarray  # (n,)
-    soft: np.ndarray  # (n,) bool
-    slack_weight: float
-
-    def violation(self, a: np.ndarray, sigma: float = 0.0) -> float:
-        """Largest row residual of (a, sigma) (<= 0 when every row holds)."""
-        lhs = self.g @ a - np.where(self.soft, sigma, 0.0)
-        return float((lhs - self.h).max(initial=-np.inf))
-
-
-@dataclass
-class QPSolution:
-    ok: bool
-    a: np.ndarray
-    sigma: float
-    status: str
 
 
 def _solve_symmetric(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:

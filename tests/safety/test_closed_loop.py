@@ -7,8 +7,10 @@ import functools
 
 import pytest
 
+from corridor_safe import CorridorEnv
 from corridor_safe.core.controllers import FullThrustController, RandomController, ScriptedController
-from corridor_safe.runtime.evaluation import evaluate_setting
+from corridor_safe.core.env import COLLIDED_UAV
+from corridor_safe.runtime.evaluation import episode_seeds, evaluate_setting
 from corridor_safe.shields import CBFShield
 
 POLICIES = {
@@ -39,10 +41,6 @@ def test_known_pair_collision_episode_stays_collision_free():
     in the 300-episode table: a static object first sensed at step 9 already lay within D of UAV 6's stop
     segment (the speed cap ignored one step of travel toward it), its relaxed escape broke a pair row and
     UAVs 3 and 6 collided at step 10.  The speed cap now includes that step."""
-    from corridor_safe import CorridorEnv
-    from corridor_safe.core.env import COLLIDED_UAV
-    from corridor_safe.runtime.evaluation import episode_seeds
-
     env = CorridorEnv(num_envs=1, num_uavs=12, patterns=("cttcttcttc",))
     env.reset(episode_seeds=episode_seeds(0, 300)[81:82])
     shield, controller = CBFShield(), ScriptedController()
