@@ -32,12 +32,9 @@ import numpy as np
 from .geometry import (
     CORRIDOR_PARAMS,
     PATTERNS_EVALUATION,
-    TORUS,
     Route,
     RouteArrays,
-    span_and_wall,
-    within_span,
-    within_wall,
+    route_membership,
 )
 from .kinematics import (
     clip_norm,
@@ -469,60 +466,26 @@ class CorridorEnv:
     # ------------------------------------------------------------------ dynamics
     def _route_membership(self, motion: np.ndarray, flying: np.ndarray):
         """Membership of the S samples after the step start of each flying UAV's motion rows (E, M, 3, 3)
-        (see :func:`kinematics.motion_rows`) along its route from its current corridor.
+        (see :func:`kinematics.motion_rows`) along its route from its current corridor, by
+        :func:`~corridor_safe.core.geometry.route_membership` (the rule a RouteTracker follows in flight).
 
         Returns (inside (E, M, S): in the current, next or next-but-one corridor;
         arrived (E, M, S): beyond the final end plane, inside the tube's extension; passed (E, M): corridor
         end planes passed by the last sample, counted in a row from the current one).  Rows of UAVs that are
         not flying are all False / 0.
         """
-        ra = self.route_arrays
-        m, n_slots = self.num_uavs, ra.kind.shape[1]
-        n_samples = self.substeps
+        shape, n_samples = flying.shape, self.substeps
         inside = np.zeros((flying.size, n_samples), bool)
         arrived = np.zeros((flying.size, n_samples), bool)
         passed = np.zeros(flying.size, np.int64)
-        # UAVs (flat rows e * M + m) still to look at, the corridor each looks at and its route's last one.
-        rows = np.flatnonzero(flying)
-        k = self.corridor.reshape(-1)[rows]
-        last = ra.n_corridors[rows // m] - 1
-        chain = np.ones(rows.size, bool)
-        powers = time_powers(self.taus[1:], self.scenario.dt)
-        for _ in range(3):
-            keep = k <= last
-            rows, k, last, chain = rows[keep], k[keep], last[keep], chain[keep]
-            if rows.size == 0:
-                break
-            corridor = (rows // m) * n_slots + k  # row in the route arrays flattened over (env, corridor)
-            # Cylinders first, then tori, so that each kind's formulas run on its own rows only.
-            corridor_kind = ra.kind.reshape(-1)[corridor]
-            order = np.argsort(corridor_kind, kind="stable")
-            rows, k, last, chain, corridor = rows[order], k[order], last[order], chain[order], corridor[order]
-            n_cylinders = np.count_nonzero(corridor_kind != TORUS)
-            # Shift and rotate the motion rows into the corridor frame, then sample them there,
-            # component-major: x, y, z (n, S) each.
-            local_rows = motion.reshape(-1, 3, 3)[rows]
-            local_rows[:, 0] -= ra.origin.reshape(-1, 3)[corridor]
-            local_rows = np.matmul(local_rows, ra.rotation.reshape(-1, 3, 3)[corridor])
-            xyz = np.matmul(local_rows.transpose(2, 0, 1), powers.T)
-            params = [
-                a.reshape(-1)[corridor, None]
-                for a in (ra.kind, ra.length, ra.major_radius, ra.angle, ra.tube_radius)
-            ]
-            groups = [
-                span_and_wall(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
-                for rows_of_kind in (slice(None, n_cylinders), slice(n_cylinders, None))
-            ]
-            progress, span, wall = (np.concatenate(parts) for parts in zip(*groups))
-            in_wall, beyond = within_wall(wall), progress > span
-            inside[rows] |= within_span(progress, span) & in_wall
-            arrived[rows] |= (k == last)[:, None] & beyond & in_wall
-            chain &= beyond[:, -1]
-            passed[rows] += chain
-            # Only UAVs with some sample past this corridor's end plane look one corridor further.
-            further = beyond.any(axis=-1) & (k < last)
-            rows, k, last, chain = rows[further], k[further] + 1, last[further], chain[further]
-        shape = flying.shape
+        rows = np.flatnonzero(flying)  # flat rows e * M + m of the flying UAVs
+        inside[rows], arrived[rows], passed[rows] = route_membership(
+            self.route_arrays,
+            rows // self.num_uavs,
+            self.corridor.reshape(-1)[rows],
+            motion.reshape(-1, 3, 3)[rows],
+            time_powers(self.taus[1:], self.scenario.dt),
+        )
         return (
             inside.reshape(shape + (n_samples,)),
             arrived.reshape(shape + (n_samples,)),

@@ -43,6 +43,8 @@ __all__ = [
     "Cylinder",
     "Torus",
     "Route",
+    "HANDOVER_LOOKAHEAD",
+    "route_membership",
     "PATTERNS_TRAINING",
     "PATTERNS_EVALUATION",
 ]
@@ -54,6 +56,7 @@ PATTERNS_TRAINING = ("ttctt", "tcttc", "cttct")
 PATTERNS_EVALUATION = ("cttcttc", "cttcttcttc", "cttctcttc")
 
 _PERPENDICULAR_TOL = 1e-6
+HANDOVER_LOOKAHEAD = 3  # corridors a point is tested against: its current one and the two after it
 _AXES = np.eye(3)
 
 
@@ -794,6 +797,68 @@ class RouteArrays:
             self.tube_radius[e, k],
         )
         return self.lengths_after[e, k] + span - np.clip(progress, 0.0, span)
+
+
+def route_membership(
+    arrays: RouteArrays, route: np.ndarray, corridor: np.ndarray, motion: np.ndarray, powers: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The simulator's route rule: membership of sampled motions along their routes, and the hand-over.
+
+    ``route`` (n,) rows of ``arrays`` and ``corridor`` (n,) the current corridor of n moving points;
+    ``motion`` (n, 3, 3) their global motion rows [p, v, a] (m, m/s, m/s^2; ``kinematics.motion_rows``,
+    a fixed point is [p, 0, 0]) and ``powers`` (S, 3) the rows [1, t, t^2/2] of the S sample instants
+    (``kinematics.time_powers``).  A sample is tested against the current corridor
+    and up to ``HANDOVER_LOOKAHEAD - 1`` after it, looking one corridor further only for points with some
+    sample past a corridor's end plane (``progress > span_length``).
+
+    Returns ``inside`` (n, S): inside one of those corridors (:func:`inside_corridor`, GEOMETRY_TOL);
+    ``arrived`` (n, S): past the route's final end plane, within the last tube's wall; ``passed`` (n,):
+    how many end planes in a row, from the current corridor's, the last sample is past - the hand-over:
+    the next corridor index is ``corridor + passed`` (``>= n_corridors`` once the route is complete).
+    """
+    n_slots, n_samples = arrays.kind.shape[1], len(powers)
+    inside = np.zeros((len(route), n_samples), bool)
+    arrived = np.zeros((len(route), n_samples), bool)
+    passed = np.zeros(len(route), np.int64)
+    points = np.arange(len(route))  # the points still to look at, the corridor each looks at, its last one
+    k = np.asarray(corridor)
+    last = arrays.n_corridors[route] - 1
+    chain = np.ones(len(route), bool)
+    for _ in range(HANDOVER_LOOKAHEAD):
+        keep = k <= last
+        points, k, last, chain = points[keep], k[keep], last[keep], chain[keep]
+        if points.size == 0:
+            break
+        slot = route[points] * n_slots + k  # row in the route arrays flattened over (route, corridor)
+        # Cylinders first, then tori, so that each kind's formulas run on its own rows only.
+        slot_kind = arrays.kind.reshape(-1)[slot]
+        order = np.argsort(slot_kind, kind="stable")
+        points, k, last, chain, slot = points[order], k[order], last[order], chain[order], slot[order]
+        n_cylinders = np.count_nonzero(slot_kind != TORUS)
+        # Shift and rotate the motion rows into the corridor frame, then sample them there, component-major:
+        # x, y, z (n, S) each.
+        local_rows = motion[points]
+        local_rows[:, 0] -= arrays.origin.reshape(-1, 3)[slot]
+        local_rows = np.matmul(local_rows, arrays.rotation.reshape(-1, 3, 3)[slot])
+        xyz = np.matmul(local_rows.transpose(2, 0, 1), powers.T)
+        params = [
+            a.reshape(-1)[slot, None]
+            for a in (arrays.kind, arrays.length, arrays.major_radius, arrays.angle, arrays.tube_radius)
+        ]
+        groups = [
+            span_and_wall(*xyz[:, rows_of_kind], *(p[rows_of_kind] for p in params))
+            for rows_of_kind in (slice(None, n_cylinders), slice(n_cylinders, None))
+        ]
+        progress, span, wall = (np.concatenate(parts) for parts in zip(*groups))
+        in_wall, beyond = within_wall(wall), progress > span
+        inside[points] |= within_span(progress, span) & in_wall
+        arrived[points] |= (k == last)[:, None] & beyond & in_wall
+        chain &= beyond[:, -1]
+        passed[points] += chain
+        # Only points with some sample past this corridor's end plane look one corridor further.
+        further = beyond.any(axis=-1) & (k < last)
+        points, k, last, chain = points[further], k[further] + 1, last[further], chain[further]
+    return inside, arrived, passed
 
 
 # Global-frame parameter row of one corridor: what the observation encoder moves into a UAV's frame.
