@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import importlib.metadata
 import sys
@@ -25,6 +26,7 @@ from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.metrics import format_table
 from corridor_safe.export.ship import training_report
 from corridor_safe.runtime.bench import bench_act, bench_shield, bench_sim, cpu_name, machine_speed
+from corridor_safe.runtime.distributed import RayPool, add_distributed_args, pool_from_args
 from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, evaluate_setting
 from corridor_safe.runtime.onnx_actor import OnnxActor
 from corridor_safe.runtime.policy import SafePolicy
@@ -129,6 +131,7 @@ def _evaluate_records(
     batch: int,
     shield: bool,
     batch_dir: str | None = None,
+    pool: RayPool | None = None,
 ) -> tuple[list[dict], list]:
     """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
     by a rerun of the same command (returns the stores, to be cleared once the results are written)."""
@@ -162,20 +165,23 @@ def _evaluate_records(
                 stores.append(store)
             bar = _Progress(episodes, label)
             t0 = time.perf_counter()
-            record = evaluate_setting(
-                factory,
-                path,
-                n,
-                episodes,
-                seed,
+            setting = dict(
                 batch=batch,
                 progress=bar,
-                shield=CBFShield() if shield else None,
                 store=store,
                 static_ncfos=static,
                 mobile_ncfos=mobile,
                 incident_check=incident_check,
             )
+            if pool is None:
+                shielder = CBFShield() if shield else None
+                record = evaluate_setting(factory, path, n, episodes, seed, shield=shielder, **setting)
+            else:  # each Ray task builds the controller factory and the shield itself
+                build = functools.partial(make_controller_factory, controller, seed)
+                shield_maker = CBFShield if shield else None
+                record = pool.evaluate_setting(
+                    build, path, n, episodes, seed, make_shield=shield_maker, **setting
+                )
             bar.close()
             record.update(
                 controller=controller,
@@ -199,19 +205,21 @@ def _write_json(path: str | None, command: str, records: list[dict], **meta) -> 
 
 def cmd_evaluate(args) -> None:
     batch_dir = f"{args.json}.batches" if args.json else None
-    records, stores = _evaluate_records(
-        args.controller,
-        args.path,
-        args.uavs,
-        args.episodes,
-        args.seed,
-        args.static_ncfos,
-        args.mobile_ncfos,
-        args.incident_check,
-        args.batch,
-        args.shield,
-        batch_dir,
-    )
+    with pool_from_args(args) as pool:
+        records, stores = _evaluate_records(
+            args.controller,
+            args.path,
+            args.uavs,
+            args.episodes,
+            args.seed,
+            args.static_ncfos,
+            args.mobile_ncfos,
+            args.incident_check,
+            args.batch,
+            args.shield,
+            batch_dir,
+            pool,
+        )
     print(format_table(records))
     _write_json(args.json, "evaluate", records)
     for store in stores:
@@ -559,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
         "FILE.batches/ until then, so rerunning an interrupted command resumes it",
     )
     _add_scenario_args(p)
+    add_distributed_args(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="animate one episode (GIF, or PNG of the last frame)")

@@ -1,0 +1,117 @@
+"""Evaluation on Ray (runtime.distributed, ``corridor-safe evaluate --workers/--ray``): the same table as a
+serial run, whatever the pool does to the batches."""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from corridor_safe.core.controllers import RandomController, ScriptedController
+from corridor_safe.runtime.distributed import RayPool
+from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
+from corridor_safe.shields import CBFShield
+
+ray = pytest.importorskip("ray")
+
+SCENARIO = dict(static_ncfos=4, mobile_ncfos=3)
+TIMING_FIELDS = ("shield_solve_us_mean",)  # wall-clock measurements, not results
+
+
+def results(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k not in TIMING_FIELDS}
+
+
+def random_controllers():
+    return functools.partial(RandomController, seed=7)
+
+
+def scripted_controllers():
+    return ScriptedController
+
+
+def scripted_controllers_killing_first_worker(marker: str):
+    """The first task to call this kills its worker process (and leaves ``marker``); later calls build
+    the scripted controller."""
+    if not os.path.exists(marker):
+        Path(marker).touch()
+        os._exit(1)
+    return ScriptedController
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with RayPool(workers=2) as opened:
+        yield opened
+
+
+@pytest.fixture(scope="module")
+def serial_shielded():
+    """Scripted controller under the shield, 6 UAVs, 8 episodes in batches of 2, flown in this process."""
+    return evaluate_setting(ScriptedController, "cttcttc", 6, 8, 0, batch=2, shield=CBFShield(), **SCENARIO)
+
+
+def test_distributed_record_equals_serial_at_another_batch_size(pool):
+    serial = evaluate_setting(random_controllers(), "cttcttc", 6, 8, 3, batch=8)
+    distributed = pool.evaluate_setting(random_controllers, "cttcttc", 6, 8, 3, batch=3)
+    assert results(distributed) == results(serial)
+
+
+def test_distributed_shielded_record_equals_serial(pool, serial_shielded):
+    distributed = pool.evaluate_setting(
+        scripted_controllers, "cttcttc", 6, 8, 0, batch=2, make_shield=CBFShield, **SCENARIO
+    )
+    assert distributed["shield"] and distributed["shield_intervention_rate"] > 0
+    assert results(distributed) == results(serial_shielded)
+
+
+def test_killed_workers_batch_is_retried_and_the_record_is_unchanged(pool, serial_shielded, tmp_path):
+    marker = tmp_path / "worker-killed"
+    build = functools.partial(scripted_controllers_killing_first_worker, str(marker))
+    distributed = pool.evaluate_setting(build, "cttcttc", 6, 8, 0, batch=2, make_shield=CBFShield, **SCENARIO)
+    assert marker.exists()  # a worker did die inside a task
+    assert results(distributed) == results(serial_shielded)
+
+
+def test_interrupted_run_resumes_from_the_batch_store(pool, serial_shielded, tmp_path):
+    setting = dict(controller="scripted", path="cttcttc", uavs=6, episodes=8, seed=0, batch=2, shield=True)
+
+    def interrupt(episodes: int) -> None:
+        raise KeyboardInterrupt
+
+    run = functools.partial(
+        pool.evaluate_setting, scripted_controllers, "cttcttc", 6, 8, 0, batch=2, make_shield=CBFShield
+    )
+    with pytest.raises(KeyboardInterrupt):
+        run(progress=interrupt, store=BatchStore(tmp_path, setting), **SCENARIO)
+    counted = []
+    store = BatchStore(tmp_path, setting)
+    resumed = run(progress=counted.append, store=store, **SCENARIO)
+    assert store.loaded == 1  # the batch finished before the interruption was not flown again
+    assert sum(counted) == 8
+    assert results(resumed) == results(serial_shielded)
+
+
+def test_cli_stdout_on_a_ray_cluster_is_the_serial_runs(pool, tmp_path):
+    command = [
+        sys.executable,
+        "-m",
+        "corridor_safe.cli",
+        "evaluate",
+        "--controller",
+        "random",
+        "--uavs",
+        "4,6",
+    ]
+    command += ["--episodes", "4", "--batch", "2", "--seed", "5"]
+    address = ray.get_runtime_context().gcs_address
+    serial = subprocess.run(command, capture_output=True, text=True, check=True, cwd=tmp_path)
+    distributed = subprocess.run(
+        command + ["--ray", address], capture_output=True, text=True, check=True, cwd=tmp_path
+    )
+    assert "arrival_rate" in serial.stdout
+    assert distributed.stdout == serial.stdout
