@@ -28,6 +28,12 @@ from corridor_safe.export.ship import training_report
 from corridor_safe.runtime.bench import bench_act, bench_shield, bench_sim, cpu_name, machine_speed
 from corridor_safe.runtime.distributed import RayPool, add_distributed_args, pool_from_args
 from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, evaluate_setting
+from corridor_safe.runtime.flightlog import (
+    RecordedEvaluation,
+    add_record_argument,
+    add_replay_parser,
+    record_file,
+)
 from corridor_safe.runtime.onnx_actor import OnnxActor
 from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
@@ -132,9 +138,13 @@ def _evaluate_records(
     shield: bool,
     batch_dir: str | None = None,
     pool: RayPool | None = None,
+    record_to: str | None = None,
 ) -> tuple[list[dict], list]:
     """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
-    by a rerun of the same command (returns the stores, to be cleared once the results are written)."""
+    by a rerun of the same command (returns the stores, to be cleared once the results are written);
+    ``record_to``: the flight logs (``evaluate --record``, see runtime.flightlog.record_file)."""
+    if record_to and pool is not None:
+        raise CliError("--record logs the calls made in this process: evaluate without Ray workers")
 
     factory = make_controller_factory(controller, seed)
     model = Path(controller)
@@ -175,7 +185,13 @@ def _evaluate_records(
             )
             if pool is None:
                 shielder = CBFShield() if shield else None
-                record = evaluate_setting(factory, path, n, episodes, seed, shield=shielder, **setting)
+                make = factory
+                if record_to:  # every UAV through its own SafePolicy.act() call, each call logged
+                    log = record_file(record_to, controller, path, n, len(paths) * len(uavs))
+                    make = RecordedEvaluation(controller, shield, log)
+                record = evaluate_setting(make, path, n, episodes, seed, shield=shielder, **setting)
+                if record_to:
+                    make.close()
             else:  # each Ray task builds the controller factory and the shield itself
                 build = functools.partial(make_controller_factory, controller, seed)
                 shield_maker = CBFShield if shield else None
@@ -204,7 +220,7 @@ def _write_json(path: str | None, command: str, records: list[dict], **meta) -> 
 
 
 def cmd_evaluate(args) -> None:
-    batch_dir = f"{args.json}.batches" if args.json else None
+    batch_dir = f"{args.json}.batches" if args.json and not args.record else None
     with pool_from_args(args) as pool:
         records, stores = _evaluate_records(
             args.controller,
@@ -219,6 +235,7 @@ def cmd_evaluate(args) -> None:
             args.shield,
             batch_dir,
             pool,
+            args.record,
         )
     print(format_table(records))
     _write_json(args.json, "evaluate", records)
@@ -568,6 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_scenario_args(p)
     add_distributed_args(p)
+    add_record_argument(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="animate one episode (GIF, or PNG of the last frame)")
@@ -582,6 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_render)
 
     add_train_parser(sub)
+    add_replay_parser(sub)
 
     p = sub.add_parser("export", help="export a trained actor to ONNX and check parity with torch")
     p.add_argument("--checkpoint", required=True, help="training run directory or its checkpoint.pt")

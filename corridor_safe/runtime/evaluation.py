@@ -165,7 +165,10 @@ class SafePolicyController:
         intervened, backup = np.zeros(shape, bool), np.zeros(shape, bool)
         slack, status = np.zeros(shape), np.full(shape, -1, np.int8)
         solve_us = 0.0
+        recorder = getattr(self.policy, "recorder", None)  # a flight log: calls tagged with UAV and step
         for e, m in zip(*np.nonzero(env.flying)):
+            if recorder is not None:
+                recorder.tag(env=int(e), uav=int(m), step=int(env.t[e]))
             action = self.policy.act(flight_observation(env, int(e), int(m)))
             accel[e, m] = action.accel
             if action.status in STATUSES:

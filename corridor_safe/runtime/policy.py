@@ -143,6 +143,8 @@ class SafePolicy:
         self.scenario: Scenario = config.scenario
         check_control_period(self.scenario)  # (a shield other than CBFShield may carry any scenario)
         self.braking_accel = float(config.accel_offset)  # h_a, inside the a_max ball
+        # A runtime.flightlog.FlightRecorder logging every act() call (it attaches itself), or None.
+        self.recorder = None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -172,7 +174,14 @@ class SafePolicy:
 
     # ------------------------------------------------------------------ one control period
     def act(self, observation: FlightObservation) -> SafeAction:
-        """The acceleration to fly for one UAV (see the module docstring for every step and status)."""
+        """The acceleration to fly for one UAV (see the module docstring for every step and status); with
+        a recorder attached (:class:`~corridor_safe.runtime.flightlog.FlightRecorder`) the call is logged."""
+        if self.recorder is not None:
+            return self.recorder.record_act(self, observation)
+        return self._act(observation)
+
+    def _act(self, observation: FlightObservation) -> SafeAction:
+        """:meth:`act` without the recorder."""
         strict = self.mode == "strict"
         t0 = time.perf_counter()
         try:

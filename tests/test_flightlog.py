@@ -1,0 +1,170 @@
+"""Flight logs: recorded SafePolicy.act() calls replay bit for bit; a tampered log shows its differences; an
+interrupted recording never leaves a file at the target path."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mcap")
+from mcap.reader import make_reader  # noqa: E402
+from mcap.writer import Writer  # noqa: E402
+
+from corridor_safe.cli import main  # noqa: E402
+from corridor_safe.core.controllers import ScriptedController  # noqa: E402
+from corridor_safe.core.env import CorridorEnv  # noqa: E402
+from corridor_safe.core.errors import ObservationError  # noqa: E402
+from corridor_safe.runtime.evaluation import flight_observation  # noqa: E402
+from corridor_safe.runtime.flight import FlightObservation  # noqa: E402
+from corridor_safe.runtime.flightlog import (  # noqa: E402
+    TOPIC_ACT,
+    FlightRecorder,
+    read_flight_log,
+    replay,
+)
+from corridor_safe.runtime.policy import SafePolicy  # noqa: E402
+
+
+def views(count: int, seed: int = 3) -> list[FlightObservation]:
+    """Flight-software views of the UAVs of a simulated flight (scripted), ``count`` of them."""
+    env = CorridorEnv(num_envs=1, num_uavs=6, patterns=("cttc",), static_ncfos=2, mobile_ncfos=2)
+    env.reset(seed=seed)
+    scripted = ScriptedController()
+    out: list[FlightObservation] = []
+    while len(out) < count:
+        out += [flight_observation(env, 0, int(m)) for m in np.flatnonzero(env.flying[0])]
+        env.step(scripted(env))
+    return out[:count]
+
+
+def record(path, policy, observations) -> list:
+    with FlightRecorder(path, policy):
+        return [policy.act(obs) for obs in observations]
+
+
+def test_recorded_calls_of_the_shipped_policy_replay_with_zero_differences(tmp_path, capsys):
+    policy = SafePolicy.default(mode="fail_safe")
+    observations = views(40)
+    faulty = views(1)[0]
+    faulty.velocity = np.array([np.nan, 0.0, 0.0])  # a sensor fault: braking, status fault:velocity
+    actions = record(tmp_path / "flight.mcap", policy, observations + [faulty])
+    assert capsys.readouterr().out == ""  # flight software gets no stdout
+    assert policy.recorder is None  # detached on close
+    assert actions[-1].status == "fault:velocity"
+    assert not (tmp_path / "flight.mcap.partial").exists()
+
+    log = read_flight_log(tmp_path / "flight.mcap")
+    assert len(log.calls) == 41
+    assert log.policy["actor"]["kind"] == "onnx" and len(log.policy["actor"]["sha256"]) == 64
+    assert log.calls[0]["action"]["accel"] == actions[0].accel.tolist()
+    report = replay(log)
+    assert (report.calls, report.differences) == (41, [])
+    assert main(["replay", str(tmp_path / "flight.mcap")]) == 0
+    assert "replayed 41 calls: 0 differences" in capsys.readouterr().out
+
+
+def test_a_strict_policy_that_raises_is_recorded_and_replays_the_same_error(tmp_path):
+    policy = SafePolicy.scripted()
+    bad = views(1)[0]
+    bad.corridor_index = 7  # the route has 4 corridors
+    with pytest.raises(ObservationError), FlightRecorder(tmp_path / "f.mcap", policy):
+        policy.act(views(1)[0])
+        policy.act(bad)
+    # Interrupted by the exception: the log of both calls is complete but stays beside the target.
+    assert not (tmp_path / "f.mcap").exists()
+    log = read_flight_log(tmp_path / "f.mcap.partial")
+    assert [c["error"] and c["error"]["type"] for c in log.calls] == [None, "ObservationError"]
+    assert replay(log).differences == []
+
+
+def rewrite(source, target, change) -> None:
+    """Copy an MCAP file, passing each act message (a dict) through ``change(message)`` first."""
+    with open(source, "rb") as f, open(target, "wb") as out:
+        reader = make_reader(f)
+        writer = Writer(out)
+        writer.start()
+        summary = reader.get_summary()
+        schemas = {
+            sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        channels = {
+            cid: writer.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
+            for cid, c in summary.channels.items()
+        }
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            data = message.data
+            if channel.topic == TOPIC_ACT:
+                data = json.dumps(change(json.loads(data))).encode()
+            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
+        writer.finish()
+
+
+def test_a_tampered_log_replays_with_one_line_per_difference_and_a_non_zero_exit(tmp_path, capsys):
+    record(tmp_path / "flight.mcap", SafePolicy.scripted(), views(30))
+
+    def tamper(message):
+        if message["call"] == 4:  # the recorded command, off by one unit in the last place
+            accel = message["action"]["accel"]
+            accel[1] = float(np.nextafter(accel[1], np.inf))
+        if message["call"] == 9:  # the recorded input: the UAV 1 cm elsewhere
+            message["observation"]["position"][0] += 0.01
+        return message
+
+    rewrite(tmp_path / "flight.mcap", tmp_path / "tampered.mcap", tamper)
+    report = replay(read_flight_log(tmp_path / "tampered.mcap"))
+    assert report.calls == 30
+    assert {(d.call, d.where) for d in report.differences if d.call == 4} == {(4, "action.accel[1]")}
+    assert {d.field for d in report.differences if d.call == 9} >= {"encoded", "action"}
+    assert {d.call for d in report.differences} == {4, 9}
+
+    with pytest.raises(SystemExit) as exit_status:  # (the console script exits with it)
+        main(["replay", str(tmp_path / "tampered.mcap")])
+    assert exit_status.value.code == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("call 4: action.accel[1]: recorded ")
+    assert len(lines) == len(report.differences) + 1
+    assert f"{len(report.differences)} differences in 2 calls" in lines[-1]
+
+
+KILLED_RECORDING = """
+import os, sys
+from corridor_safe.runtime.flightlog import FlightRecorder
+from corridor_safe.runtime.policy import SafePolicy
+from tests.test_flightlog import views
+policy = SafePolicy.scripted()
+recorder = FlightRecorder(sys.argv[1], policy)
+for obs in views(5):
+    policy.act(obs)
+os._exit(9)  # killed mid-flight: no close, no clean-up
+"""
+
+
+def test_a_killed_recording_leaves_nothing_at_the_target_path(tmp_path):
+    target = tmp_path / "flight.mcap"
+    done = subprocess.run([sys.executable, "-c", KILLED_RECORDING, str(target)], capture_output=True)
+    assert done.returncode == 9, done.stderr.decode()
+    assert not target.exists()
+    assert (tmp_path / "flight.mcap.partial").exists()
+
+
+def test_not_recording_leaves_the_policy_untouched(tmp_path):
+    policy = SafePolicy.scripted()
+    obs = views(3)
+    before = [policy.act(o) for o in obs]
+    record(tmp_path / "f.mcap", policy, obs)
+    after = [policy.act(o) for o in obs]
+    assert policy.recorder is None
+    assert [a.accel.tolist() for a in before] == [a.accel.tolist() for a in after]
+
+
+def test_evaluate_record_writes_a_log_per_setting_that_replays_clean(tmp_path, capsys):
+    args = ["evaluate", "--controller", "scripted", "--shield", "--path", "cttc", "--uavs", "4"]
+    assert main(args + ["--episodes", "1", "--record", str(tmp_path / "logs")]) == 0
+    (log_file,) = (tmp_path / "logs").glob("*.mcap")
+    assert log_file.name == "scripted_cttc_4uavs.mcap"
+    log = read_flight_log(log_file)
+    assert {c["tags"]["uav"] for c in log.calls} == {0, 1, 2, 3}
+    assert main(["replay", str(log_file)]) == 0
+    assert f"replayed {len(log.calls)} calls: 0 differences" in capsys.readouterr().out
