@@ -6,9 +6,10 @@ Frames
 ------
 corridor_safe's global frame is ENU (x east, y north, z up; metres, m/s, m/s^2; accelerations without
 gravity).  The autopilot's local frame is NED (x north, y east, z down) about its EKF origin.  The bridge
-converts both ways: a route must be given in ENU about the same origin (NED position (n, e, d) is ENU
-(e, n, -d)).  The acceleration setpoint excludes gravity on both sides: the autopilot adds the hover
-thrust, so ``accel = 0`` holds the current velocity.
+converts both ways (:mod:`corridor_safe.core.frames`): a route must be given in ENU about the same
+origin (NED position (n, e, d) is ENU (e, n, -d); :func:`~corridor_safe.core.frames.route_ned_to_enu`
+converts a route planned in NED).  The acceleration setpoint excludes gravity on both sides: the
+autopilot adds the hover thrust, so ``accel = 0`` holds the current velocity.
 
 What is sent
 ------------
@@ -52,6 +53,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from corridor_safe.core.frames import enu_to_ned, ned_to_enu
 from corridor_safe.runtime.flight import FlightObservation
 from corridor_safe.runtime.policy import SafeAction
 
@@ -88,18 +90,6 @@ ACCELERATION_ONLY_TYPE_MASK = (
 )  # = 3135 = 0x0C3F: the acceleration bits (64, 128, 256) and FORCE_SET (512) clear
 HEARTBEAT_PERIOD_S = 1.0  # s, also the period of the message-interval request until a position arrives
 _POLL_S = 0.05  # s, longest wait for incoming data when nothing is due
-
-
-def enu_to_ned(vector) -> np.ndarray:
-    """A position, velocity or acceleration (3,) from ENU (east, north, up) to NED (north, east, down)."""
-    x, y, z = np.asarray(vector, dtype=float)
-    return np.array([y, x, -z])
-
-
-def ned_to_enu(vector) -> np.ndarray:
-    """A position, velocity or acceleration (3,) from NED (north, east, down) to ENU (east, north, up)."""
-    n, e, d = np.asarray(vector, dtype=float)
-    return np.array([e, n, -d])
 
 
 class MavlinkLinkError(RuntimeError):
