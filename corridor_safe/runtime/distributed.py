@@ -13,6 +13,8 @@ arrive, so an interrupted run resumes.  Ray (the ``scale`` extra) is imported on
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import logging
 import signal
 import time
@@ -184,12 +186,16 @@ def add_distributed_args(parser: argparse.ArgumentParser) -> None:
         const="auto",
         metavar="ADDRESS",
         help="fly the batches on a running Ray cluster: ADDRESS, or without it the one this machine "
-        "belongs to (RAY_ADDRESS or 'ray start'); needs the scale extra",
+        "belongs to (RAY_ADDRESS or 'ray start'); every node needs corridor-safe installed and a "
+        "controller file at the same path; needs the scale extra",
     )
 
 
-def pool_from_args(args: argparse.Namespace) -> RayPool | None:
-    """The pool ``--workers``/``--ray`` ask for, not yet opened; None for a serial run."""
+def pool_from_args(args: argparse.Namespace) -> contextlib.AbstractContextManager[RayPool | None]:
+    """A context manager yielding the pool ``--workers``/``--ray`` ask for, or None for a serial run.
+    Raises ValueError when they are given without Ray installed."""
     if args.workers is None and args.ray is None:
-        return None
+        return contextlib.nullcontext(None)
+    if importlib.util.find_spec("ray") is None:
+        raise ValueError("--workers and --ray need the scale extra: pip install 'corridor-safe[scale]'")
     return RayPool(workers=args.workers, address=args.ray)
