@@ -9,6 +9,11 @@ One call per UAV per control period::
 
 Pipeline of :meth:`SafePolicy.act`
 ----------------------------------
+0. **Track** (with ``act(observation, tracker=RouteTracker(route))``,
+   :mod:`corridor_safe.runtime.tracker`): the tracker advances the corridor index from the position by the
+   simulator's rule and the call uses it (``corridor_index=None`` takes it).  A position inconsistent with
+   the index is ``fault:corridor_index`` (strict: ObservationError); once the route is complete the status
+   is ``"route_complete"`` and the command the bounded brake below (no actor or shield call).
 1. **Validate** the :class:`~corridor_safe.runtime.flight.FlightObservation` (its input contract).
    ``mode="strict"`` (default) raises :class:`~corridor_safe.core.errors.ObservationError` naming the
    field and the reason; ``mode="fail_safe"`` returns the braking command below with
@@ -44,12 +49,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from corridor_safe.core.errors import ObservationError, ShieldError
+from corridor_safe.core.geometry import Route
 from corridor_safe.core.kinematics import clip_norm, fail_safe_braking
 from corridor_safe.core.scenario import Scenario
 from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
@@ -58,6 +64,7 @@ from corridor_safe.shields.constraints import check_control_period
 from .actors import ActorContext, ScriptedActor, actor_output, load_actor
 from .flight import FlightObservation, check_capacity, encode_validated, validate_flight
 from .shipped import load_shipped_actor
+from .tracker import RouteTracker
 
 __all__ = ["MODES", "SafeAction", "SafePolicy"]
 
@@ -67,14 +74,16 @@ _NOMINAL_TOL = 1e-9  # relative slack on the a_max ball when checking the shield
 
 @dataclass
 class SafeAction:
-    """What :meth:`SafePolicy.act` decided.  Accelerations global frame, m/s^2; times in microseconds.
+    """What :meth:`SafePolicy.act` decided.  Accelerations in the global frame (ENU: x east, y north, z up;
+    kinematic, gravity excluded - :mod:`corridor_safe.core.frames`), m/s^2; times in microseconds.
 
     accel:        the acceleration to fly (finite, |accel| <= a_max).
     nominal:      the actor's proposal (zeros when there was none: a fault).
     intervened:   the shield changed the command (or a fault replaced it by braking).
     slack:        slack the shield used on soft (mobile-NCFO) rows.
-    status:       the shield's status (:data:`corridor_safe.shields.STATUSES`), ``"no_shield"``, or
-                  ``"fault:<field>"`` (fail_safe mode; see the module docstring).
+    status:       the shield's status (:data:`corridor_safe.shields.STATUSES`), ``"no_shield"``,
+                  ``"route_complete"`` (a RouteTracker says the route is flown), or ``"fault:<field>"``
+                  (fail_safe mode; see the module docstring).
     inference_us: time in the actor; shield_us: time in ``CBFShield.filter`` (rows, QP, re-check);
                   encode_us: validation and encoding.
     state_safe:   the shield found the current state in its safe set (None without a shield).
@@ -143,8 +152,6 @@ class SafePolicy:
         self.scenario: Scenario = config.scenario
         check_control_period(self.scenario)  # (a shield other than CBFShield may carry any scenario)
         self.braking_accel = float(config.accel_offset)  # h_a, inside the a_max ball
-        # A runtime.flightlog.FlightRecorder logging every act() call (it attaches itself), or None.
-        self.recorder = None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -173,15 +180,13 @@ class SafePolicy:
         return cls(load_shipped_actor(precision), _shield_argument(shield), mode)
 
     # ------------------------------------------------------------------ one control period
-    def act(self, observation: FlightObservation) -> SafeAction:
-        """The acceleration to fly for one UAV (see the module docstring for every step and status); with
-        a recorder attached (:class:`~corridor_safe.runtime.flightlog.FlightRecorder`) the call is logged."""
-        if self.recorder is not None:
-            return self.recorder.record_act(self, observation)
-        return self._act(observation)
-
-    def _act(self, observation: FlightObservation) -> SafeAction:
-        """:meth:`act` without the recorder."""
+    def act(self, observation: FlightObservation, tracker: RouteTracker | None = None) -> SafeAction:
+        """The acceleration to fly for one UAV (see the module docstring for every step and status)."""
+        if tracker is not None:  # step 0: the tracker's corridor index
+            tracked = self._tracked(observation, tracker)
+            if isinstance(tracked, SafeAction):
+                return tracked
+            observation = tracked
         strict = self.mode == "strict"
         t0 = time.perf_counter()
         try:
@@ -268,6 +273,40 @@ class SafePolicy:
             **counts,
             solve_us=float(getattr(result, "solve_us", 0.0)),
         )
+
+    def _tracked(self, observation, tracker: RouteTracker) -> FlightObservation | SafeAction:
+        """The observation with the tracker's corridor index (the tracker advanced from its position), or
+        the action that ends the call: ``fault:<field>`` (fail_safe mode; strict raises) or
+        ``route_complete``."""
+        t0 = time.perf_counter()
+        try:
+            if not isinstance(observation, FlightObservation):
+                raise ObservationError(
+                    "<observation>", f"expected a FlightObservation, got {type(observation).__name__}"
+                )
+            route = tracker.route if observation.route is None else observation.route
+            corridors = route.corridors if isinstance(route, Route) else route
+            if not isinstance(corridors, list | tuple) or list(map(id, corridors)) != list(
+                map(id, tracker.route.corridors)
+            ):
+                raise ObservationError(
+                    "route", "is not the tracker's route (pass None or the tracker's route)"
+                )
+            index = tracker.update(observation.position)
+            given = observation.corridor_index
+            if given is not None and (isinstance(given, bool) or given != index):
+                raise ObservationError(
+                    "corridor_index", f"is {given!r} but the tracker puts the position in corridor {index}"
+                )
+        except ObservationError as err:
+            if self.mode == "strict":
+                raise
+            return self._fault(observation, err.field, t0)
+        if tracker.route_complete:
+            accel = fail_safe_braking(observation.velocity, self.braking_accel, self.scenario.dt)
+            elapsed_us = (time.perf_counter() - t0) * 1e6
+            return SafeAction(accel, accel.copy(), False, 0.0, "route_complete", 0.0, 0.0, None, elapsed_us)
+        return replace(observation, route=route, corridor_index=index)
 
     def _fault(
         self,
