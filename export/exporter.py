@@ -19,6 +19,8 @@ start back along the chain; see :func:`load_trained`) and ``fused_attention``: h
 run as one onnxruntime ``com.microsoft.MultiHeadAttention`` node.  The exporter writes each block as ~20
 small reshaping nodes; onnxscript's onnxruntime fusions (``onnxscript.rewriter.ort_fusions``) fold them
 into one, which onnxruntime's own optimiser does not, and the actor runs faster with identical outputs.
+Last, ``content_sha256`` (written by :func:`save_model`, also for ``quantize``): the SHA-256 of every other
+record of the file (graph, weights, the metadata above), which ``OnnxActor`` checks on load.
 The file then needs onnxruntime (the contrib domain), as the flight runtime does anyway.
 """
 
@@ -37,7 +39,7 @@ from torch import nn
 
 from corridor_safe.core.io import atomic_path
 from corridor_safe.core.observation import OBS_SPEC_VERSION, EncodedObservation
-from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OUTPUT_NAMES
+from corridor_safe.runtime.onnx_actor import CONTENT_DIGEST_KEY, INPUT_NAMES, OUTPUT_NAMES, content_sha256
 from corridor_safe.train.config import TrainConfig
 from corridor_safe.train.models import PolicyNet, make_model, to_tensors
 from corridor_safe.train.ppo import Curriculum
@@ -242,8 +244,19 @@ def set_metadata(proto, metadata: dict) -> None:
 
 
 def save_model(proto, out: str | Path) -> None:
-    """Serialise ``proto`` to ``out`` atomically, as one self-contained file."""
+    """Serialise ``proto`` to ``out`` atomically, as one self-contained file, with a fresh
+    :data:`~corridor_safe.runtime.onnx_actor.CONTENT_DIGEST_KEY` metadata entry (the SHA-256 of everything
+    else in the file, :func:`~corridor_safe.runtime.onnx_actor.content_sha256`; ``OnnxActor`` refuses a file
+    that disagrees with it).  A digest entry ``proto`` already holds (a quantized copy's source) is
+    replaced."""
+    kept = [(e.key, e.value) for e in proto.metadata_props if e.key != CONTENT_DIGEST_KEY]
+    set_metadata(proto, dict(kept))
+    _, digest = content_sha256(proto.SerializeToString())
+    set_metadata(proto, dict(kept + [(CONTENT_DIGEST_KEY, digest)]))
+    data = proto.SerializeToString()
+    if content_sha256(data) != (digest, digest):  # the entry must be the only thing added
+        raise RuntimeError("the serialised model's content digest does not reproduce")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
-        Path(tmp).write_bytes(proto.SerializeToString())
+        Path(tmp).write_bytes(data)

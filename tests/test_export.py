@@ -18,7 +18,14 @@ from corridor_safe.cli import main
 from corridor_safe.core.controllers import LearnedController
 from corridor_safe.core.env import CorridorEnv
 from corridor_safe.core.errors import PolicyFileError
-from corridor_safe.export.exporter import TrainedActor, config_sha256, export_onnx, load_trained, set_metadata
+from corridor_safe.export.exporter import (
+    TrainedActor,
+    config_sha256,
+    export_onnx,
+    load_trained,
+    save_model,
+    set_metadata,
+)
 from corridor_safe.export.observations import simulator_observations
 from corridor_safe.export.parity import parity_report
 from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
@@ -134,9 +141,10 @@ def test_int8_actor_acts_inside_the_action_domain(exported):
 
 
 def _rewrite(src: Path, dst: Path, edit) -> Path:
+    """A copy of ``src`` edited by ``edit`` and saved by the exporter (so with a fresh content digest)."""
     model = onnx.load(str(src))
     edit(model)
-    dst.write_bytes(model.SerializeToString())
+    save_model(model, dst)
     return dst
 
 

@@ -382,10 +382,15 @@ class FlightEncoding:
 
 
 def encode_validated(
-    obs: FlightObservation, route: FlightRoute, capacity: int | None, scenario: Scenario = DEFAULT_SCENARIO
+    obs: FlightObservation,
+    route: FlightRoute,
+    capacity: int | None,
+    scenario: Scenario = DEFAULT_SCENARIO,
+    limit: int | None = None,
 ) -> FlightEncoding:
     """The encoding of a validated observation (:func:`validate_flight`) for a model taking ``capacity``
-    object tokens (None: every sensed object)."""
+    object tokens (None: every sensed object, at most the nearest ``limit`` of them when ``limit`` is
+    given; fewer are not padded)."""
     k = obs.corridor_index
     origin, rot = route.arrays.origin[0, k], route.arrays.rotation[0, k]
     # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
@@ -393,7 +398,7 @@ def encode_validated(
     offsets, d2, sensed = _sense(obs, scenario.sensing_radius)
     # The model's slots: the nearest ``capacity`` (select_sensed's rule; its order is the same for any
     # capacity), padding slots pointing at an extra all-zero row (there may be no object at all).
-    slots = len(sensed) if capacity is None else capacity
+    slots = capacity if capacity is not None else len(sensed) if limit is None else min(len(sensed), limit)
     to_model = min(slots, len(sensed))
     rows = np.full(slots, n_obj)
     rows[:to_model] = sensed[:to_model]

@@ -7,8 +7,21 @@ The file must be one written by ``corridor-safe export`` / ``corridor-safe quant
 input tensors (:data:`INPUT_NAMES`, symbolic batch and object axes), the outputs :data:`OUTPUT_NAMES`, and
 the metadata :data:`REQUIRED_METADATA` with this package's observation-spec version.  A file that is
 missing, truncated, not ONNX, or mismatched raises :class:`~corridor_safe.core.errors.PolicyFileError` naming
-the file and what is wrong.  With ``expected_sha256`` (what the shipped-asset manifest gives) the file's
-bytes are hashed and compared first.
+the file and what is wrong.
+
+Tamper evidence.  The file is read once; its bytes are checked, then handed to onnxruntime (no second read
+that a swapped file could slip into):
+
+* ``expected_sha256`` (what the shipped-asset manifest gives, or a caller's own record): the SHA-256 of the
+  whole file must equal it;
+* the metadata entry :data:`CONTENT_DIGEST_KEY` (written by ``corridor-safe export`` and ``quantize``) must
+  equal :func:`content_sha256` of the file: the SHA-256 of every top-level protobuf record of the model
+  (graph, every weight, opsets, the rest of the metadata) with that one entry left out.  Any flipped bit
+  outside the entry changes the digest; a change inside it makes it disagree.  A file without the entry
+  loads only with a matching ``expected_sha256``.  The shipped files predate the entry: a file of
+  ``corridor_safe/assets`` is always verified against the manifest's SHA-256, wherever it is loaded.
+  Their ``weights_sha256`` entry hashes the *torch* state dict (float32 bytes in name order); it cannot be
+  recomputed from the ONNX file (fused attention nodes, int8 weights).
 
 Session settings for the flight computer (timed by ``corridor-safe bench act``): one intra-op and one
 inter-op thread, sequential execution, all graph optimisations, warm-up calls at construction.
@@ -33,8 +46,18 @@ from corridor_safe.core.observation import (
 )
 
 from .actors import BetaActor, register_actor_loader
+from .manifest import shipped_entry
 
-__all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "REQUIRED_METADATA", "OnnxActor", "file_sha256", "session_options"]
+__all__ = [
+    "INPUT_NAMES",
+    "OUTPUT_NAMES",
+    "REQUIRED_METADATA",
+    "CONTENT_DIGEST_KEY",
+    "OnnxActor",
+    "content_sha256",
+    "file_sha256",
+    "session_options",
+]
 
 INPUT_NAMES = ("self_state", "corridors", "corridor_valid", "objects", "object_valid")
 OUTPUT_NAMES = ("alpha", "beta", "action_mean")
@@ -54,6 +77,75 @@ _INPUT_TYPES = {
     "object_valid": ("tensor(bool)", 2, None),
 }
 WARMUP_CALLS = 20
+
+
+CONTENT_DIGEST_KEY = "content_sha256"
+_METADATA_FIELD = 14  # ModelProto.metadata_props (onnx.proto), entries StringStringEntryProto(key=1, value=2)
+
+
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if i >= len(data) or shift > 63:
+            raise ValueError(f"malformed varint at byte {i}")
+        byte = data[i]
+        i += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, i
+        shift += 7
+
+
+def _records(data: bytes):
+    """Top-level protobuf records of ``data``: (field number, record start, payload start, end) byte offsets
+    (payload start = end for fixed-size and varint records).  ValueError for a malformed message."""
+    i = 0
+    while i < len(data):
+        start = i
+        tag, i = _varint(data, i)
+        field, wire = tag >> 3, tag & 7
+        payload = i
+        if wire == 0:
+            _, i = _varint(data, i)
+        elif wire == 1:
+            i += 8
+        elif wire == 2:
+            length, payload = _varint(data, i)
+            i = payload + length
+        elif wire == 5:
+            i += 4
+        else:
+            raise ValueError(f"unsupported wire type {wire} at byte {start}")
+        if i > len(data) or field == 0:
+            raise ValueError(f"truncated or malformed record at byte {start}")
+        yield field, start, payload, i
+
+
+def _entry_key_value(payload: bytes) -> tuple[bytes, bytes]:
+    key = value = b""
+    for field, _, start, end in _records(payload):
+        if field == 1:
+            key = payload[start:end]
+        elif field == 2:
+            value = payload[start:end]
+    return key, value
+
+
+def content_sha256(data: bytes) -> tuple[str | None, str]:
+    """(recorded, computed) content digests of a serialised ONNX model: the :data:`CONTENT_DIGEST_KEY`
+    metadata value (None when absent) and the SHA-256 of every top-level record but that entry, in file
+    order.  ValueError when ``data`` is not a protobuf message or holds the entry twice."""
+    h, recorded, key = hashlib.sha256(), None, CONTENT_DIGEST_KEY.encode()
+    for field, start, payload, end in _records(data):
+        if field == _METADATA_FIELD:
+            entry_key, value = _entry_key_value(data[payload:end])
+            if entry_key == key:
+                if recorded is not None:
+                    raise ValueError(f"two {CONTENT_DIGEST_KEY} metadata entries")
+                recorded = value.decode("ascii", "replace")
+                continue
+        h.update(data[start:end])
+    return recorded, h.hexdigest()
 
 
 def file_sha256(path: str | Path) -> str:
@@ -81,7 +173,11 @@ class OnnxActor(BetaActor):
     ``beta_action(encoded)``: the deterministic Beta-domain action (3,) of one UAV (the Beta mean, as
     trained policies are flown); ``action_mean_batch(encoded)``: (B, 3) for a flat batch (evaluation).
     ``metadata``: the file's provenance (spec version, family, hashes, curriculum level, precision).
-    ``object_capacity``: the object tokens the model was trained with (None: every sensed object).
+    ``object_capacity``: the object tokens the model was trained with (None: every sensed object; an
+    encoding pads to it).  ``object_limit``: the most object tokens the model is given (None: no limit);
+    the manifest's ``object_capacity`` for a shipped file.  Inputs with more tokens keep the first
+    ``object_limit`` (the encoder orders objects nearest first, padding last), so the cost of a call is
+    bounded whatever the number of sensed objects, and inputs with fewer are not padded.
     """
 
     def __init__(
@@ -94,17 +190,14 @@ class OnnxActor(BetaActor):
         self.path = Path(path)
         if not self.path.is_file():
             raise PolicyFileError(self.path, "does not exist")
-        if expected_sha256 is not None:
-            actual = file_sha256(self.path)
-            if actual != expected_sha256:
-                raise PolicyFileError(
-                    self.path,
-                    f"SHA-256 {actual[:16]}... differs from the expected "
-                    f"{expected_sha256[:16]}... (truncated, corrupted or replaced)",
-                )
+        shipped = shipped_entry(self.path)  # a shipped file: always its manifest's hash and object capacity
+        if shipped is not None and expected_sha256 is None:
+            expected_sha256 = shipped[0]
+        data = self.path.read_bytes()
+        self._check_digests(data, expected_sha256)
         try:
             self.session = ort.InferenceSession(
-                str(self.path), sess_options=session_options(threads), providers=["CPUExecutionProvider"]
+                data, sess_options=session_options(threads), providers=["CPUExecutionProvider"]
             )
         except Exception as exc:  # onnxruntime raises its own types for bad protobufs and graphs
             raise PolicyFileError(
@@ -115,6 +208,7 @@ class OnnxActor(BetaActor):
         self._check_interface()
         capacity = int(self.metadata.get("object_capacity", "0") or 0)
         self.object_capacity = capacity or None
+        self.object_limit = shipped[1] if shipped is not None else None
         self.family = self.metadata["model_family"]
         self.precision = self.metadata["precision"]
         for k in (0, 6):  # warm-up: allocations and kernel selection happen on the first calls
@@ -127,6 +221,36 @@ class OnnxActor(BetaActor):
             )
             for _ in range(max(warmup // 2, 1)):
                 self.action_mean_batch(dummy)
+
+    def _check_digests(self, data: bytes, expected_sha256: str | None) -> None:
+        """The file's SHA-256 against ``expected_sha256``, its content digest against its metadata (module
+        docstring); PolicyFileError otherwise."""
+        if expected_sha256 is not None:
+            actual = hashlib.sha256(data).hexdigest()
+            if actual != expected_sha256:
+                raise PolicyFileError(
+                    self.path,
+                    f"SHA-256 {actual[:16]}... differs from the expected "
+                    f"{expected_sha256[:16]}... (truncated, corrupted or replaced)",
+                )
+        try:
+            recorded, computed = content_sha256(data)
+        except ValueError as exc:
+            raise PolicyFileError(
+                self.path, f"is not a loadable ONNX model (not a protobuf message: {exc})"
+            ) from None
+        if recorded is None and expected_sha256 is None:
+            raise PolicyFileError(
+                self.path,
+                f"carries no {CONTENT_DIGEST_KEY} metadata entry and no expected_sha256 was given: its "
+                "weights cannot be verified (re-export it with 'corridor-safe export' / 'quantize')",
+            )
+        if recorded is not None and recorded != computed:
+            raise PolicyFileError(
+                self.path,
+                f"content SHA-256 {computed[:16]}... differs from its {CONTENT_DIGEST_KEY} entry "
+                f"{recorded[:16]}... (weights or graph corrupted or tampered with)",
+            )
 
     def _check_interface(self) -> None:
         missing = [k for k in REQUIRED_METADATA if k not in self.metadata]
@@ -163,12 +287,15 @@ class OnnxActor(BetaActor):
             raise PolicyFileError(self.path, f"has outputs {list(outputs)}, expected {list(OUTPUT_NAMES)}")
 
     def _feed(self, obs: EncodedObservation) -> dict:
+        objects, valid = obs.objects, obs.object_valid
+        if self.object_limit is not None and objects.shape[-2] > self.object_limit:
+            objects, valid = objects[..., : self.object_limit, :], valid[..., : self.object_limit]
         return {
             "self_state": np.ascontiguousarray(obs.self_state, np.float32),
             "corridors": np.ascontiguousarray(obs.corridors, np.float32),
             "corridor_valid": np.ascontiguousarray(obs.corridor_valid, bool),
-            "objects": np.ascontiguousarray(obs.objects, np.float32),
-            "object_valid": np.ascontiguousarray(obs.object_valid, bool),
+            "objects": np.ascontiguousarray(objects, np.float32),
+            "object_valid": np.ascontiguousarray(valid, bool),
         }
 
     def outputs_batch(self, obs: EncodedObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

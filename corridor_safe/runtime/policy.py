@@ -50,6 +50,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -63,6 +64,7 @@ from corridor_safe.shields.constraints import check_control_period
 
 from .actors import ActorContext, ScriptedActor, actor_output, load_actor
 from .flight import FlightObservation, check_capacity, encode_validated, validate_flight
+from .onnx_actor import OnnxActor
 from .shipped import load_shipped_actor
 from .tracker import RouteTracker
 
@@ -147,11 +149,14 @@ class SafePolicy:
         if object_capacity is None:
             object_capacity = getattr(actor, "object_capacity", None)
         self.object_capacity = check_capacity(object_capacity)
+        self.object_limit = check_capacity(getattr(actor, "object_limit", None))  # nearest given, no padding
         # (without a shield, the default settings give the braking authority of the fail-safe command)
         config = shield.config if shield is not None else ShieldConfig()
         self.scenario: Scenario = config.scenario
         check_control_period(self.scenario)  # (a shield other than CBFShield may carry any scenario)
         self.braking_accel = float(config.accel_offset)  # h_a, inside the a_max ball
+        # A runtime.flightlog.FlightRecorder logging every act() call (it attaches itself), or None.
+        self.recorder = None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -161,16 +166,29 @@ class SafePolicy:
 
     @classmethod
     def load(
-        cls, path, shield: Any = "default", mode: str = "strict", object_capacity: int | None = None
+        cls,
+        path,
+        shield: Any = "default",
+        mode: str = "strict",
+        object_capacity: int | None = None,
+        expected_sha256: str | None = None,
     ) -> SafePolicy:
         """A policy from a model file (:func:`~corridor_safe.runtime.actors.load_actor`; ``.onnx``:
-        :class:`~corridor_safe.runtime.onnx_actor.OnnxActor`), under ``CBFShield()`` unless ``shield`` is
-        given (None: unshielded).
+        :class:`~corridor_safe.runtime.onnx_actor.OnnxActor`, which checks the file's content digest),
+        under ``CBFShield()`` unless ``shield`` is given (None: unshielded).  ``expected_sha256``: the
+        SHA-256 the whole ``.onnx`` file must have (also lets a file without a content digest load).
 
-        Raises :class:`~corridor_safe.core.errors.PolicyFileError` for a missing, unreadable or mismatched
-        file and :class:`~corridor_safe.core.errors.PolicyUnavailableError` for a format without a loader.
+        Raises :class:`~corridor_safe.core.errors.PolicyFileError` for a missing, unreadable, mismatched or
+        tampered file and :class:`~corridor_safe.core.errors.PolicyUnavailableError` for a format without a
+        loader.
         """
-        return cls(load_actor(path), _shield_argument(shield), mode, object_capacity)
+        if expected_sha256 is None:
+            actor = load_actor(path)
+        elif Path(path).suffix.lower() == ".onnx":
+            actor = OnnxActor(path, expected_sha256=expected_sha256)
+        else:
+            raise ValueError(f"expected_sha256 is checked for .onnx files, not {str(path)!r}")
+        return cls(actor, _shield_argument(shield), mode, object_capacity)
 
     @classmethod
     def default(cls, shield: Any = "default", mode: str = "strict", precision: str = "int8") -> SafePolicy:
@@ -181,12 +199,19 @@ class SafePolicy:
 
     # ------------------------------------------------------------------ one control period
     def act(self, observation: FlightObservation, tracker: RouteTracker | None = None) -> SafeAction:
-        """The acceleration to fly for one UAV (see the module docstring for every step and status)."""
+        """The acceleration to fly for one UAV (see the module docstring for every step and status); with
+        a recorder attached (:class:`~corridor_safe.runtime.flightlog.FlightRecorder`) the call is logged."""
         if tracker is not None:  # step 0: the tracker's corridor index
             tracked = self._tracked(observation, tracker)
             if isinstance(tracked, SafeAction):
                 return tracked
             observation = tracked
+        if self.recorder is not None:
+            return self.recorder.record_act(self, observation)
+        return self._act(observation)
+
+    def _act(self, observation: FlightObservation) -> SafeAction:
+        """:meth:`act` without the recorder."""
         strict = self.mode == "strict"
         t0 = time.perf_counter()
         try:
@@ -195,7 +220,7 @@ class SafePolicy:
             if strict:
                 raise
             return self._fault(observation, err.field, t0)
-        prepared = encode_validated(obs, route, self.object_capacity, self.scenario)
+        prepared = encode_validated(obs, route, self.object_capacity, self.scenario, self.object_limit)
         context = ActorContext(
             obs, route.arrays, prepared.frame_origin, prepared.frame_rotation, prepared.sensed, self.scenario
         )

@@ -1,5 +1,6 @@
-"""The shipped policy: ``corridor_safe/assets/policy.json`` (the manifest) names the shipped ONNX files
-(int8 and fp32) and their SHA-256.
+"""The shipped policy: ``corridor_safe/assets/policy.json`` (the manifest,
+:mod:`corridor_safe.runtime.manifest`) names the shipped ONNX files (int8 and fp32), their SHA-256 and the
+number of nearest sensed objects the model is given.
 
 :func:`load_shipped_actor` checks the file's hash against the manifest, then (in
 :class:`~corridor_safe.runtime.onnx_actor.OnnxActor`) the observation-spec version and the model's inputs,
@@ -8,35 +9,17 @@ and raises :class:`~corridor_safe.core.errors.PolicyFileError` naming the file a
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 from corridor_safe.core.errors import PolicyFileError
 
+from .manifest import ASSETS_DIR, MANIFEST, shipped_models
 from .onnx_actor import OnnxActor
 
 __all__ = ["ASSETS_DIR", "MANIFEST", "shipped_models", "load_shipped_actor"]
 
-ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
-MANIFEST = "policy.json"
-
-
-def shipped_models() -> dict[str, tuple[Path, str]]:
-    """The shipped model files from the manifest ``assets/policy.json``: precision label -> (file,
-    SHA-256).  Raises :class:`~corridor_safe.core.errors.PolicyFileError` naming the manifest when it is
-    missing or bad."""
-    manifest = ASSETS_DIR / MANIFEST
-    try:
-        entries = json.loads(manifest.read_text())["models"]
-        return {label: (ASSETS_DIR / e["file"], str(e["sha256"])) for label, e in entries.items()}
-    except FileNotFoundError:
-        raise PolicyFileError(manifest, "does not exist: this installation ships no policy") from None
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise PolicyFileError(manifest, f"is not a valid manifest ({exc!r})") from None
-
 
 def load_shipped_actor(precision: str = "int8") -> OnnxActor:
-    """The shipped actor of ``precision`` ("int8" or "fp32"), its file checked against the manifest."""
+    """The shipped actor of ``precision`` ("int8" or "fp32"), its file checked against the manifest and
+    given the manifest's object capacity."""
     models = shipped_models()
     if precision not in models:
         raise PolicyFileError(
