@@ -24,6 +24,7 @@ from corridor_safe.runtime.mavlink import (  # noqa: E402
     MavlinkLinkError,
     NoPositionError,
 )
+from corridor_safe.runtime.tracker import RouteTracker  # noqa: E402
 
 BRIDGE_IDS = (1, mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER)  # the bridge's default source (system, component)
 TIMING_TOL_S = 0.03  # scheduling jitter allowed on a shared 2-core machine
@@ -278,22 +279,28 @@ def test_local_position_ned_is_read_as_enu_and_a_dead_link_or_a_missing_position
 
 def test_a_shielded_policy_flies_from_local_position_ned_through_the_bridge(autopilot):
     route = Route.generate("cttcttc", 0.5, np.random.default_rng(0))  # ENU about the autopilot's origin
-    start, tangent = route[0].point_at(0.5)
-    position_ned, velocity_ned = ned_of(start), ned_of(0.5 * tangent)
+    tracker = RouteTracker(route)
     policy = SafePolicy.scripted()
     with MavlinkBridge(f"udpout:127.0.0.1:{autopilot.port}", resend_hz=4.0) as bridge:
         assert autopilot.receive_until(time.monotonic() + 0.1)
-        autopilot.local_position(42, position_ned, velocity_ned)
-        bridge.wait_for_state(0.5)
-        observation = bridge.observation(route, 0)
-        assert np.array_equal(observation.position, ned_of(position_ned.astype(np.float32)))
-        action = policy.act(observation)
-        assert action.status in ("nominal", "solved_closed_form") and np.linalg.norm(action.accel) > 0
-        bridge.send(action)
-        received = autopilot.receive_until(time.monotonic() + 0.1)
-    setpoints = [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert len(setpoints) == 1
-    check_setpoint(setpoints[0], action.accel)
+        for k in (0, 1):  # half a metre into corridor 0, then into corridor 1
+            point, tangent = route[k].point_at(0.5)
+            position_ned, velocity_ned = ned_of(point), ned_of(0.5 * tangent)
+            autopilot.local_position(42 + k, position_ned, velocity_ned)
+            deadline = time.monotonic() + 0.5
+            while bridge.wait_for_state(0.5).time_boot_ms != 42 + k and time.monotonic() < deadline:
+                time.sleep(0.005)
+            observation = bridge.observation()
+            assert np.array_equal(observation.position, ned_of(position_ned.astype(np.float32)))
+            assert np.array_equal(observation.velocity, ned_of(velocity_ned.astype(np.float32)))
+            action = policy.act(observation, tracker=tracker)
+            assert tracker.corridor_index == k
+            assert action.status in ("nominal", "solved_closed_form") and np.linalg.norm(action.accel) > 0
+            bridge.send(action)
+            received = autopilot.receive_until(time.monotonic() + 0.1)
+            setpoints = [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+            assert len(setpoints) == 1
+            check_setpoint(setpoints[0], action.accel)
 
 
 @pytest.mark.parametrize(

@@ -283,10 +283,11 @@ class MavlinkBridge:
                     raise
             time.sleep(0.01)
 
-    def observation(self, route, corridor_index: int, **objects) -> FlightObservation:
+    def observation(self, route=None, corridor_index: int | None = None, **objects) -> FlightObservation:
         """A :class:`FlightObservation` with the vehicle's ENU position and velocity from :meth:`state`
         (raises as it does); ``route`` (ENU about the autopilot's origin), ``corridor_index`` and the
-        ``objects_*`` keyword fields as given."""
+        ``objects_*`` keyword fields as given (route and index None: ``SafePolicy.act(observation,
+        tracker=...)`` takes them from its :class:`~corridor_safe.runtime.tracker.RouteTracker`)."""
         state = self.state()
         return FlightObservation(state.position, state.velocity, route, corridor_index, **objects)
 
