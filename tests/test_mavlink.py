@@ -318,3 +318,39 @@ def test_a_command_that_is_not_a_finite_3_vector_is_refused(autopilot):
             with pytest.raises(ValueError, match="finite \\(3,\\) vector"):
                 bridge.send(bad)
         assert bridge.counters.setpoints_sent == 0
+
+
+def test_a_rate_below_what_px4_needs_is_accepted_with_a_warning(autopilot, caplog):
+    with MavlinkBridge(f"udpout:127.0.0.1:{autopilot.port}", resend_hz=1.0) as bridge:
+        assert bridge.resend_period_s == 1.0
+    assert "below 2 Hz: PX4 leaves offboard mode" in caplog.text
+
+
+class UnpluggedTransport:
+    """A byte transport whose device has gone: every read fails."""
+
+    def select(self, timeout):
+        return True
+
+    def recv(self):
+        raise OSError("device unplugged")
+
+    def write(self, buf):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_a_failed_transport_makes_every_later_call_raise_link_lost():
+    with MavlinkBridge(UnpluggedTransport()) as bridge:
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:  # until the background thread has met the failure
+            with pytest.raises(LinkLostError) as raised:
+                bridge.state()
+            if "transport failed" in str(raised.value):
+                break
+            time.sleep(0.01)
+        for call in (bridge.state, lambda: bridge.send(np.zeros(3))):
+            with pytest.raises(LinkLostError, match="transport failed: OSError\\('device unplugged'\\)"):
+                call()

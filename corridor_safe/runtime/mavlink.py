@@ -68,6 +68,7 @@ except ImportError as exc:  # the optional extra
 __all__ = [
     "ACCELERATION_ONLY_TYPE_MASK",
     "HEARTBEAT_PERIOD_S",
+    "PX4_MIN_SETPOINT_HZ",
     "MavlinkLinkError",
     "LinkLostError",
     "NoPositionError",
@@ -88,6 +89,7 @@ ACCELERATION_ONLY_TYPE_MASK = (
     | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )  # = 3135 = 0x0C3F: the acceleration bits (64, 128, 256) and FORCE_SET (512) clear
+PX4_MIN_SETPOINT_HZ = 2.0  # Hz: PX4 leaves offboard mode when setpoints arrive less often
 HEARTBEAT_PERIOD_S = 1.0  # s, also the period of the message-interval request until a position arrives
 _POLL_S = 0.05  # s, longest wait for incoming data when nothing is due
 
@@ -154,11 +156,11 @@ class MavlinkBridge:
     open ``mavutil`` connection; only its byte transport (``recv``, ``write``, ``select``) is used.  With
     ``udpin`` nothing goes out until the autopilot has been heard.
 
-    ``resend_hz`` (> 0; PX4 needs >= 2): the re-send rate of the last setpoint; ``hold_limit_s``: the age
-    beyond which it is no longer re-sent; ``link_timeout_s`` / ``position_timeout_s``: see
-    :class:`LinkLostError` / :class:`NoPositionError`; ``position_hz``: the ``LOCAL_POSITION_NED`` rate
-    requested (None: no request).  ``source_system`` / ``source_component``: the bridge's own ids
-    (default: the vehicle's system, ``MAV_COMP_ID_ONBOARD_COMPUTER``).
+    ``resend_hz`` (> 0; below :data:`PX4_MIN_SETPOINT_HZ` a warning is logged): the re-send rate of the
+    last setpoint; ``hold_limit_s``: the age beyond which it is no longer re-sent; ``link_timeout_s`` /
+    ``position_timeout_s``: see :class:`LinkLostError` / :class:`NoPositionError`; ``position_hz``: the
+    ``LOCAL_POSITION_NED`` rate requested (None: no request).  ``source_system`` / ``source_component``:
+    the bridge's own ids (default: the vehicle's system, ``MAV_COMP_ID_ONBOARD_COMPUTER``).
 
     Use as a context manager, or call :meth:`close`.
     """
@@ -183,16 +185,24 @@ class MavlinkBridge:
             ("link_timeout_s", link_timeout_s),
             ("position_timeout_s", position_timeout_s),
         ) + ((("position_hz", position_hz),) if position_hz is not None else ()):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        for name, value, high in (
-            ("target_system", target_system, 255),
-            ("target_component", target_component, 255),
-            ("source_system", source_system, 255),
-            ("source_component", source_component, 255),
+        for name, value in (
+            ("target_system", target_system),
+            ("target_component", target_component),
+            ("source_system", source_system),
+            ("source_component", source_component),
         ):
-            if not (isinstance(value, int) and 0 <= value <= high):
-                raise ValueError(f"{name} must be an integer in [0, {high}], got {value!r}")
+            if isinstance(value, bool) or not (isinstance(value, int) and 0 <= value <= 255):
+                raise ValueError(f"{name} must be a MAVLink id, an integer in [0, 255], got {value!r}")
+        if resend_hz < PX4_MIN_SETPOINT_HZ:
+            log.warning(
+                "resend_hz = %g is below %g Hz: PX4 leaves offboard mode",
+                resend_hz,
+                PX4_MIN_SETPOINT_HZ,
+            )
         self.target_system = target_system
         self.target_component = target_component
         self.resend_period_s = 1.0 / float(resend_hz)
