@@ -142,7 +142,7 @@ def test_the_type_mask_ignores_position_velocity_yaw_and_yaw_rate_and_uses_accel
 
 
 def test_each_command_goes_out_at_once_as_an_ned_acceleration_and_is_resent_at_the_rate_until_the_hold_limit(
-    autopilot,
+    autopilot, caplog
 ):
     resend_hz, control_period_s, hold_limit_s, position_hz = 20.0, 0.4, 0.6, 5.0
     resend_period_s = 1.0 / resend_hz
@@ -210,7 +210,8 @@ def test_each_command_goes_out_at_once_as_an_ned_acceleration_and_is_resent_at_t
     last = times[which == len(commands_enu) - 1]
     assert last[-1] - sent_at[-1] <= hold_limit_s + TIMING_TOL_S
     assert last[-1] - sent_at[-1] >= hold_limit_s - resend_period_s - TIMING_TOL_S
-    rate_hz = (len(resend_gaps)) / resend_gaps.sum()
+    assert "re-sending stopped" in caplog.text
+    rate_hz = len(resend_gaps) / resend_gaps.sum()
     assert rate_hz == pytest.approx(resend_hz, rel=0.1)
     print(
         f"\nMAVLink loopback: {len(setpoints)} SET_POSITION_TARGET_LOCAL_NED ({per_period.tolist()} per "
@@ -318,6 +319,29 @@ def test_a_command_that_is_not_a_finite_3_vector_is_refused(autopilot):
             with pytest.raises(ValueError, match="finite \\(3,\\) vector"):
                 bridge.send(bad)
         assert bridge.counters.setpoints_sent == 0
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_a_listening_bridge_answers_the_autopilot_once_heard_as_on_px4_sitls_offboard_link(autopilot):
+    port = free_udp_port()
+    command = np.array([0.12, -0.07, 0.03])
+    with MavlinkBridge(f"udpin:127.0.0.1:{port}", resend_hz=20.0) as bridge:
+        bridge.send(command)
+        assert autopilot.receive_until(time.monotonic() + 0.1) == []  # no address to answer yet
+        autopilot.bridge_address = ("127.0.0.1", port)
+        autopilot.heartbeat()
+        received = autopilot.receive_until(time.monotonic() + 0.3)
+        with pytest.raises(NoPositionError):  # the link is up: the heartbeat was heard
+            bridge.state()
+    setpoints = [m for _, m in received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(setpoints) >= 4  # re-sent at 20 Hz for 0.3 s
+    for message in setpoints:
+        check_setpoint(message, command)
 
 
 def test_a_rate_below_what_px4_needs_is_accepted_with_a_warning(autopilot, caplog):
