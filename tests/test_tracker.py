@@ -1,13 +1,23 @@
 """RouteTracker: the corridor index from the UAV's own position by the simulator's rule, route_complete,
 and a position inconsistent with the index as fault:corridor_index (strict: ObservationError)."""
 
+import re
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from corridor_safe import CorridorEnv, Cylinder, FlightObservation, ObservationError, Route, SafePolicy
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import ARRIVED, FLYING
+from corridor_safe.core.frames import enu_to_ned, ned_to_enu
+from corridor_safe.core.kinematics import integrate
+from corridor_safe.core.route_json import save_route
+from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.runtime.tracker import RouteTracker
+
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 class NoisyScripted:
@@ -146,3 +156,42 @@ def test_safe_policy_reports_route_complete():
     assert tracker.route_complete
     assert action.status == "route_complete"
     assert np.linalg.norm(action.accel) <= 0.3 and action.accel[0] < 0.0  # the bounded brake
+
+
+class HoldingAutopilot:
+    """A stand-in autopilot in NED: integrates each held acceleration setpoint for 0.1 s (the simulator's
+    dynamics at that period), and records the setpoints it was sent."""
+
+    def __init__(self, position_ned, limit_s=900.0):
+        self.position, self.velocity = np.asarray(position_ned, float), np.zeros(3)
+        self.scenario, self.setpoints, self.limit = DEFAULT_SCENARIO.with_(dt=0.1), [], int(limit_s / 0.1)
+
+    def position_velocity_ned(self):
+        return self.position.copy(), self.velocity.copy()
+
+    def send_acceleration_ned(self, accel):
+        assert len(self.setpoints) < self.limit, "the route was not complete in time"
+        self.setpoints.append(np.asarray(accel, float))
+        self.position, self.velocity, _ = integrate(
+            self.position, self.velocity, self.setpoints[-1], self.scenario
+        )
+
+
+def test_the_readme_flight_loop_flies_a_route_file_to_completion(tmp_path, monkeypatch):
+    section = README.read_text().split("## Frame, corridor index, routes and control rate", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    route = Route.generate("cttc", 0.5, np.random.default_rng(2))
+    save_route(route, tmp_path / "route.json", frame="NED")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(time, "sleep", lambda seconds: None)
+    start = route[0].start_center + 0.01 * route[0].start_tangent
+    autopilot = HoldingAutopilot(enu_to_ned(start))
+    namespace = {"autopilot": autopilot}
+    exec(compile(code, str(README), "exec"), namespace)
+    assert namespace["tracker"].route_complete
+    assert namespace["action"].status == "route_complete"
+    setpoints = np.array(autopilot.setpoints)
+    assert np.all(np.linalg.norm(setpoints, axis=1) <= 0.3 + 1e-9)
+    assert np.all(setpoints[0::10] == setpoints[9::10])  # each command held for its second
+    end = ned_to_enu(autopilot.position)
+    assert np.linalg.norm(end - route[len(route) - 1].end_center) < 4.0  # braked to a stop just past it

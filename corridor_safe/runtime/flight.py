@@ -13,7 +13,8 @@ Input contract (checked by :meth:`FlightObservation.validate`)
   against its own derived frame, so a corridor corrupted after construction is caught too; errors name
   ``route[k].<parameter>``.  Corridors are treated as immutable: a validated corridor is remembered by
   the bytes of its parameters, so an unchanged route is not validated again.
-* ``corridor_index``: an integer (not a bool or a float) with 0 <= index < len(route).
+* ``corridor_index``: an integer (not a bool or a float) with 0 <= index < len(route); ``None`` when a
+  :class:`~corridor_safe.runtime.tracker.RouteTracker` supplies it (``SafePolicy.act(obs, tracker=...)``).
 * ``objects_position``, ``objects_velocity``: (K, 3) real numbers (as ``position``),
   ``objects_cooperative``: (K,) booleans (True = a UAV running this shield, which shares the avoidance;
   False = a non-cooperative object).  K may be 0 (an empty list or a (0, 3) array) or large; all three
@@ -64,12 +65,14 @@ SPEED_LIMIT = 1.0e3  # m/s: speeds beyond this are a sensor fault
 
 @dataclass
 class FlightObservation:
-    """What flight software knows about one UAV, in the global frame (SI units).
+    """What flight software knows about one UAV, in the global frame: ENU (x east, y north, z up;
+    :mod:`corridor_safe.core.frames` converts from NED), SI units.
 
     position (3,) m; velocity (3,) m/s; route: a Route or a list of Cylinder/Torus; corridor_index: the
-    current corridor; objects_position (K, 3) m, objects_velocity (K, 3) m/s and objects_cooperative (K,)
-    bool (True = a UAV running this shield, False = a non-cooperative object) of the objects around it
-    (K may be 0; those beyond the sensing radius are ignored).  See the module docstring for the contract.
+    current corridor (None: a RouteTracker's, see the module docstring); objects_position (K, 3) m,
+    objects_velocity (K, 3) m/s and objects_cooperative (K,) bool (True = a UAV running this shield, False
+    = a non-cooperative object) of the objects around it (K may be 0; those beyond the sensing radius are
+    ignored).  See the module docstring for the contract.
     """
 
     position: Any
@@ -238,7 +241,11 @@ def _flags(name: str, value, k: int) -> np.ndarray:
 
 def _corridor_index(value, n: int) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ObservationError("corridor_index", f"must be an integer, got {type(value).__name__} {value!r}")
+        raise ObservationError(
+            "corridor_index",
+            f"must be an integer (None only with act(..., tracker=RouteTracker(route))), "
+            f"got {type(value).__name__} {value!r}",
+        )
     index = int(value)
     if not 0 <= index < n:
         raise ObservationError(
