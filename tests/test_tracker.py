@@ -146,6 +146,19 @@ def test_safe_policy_wrong_index_is_fault_or_error():
     other_route = FlightObservation([5.0, 0.0, 0.0], [0.5, 0.0, 0.0], straight_route(), None)
     with pytest.raises(ObservationError, match="route"):
         SafePolicy.scripted().act(other_route, tracker=tracker)
+    lost = FlightObservation([np.nan, 0.0, 0.0], [0.5, 0.0, 0.0], None, None)
+    assert SafePolicy.scripted(mode="fail_safe").act(lost, tracker=tracker).status == "fault:position"
+    assert tracker.corridor_index == 0
+
+
+def test_the_route_may_be_left_to_the_tracker_or_given_as_its_corridors():
+    route = straight_route()
+    policy = SafePolicy.scripted()
+    position, velocity = [12.0, 0.0, 0.0], [0.8, 0.0, 0.0]
+    for given in (None, route, list(route.corridors)):
+        tracker = RouteTracker(route)
+        action = policy.act(FlightObservation(position, velocity, given, None), tracker=tracker)
+        assert tracker.corridor_index == 1 and action.fault is None
 
 
 def test_safe_policy_reports_route_complete():

@@ -8,7 +8,8 @@ with the UAV's global position (ENU, m; :mod:`corridor_safe.core.frames`) applie
 * **hand-over**: the index moves past every end plane (``progress > span_length`` along the centre line)
   the position is past, in a row from the current corridor, at most ``HANDOVER_LOOKAHEAD`` (3) corridors
   per update - the simulator's step-end rule, so along a simulated flight the tracker and the simulator
-  agree on the index at every step;
+  agree on the index at every step (the simulator tests its step's motion at the step's end, the tracker
+  the position it is given: the same point, up to rounding);
 * **route complete**: past the final end plane inside the last tube's extension (the simulator's
   arrival); the index then stays on the last corridor and :attr:`RouteTracker.route_complete` is True;
 * **consistency**: after the hand-over the position must be nearest the indexed corridor, to within
