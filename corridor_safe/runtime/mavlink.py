@@ -141,7 +141,7 @@ class _Setpoint:
 
 
 @dataclass
-class _Received:
+class _LinkState:
     heard_at: float | None = None  # monotonic time of the last message from target_system
     position: VehicleState | None = None
     position_at: float | None = None
@@ -222,7 +222,7 @@ class MavlinkBridge:
         self._opened_at = time.monotonic()
         self._setpoint: _Setpoint | None = None
         self._hold_expired_logged = False
-        self._received = _Received()
+        self._received = _LinkState()
         self._next_heartbeat = self._opened_at
         self._stop = threading.Event()
         self._failure: Exception | None = None
