@@ -53,6 +53,7 @@ __all__ = [
     "FlightRoute",
     "FlightEncoding",
     "validate_flight",
+    "validate_position",
     "check_capacity",
     "encode_validated",
     "encode_flight",
@@ -118,7 +119,7 @@ def validate_flight(obs: FlightObservation) -> tuple[FlightObservation, FlightRo
     Raises :class:`~corridor_safe.core.errors.ObservationError` naming the field."""
     if not isinstance(obs, FlightObservation):
         raise ObservationError("<observation>", f"expected a FlightObservation, got {type(obs).__name__}")
-    position = _vector3("position", obs.position, POSITION_LIMIT, "m")
+    position = validate_position(obs.position)
     velocity = _vector3("velocity", obs.velocity, SPEED_LIMIT, "m/s", speed=True)
     info = _validate_route(obs.route)
     index = _corridor_index(obs.corridor_index, len(info.route))
@@ -150,6 +151,12 @@ def _holds_bool(value) -> bool:
     if isinstance(value, (bool, np.bool_)):
         return True
     return isinstance(value, (list, tuple)) and any(map(_holds_bool, value))
+
+
+def validate_position(value) -> np.ndarray:
+    """A global position (3,) m by the input contract (real, finite, |coordinate| <= POSITION_LIMIT), as
+    float64; raises :class:`ObservationError` on ``position`` otherwise."""
+    return _vector3("position", value, POSITION_LIMIT, "m")
 
 
 def _numeric(name: str, value) -> np.ndarray:

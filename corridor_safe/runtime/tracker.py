@@ -36,7 +36,7 @@ import numpy as np
 from corridor_safe.core.errors import ObservationError
 from corridor_safe.core.geometry import Route, RouteArrays, route_membership, span_and_wall
 
-from .flight import POSITION_LIMIT, _vector3
+from .flight import validate_position
 
 __all__ = ["DEFAULT_INDEX_TOLERANCE", "RouteTracker"]
 
@@ -86,7 +86,7 @@ class RouteTracker:
         plausibility limit, ``corridor_index`` when the position is inconsistent with the index (the state
         is then unchanged).  Once the route is complete the index stays and ``position`` is only checked.
         """
-        p = _vector3("position", position, POSITION_LIMIT, "m")
+        p = validate_position(position)
         if self._complete:
             return self._index
         motion = np.zeros((1, 3, 3))
