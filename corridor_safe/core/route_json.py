@@ -130,10 +130,9 @@ def _json_type(value) -> str:
 
 
 def _is_type(value, name: str) -> bool:
+    """JSON Schema's types of the schema (a "number" here must also be finite: JSON has no infinity)."""
     if name == "number":
         return _json_type(value) == "number" and math.isfinite(value)
-    if name == "integer":
-        return _json_type(value) == "number" and float(value).is_integer()
     return _json_type(value) == name
 
 
