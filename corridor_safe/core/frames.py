@@ -12,8 +12,9 @@ UAV's weight.  This is what PX4 and ArduPilot expect of an acceleration setpoint
 ``SET_POSITION_TARGET_LOCAL_NED``.
 
 Nothing in the simulator, the shield or the policy singles out a direction: corridor frames come from the
-corridors' own geometry and the shield's acceleration polytope is symmetric under swapping axes and
-flipping signs.  So a route, states and objects all given in NED produce the NED form of the same commands
+corridors' own geometry, generated routes start in a uniformly random 3D direction (the paper's
+"horizontal lanes" are a name, not a constraint), and the shield's acceleration polytope is symmetric
+under swapping axes and flipping signs.  So a route, states and objects all given in NED produce the NED form of the same commands
 (``tests/test_frames.py`` checks this); mixing frames does not.  The conversion below is a proper rotation
 (det +1) that only swaps and negates components, so it is exact in floating point and its own inverse.
 
