@@ -14,9 +14,10 @@ UAV's weight.  This is what PX4 and ArduPilot expect of an acceleration setpoint
 Nothing in the simulator, the shield or the policy singles out a direction: corridor frames come from the
 corridors' own geometry, generated routes start in a uniformly random 3D direction (the paper's
 "horizontal lanes" are a name, not a constraint), and the shield's acceleration polytope is symmetric
-under swapping axes and flipping signs.  So a route, states and objects all given in NED produce the NED form of the same commands
-(``tests/test_frames.py`` checks this); mixing frames does not.  The conversion below is a proper rotation
-(det +1) that only swaps and negates components, so it is exact in floating point and its own inverse.
+under swapping axes and flipping signs.  So a route, states and objects all given in NED produce the NED
+form of the same commands (``tests/test_frames.py`` checks this); mixing frames does not.  The conversion
+below is a proper rotation (det +1) that only swaps and negates components, so it is exact in floating
+point and its own inverse.
 
 ``enu_to_ned`` / ``ned_to_enu`` apply to positions, velocities and accelerations alike: the two frames
 share their origin, so points and free vectors transform the same way.
