@@ -39,6 +39,7 @@ from corridor_safe.core.traffic import TrafficState
 from . import _core
 from .constraints import ShieldConfig, mobile_flags
 from .qp import OsqpQP, QPProblem, QPSolution, solve_qpsolvers
+from .working_set import solve_on_working_set
 
 __all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES", "BACKUP_STATUSES", "pack_routes"]
 
@@ -310,10 +311,12 @@ class CBFShield:
         return None, False
 
     def solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
-        """One solve of ``problem`` by the backend (OSQP: with polishing when ``polish``), unchecked."""
+        """One solve of ``problem`` by the backend (OSQP: with polishing when ``polish``), unchecked.  A
+        problem of many rows is solved on a working set of them (the same optimum at a bounded cost:
+        :func:`~corridor_safe.shields.working_set.solve_on_working_set`)."""
         if self.backend == "osqp":
-            return self._osqp_for(len(problem.h)).solve(problem, polish=polish)
-        return solve_qpsolvers(problem, self.backend)
+            return solve_on_working_set(problem, lambda p: self._osqp_for(len(p.h)).solve(p, polish=polish))
+        return solve_on_working_set(problem, lambda p: solve_qpsolvers(p, self.backend))
 
     @property
     def osqp_capacities(self) -> tuple[int, ...]:

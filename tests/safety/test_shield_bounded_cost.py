@@ -1,0 +1,147 @@
+"""The shield's cost with many sensed objects is bounded without dropping a row it needs.
+
+* Ball pruning (``cs_build_problem``): a row g . a <= h with |g| a_max <= h holds for every acceleration
+  the polytope admits (all inside the a_max ball), so dropping it leaves the feasible set, and the
+  optimum, unchanged: the pruned and unpruned problems of crowded states have the same solution.
+* Working set (:mod:`corridor_safe.shields.working_set`): the QP of thousands of rows solved on a subset,
+  grown until the answer holds every row, is the optimum of the whole problem; small problems are solved
+  whole, as before.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from corridor_safe.core.geometry import Route
+from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
+from corridor_safe.shields.qp import QPProblem, QPSolution
+from corridor_safe.shields.working_set import WHOLE_PROBLEM_ROWS, row_violations, solve_on_working_set
+from tests.oracle import OracleCase
+from tests.oracle.qp import solve_spec
+from tests.oracle.rows import corridor_rows, object_rows, route_shapes, speed_row
+
+CONFIG = ShieldConfig()
+A_MAX = CONFIG.scenario.a_max
+SHIELD = CBFShield()
+ROUTE = Route.generate("cttc", 1.0, np.random.default_rng(3))
+
+
+def crowded_case(seed: int, count: int) -> OracleCase:
+    """A UAV on ROUTE's centre line with ``count`` objects uniform in the sensing ball (a third cooperative,
+    half of the rest moving at up to 2 m/s)."""
+    rng = np.random.default_rng(seed)
+    corridor = int(rng.integers(len(ROUTE)))
+    point, tangent = ROUTE[corridor].point_at(rng.uniform(0.2, 0.8) * ROUTE[corridor].centerline_length)
+    direction = rng.normal(size=(count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    obj_pos = point + direction * CONFIG.scenario.sensing_radius * rng.random((count, 1)) ** (1 / 3)
+    obj_vel = rng.normal(size=(count, 3)) * (rng.random((count, 1)) < 0.5)
+    coop = rng.random(count) < 1 / 3
+    vel = tangent * rng.uniform(0.0, 1.5)
+    return OracleCase.of(
+        ROUTE,
+        corridor,
+        point,
+        vel,
+        rng.normal(scale=0.2, size=3),
+        obj_pos,
+        obj_vel,
+        coop,
+        mobile_flags(obj_vel, coop),
+    )
+
+
+def unpruned_problem(case: OracleCase) -> QPProblem:
+    """The oracle's QP of ``case`` with every corridor and object row kept (unit, tightened)."""
+    g, h = corridor_rows(case.pos, case.vel, route_shapes(case.route, CONFIG), case.corridor, CONFIG)
+    g_obj, h_obj, soft_obj = object_rows(
+        case.pos, case.vel, case.obj_pos, case.obj_vel, case.cooperative, case.mobile, CONFIG
+    )
+    g, h = np.concatenate([g, g_obj]), np.concatenate([h, h_obj])
+    soft = np.concatenate([np.zeros(len(h) - len(h_obj), bool), soft_obj])
+    norms = np.linalg.norm(g, axis=1)
+    first_g, first_h = [CONFIG.accel_normals], [np.full(len(CONFIG.accel_normals), CONFIG.accel_offset)]
+    speed = speed_row(case.vel, CONFIG)
+    if speed is not None:
+        first_g.append(speed[0][None] / CONFIG.scenario.dt)
+        first_h.append([speed[1] / CONFIG.scenario.dt])
+    n_first = sum(len(x) for x in first_h)
+    return QPProblem(
+        case.accel_nominal,
+        np.concatenate([*first_g, g / norms[:, None]]),
+        np.concatenate([*first_h, h / norms]) - 2.0 * CONFIG.accept_tol,
+        np.concatenate([np.zeros(n_first, bool), soft]),
+        CONFIG.slack_weight,
+    )
+
+
+def production_problem(case: OracleCase) -> QPProblem:
+    return SHIELD.build_problem(
+        case.pos, case.vel, case.accel_nominal, case.route, case.corridor,
+        case.obj_pos, case.obj_vel, case.cooperative, case.mobile,
+    )[0]  # fmt: skip
+
+
+def relaxed(problem: QPProblem) -> QPProblem:
+    """Every row soft but the acceleration polytope's (what the shield solves outside its safe set)."""
+    soft = np.ones(len(problem.h), bool)
+    soft[: len(CONFIG.accel_normals)] = False
+    return QPProblem(problem.a_nominal, problem.g, problem.h, soft, problem.slack_weight)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_rows_dropped_by_the_ball_test_change_no_solution(seed):
+    case = crowded_case(seed, [30, 300, 1000][seed % 3])
+    full = unpruned_problem(case)
+    pruned = production_problem(case)
+    dropped = full.h + 2.0 * CONFIG.accept_tol >= A_MAX  # unit rows no |a| <= a_max can violate
+    assert len(pruned.h) == np.count_nonzero(~dropped) and len(pruned.h) < len(full.h)
+    for make in (lambda p: p, relaxed):
+        a, b = solve_spec(make(full)), solve_spec(make(pruned))
+        assert a.ok == b.ok
+        if a.ok:
+            # (to the interior-point solver's accuracy on problems of up to 2,000 rows)
+            np.testing.assert_allclose(a.a, b.a, atol=5e-5)
+            assert abs(a.sigma - b.sigma) < 5e-5
+            # Exactly: every dropped row holds at the pruned optimum (it lies in the a_max ball), so it is
+            # feasible for the whole problem, of which the pruned one is a relaxation: the same optimum.
+            assert np.all(row_violations(make(full), b.a, b.sigma)[dropped] <= 1e-9)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_working_set_gives_the_optimum_of_the_whole_problem(seed):
+    case = crowded_case(100 + seed, [3000, 6000, 12000][seed % 3])
+    for problem in (production_problem(case), relaxed(production_problem(case))):
+        assert len(problem.h) > WHOLE_PROBLEM_ROWS
+        ours, spec = SHIELD.solve(problem), solve_spec(problem)
+        if not spec.ok:  # infeasible: a relaxation of it is infeasible too, or the rounds run out
+            assert not ours.ok
+            continue
+        assert ours.ok, ours.status
+        assert problem.violation(ours.a, ours.sigma) <= CONFIG.accept_tol
+        np.testing.assert_allclose(ours.a, spec.a, atol=2e-5)
+
+
+def test_small_problems_are_solved_whole():
+    case = crowded_case(7, 12)
+    problem = production_problem(case)
+    assert len(problem.h) <= WHOLE_PROBLEM_ROWS
+    seen = []
+
+    def solver(p: QPProblem) -> QPSolution:
+        seen.append(p)
+        return QPSolution(True, p.a_nominal, 0.0, "solved")
+
+    solve_on_working_set(problem, solver)
+    assert seen == [problem]
+
+
+@pytest.mark.parametrize("count", [0, 1, 1000, 20000])
+def test_crowded_states_get_a_bounded_command(count):
+    case = crowded_case(count, count)
+    r = SHIELD.filter(
+        case.pos, case.vel, case.accel_nominal, case.route, case.corridor,
+        case.obj_pos, case.obj_vel, case.cooperative, case.mobile,
+    )  # fmt: skip
+    assert np.all(np.isfinite(r.accel)) and np.linalg.norm(r.accel) <= A_MAX * (1 + 1e-9)
