@@ -13,6 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
+from corridor_safe.core.arguments import (
+    EXTRA_OF_MODULE,
+    CommandParser,
+    int_at_least,
+    number_in,
+    one_line,
+    require_extra,
+    route_type,
+    route_types,
+    uav_count,
+    uav_counts,
+)
 from corridor_safe.core.controllers import (
     FullThrustController,
     LearnedController,
@@ -20,7 +32,7 @@ from corridor_safe.core.controllers import (
     ScriptedController,
 )
 from corridor_safe.core.env import INCIDENT_CHECKS, CorridorEnv
-from corridor_safe.core.errors import PolicyFileError
+from corridor_safe.core.errors import PolicyFileError, PolicyUnavailableError
 from corridor_safe.core.geometry import PATTERNS_EVALUATION
 from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.metrics import format_table
@@ -71,7 +83,10 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
                 f"flying a torch checkpoint needs the train extra ({exc}); export it to ONNX "
                 f"with 'corridor-safe export' on a machine that has torch"
             ) from None
-        model = load_trained(name).model
+        try:
+            model = load_trained(name).model
+        except ValueError as exc:
+            raise CliError(f"argument --controller: {exc}") from None
         return lambda: LearnedController(lambda obs: torch_action_mean(model, obs))
     raise CliError(
         f"unknown controller {name!r}: use scripted, random, full-thrust, default (the shipped "
@@ -79,50 +94,58 @@ def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
     )
 
 
-def load_onnx_actor(name: str):
-    """The shipped int8 actor (``default``) or an ONNX file; PolicyFileError becomes a CLI error."""
+def load_onnx_actor(name: str, argument: str = "--controller") -> OnnxActor:
+    """The shipped int8 actor (``default``) or an ONNX file; a file that cannot be used is a CLI error
+    naming ``argument``."""
     try:
         if name == "default":
             return SafePolicy.default(shield=None).actor
         return OnnxActor(name)
-    except PolicyFileError as exc:
-        raise CliError(str(exc)) from None
+    except PolicyUnavailableError as exc:
+        raise CliError(f"argument {argument}: {exc}") from None
 
 
 class _Progress:
-    """tqdm when installed, otherwise a one-line counter on stderr (no output at all when not a TTY)."""
+    """Progress of a long command on stderr, only when stderr is a terminal: tqdm when installed, otherwise
+    a one-line counter.  The line is erased on close, so tables and errors never share it; :meth:`close_all`
+    erases the bars still open when a command fails."""
+
+    _open: set[_Progress] = set()
 
     def __init__(self, total: int, desc: str):
-        try:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc=desc, unit="ep", file=sys.stderr, leave=False)
-        except ImportError:
-            self.bar = None
         self.total, self.done, self.desc = total, 0, desc
+        self.shown = sys.stderr.isatty()
+        self.bar = None
+        if self.shown:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, desc=desc, unit="ep", file=sys.stderr, leave=False)
+            except ImportError:
+                pass
+            _Progress._open.add(self)
 
     def __call__(self, n: int) -> None:
         self.done += n
         if self.bar is not None:
             self.bar.update(n)
-        elif sys.stderr.isatty():
+        elif self.shown:
             print(f"\r{self.desc}: {self.done}/{self.total}", end="", file=sys.stderr, flush=True)
 
     def close(self) -> None:
+        if not self.shown:
+            return
         if self.bar is not None:
             self.bar.close()
-        elif sys.stderr.isatty():
-            print(file=sys.stderr)
+        else:
+            print(f"\r{' ' * (len(self.desc) + 2 * len(str(self.total)) + 3)}\r", end="", file=sys.stderr)
+        self.shown = False
+        _Progress._open.discard(self)
 
-
-def _uav_list(text: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--uavs takes comma-separated integers, got {text!r}") from None
-    if not values or any(v < 1 or v > 37 for v in values):
-        raise argparse.ArgumentTypeError(f"--uavs values must lie in 1..37 (release spots), got {text!r}")
-    return values
+    @classmethod
+    def close_all(cls) -> None:
+        for bar in list(cls._open):
+            bar.close()
 
 
 def _evaluate_records(
@@ -244,9 +267,11 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_demo(args) -> None:
+    if args.animate:
+        _require_animation_writer("demo --animate", args.animate)
     try:
         policy = SafePolicy.default()
-    except PolicyFileError as exc:
+    except PolicyUnavailableError as exc:
         raise CliError(str(exc)) from None
     meta = policy.actor.metadata
     print(
@@ -372,7 +397,13 @@ def _render(
     print(f"wrote {out}: {recording.num_frames} frames; final counts {counts}")
 
 
+def _require_animation_writer(purpose: str, out: str) -> None:
+    """Matplotlib for a PNG snapshot, and Pillow too for a GIF, checked before anything is flown."""
+    require_extra(purpose, "plot", "matplotlib", *(() if out.lower().endswith(".png") else ("PIL",)))
+
+
 def cmd_render(args) -> None:
+    _require_animation_writer("render", args.out)
     _render(
         make_controller_factory(args.controller, args.seed),
         args.path,
@@ -429,6 +460,8 @@ def cmd_bench(args) -> None:
             print(f"wrote {args.json}")
     else:
         models = _shipped_models() if not args.model else dict(_labelled(m) for m in args.model)
+        for path in models.values():
+            load_onnx_actor(path, "--model")  # every file checked before the first timing
         records = bench_act(models, calls=args.calls, views=args.views, threads=args.threads, seed=args.seed)
         rows = [
             {k: r[k] for k in ("target", "precision", "objects", "calls", "p50_us", "p99_us", "max_us")}
@@ -468,14 +501,14 @@ PARITY_TOL = 1e-5  # export: largest action |difference| and alpha/beta relative
 
 
 def cmd_export(args) -> None:
+    require_extra("export", "export", "torch", "onnx", "onnxscript")
+    from corridor_safe.export.exporter import export_onnx, load_trained
+    from corridor_safe.export.parity import parity_report
+
     try:
-        from corridor_safe.export.exporter import export_onnx, load_trained
-        from corridor_safe.export.parity import parity_report
-    except ImportError as exc:
-        raise CliError(
-            f"export needs the export extra: pip install 'corridor-safe[export]' ({exc})"
-        ) from None
-    trained = load_trained(args.checkpoint)
+        trained = load_trained(args.checkpoint)
+    except ValueError as exc:
+        raise CliError(f"argument --checkpoint: {exc}") from None
     metadata = export_onnx(trained, args.out)
     print(
         f"wrote {args.out}: {metadata['model_family']}, iteration {metadata['training_iteration']}, "
@@ -495,7 +528,8 @@ def cmd_export(args) -> None:
 def cmd_report(args) -> None:
     run = Path(args.run)
     if not (run / "progress.jsonl").is_file():
-        raise CliError(f"{run} holds no progress.jsonl (not a training run directory)")
+        raise CliError(f"argument --run: {run} holds no progress.jsonl (not a training run directory)")
+    require_extra("report", "plot", "matplotlib")
     out = Path(args.out) if args.out is not None else run
     summary = training_report(run, out / "training_report.png", out / "training_report.json")
     levels = ", ".join(
@@ -510,12 +544,11 @@ def cmd_report(args) -> None:
 
 
 def cmd_quantize(args) -> None:
-    try:
-        from corridor_safe.export.quantize import quantize_model
-    except ImportError as exc:
-        raise CliError(
-            f"quantize needs the export extra: pip install 'corridor-safe[export]' ({exc})"
-        ) from None
+    require_extra("quantize", "export", "torch", "onnx")
+    from corridor_safe.export.quantize import check_quantize_arguments, quantize_model
+
+    check_quantize_arguments(args.model, args.out, args.method, args.calibration_episodes)
+    load_onnx_actor(args.model, "--model")  # missing, truncated or not an actor: before any work
     summary = quantize_model(
         args.model, args.out, args.method, args.calibration_episodes, reduce_range=args.reduce_range
     )
@@ -535,20 +568,27 @@ def cmd_quantize(args) -> None:
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=0, help="base seed (episode i uses a seed derived from it)")
-    p.add_argument("--static-ncfos", type=int, default=4)
-    p.add_argument("--mobile-ncfos", type=int, default=3)
+    p.add_argument(
+        "--seed", type=int_at_least(0), default=0, help="base seed (episode i uses a seed derived from it)"
+    )
+    p.add_argument(
+        "--static-ncfos", type=int_at_least(0), default=4, help="static non-cooperative objects per episode"
+    )
+    p.add_argument(
+        "--mobile-ncfos", type=int_at_least(0), default=3, help="mobile non-cooperative objects per episode"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="corridor-safe", description=__doc__)
+    parser = CommandParser(prog="corridor-safe", description=__doc__)
     parser.add_argument("--version", action="version", version=f"corridor-safe {VERSION}")
     sub = parser.add_subparsers(dest="command", required=True)
+    positive = int_at_least(1)
 
     p = sub.add_parser("demo", help="fly the paper's test scenario and print the metrics")
-    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--episodes", type=positive, default=20, help="seeded episodes, without and with shield")
     p.add_argument("--animate", metavar="OUT.gif", help="also write an animation of the first episode")
-    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--json", metavar="FILE", help="also write the tables here (JSON)")
     _add_scenario_args(p)
     p.set_defaults(func=cmd_demo)
 
@@ -558,18 +598,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--path",
-        default=["cttcttc"],
-        type=lambda s: s.split(","),
+        default="cttcttc",
+        type=route_types,
         help=f"route type string(s), comma-separated (evaluation paths: {', '.join(PATTERNS_EVALUATION)})",
     )
-    p.add_argument("--uavs", default=[6, 12, 24, 36], type=_uav_list, help="comma-separated UAV counts")
-    p.add_argument("--episodes", type=int, default=300)
-    p.add_argument("--batch", type=int, default=50, help="episodes simulated together")
+    p.add_argument("--uavs", default="6,12,24,36", type=uav_counts, help="comma-separated UAV counts")
+    p.add_argument("--episodes", type=positive, default=300, help="seeded episodes per (path, UAV count)")
+    p.add_argument("--batch", type=positive, default=50, help="episodes simulated together")
     p.add_argument(
         "--incident-check",
         choices=INCIDENT_CHECKS,
         default="in_step",
-        help="in_step: closest approach inside each step (default); endpoint: the paper's rule",
+        help="in_step: closest approach inside each step; endpoint: the paper's rule",
     )
     p.add_argument(
         "--shield",
@@ -589,13 +629,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="animate one episode (GIF, or PNG of the last frame)")
-    p.add_argument("--path", default="cttcttc")
-    p.add_argument("--uavs", type=int, default=12)
-    p.add_argument("--controller", default="scripted")
-    p.add_argument("--zeta", type=float, default=1.0)
-    p.add_argument("--fps", type=int, default=8)
-    p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--out", default="flight.gif")
+    p.add_argument("--path", default="cttcttc", type=route_type, help="route type string")
+    p.add_argument("--uavs", type=uav_count, default=12, help="UAVs released together")
+    p.add_argument("--controller", default="scripted", help="as for evaluate")
+    p.add_argument(
+        "--zeta", type=number_in(0, 1, low_open=True), default=1.0, help="curriculum complexity of the route"
+    )
+    p.add_argument("--fps", type=positive, default=8, help="GIF frames per second")
+    p.add_argument("--max-steps", type=positive, default=None, help="stop after this many steps")
+    p.add_argument("--out", default="flight.gif", help="OUT.gif (animation) or OUT.png (last frame)")
     _add_scenario_args(p)
     p.set_defaults(func=cmd_render)
 
@@ -604,25 +646,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export", help="export a trained actor to ONNX and check parity with torch")
     p.add_argument("--checkpoint", required=True, help="training run directory or its checkpoint.pt")
-    p.add_argument("--out", required=True, metavar="ACTOR.onnx")
-    p.add_argument("--parity-observations", type=int, default=1200)
-    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--out", required=True, metavar="ACTOR.onnx", help="the ONNX file to write")
+    p.add_argument(
+        "--parity-observations", type=positive, default=1200, help="simulator observations compared"
+    )
+    p.add_argument("--json", metavar="FILE", help="also write the parity report here (JSON)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("quantize", help="int8-quantize an exported actor (onnxruntime)")
-    p.add_argument("--model", required=True, metavar="ACTOR.onnx")
-    p.add_argument("--out", required=True, metavar="ACTOR.int8.onnx")
-    p.add_argument("--method", choices=["dynamic", "static"], default="dynamic")
+    p.add_argument("--model", required=True, metavar="ACTOR.onnx", help="the fp32 export")
+    p.add_argument("--out", required=True, metavar="ACTOR.int8.onnx", help="the int8 file to write")
+    p.add_argument("--method", choices=["dynamic", "static"], default="dynamic", help="onnxruntime method")
     p.add_argument(
-        "--calibration-episodes", type=int, default=20, help="static: episodes flown for calibration"
+        "--calibration-episodes", type=positive, default=20, help="static: episodes flown for calibration"
     )
     p.add_argument(
         "--reduce-range",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="dynamic: 7-bit weights, so x86 CPUs without VNNI do not saturate (default: on)",
+        help="dynamic: 7-bit weights, so x86 CPUs without VNNI do not saturate",
     )
-    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--json", metavar="FILE", help="also write the summary here (JSON)")
     p.set_defaults(func=cmd_quantize)
 
     p = sub.add_parser("report", help="training report of a run: curves (PNG) and steps to each zeta (JSON)")
@@ -631,41 +675,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="throughput and latency benchmarks")
-    p.add_argument("target", choices=["sim", "shield", "act"])
-    p.add_argument("--envs", type=int, default=64)
-    p.add_argument("--uavs", type=int, default=12)
-    p.add_argument("--steps", type=int, default=300)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--incident-check", choices=INCIDENT_CHECKS, default="in_step")
-    p.add_argument("--samples", type=int, default=2000, help="bench shield: views per object count")
+    p.add_argument("target", choices=["sim", "shield", "act"], help="what to time")
+    p.add_argument("--envs", type=positive, default=64, help="bench sim: environments stepped together")
+    p.add_argument("--uavs", type=uav_count, default=12, help="bench sim: UAVs per environment")
+    p.add_argument("--steps", type=positive, default=300, help="bench sim: timed batched steps")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the flights")
+    p.add_argument(
+        "--incident-check", choices=INCIDENT_CHECKS, default="in_step", help="bench sim: incident rule"
+    )
+    p.add_argument("--samples", type=positive, default=2000, help="bench shield: views per object count")
     p.add_argument(
         "--model",
         action="append",
         metavar="[LABEL=]FILE.onnx",
-        help="bench act: an ONNX actor to time (repeatable); default: the shipped fp32 and int8",
+        help="bench act: an ONNX actor to time (repeatable; default: the shipped fp32 and int8)",
     )
-    p.add_argument("--threads", type=int, default=1, help="bench act: onnxruntime intra-op threads")
-    p.add_argument("--calls", type=int, default=10_000, help="bench act: timed calls per row")
+    p.add_argument("--threads", type=positive, default=1, help="bench act: onnxruntime intra-op threads")
+    p.add_argument("--calls", type=positive, default=10_000, help="bench act: timed calls per row")
     p.add_argument(
-        "--views", type=int, default=1000, help="bench act: distinct recorded views per object count"
+        "--views", type=positive, default=1000, help="bench act: distinct recorded views per object count"
     )
-    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--json", metavar="FILE", help="also write the results here (JSON)")
     p.set_defaults(func=cmd_bench)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    for name in ("episodes", "batch"):
-        if getattr(args, name, 1) < 1:
-            print(f"corridor-safe: error: --{name} must be >= 1", file=sys.stderr)
-            return 2
+    """Run one command; a user mistake is one line on stderr (``corridor-safe CMD: error: ...``) and exit
+    status 2, never a traceback.  Returns the exit status (0 after ``--help``)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # --help, --version, or a command line refused (already printed)
+        return int(stop.code or 0)
     try:
         args.func(args)
-    except (CliError, ValueError) as exc:
-        print(f"corridor-safe {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    except (CliError, ValueError, PolicyUnavailableError, OSError) as exc:
+        message = one_line(exc)
+    except ModuleNotFoundError as exc:  # an optional extra imported deeper down than the command's check
+        extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        message = f"{exc.name} is not installed: pip install 'corridor-safe[{extra}]'"
+    else:
+        return 0
+    _Progress.close_all()
+    print(f"corridor-safe {args.command}: error: {message}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -34,7 +34,14 @@ from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor
 from .exporter import save_model, set_metadata
 from .observations import simulator_observations
 
-__all__ = ["METHODS", "quantize_model", "count_ops", "calibration_observations", "action_error"]
+__all__ = [
+    "METHODS",
+    "check_quantize_arguments",
+    "quantize_model",
+    "count_ops",
+    "calibration_observations",
+    "action_error",
+]
 
 METHODS = ("dynamic", "static")
 # Layers kept in float: the corridor- and object-token embeddings see the raw, mixed-scale encoder features
@@ -157,6 +164,19 @@ class _Reader:
         return dict(zip(INPUT_NAMES, arrays))
 
 
+def check_quantize_arguments(
+    model: str | Path, out: str | Path, method: str, calibration_episodes: int
+) -> None:
+    """ValueError naming the ``corridor-safe quantize`` argument that cannot work (checked before any work;
+    the model file itself is checked by ``OnnxActor``)."""
+    if method not in METHODS:
+        raise ValueError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if method == "static" and calibration_episodes < 1:
+        raise ValueError("--calibration-episodes must be >= 1 for static quantization")
+    if Path(out).resolve() == Path(model).resolve():
+        raise ValueError(f"--out {out} is the model being quantized; write the int8 file elsewhere")
+
+
 def quantize_model(
     model: str | Path,
     out: str | Path,
@@ -176,8 +196,7 @@ def quantize_model(
     )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
-    if method not in METHODS:
-        raise ValueError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    check_quantize_arguments(model, out, method, calibration_episodes)
     model = Path(model)
     source = OnnxActor(model, warmup=1)  # checks the file first: clear errors for wrong input
     if source.precision != "fp32":
@@ -201,8 +220,6 @@ def quantize_model(
                 reduce_range=reduce_range,
             )
         else:
-            if calibration_episodes < 1:
-                raise ValueError("--calibration-episodes must be >= 1 for static quantization")
             reader = _Reader(calibration_observations(model, calibration_episodes))
             quantize_static(
                 str(pre),

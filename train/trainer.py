@@ -23,7 +23,9 @@ iterations + resume + j iterations give the same parameters as k + j iterations 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
+import pickle
 import signal
 import sys
 import threading
@@ -52,10 +54,18 @@ from .ppo import (
     set_learning_rate,
 )
 
-__all__ = ["run_training", "load_checkpoint", "CHECKPOINT", "TrainingInterrupted"]
+__all__ = [
+    "run_training",
+    "stop_reason",
+    "load_checkpoint",
+    "CHECKPOINT",
+    "EXTENDABLE",
+    "TrainingInterrupted",
+]
 
 CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_FORMAT = 1
+EXTENDABLE = ("total_iterations", "max_seconds")  # config fields a resumed run may change (extend it)
 
 
 class TrainingInterrupted(Exception):
@@ -82,9 +92,16 @@ def _interruptible():
 
 def load_checkpoint(path: str | Path) -> dict:
     """Read a checkpoint written by :func:`run_training` (tensors and primitives only)."""
-    state = torch.load(Path(path), map_location="cpu", weights_only=True)
-    if state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: unknown checkpoint format {state.get('format')!r}")
+    try:
+        state = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint file") from None
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"{path}: not a checkpoint written by corridor-safe train ({reason})") from None
+    checkpoint_format = state.get("format") if isinstance(state, dict) else None
+    if checkpoint_format != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: unknown checkpoint format {checkpoint_format!r}")
     if state["obs_spec_version"] != OBS_SPEC_VERSION:
         raise ValueError(
             f"{path}: observation spec version {state['obs_spec_version']} != current "
@@ -158,9 +175,18 @@ def _write(out: Path, state: dict, config: TrainConfig) -> None:
 
 
 def _progress_bar(total: int, initial: int):
+    """Iterations on stderr, only when it is a terminal; the line is erased on close."""
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="it", file=sys.stderr, dynamic_ncols=True)
+    return tqdm(
+        total=total,
+        initial=initial,
+        unit="it",
+        file=sys.stderr,
+        dynamic_ncols=True,
+        leave=False,
+        disable=not sys.stderr.isatty(),
+    )
 
 
 def curriculum_done(
@@ -173,6 +199,20 @@ def curriculum_done(
     if config.finetune_iterations and curriculum.finished_at is not None:
         return iterations_done >= curriculum.finished_at + config.finetune_iterations
     return stop_at_end
+
+
+def stop_reason(config: TrainConfig, curriculum: Curriculum, counters: dict, stop_at_end: bool) -> str | None:
+    """Why the run ends at this iteration boundary, or None while it goes on: ``"total_iterations"``,
+    ``"finetune_iterations"`` (done after the curriculum's last milestone), ``"curriculum_end"`` (the last
+    milestone, with ``stop_at_curriculum_end``) or ``"max_seconds"`` (training seconds used up)."""
+    if counters["iteration"] >= config.total_iterations:
+        return "total_iterations"
+    if curriculum_done(config, curriculum, counters["iteration"], stop_at_end):
+        finetuned = config.finetune_iterations and curriculum.finished_at is not None
+        return "finetune_iterations" if finetuned else "curriculum_end"
+    if config.max_seconds and counters["seconds"] >= config.max_seconds:
+        return "max_seconds"
+    return None
 
 
 def run_training(
@@ -188,8 +228,12 @@ def run_training(
     ``max_iterations`` bounds the iterations run by this call (the run can be resumed later);
     ``stop_at_curriculum_end`` (None: the config's) False keeps training at zeta_max after the last
     milestone (``--keep-training``; the config, and so the checkpoint, are unchanged); ``snapshot_every``
-    > 0 keeps a copy of the state after every N-th iteration under ``snapshots/``.  Returns a
-    summary: iteration, agent_steps, seconds, zeta, arrival_rate, curriculum_finished, interrupted.
+    > 0 keeps a copy of the state after every N-th iteration under ``snapshots/``.  A resumed run may
+    raise the fields in :data:`EXTENDABLE` above those it was stopped by (the learning rate's linear anneal
+    then runs over the new ``total_iterations``); a resumed run with nothing left to do returns at once,
+    having written nothing.  Returns a summary: iteration, agent_steps, seconds, zeta, arrival_rate,
+    curriculum_finished, interrupted, iterations_run (by this call) and stopped_by (:func:`stop_reason`,
+    ``"max_iterations"``, ``"interrupted"``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -201,7 +245,8 @@ def run_training(
     curriculum = Curriculum(config)
     if resume:
         state = load_checkpoint(out / CHECKPOINT)
-        if TrainConfig.from_dict(state["config"]) != config:
+        stored = TrainConfig.from_dict(state["config"])
+        if dataclasses.replace(stored, **{f: getattr(config, f) for f in EXTENDABLE}) != config:
             raise ValueError(f"{out / CHECKPOINT} was written with a different config")
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
@@ -210,6 +255,9 @@ def run_training(
         rng.bit_generator.state = json.loads(state["numpy_rng"])
         curriculum.load_state_dict(state["curriculum"])
         counters = {k: state[k] for k in ("iteration", "agent_steps", "seconds")}
+        finished = stop_reason(config, curriculum, counters, stop_at_end)
+        if finished is not None:
+            return _summary(counters, curriculum, iterations_run=0, stopped_by=finished)
     else:
         rng = np.random.default_rng(config.seed)
         counters = {"iteration": 0, "agent_steps": 0, "seconds": 0.0}
@@ -247,17 +295,14 @@ def run_training(
         shield = CBFShield()
     bar = _progress_bar(config.total_iterations, counters["iteration"])
     first = counters["iteration"]
-    interrupted = False
     written = first if resume else None  # iteration whose state is on disk
     snapshot = _capture(model, optimizer, rng, curriculum, counters)
     try:
         with _interruptible():
-            while (
-                counters["iteration"] < config.total_iterations
-                and not curriculum_done(config, curriculum, counters["iteration"], stop_at_end)
-                and not (config.max_seconds and counters["seconds"] >= config.max_seconds)
-                and (max_iterations is None or counters["iteration"] - first < max_iterations)
-            ):
+            while (stopped_by := stop_reason(config, curriculum, counters, stop_at_end)) is None:
+                if max_iterations is not None and counters["iteration"] - first >= max_iterations:
+                    stopped_by = "max_iterations"
+                    break
                 it = counters["iteration"]
                 t0 = time.perf_counter()
                 lr_frac = set_learning_rate(optimizer, config, it, curriculum.finished_at)
@@ -284,7 +329,7 @@ def run_training(
                 if snapshot_every and counters["iteration"] % snapshot_every == 0:
                     _write_snapshot(out, snapshot, config)
     except TrainingInterrupted as exc:
-        interrupted = True
+        stopped_by = "interrupted"
         print(
             f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
             file=sys.stderr,
@@ -296,14 +341,21 @@ def run_training(
     if written != snapshot["iteration"]:
         _write(out, snapshot, config)
     curriculum.load_state_dict(snapshot["curriculum"])  # an interrupted iteration may have touched it
+    return _summary(snapshot, curriculum, snapshot["iteration"] - first, stopped_by)
+
+
+def _summary(counters: dict, curriculum: Curriculum, iterations_run: int, stopped_by: str) -> dict:
+    """What :func:`run_training` returns (see there)."""
     return {
-        "iteration": snapshot["iteration"],
-        "agent_steps": snapshot["agent_steps"],
-        "seconds": snapshot["seconds"],
+        "iteration": counters["iteration"],
+        "agent_steps": counters["agent_steps"],
+        "seconds": counters["seconds"],
         "zeta": curriculum.zeta,
         "arrival_rate": curriculum.arrival_rate,
         "curriculum_finished": curriculum.finished,
-        "interrupted": interrupted,
+        "interrupted": stopped_by == "interrupted",
+        "iterations_run": iterations_run,
+        "stopped_by": stopped_by,
     }
 
 

@@ -88,6 +88,13 @@ def machine_speed() -> dict:
     }
 
 
+def _check_counts(**counts) -> None:
+    """ValueError naming the first argument that is not an integer >= 1."""
+    for name, value in counts.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
 def bench_sim(
     envs: int = 64,
     uavs: int = 12,
@@ -102,6 +109,7 @@ def bench_sim(
 
     An agent-step is one flying UAV advanced by one step; episode regeneration on autoreset is included.
     """
+    _check_counts(envs=envs, uavs=uavs, steps=steps)
     env = CorridorEnv(
         num_envs=envs, num_uavs=uavs, patterns=(path,), autoreset=True, incident_check=incident_check
     )
@@ -205,6 +213,7 @@ def bench_shield(
 ) -> list[dict]:
     """One record per (backend, objects): p50/p99/max of the whole per-UAV ``filter`` call and of the
     solver alone (``solve_*``), in microseconds."""
+    _check_counts(count=count)
     records = []
     for k in objects:
         views = record_views(k, count, seed)
@@ -289,6 +298,9 @@ def bench_act(
 ) -> list[dict]:
     """One record per (target, precision, objects); ``models`` maps a precision label ("fp32", "int8") to
     an ONNX file."""
+    _check_counts(calls=calls, views=views, threads=threads)
+    if not models:
+        raise ValueError("models must name at least one ONNX file")
     actors = {label: OnnxActor(path, threads=threads) for label, path in models.items()}
     records = []
     for k in objects:
