@@ -3,10 +3,13 @@
    The only Python-aware C of the package: it converts arguments (contiguous arrays through the buffer
    protocol, no numpy headers), owns a workspace per Shield object, and calls the core.  Routes cross as
    float64 arrays of PACKED_CORRIDOR numbers per corridor (see shields/cbf.py pack_routes):
-   kind, origin (3), rotation (9, row-major), length, major_radius, angle, tube_radius, end_center (3). */
+   kind, origin (3), rotation (9, row-major), length, major_radius, angle, tube_radius, end_center (3).
+   A state with a NaN or infinity (the core's CS_ERR_ARGUMENT) raises corridor_safe.core.errors.
+   ShieldInputError naming the argument. */
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <limits.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
@@ -14,6 +17,10 @@
 #include "core/corridor_shield.h"
 
 #define PACKED_CORRIDOR 20
+#define MAX_ROUTE_CORRIDORS (1 << 20)
+#define NOT_FINITE "contains NaN or infinity"
+
+static PyObject *shield_input_error; /* corridor_safe.core.errors.ShieldInputError */
 
 static double monotonic_us(void) {
     struct timespec t;
@@ -83,6 +90,7 @@ static void *get(buffers *b, PyObject *obj, const char *format, Py_ssize_t count
 /* ------------------------------------------------------------------ the Shield type */
 typedef struct {
     PyObject_HEAD cs_shield shield;
+    int ready;    /* 1 once __init__ has succeeded (0 after a failed one) */
     void *memory; /* the workspace */
     size_t bytes;
     cs_corridor *corridors; /* the route of the current call */
@@ -101,13 +109,39 @@ static void shield_dealloc(ShieldObject *self) {
 }
 
 static int shield_init(ShieldObject *self, PyObject *args, PyObject *kwargs) {
-    return shield_from_kwargs(args, kwargs, &self->shield) ? 0 : -1;
+    self->ready = 0; /* a failed re-initialisation leaves no settings to fly with */
+    if (!shield_from_kwargs(args, kwargs, &self->shield)) return -1;
+    self->ready = 1;
+    return 0;
 }
+
+/* 1 when the Shield has been initialised; else 0 with RuntimeError set. */
+static int ready(const ShieldObject *self) {
+    if (self->ready) return 1;
+    PyErr_SetString(PyExc_RuntimeError, "Shield is not initialised: call Shield(**settings)");
+    return 0;
+}
+
+/* ShieldInputError(argument, reason); returns 0. */
+static int input_error(const char *argument, const char *reason) {
+    PyObject *exc = PyObject_CallFunction(shield_input_error, "ss", argument, reason);
+    if (exc) {
+        PyErr_SetObject(shield_input_error, exc);
+        Py_DECREF(exc);
+    }
+    return 0;
+}
+
+static int finite3(const double *x) { return isfinite(x[0]) && isfinite(x[1]) && isfinite(x[2]); }
 
 /* The packed route (n, PACKED_CORRIDOR) as cs_corridor records; 0 with an exception set. */
 static int unpack_route(ShieldObject *self, const double *packed, Py_ssize_t n, cs_route *route) {
-    if (n < 1 || n > 1 << 20) {
+    if (n < 1) {
         PyErr_SetString(PyExc_ValueError, "a route needs at least one corridor");
+        return 0;
+    }
+    if (n > MAX_ROUTE_CORRIDORS) {
+        PyErr_Format(PyExc_ValueError, "a route of %zd corridors: at most %d", n, MAX_ROUTE_CORRIDORS);
         return 0;
     }
     if (n > self->corridor_capacity) {
@@ -157,7 +191,9 @@ static int workspace_of(ShieldObject *self, size_t need, cs_workspace *ws) {
 static int workspace(ShieldObject *self, const cs_route *route, int n_objects, cs_workspace *ws) {
     size_t need = cs_workspace_bytes(&self->shield, route, n_objects);
     if (need == 0) {
-        PyErr_SetString(PyExc_ValueError, "malformed route (cs_route_check)");
+        PyErr_SetString(PyExc_ValueError, cs_route_check(route) != CS_OK
+                                              ? "malformed route (cs_route_check)"
+                                              : "route and object count too large for a workspace");
         return 0;
     }
     return workspace_of(self, need, ws);
@@ -166,6 +202,7 @@ static int workspace(ShieldObject *self, const cs_route *route, int n_objects, c
 static int raise_core(int code) {
     if (code == CS_ERR_ROUTE) PyErr_SetString(PyExc_ValueError, "corridor index out of range or malformed route");
     else if (code == CS_ERR_WORKSPACE) PyErr_SetString(PyExc_RuntimeError, "shield workspace too small");
+    else if (code == CS_ERR_ARGUMENT) PyErr_SetString(PyExc_ValueError, "shield core: a NaN or infinity in the input");
     else PyErr_Format(PyExc_ValueError, "shield core error %d", code);
     return 0;
 }
@@ -177,6 +214,23 @@ typedef struct {
     const double *pos, *vel;
     cs_objects objects;
 } one_uav;
+
+/* A failed one-UAV call: ShieldInputError naming the first non-finite state argument for CS_ERR_ARGUMENT
+   (none: the rows overflowed), else raise_core. */
+static int raise_uav(int code, const one_uav *u) {
+    if (code != CS_ERR_ARGUMENT) return raise_core(code);
+    char name[48];
+    if (!finite3(u->pos)) return input_error("pos", NOT_FINITE);
+    if (!finite3(u->vel)) return input_error("vel", NOT_FINITE);
+    for (int o = 0; o < u->objects.count; o++) {
+        int bad_pos = !finite3(u->objects.pos + 3 * o);
+        if (bad_pos || !finite3(u->objects.vel + 3 * o)) {
+            snprintf(name, sizeof(name), "%s[%d]", bad_pos ? "obj_pos" : "obj_vel", o);
+            return input_error(name, NOT_FINITE);
+        }
+    }
+    return input_error("pos, vel and objects", "so large that a row of the shield's QP overflows");
+}
 
 static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corridor, PyObject *pos_o, PyObject *vel_o,
                      PyObject *op_o, PyObject *ov_o, PyObject *coop_o, PyObject *mob_o, one_uav *u) {
@@ -196,6 +250,10 @@ static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corr
     const unsigned char *coop = get(b, coop_o, "?", -1, "cooperative", 0);
     if (!coop) return 0;
     Py_ssize_t k = b->views[b->held - 1].len;
+    if (k > INT_MAX / 6) {
+        PyErr_Format(PyExc_ValueError, "cooperative: %zd objects, at most %d", k, INT_MAX / 6);
+        return 0;
+    }
     u->objects.count = (int)k;
     u->objects.cooperative = coop;
     if (!(u->objects.pos = get(b, op_o, "d", 3 * k, "obj_pos", 0)) ||
@@ -218,8 +276,8 @@ static PyObject *problem_tuple(const cs_problem *p) {
 static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
     int corridor, closed_form;
-    if (!PyArg_ParseTuple(args, "OiOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o, &ov_o, &coop_o,
-                          &mob_o, &closed_form))
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o,
+                                          &ov_o, &coop_o, &mob_o, &closed_form))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -232,7 +290,7 @@ static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
     int code = cs_filter(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, closed_form, &ws, &r);
     if (code != CS_OK) {
-        raise_core(code);
+        raise_uav(code, &u);
         goto done;
     }
     if (r.outcome == CS_NEEDS_SOLVER || r.outcome == CS_CLOSED_FORM_REJECTED) {
@@ -252,8 +310,8 @@ done:
 static PyObject *shield_build_problem(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
     int corridor;
-    if (!PyArg_ParseTuple(args, "OiOOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o, &ov_o, &coop_o,
-                          &mob_o))
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o,
+                                          &ov_o, &coop_o, &mob_o))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -265,7 +323,8 @@ static PyObject *shield_build_problem(ShieldObject *self, PyObject *args) {
     if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
     if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
     int code = cs_build_problem(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, &ws, &p);
-    if (code != CS_OK) raise_core(code);
+    if (code == CS_ERR_ARGUMENT && !finite3(a_nom)) input_error("accel_nominal", NOT_FINITE);
+    else if (code != CS_OK) raise_uav(code, &u);
     else out = problem_tuple(&p);
 done:
     release(&b);
@@ -274,13 +333,17 @@ done:
 
 static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
     PyObject *g_o, *h_o, *soft_o, *anom_o;
-    if (!PyArg_ParseTuple(args, "OOOO", &g_o, &h_o, &soft_o, &anom_o)) return NULL;
+    if (!ready(self) || !PyArg_ParseTuple(args, "OOOO", &g_o, &h_o, &soft_o, &anom_o)) return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
     cs_problem p;
     const double *a_nom;
     const unsigned char *soft = get(&b, soft_o, "?", -1, "soft", 0);
     if (!soft) goto done;
+    if (b.views[b.held - 1].len > INT_MAX / 4) {
+        PyErr_SetString(PyExc_ValueError, "soft: too many rows");
+        goto done;
+    }
     p.n_rows = (int)b.views[b.held - 1].len;
     p.soft = (unsigned char *)soft;
     p.is_object = NULL;
@@ -304,7 +367,8 @@ done:
 static PyObject *shield_recheck(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *a_o, *op_o, *ov_o, *coop_o;
     int corridor;
-    if (!PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &a_o, &op_o, &ov_o, &coop_o))
+    if (!ready(self) ||
+        !PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &a_o, &op_o, &ov_o, &coop_o))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -321,7 +385,8 @@ done:
 static PyObject *shield_state_safe(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *op_o, *ov_o, *coop_o, *mob_o;
     int corridor;
-    if (!PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &op_o, &ov_o, &coop_o, &mob_o))
+    if (!ready(self) ||
+        !PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &op_o, &ov_o, &coop_o, &mob_o))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -335,19 +400,27 @@ static PyObject *shield_state_safe(ShieldObject *self, PyObject *args) {
 static PyObject *shield_inside_route(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *points_o, *out_o;
     int corridor;
-    if (!PyArg_ParseTuple(args, "OiOO", &route_o, &corridor, &points_o, &out_o)) return NULL;
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOO", &route_o, &corridor, &points_o, &out_o)) return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
     cs_route route;
     const double *packed = get(&b, route_o, "d", -1, "route", 0), *points;
     unsigned char *inside;
     if (!packed) goto done;
+    if (b.views[0].len % (8 * PACKED_CORRIDOR)) {
+        PyErr_SetString(PyExc_ValueError, "route: expected rows of 20 numbers (pack_routes)");
+        goto done;
+    }
     if (!unpack_route(self, packed, b.views[0].len / (8 * PACKED_CORRIDOR), &route)) goto done;
     if (corridor < 0 || corridor >= route.n_corridors) {
         PyErr_SetString(PyExc_ValueError, "corridor index out of range");
         goto done;
     }
     if (!(points = get(&b, points_o, "d", -1, "points", 0))) goto done;
+    if (b.views[b.held - 1].len % 24) {
+        PyErr_SetString(PyExc_ValueError, "points: expected rows of 3 numbers");
+        goto done;
+    }
     Py_ssize_t n = b.views[b.held - 1].len / 24;
     if (!(inside = get(&b, out_o, "?", n, "inside", 1))) goto done;
     for (Py_ssize_t i = 0; i < n; i++) inside[i] = (unsigned char)cs_inside_route(&self->shield, &route, corridor, points + 3 * i);
@@ -355,6 +428,29 @@ static PyObject *shield_inside_route(ShieldObject *self, PyObject *args) {
 done:
     release(&b);
     return out;
+}
+
+/* A failed call for UAV m of environment e in filter_batch: ShieldInputError naming pos[e, m], vel[e, m]
+   or the first sensed body's body_pos[e, b] / body_vel[e, b] with a NaN or infinity (see raise_uav). */
+static int raise_batch(int code, Py_ssize_t e, Py_ssize_t m, const double *pos, const double *vel,
+                       const long long *index, const unsigned char *valid, Py_ssize_t k_n, const double *body_pos,
+                       const double *body_vel) {
+    if (code != CS_ERR_ARGUMENT) return raise_core(code);
+    char name[80];
+    if (!finite3(pos) || !finite3(vel)) {
+        snprintf(name, sizeof(name), "%s[%zd, %zd]", finite3(pos) ? "vel" : "pos", e, m);
+        return input_error(name, NOT_FINITE);
+    }
+    for (Py_ssize_t s = 0; s < k_n; s++) {
+        if (!valid[s]) continue;
+        int bad_pos = !finite3(body_pos + 3 * index[s]);
+        if (bad_pos || !finite3(body_vel + 3 * index[s])) {
+            snprintf(name, sizeof(name), "%s[%zd, %lld]", bad_pos ? "body_pos" : "body_vel", e, index[s]);
+            return input_error(name, NOT_FINITE);
+        }
+    }
+    snprintf(name, sizeof(name), "pos[%zd, %zd], vel and sensed bodies", e, m);
+    return input_error(name, "so large that a row of the shield's QP overflows");
 }
 
 /* Every flying UAV of every environment.  Arrays (E environments, M UAVs, K sensed slots, B bodies, C
@@ -366,8 +462,9 @@ done:
 static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
     PyObject *o[18];
     int closed_form;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOpOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
-                          &o[8], &o[9], &o[10], &o[11], &o[12], &closed_form, &o[13], &o[14], &o[15], &o[16]))
+    if (!ready(self) ||
+        !PyArg_ParseTuple(args, "OOOOOOOOOOOOOpOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+                          &o[9], &o[10], &o[11], &o[12], &closed_form, &o[13], &o[14], &o[15], &o[16]))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -383,14 +480,24 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
     if (!n_corr) goto done;
     const double *pos = get(&b, o[2], "d", -1, "pos", 0);
     if (!pos) goto done;
-    Py_ssize_t m_n = b.views[b.held - 1].len / 24 / (e_n ? e_n : 1);
+    Py_buffer *pv = &b.views[b.held - 1];
+    if (pv->ndim != 3 || pv->shape[0] != e_n || pv->shape[2] != 3) {
+        PyErr_SetString(PyExc_ValueError, "pos: expected (E, M, 3), E the routes'");
+        goto done;
+    }
+    Py_ssize_t m_n = pv->shape[1];
     const double *vel = get(&b, o[3], "d", e_n * m_n * 3, "vel", 0);
     const double *a_nom = vel ? get(&b, o[4], "d", e_n * m_n * 3, "accel_nominal", 0) : NULL;
     const long long *corridor = a_nom ? get(&b, o[5], "q", e_n * m_n, "corridor", 0) : NULL;
     const unsigned char *flying = corridor ? get(&b, o[6], "?", e_n * m_n, "flying", 0) : NULL;
     const long long *index = flying ? get(&b, o[7], "q", -1, "index", 0) : NULL;
     if (!index) goto done;
-    Py_ssize_t k_n = b.views[b.held - 1].len / 8 / ((e_n * m_n) != 0 ? e_n * m_n : 1);
+    Py_buffer *iv = &b.views[b.held - 1];
+    if (iv->ndim != 3 || iv->shape[0] != e_n || iv->shape[1] != m_n || iv->shape[2] > INT_MAX / 6) {
+        PyErr_SetString(PyExc_ValueError, "index: expected (E, M, K), E and M the pos's, K < 2^28");
+        goto done;
+    }
+    Py_ssize_t k_n = iv->shape[2];
     const unsigned char *valid = get(&b, o[8], "?", e_n * m_n * k_n, "valid", 0);
     const unsigned char *coop = valid ? get(&b, o[11], "?", -1, "body_cooperative", 0) : NULL;
     if (!coop) goto done;
@@ -445,10 +552,16 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
             }
             cs_objects objects = {k, obj_pos, obj_vel, obj_coop, obj_mobile};
             cs_result r;
+            if (corridor[u] < 0 || corridor[u] >= n_corr[e]) {
+                PyErr_Format(PyExc_ValueError, "corridor[%zd, %zd] = %lld: out of range [0, %lld)", e, m, corridor[u],
+                             n_corr[e]);
+                goto done;
+            }
             int code = cs_filter(&self->shield, &route, (int)corridor[u], pos + 3 * u, vel + 3 * u, a_nom + 3 * u,
                                  &objects, closed_form, &ws, &r);
             if (code != CS_OK) {
-                raise_core(code);
+                raise_batch(code, e, m, pos + 3 * u, vel + 3 * u, index + u * k_n, valid + u * k_n, k_n,
+                            body_pos + 3 * e * b_n, body_vel + 3 * e * b_n);
                 goto done;
             }
             outcome[u] = (signed char)r.outcome;
@@ -489,6 +602,7 @@ static PyMethodDef shield_methods[] = {
 
 static PyObject *shield_derived(ShieldObject *self, void *closure) {
     (void)closure;
+    if (!ready(self)) return NULL;
     const cs_shield *s = &self->shield;
     PyObject *normals = PyTuple_New(s->n_accel);
     if (!normals) return NULL;
@@ -527,15 +641,27 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_core", "The CPython
 
 PyMODINIT_FUNC PyInit__core(void) {
     if (PyType_Ready(&ShieldType) < 0) return NULL;
+    if (!shield_input_error) {
+        PyObject *errors = PyImport_ImportModule("corridor_safe.core.errors");
+        if (!errors) return NULL;
+        shield_input_error = PyObject_GetAttrString(errors, "ShieldInputError");
+        Py_DECREF(errors);
+        if (!shield_input_error) return NULL;
+    }
     PyObject *m = PyModule_Create(&module);
     if (!m) return NULL;
-    if (PyModule_AddObjectRef(m, "Shield", (PyObject *)&ShieldType) < 0 ||
+    PyObject *min_ring_facet_deg = PyFloat_FromDouble(CS_MIN_RING_FACET_DEG);
+    int added = min_ring_facet_deg && PyModule_AddObjectRef(m, "MIN_RING_FACET_DEG", min_ring_facet_deg) == 0;
+    Py_XDECREF(min_ring_facet_deg);
+    if (!added || PyModule_AddObjectRef(m, "Shield", (PyObject *)&ShieldType) < 0 ||
         PyModule_AddIntConstant(m, "PACKED_CORRIDOR", PACKED_CORRIDOR) < 0 ||
         PyModule_AddIntConstant(m, "NOMINAL", CS_NOMINAL) < 0 ||
         PyModule_AddIntConstant(m, "CLOSED_FORM", CS_CLOSED_FORM) < 0 ||
         PyModule_AddIntConstant(m, "RECOVERY", CS_RECOVERY) < 0 ||
         PyModule_AddIntConstant(m, "NEEDS_SOLVER", CS_NEEDS_SOLVER) < 0 ||
-        PyModule_AddIntConstant(m, "CLOSED_FORM_REJECTED", CS_CLOSED_FORM_REJECTED) < 0) {
+        PyModule_AddIntConstant(m, "CLOSED_FORM_REJECTED", CS_CLOSED_FORM_REJECTED) < 0 ||
+        PyModule_AddIntConstant(m, "NOMINAL_NOT_FINITE", CS_NOMINAL_NOT_FINITE) < 0 ||
+        PyModule_AddIntConstant(m, "MAX_TUBE_FACETS", CS_MAX_TUBE_FACETS) < 0) {
         Py_DECREF(m);
         return NULL;
     }

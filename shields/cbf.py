@@ -62,6 +62,8 @@ _STATUS_OF_OUTCOME = {
     _core.CLOSED_FORM: STATUSES.index("solved_closed_form"),
     _core.RECOVERY: STATUSES.index("recovery"),
 }
+# the core's outcomes that _filter_packed finishes (a solver, or a brake), UAV by UAV
+_OUTCOMES_FINISHED_HERE = (_core.NEEDS_SOLVER, _core.CLOSED_FORM_REJECTED, _core.NOMINAL_NOT_FINITE)
 
 
 @dataclass
@@ -169,7 +171,9 @@ class CBFShield:
         """Shield one UAV.  Global frame: pos (3,) m, vel (3,) m/s, accel_nominal (3,) m/s^2; ``route`` and
         the index of the current ``corridor``; sensed objects obj_pos, obj_vel (K, 3) flagged
         ``cooperative`` (UAVs running this shield) or ``mobile`` (moving non-cooperative objects; by
-        default :func:`mobile_flags`)."""
+        default :func:`mobile_flags`).  A nominal with a NaN or infinity is never flown: it brakes
+        (``backup_braking``, outside the safe set ``backup_emergency``; ``recovery`` outside the route); a
+        NaN or infinity in the state raises :class:`~corridor_safe.core.errors.ShieldInputError`."""
         k = 0 if obj_pos is None else len(obj_pos)
         as_float = np.ascontiguousarray
         return self._filter_packed(
@@ -203,6 +207,12 @@ class CBFShield:
             return ShieldResult(accel, a_nom, True, sigma, "solved_closed_form", True, rows, closed_form_us)
         if outcome == _core.RECOVERY:
             return ShieldResult(np.array((ax, ay, az)), a_nom, True, 0.0, "recovery", False, 0, 0.0)
+        if outcome == _core.NOMINAL_NOT_FINITE:  # a NaN or infinity: nothing to filter or relax, so brake
+            if self._core.state_safe(route, corridor, pos, vel, obj_pos, obj_vel, coop, mobile):
+                brake = linear_braking(vel, self.config.kappa)
+                return ShieldResult(brake, a_nom, True, 0.0, "backup_braking", True, 0, 0.0)
+            brake = fail_safe_braking(vel, self.config.accel_offset, self.config.scenario.dt)
+            return ShieldResult(brake, a_nom, True, 0.0, "backup_emergency", False, 0, 0.0)
         g, h, soft, is_object = problem
         qp = QPProblem(
             a_nom,
@@ -408,9 +418,7 @@ class CBFShield:
             status[outcome == code] = index_of_status
         intervened = (outcome >= 0) & (outcome != _core.NOMINAL)
         backup = np.zeros((e_n, m_n), bool)
-        for e, m in zip(
-            *np.nonzero((outcome == _core.NEEDS_SOLVER) | (outcome == _core.CLOSED_FORM_REJECTED))
-        ):
+        for e, m in zip(*np.nonzero(np.isin(outcome, _OUTCOMES_FINISHED_HERE))):
             idx = index[e, m][valid[e, m]]
             r = self._filter_packed(
                 pos[e, m],

@@ -42,13 +42,23 @@ _CHECKS = {  # field: (test, what it must be)
     "collision_margin": (lambda v, c: 0.0 <= v < math.inf, "finite and >= 0"),
     "sensing_margin": (lambda v, c: 0.0 <= v < math.inf, "finite and >= 0"),
     "accel_faces": (lambda v, c: v in (14, 26), "14 or 26"),
-    "tube_facets": (lambda v, c: v >= 3, "an integer >= 3"),
-    "ring_facet_deg": (lambda v, c: 0.0 < v < 90.0, "in (0, 90) degrees"),
+    "tube_facets": (
+        lambda v, c: 3 <= v <= _core.MAX_TUBE_FACETS,
+        f"an integer in [3, {_core.MAX_TUBE_FACETS}]",
+    ),
+    "ring_facet_deg": (
+        lambda v, c: _core.MIN_RING_FACET_DEG <= v < 90.0,
+        f"in [{_core.MIN_RING_FACET_DEG}, 90) degrees",
+    ),
     "slack_weight": (lambda v, c: 0.0 < v < math.inf, "finite and > 0"),
     "eps": (lambda v, c: 0.0 < v < math.inf, "finite and > 0"),
     "accept_tol": (lambda v, c: 0.0 <= v < math.inf, "finite and >= 0"),
 }
 _INTEGERS = ("accel_faces", "tube_facets")
+_SPEED_OF_THE_SAFE_SET = (
+    "the speed of the safe set v_cap (v_max, or less under the sensing guarantee when the margins leave "
+    "little of the sensing radius) must exceed a_max dt and reach a_max"
+)
 
 
 @dataclass(frozen=True)
@@ -94,6 +104,8 @@ class ShieldConfig:
         try:
             derived = _core.Shield(**self.core_settings()).derived
         except ValueError as exc:  # settings of the scenario, or a combination (e.g. margins > sensing)
+            if " v_max " in str(exc) or " sensing_margin " in str(exc):
+                raise ValueError(f"ShieldConfig: {exc}: {_SPEED_OF_THE_SAFE_SET}") from None
             raise ValueError(f"ShieldConfig: {exc}") from None
         object.__setattr__(self, "accel_normals", np.array(derived["accel_normals"]))
         self.accel_normals.flags.writeable = False

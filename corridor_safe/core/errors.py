@@ -7,7 +7,14 @@ written in :class:`corridor_safe.runtime.flight.FlightObservation`, with indices
 
 from __future__ import annotations
 
-__all__ = ["ObservationError", "ActorError", "ShieldError", "PolicyUnavailableError", "PolicyFileError"]
+__all__ = [
+    "ObservationError",
+    "ActorError",
+    "ShieldError",
+    "ShieldInputError",
+    "PolicyUnavailableError",
+    "PolicyFileError",
+]
 
 
 class ObservationError(ValueError):
@@ -37,6 +44,30 @@ class ActorError(RuntimeError):
 class ShieldError(RuntimeError):
     """The shield returned a command that is not a finite acceleration inside the a_max ball (a shield bug:
     ``SafePolicy`` never flies such a command)."""
+
+
+class ShieldInputError(ValueError):
+    """The shield (:class:`corridor_safe.shields.CBFShield`) was handed a state it cannot shield: a NaN or
+    infinity in the UAV's position or velocity or in a sensed object's position or velocity, or numbers so
+    large that a row of its QP overflows.  A caller error, never answered with a command (``SafePolicy``
+    validates its observation first, so there it is an :class:`ObservationError`).  A non-finite *nominal*
+    command is no error: the shield brakes (status ``backup_braking`` or ``backup_emergency``).
+
+    Attributes:
+        argument: the offending argument as the shield's method names it, e.g. ``"vel"``, ``"obj_pos[2]"``,
+                  ``"body_vel[0, 5]"`` (filter_batch: the TrafficState field and its indices).
+        reason:   what is wrong with it, e.g. ``"contains NaN or infinity"``.
+
+    ``str(err)`` reads ``"shield input <argument>: <reason>"``.
+    """
+
+    def __init__(self, argument: str, reason: str):
+        self.argument = str(argument)
+        self.reason = str(reason)
+        super().__init__(f"shield input {self.argument}: {self.reason}")
+
+    def __reduce__(self):
+        return (type(self), (self.argument, self.reason))
 
 
 class PolicyUnavailableError(RuntimeError):

@@ -8,6 +8,7 @@
 
 #include "corridor_shield.h"
 
+#include <limits.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -19,6 +20,13 @@
 static inline double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
 static double larger(double a, double b) { return a > b ? a : b; }
+
+/* 1 when the n numbers at x are all finite (no NaN, no infinity). */
+static int all_finite(const double *x, size_t n) {
+    for (size_t i = 0; i < n; i++)
+        if (!isfinite(x[i])) return 0;
+    return 1;
+}
 
 /* ------------------------------------------------------------------ settings */
 static int bad(const char **bad_field, const char *name) {
@@ -90,8 +98,9 @@ int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_fie
     if (s->sensing_guarantee != 0 && s->sensing_guarantee != 1) return bad(bad_field, "sensing_guarantee");
     if (!(s->sensing_margin >= 0.0 && isfinite(s->sensing_margin))) return bad(bad_field, "sensing_margin");
     if (s->accel_faces != 14 && s->accel_faces != 26) return bad(bad_field, "accel_faces");
-    if (s->tube_facets < 3) return bad(bad_field, "tube_facets");
-    if (!(s->ring_facet_deg > 0.0 && s->ring_facet_deg < 90.0)) return bad(bad_field, "ring_facet_deg");
+    if (s->tube_facets < 3 || s->tube_facets > CS_MAX_TUBE_FACETS) return bad(bad_field, "tube_facets");
+    if (!(s->ring_facet_deg >= CS_MIN_RING_FACET_DEG && s->ring_facet_deg < 90.0))
+        return bad(bad_field, "ring_facet_deg");
     if (!(s->slack_weight > 0.0 && isfinite(s->slack_weight))) return bad(bad_field, "slack_weight");
     if (!(s->accept_tol >= 0.0 && isfinite(s->accept_tol))) return bad(bad_field, "accept_tol");
     if (!(s->geometry_tol >= 0.0 && isfinite(s->geometry_tol))) return bad(bad_field, "geometry_tol");
@@ -116,6 +125,9 @@ int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_fie
         double guaranteed = 0.5 * h_a * (-half + sqrt(half * half + 4.0 * reach / h_a));
         v_cap = s->v_max < guaranteed ? s->v_max : guaranteed;
     }
+    /* The speed row's bound sqrt(v_cap^2 - a_max^2) must be real, and the row absent at rest. */
+    if (!(v_cap > s->a_max * s->dt && v_cap >= s->a_max))
+        return bad(bad_field, v_cap < s->v_max ? "sensing_margin" : "v_max");
     double kappa = h_a / v_cap; /* the strongest linear braking the polytope admits at v_cap */
     shield->accel_offset = h_a;
     shield->v_cap = v_cap;
@@ -174,7 +186,8 @@ static double torus_polar(double x, double y, double mu) {
     return m - PI + 0.5 * mu;
 }
 
-void cs_span_and_wall(const cs_corridor *c, const double point[3], double *progress, double *span, double *wall) {
+int cs_span_and_wall(const cs_corridor *c, const double point[3], double *progress, double *span, double *wall) {
+    if (!c || !point || !progress || !span || !wall) return CS_ERR_ARGUMENT;
     double q[3];
     to_local(c, point, q);
     double rho = hypot(q[0], q[1]), centre;
@@ -188,9 +201,12 @@ void cs_span_and_wall(const cs_corridor *c, const double point[3], double *progr
         centre = rho;
     }
     *wall = c->tube_radius - centre;
+    return CS_OK;
 }
 
 int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor, const double p[3]) {
+    if (!shield || !route || !route->corridors || !p || corridor < 0 || corridor >= route->n_corridors) return 0;
+    if (!all_finite(p, 3)) return 0;
     double tol = shield->settings.geometry_tol;
     int last = route->n_corridors - 1;
     int stop = corridor + ROUTE_LOOKAHEAD - 1 < last ? corridor + ROUTE_LOOKAHEAD - 1 : last;
@@ -254,8 +270,8 @@ typedef struct {
 
 static int angular_facets(const cs_shield *shield, double angle) {
     double psi = shield->settings.ring_facet_deg * PI / 180.0;
-    int n = (int)ceil(angle / (2.0 * psi));
-    return n < 1 ? 1 : n;
+    double n = ceil(angle / (2.0 * psi)); /* <= 1800: angle <= 2 pi (cs_route_check), psi >= 0.1 deg */
+    return n >= 1.0 ? (int)n : 1;
 }
 
 static shape_counts counts_of(const cs_shield *shield, const cs_corridor *c) {
@@ -273,8 +289,11 @@ static shape_counts counts_of(const cs_shield *shield, const cs_corridor *c) {
     return n;
 }
 
-static size_t doubles(size_t n) { return ((n * sizeof(double)) + 7u) & ~(size_t)7u; }
-static size_t bytes_of(size_t n) { return (n + 7u) & ~(size_t)7u; }
+/* Size arithmetic saturating at SIZE_MAX, which stands for "does not fit" (no workspace is that large). */
+static size_t add_sizes(size_t a, size_t b) { return a > SIZE_MAX - b ? SIZE_MAX : a + b; }
+static size_t mul_sizes(size_t a, size_t b) { return b != 0 && a > SIZE_MAX / b ? SIZE_MAX : a * b; }
+static size_t bytes_of(size_t n) { return n > SIZE_MAX - 7u ? SIZE_MAX : (n + 7u) & ~(size_t)7u; }
+static size_t doubles(size_t n) { return bytes_of(mul_sizes(n, sizeof(double))); }
 
 /* Workspace of the closed form over n rows (the sigma row included in n). */
 static int pool_capacity(const cs_settings *s) {
@@ -285,21 +304,25 @@ static int pool_capacity(const cs_settings *s) {
 static size_t closed_form_bytes(const cs_shield *shield, size_t n) {
     size_t pool = (size_t)pool_capacity(&shield->settings);
     /* A, W (4 each), excess, row_worst, cross (pool), order, pool */
-    return 2 * doubles(4 * n) + 2 * doubles(n) + doubles(pool * n) + bytes_of(n * sizeof(int)) +
-           bytes_of(pool * sizeof(int)) + 64;
+    size_t four = doubles(mul_sizes(4, n)), one = doubles(n);
+    size_t total = add_sizes(add_sizes(four, four), add_sizes(one, one));
+    total = add_sizes(total, doubles(mul_sizes(pool, n)));
+    total = add_sizes(total, bytes_of(mul_sizes(n, sizeof(int))));
+    return add_sizes(total, bytes_of(pool * sizeof(int)) + 64);
 }
 
 /* Rows, before pruning, of the whole route (an upper bound for any corridor and stop segment). */
 static size_t raw_rows(const cs_shield *shield, const cs_route *route, int n_objects, size_t *shape_doubles) {
-    size_t rows = 2 + (size_t)route->n_corridors + 2 * (size_t)n_objects, straight = 0, store = 0;
-    for (int k = 0; k < route->n_corridors; k++) {
+    size_t rows = add_sizes(2 + (size_t)route->n_corridors, mul_sizes(2, (size_t)n_objects));
+    size_t straight = 0, store = 0;
+    for (int k = 0; k < route->n_corridors; k++) { /* per corridor: counts < 2^21 (the facet bounds) */
         shape_counts n = counts_of(shield, &route->corridors[k]);
-        rows += 2 * (size_t)(n.n_wall + n.n_cone);
+        rows = add_sizes(rows, 2 * ((size_t)n.n_wall + (size_t)n.n_cone));
         if ((size_t)n.n_straight > straight) straight = n.n_straight;
-        store += 4 * (size_t)(n.n_wall + n.n_straight) + 2 * (size_t)n.n_cone;
+        store = add_sizes(store, 4 * ((size_t)n.n_wall + (size_t)n.n_straight) + 2 * (size_t)n.n_cone);
     }
     if (shape_doubles) *shape_doubles = store;
-    return rows + 2 * straight;
+    return add_sizes(rows, 2 * straight);
 }
 
 size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows) {
@@ -310,12 +333,16 @@ size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows) {
 size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int max_objects) {
     if (!shield || cs_route_check(route) != CS_OK || max_objects < 0) return 0;
     size_t store, raw = raw_rows(shield, route, max_objects, &store);
-    size_t rows = raw + (size_t)shield->n_accel + 1;
+    size_t rows = raw + (size_t)shield->n_accel + 1; /* problem rows are counted in int */
+    if (raw > (size_t)INT_MAX - (size_t)shield->n_accel - 2) return 0;
     /* per corridor: its shape record, a stop-only flag, and six arrays each rounded up by one entry */
-    size_t shapes = (size_t)route->n_corridors * (sizeof(shape) + 8 + 8 * sizeof(double)) + doubles(store) +
-                    doubles(2 * (size_t)shield->settings.tube_facets);
-    return shapes + doubles(4 * raw) + 2 * bytes_of(raw) + doubles(4 * rows) + 2 * bytes_of(rows) +
-           closed_form_bytes(shield, rows + 1) + 256;
+    size_t shapes = add_sizes(mul_sizes((size_t)route->n_corridors, sizeof(shape) + 8 + 8 * sizeof(double)),
+                              doubles(store));
+    shapes = add_sizes(shapes, doubles(2 * (size_t)shield->settings.tube_facets));
+    size_t total = add_sizes(shapes, add_sizes(doubles(mul_sizes(4, raw)), mul_sizes(2, bytes_of(raw))));
+    total = add_sizes(total, add_sizes(doubles(mul_sizes(4, rows)), mul_sizes(2, bytes_of(rows))));
+    total = add_sizes(total, add_sizes(closed_form_bytes(shield, rows + 1), 256));
+    return total == SIZE_MAX ? 0 : total;
 }
 
 /* ------------------------------------------------------------------ corridor shapes */
@@ -594,10 +621,11 @@ static void object_rows(const cs_shield *shield, const double *pos, const double
     r->n = first + 2 * k;
 }
 
+/* NULL or a count >= 0 with every array present and every position and velocity finite. */
 static int objects_ok(const cs_objects *o) {
-    if (!o) return 1;
-    if (o->count < 0) return 0;
-    return o->count == 0 || (o->pos && o->vel && o->cooperative && o->mobile);
+    if (!o || o->count == 0) return 1;
+    if (o->count < 0 || !o->pos || !o->vel || !o->cooperative || !o->mobile) return 0;
+    return all_finite(o->pos, 3 * (size_t)o->count) && all_finite(o->vel, 3 * (size_t)o->count);
 }
 
 static int build_problem(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
@@ -606,6 +634,7 @@ static int build_problem(const cs_shield *shield, const cs_route *route, int cor
     const cs_settings *st = &shield->settings;
     int n_obj = objects ? objects->count : 0;
     size_t cap = raw_rows(shield, route, n_obj, NULL);
+    if (cap > (size_t)INT_MAX - (size_t)shield->n_accel - 2) return CS_ERR_WORKSPACE; /* as cs_workspace_bytes */
     rows raw = {take(a, sizeof(double) * 3 * cap), take(a, sizeof(double) * cap), take(a, cap), take(a, cap), 0};
     if (!raw.g || !raw.h || !raw.soft || !raw.object) return CS_ERR_WORKSPACE;
     arena shapes = *a; /* shapes are scratch: their memory is reused below */
@@ -640,11 +669,12 @@ static int build_problem(const cs_shield *shield, const cs_route *route, int cor
         problem->soft[n] = problem->is_object[n] = 0;
         n++;
     }
-    /* Unit rows: residuals and tolerances in m/s^2.  A row no |a| <= a_max can violate is dropped. */
+    /* Unit rows: residuals and tolerances in m/s^2.  A row no |a| <= a_max can violate is dropped; a row
+       with a NaN (an overflow) is kept, so that cs_violation is NaN. */
     for (int i = 0; i < raw.n; i++) {
         const double *g = raw.g + 3 * i;
         double norm = sqrt(dot(g, g));
-        if (!(norm * a_max > raw.h[i])) continue;
+        if (norm * a_max <= raw.h[i]) continue;
         double inv = 1.0 / norm;
         for (int j = 0; j < 3; j++) problem->g[3 * n + j] = g[j] * inv;
         problem->h[n] = raw.h[i] * inv - tight;
@@ -658,28 +688,34 @@ static int build_problem(const cs_shield *shield, const cs_route *route, int cor
     return CS_OK;
 }
 
-static int check_call(const cs_shield *shield, const cs_route *route, int corridor, const cs_objects *objects) {
-    if (!shield || !route || !route->corridors) return CS_ERR_ARGUMENT;
-    if (corridor < 0 || corridor >= route->n_corridors) return CS_ERR_ROUTE;
-    if (!objects_ok(objects)) return CS_ERR_ARGUMENT;
+/* The arguments every per-UAV entry takes: shield, route (checked whole), corridor index, objects (finite),
+   and the UAV's position and velocity (finite). */
+static int check_call(const cs_shield *shield, const cs_route *route, int corridor, const cs_objects *objects,
+                      const double *pos, const double *vel) {
+    if (!shield || !route || !route->corridors || !pos || !vel) return CS_ERR_ARGUMENT;
+    if (cs_route_check(route) != CS_OK || corridor < 0 || corridor >= route->n_corridors) return CS_ERR_ROUTE;
+    if (!objects_ok(objects) || !all_finite(pos, 3) || !all_finite(vel, 3)) return CS_ERR_ARGUMENT;
     return CS_OK;
 }
 
 int cs_build_problem(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                      const double vel[3], const double accel_nominal[3], const cs_objects *objects,
                      cs_workspace *ws, cs_problem *problem) {
-    int err = check_call(shield, route, corridor, objects);
+    int err = check_call(shield, route, corridor, objects, pos, vel);
     if (err != CS_OK) return err;
-    if (!ws || !problem || !pos || !vel || !accel_nominal) return CS_ERR_ARGUMENT;
+    if (!ws || !problem || !accel_nominal || !all_finite(accel_nominal, 3)) return CS_ERR_ARGUMENT;
     arena a = arena_of(ws);
     return build_problem(shield, route, corridor, pos, vel, accel_nominal, objects, &a, problem);
 }
 
 double cs_violation(const cs_problem *problem, const double a[3], double sigma) {
+    if (!problem || !a || problem->n_rows < 0) return NAN;
+    if (problem->n_rows > 0 && (!problem->g || !problem->h || !problem->soft)) return NAN;
     double worst = -INFINITY;
     for (int i = 0; i < problem->n_rows; i++) {
         double lhs = dot(problem->g + 3 * i, a) - (problem->soft[i] ? sigma : 0.0);
         double v = lhs - problem->h[i];
+        if (isnan(v)) return NAN; /* never read as "holds" */
         if (v > worst) worst = v;
     }
     return worst;
@@ -826,6 +862,11 @@ static void sort_desc(int *idx, int n, const double *key) {
 int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
                    double *sigma) {
     if (!shield || !problem || !ws || !accel || !sigma || problem->n_rows < 0) return CS_ERR_ARGUMENT;
+    size_t rows_in = (size_t)problem->n_rows;
+    if (rows_in > 0 && (!problem->g || !problem->h || !problem->soft)) return CS_ERR_ARGUMENT;
+    if (!all_finite(problem->a_nominal, 3) || !all_finite(problem->h, rows_in) ||
+        !all_finite(problem->g, 3 * rows_in) || !(problem->slack_weight > 0.0 && isfinite(problem->slack_weight)))
+        return CS_ERR_ARGUMENT;
     const cs_settings *st = &shield->settings;
     int m = problem->n_rows, with_slack = 0;
     for (int i = 0; i < m; i++) with_slack |= problem->soft[i] != 0;
@@ -923,8 +964,8 @@ static void step_powers(const cs_settings *st, int i, double spacing, double w[3
 
 int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                const double vel[3], const double a[3], const cs_objects *objects) {
+    if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK || !a || !all_finite(a, 3)) return 0;
     const cs_settings *st = &shield->settings;
-    if (check_call(shield, route, corridor, objects) != CS_OK) return 0;
     double dt = st->dt, vn[3] = {vel[0] + a[0] * dt, vel[1] + a[1] * dt, vel[2] + a[2] * dt};
     if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(vn, vn)) > st->v_max + 1e-9) return 0;
     int ns = st->in_step_samples;
@@ -964,7 +1005,7 @@ int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, con
 
 int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                   const double vel[3], const cs_objects *objects) {
-    if (check_call(shield, route, corridor, objects) != CS_OK) return 0;
+    if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK) return 0;
     if (sqrt(dot(vel, vel)) > shield->v_cap + 1e-9) return 0;
     double t_stop = shield->t_stop, seg[3];
     for (int j = 0; j < 3; j++) seg[j] = (pos[j] + t_stop * vel[j]) - pos[j];
@@ -992,8 +1033,11 @@ int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, 
     return 1;
 }
 
-void cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
-                 const double vel[3], double accel[3]) {
+int cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                const double vel[3], double accel[3]) {
+    if (!shield || !route || !route->corridors || !pos || !vel || !accel) return CS_ERR_ARGUMENT;
+    if (corridor < 0 || corridor >= route->n_corridors) return CS_ERR_ROUTE;
+    if (!all_finite(pos, 3) || !all_finite(vel, 3)) return CS_ERR_ARGUMENT;
     const cs_corridor *c = &route->corridors[corridor];
     double local[3], closest[3], progress, span, wall;
     to_local(c, pos, local);
@@ -1016,19 +1060,23 @@ void cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, c
     double scale = limit / (norm > 1e-300 ? norm : 1e-300);
     if (scale < 1.0)
         for (int j = 0; j < 3; j++) accel[j] *= scale;
+    return CS_OK;
 }
 
 /* ------------------------------------------------------------------ the common path */
 int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
               const double vel[3], const double accel_nominal[3], const cs_objects *objects,
               int use_closed_form, cs_workspace *ws, cs_result *result) {
-    int err = check_call(shield, route, corridor, objects);
+    int err = check_call(shield, route, corridor, objects, pos, vel);
     if (err != CS_OK) return err;
-    if (!ws || !result || !pos || !vel || !accel_nominal) return CS_ERR_ARGUMENT;
+    if (!ws || !result || !accel_nominal) return CS_ERR_ARGUMENT;
     memset(result, 0, sizeof(*result));
     if (!cs_inside_route(shield, route, corridor, pos)) {
         result->outcome = CS_RECOVERY;
-        cs_recovery(shield, route, corridor, pos, vel, result->accel);
+        return cs_recovery(shield, route, corridor, pos, vel, result->accel);
+    }
+    if (!all_finite(accel_nominal, 3)) { /* nothing to filter: the caller brakes (steps 6-7) */
+        result->outcome = CS_NOMINAL_NOT_FINITE;
         return CS_OK;
     }
     arena a = arena_of(ws);
@@ -1036,7 +1084,9 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
     if (err != CS_OK) return err;
     cs_problem *problem = &result->problem;
     result->rows = problem->n_rows;
-    if (cs_violation(problem, accel_nominal, 0.0) <= 0.0) {
+    double worst = cs_violation(problem, accel_nominal, 0.0);
+    if (!isfinite(worst)) return CS_ERR_ARGUMENT; /* a row overflowed: inputs too large to shield */
+    if (worst <= 0.0) {
         result->outcome = CS_NOMINAL;
         memcpy(result->accel, accel_nominal, sizeof(result->accel));
         return CS_OK;

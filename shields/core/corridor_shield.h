@@ -15,7 +15,8 @@
    1. a UAV outside its route (cs_inside_route) gets cs_recovery's acceleration (status "recovery");
    2. rows g . a <= h keep the next position and next stop point of the linear-braking backup
       B(v) = -kappa v inside a convex subset of the route and away from sensed objects (cs_build_problem);
-   3. the nominal command is flown when it satisfies every row ("nominal");
+   3. the nominal command is flown when it satisfies every row ("nominal"); a nominal command with a NaN
+      or infinity satisfies none: steps 6-7 without a QP (CS_NOMINAL_NOT_FINITE);
    4. else the closed-form optimum with at most three binding rows (cs_closed_form), re-checked on the true
       next state (cs_recheck) ("solved_closed_form");
    5. else (CS_NEEDS_SOLVER) a QP solver of the caller's choosing on the same rows, its answer accepted
@@ -24,7 +25,8 @@
    7. else the rows again with every object row soft (cs_closed_form, then the solver), re-checked without
       objects ("relaxed"); else the bounded brake -v/|v| min(accel_offset, |v|/dt) ("backup_emergency").
    cs_filter runs steps 1-4 in one call.  Steps 5-7 need a QP solver and are the caller's (the Python
-   package uses OSQP and corridor_safe.core.kinematics for the two brakes). */
+   package uses OSQP and corridor_safe.core.kinematics for the two brakes).  A NaN or infinity in the
+   state (position, velocity, sensed objects) is the caller's error, never a command: CS_ERR_ARGUMENT. */
 
 #ifndef CORRIDOR_SHIELD_H
 #define CORRIDOR_SHIELD_H
@@ -41,8 +43,14 @@ enum cs_error {
     CS_ERR_SETTINGS = -1,  /* a settings field is out of range (cs_shield_init names it) */
     CS_ERR_ROUTE = -2,     /* a corridor of the route is malformed, or the corridor index is out of range */
     CS_ERR_WORKSPACE = -3, /* the workspace is smaller than cs_workspace_bytes() asks for */
-    CS_ERR_ARGUMENT = -4   /* a NULL pointer or a negative count */
+    CS_ERR_ARGUMENT = -4   /* a NULL pointer, a negative count, a NaN or infinity among the inputs, or
+                              inputs so large that a row overflows to NaN or infinity */
 };
+
+/* Bounds of the facet settings: they keep every facet count, row count and workspace size far inside
+   int and size_t (a torus of 2 pi has at most 1801 angular facets of 512 outer tube facets). */
+#define CS_MAX_TUBE_FACETS 1024
+#define CS_MIN_RING_FACET_DEG 0.1
 
 /* Outcomes of cs_filter (steps 1-4 above). */
 enum cs_outcome {
@@ -50,7 +58,10 @@ enum cs_outcome {
     CS_CLOSED_FORM = 1,          /* accel (and sigma) = the closed-form optimum, re-checked */
     CS_RECOVERY = 2,             /* outside the route: accel = cs_recovery's command */
     CS_NEEDS_SOLVER = 3,         /* the closed form declined: result.problem holds the rows for a solver */
-    CS_CLOSED_FORM_REJECTED = 4  /* the closed-form optimum failed cs_recheck: go to step 6 (no solver) */
+    CS_CLOSED_FORM_REJECTED = 4, /* the closed-form optimum failed cs_recheck: go to step 6 (no solver) */
+    CS_NOMINAL_NOT_FINITE = 5    /* inside the route, but the nominal command holds a NaN or infinity:
+                                    nothing to filter, no rows built; go to step 6, and outside the safe
+                                    set to the bounded brake of step 7 (there is no command to relax) */
 };
 
 enum cs_corridor_kind { CS_CYLINDER = 0, CS_TORUS = 1 };
@@ -69,11 +80,14 @@ typedef struct cs_settings {
     /* The shield (ShieldConfig). */
     double wall_margin;        /* m kept from the tube wall (>= 0, < tube_radius) */
     double collision_margin;   /* m added to collision_distance for the rows and the safe set (>= 0) */
-    int sensing_guarantee;     /* 1: cap the speed so that the next stop segment + D fits the sensing radius */
+    int sensing_guarantee;     /* 1: cap the speed so that the next stop segment + D fits the sensing
+                                  radius */
     double sensing_margin;     /* m of the sensing radius not relied upon (>= 0) */
     int accel_faces;           /* faces of the polytope inside the |a| <= a_max ball: 14 or 26 */
-    int tube_facets;           /* facets of the polygon inscribed in the tube cross-section (>= 3) */
-    double ring_facet_deg;     /* deg, half-spacing of the angular facets bounding a torus ring (0, 90) */
+    int tube_facets;           /* facets of the polygon inscribed in the tube cross-section, in
+                                  [3, CS_MAX_TUBE_FACETS] */
+    double ring_facet_deg;     /* deg, half-spacing of the angular facets bounding a torus ring, in
+                                  [CS_MIN_RING_FACET_DEG, 90) */
     double slack_weight;       /* cost of the slack of the soft rows (> 0) */
     double accept_tol;         /* m/s^2: rows must hold to this after a solve; rows tightened by 2x (>= 0) */
     /* Numerics of the route test and the closed form. */
@@ -129,7 +143,10 @@ typedef struct cs_shield {
 } cs_shield;
 
 /* Validate the settings and derive the rest.  Returns CS_OK, or CS_ERR_SETTINGS with *bad_field (when
-   bad_field is not NULL) set to the name of the first field out of range (a static string). */
+   bad_field is not NULL) set to the name of the first field out of range (a static string).  Besides each
+   field's range, the speed of the safe set must exceed a_max dt and reach a_max (the speed row's bound is
+   sqrt(v_cap^2 - a_max^2), and at rest the row must be absent): else the field named is "v_max" when v_cap
+   is v_max, "sensing_margin" when the sensing guarantee capped it. */
 int cs_shield_init(cs_shield *shield, const cs_settings *settings, const char **bad_field);
 
 /* Check a route: kinds, finite numbers, positive radii and lengths, torus angle in (0, 2 pi], torus
@@ -145,7 +162,8 @@ typedef struct cs_workspace {
 } cs_workspace;
 
 /* Bytes of workspace any call with this shield, a route of this route's corridors (or any of them) and at
-   most max_objects objects needs.  0 for a malformed route. */
+   most max_objects objects needs.  0 for a NULL argument, a malformed route, a negative max_objects, or
+   a route and object count whose rows exceed INT_MAX or whose size overflows size_t. */
 size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int max_objects);
 
 /* ------------------------------------------------------------------ the QP */
@@ -165,16 +183,22 @@ typedef struct cs_problem {
 } cs_problem;
 
 /* Rows of a UAV at pos (m), vel (m/s) in corridor `corridor` (0-based) of `route`, sensed `objects`,
-   nominal command accel_nominal (m/s^2).  Returns CS_OK or an error. */
+   nominal command accel_nominal (m/s^2).  Returns CS_OK or an error (CS_ERR_ARGUMENT for a NaN or infinity
+   in pos, vel, accel_nominal or the objects' pos and vel, CS_ERR_ROUTE for a malformed route).  A row whose
+   bound overflows (absurdly large finite inputs) is kept, never pruned: cs_violation is then NaN. */
 int cs_build_problem(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                      const double vel[3], const double accel_nominal[3], const cs_objects *objects,
                      cs_workspace *ws, cs_problem *problem);
 
-/* Largest row violation max_i (g_i a - soft_i sigma - h_i) (-INFINITY without rows; <= 0: all hold). */
+/* Largest row violation max_i (g_i a - soft_i sigma - h_i) (-INFINITY without rows; <= 0: all hold).  NaN
+   when a row, a or sigma holds a NaN (NaN propagates: it never reads as "holds"), and for a NULL problem or
+   a, a negative n_rows, or NULL row arrays with n_rows > 0. */
 double cs_violation(const cs_problem *problem, const double a[3], double sigma);
 
 /* The exact optimum when at most three rows bind at it (proved by the KKT conditions), else declined.
-   Returns 1 with accel (m/s^2) and *sigma set, 0 when declined, or an error code (< 0).  Its workspace
+   Returns 1 with accel (m/s^2) and *sigma set, 0 when declined, or an error code (< 0: CS_ERR_ARGUMENT for
+   NULL pointers, a negative n_rows, NULL g, h or soft with n_rows > 0, a NaN or infinity in g, h or
+   a_nominal, or a slack_weight not finite and > 0; CS_ERR_WORKSPACE).  Its workspace
    needs cs_closed_form_bytes(shield, problem->n_rows) bytes (cs_filter passes it what remains of its own). */
 size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows);
 
@@ -185,32 +209,39 @@ int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_worksp
 
 /* The simulator's membership formulas for one global point in one corridor: progress along the centre
    line from the start plane (m; a torus's wrapped around the arc), the span length (m), and the distance
-   inside the tube wall (m, > 0 inside). */
-void cs_span_and_wall(const cs_corridor *corridor, const double point[3], double *progress, double *span,
-                      double *wall);
+   inside the tube wall (m, > 0 inside).  Returns CS_OK, or CS_ERR_ARGUMENT (outputs untouched) for a NULL
+   pointer.  Precondition (not checked): the corridor passes cs_route_check. */
+int cs_span_and_wall(const cs_corridor *corridor, const double point[3], double *progress, double *span,
+                     double *wall);
 
 /* 1 when the global point lies in corridor `corridor` or one of the three after it (within geometry_tol),
-   or past the route's final end plane inside the straight extension of the last tube; else 0. */
+   or past the route's final end plane inside the straight extension of the last tube; else 0, also for a
+   NULL pointer, a corridor index outside [0, n_corridors) or a point with a NaN or infinity (fail
+   closed).  Precondition (not checked): the route passes cs_route_check. */
 int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor, const double point[3]);
 
 /* 1 when acceleration a (m/s^2) from (pos, vel) passes the re-check of the true next state: |a| <= a_max
    and |v + a dt| <= v_max (each + 1e-9), the in-step samples after the start inside the route, and the
    in-step relative motion to every object farther than collision_distance (cooperative objects assumed
    to brake at least as hard as -kappa v, the others at constant velocity).  Pass no objects for the
-   relaxed re-check. */
+   relaxed re-check.  0 (fail closed) also for bad arguments: a NULL pointer, a corridor index out of
+   range, a malformed route or objects, a NaN or infinity in pos, vel, a or the objects' pos and vel. */
 int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                const double vel[3], const double a[3], const cs_objects *objects);
 
 /* 1 when (pos, vel) is in the safe set on the true geometry: |v| <= v_cap (+ 1e-9), the stop segment
    [p, p + T_b v] inside the route (sampled every 0.1 m, at least 9 points), and the relative stop segment
-   to every static object and cooperative UAV at least D from it (- 1e-9); mobile objects are ignored. */
+   to every static object and cooperative UAV at least D from it (- 1e-9); mobile objects are ignored.  0
+   (fail closed) also for bad arguments, as cs_recheck. */
 int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                   const double vel[3], const cs_objects *objects);
 
 /* A bounded acceleration (m/s^2, |.| <= accel_offset) back toward the closest centre-line point of the
-   current corridor, damping velocity: clip(0.3 (closest - p) - 0.8 v, accel_offset). */
-void cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
-                 const double vel[3], double accel[3]);
+   current corridor, damping velocity: clip(0.3 (closest - p) - 0.8 v, accel_offset).  Returns CS_OK, or
+   (accel untouched) CS_ERR_ARGUMENT for a NULL pointer or a NaN or infinity in pos or vel, CS_ERR_ROUTE
+   for a corridor index out of range.  Precondition (not checked): the route passes cs_route_check. */
+int cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                const double vel[3], double accel[3]);
 
 /* ------------------------------------------------------------------ the common path */
 typedef struct cs_result {
@@ -223,7 +254,10 @@ typedef struct cs_result {
 } cs_result;
 
 /* Steps 1-4 for one UAV.  use_closed_form 0 skips step 4 (CS_NEEDS_SOLVER whenever the nominal fails).
-   Returns CS_OK with *result filled, or an error code. */
+   Returns CS_OK with *result filled, or an error code: CS_ERR_ARGUMENT for NULL pointers, a NaN or
+   infinity in pos, vel or the objects' pos and vel, or rows that overflow; CS_ERR_ROUTE for a malformed
+   route or corridor index.  A nominal command with a NaN or infinity is no error: CS_NOMINAL_NOT_FINITE
+   (or CS_RECOVERY outside the route). */
 int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
               const double vel[3], const double accel_nominal[3], const cs_objects *objects,
               int use_closed_form, cs_workspace *ws, cs_result *result);

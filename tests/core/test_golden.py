@@ -23,20 +23,26 @@ needs_core = pytest.mark.skipif(
 )
 
 
-@pytest.fixture(scope="module")
-def golden_program(tmp_path_factory) -> Path:
-    """golden_test.c and the core compiled with a C compiler (required by the project, no fallback)."""
+def build_core_program(source: Path, directory: Path) -> Path:
+    """The C99 program ``source`` linked with the core, compiled with a C compiler (required by the
+    project, no fallback) into ``directory``."""
     compiler = shutil.which("cc")
     assert compiler is not None, "no C compiler (cc) on PATH"
-    program = tmp_path_factory.mktemp("golden") / "golden_test"
+    program = directory / source.stem
     subprocess.run(
-        [compiler, *CFLAGS, "-I", str(CORE), str(PROGRAM_SOURCE), str(CORE / "corridor_shield.c"), "-lm"]
+        [compiler, *CFLAGS, "-I", str(CORE), str(source), str(CORE / "corridor_shield.c"), "-lm"]
         + ["-o", str(program)],
         check=True,
         capture_output=True,
         text=True,
     )
     return program
+
+
+@pytest.fixture(scope="module")
+def golden_program(tmp_path_factory) -> Path:
+    """golden_test.c and the core, compiled."""
+    return build_core_program(PROGRAM_SOURCE, tmp_path_factory.mktemp("golden"))
 
 
 def run_program(program: Path, golden: Path) -> subprocess.CompletedProcess:

@@ -1,7 +1,10 @@
 """The shield's decision order for one UAV, written for reading (global frame, SI units).
 
 1. ``recovery``: the UAV is outside its route - a bounded acceleration back toward the centre line.
-2. ``nominal``: the nominal acceleration satisfies every row - flown unchanged.
+2. ``nominal``: the nominal acceleration satisfies every row - flown unchanged.  A nominal with a NaN or
+   infinity satisfies none and leaves nothing to solve or relax: ``backup_braking`` in the safe set, else
+   ``backup_emergency`` (no rows built: 0 rows).  A NaN or infinity in the state is no case here (the
+   shield raises ShieldInputError).
 3. ``solved_closed_form``: the closed form (:func:`.qp.solve_closed_form`) answers and the true next
    state passes the re-check; else ``solved`` / ``solved_polished``: the QP solver's answer (a polished
    re-solve when the first misses a row), every row holding to ``accept_tol``, re-checked.
@@ -166,6 +169,10 @@ class OracleShield:
         c = self.config
         if not self.inside_route(case.pos[None], case.route, case.corridor)[0]:
             return OracleResult(self.recovery(case), 0.0, "recovery", 0)
+        if not np.isfinite(case.accel_nominal).all():
+            if self.state_is_safe(case):
+                return OracleResult(-c.kappa * case.vel, 0.0, "backup_braking", 0)
+            return OracleResult(self.emergency_brake(case.vel), 0.0, "backup_emergency", 0)
         problem = self.build_problem(case)
         qp, rows = problem.qp, len(problem.qp.h)
         if qp.violation(case.accel_nominal) <= 0.0:
@@ -179,9 +186,12 @@ class OracleShield:
         solution, how = self.solve_accepted(relaxed)
         if solution is not None and self.recheck(case, solution.a, with_objects=False):
             return OracleResult(solution.a, solution.sigma, "relaxed", rows, how != "solved_closed_form")
-        speed = float(np.linalg.norm(case.vel))
-        brake = -case.vel / speed * min(c.accel_offset, speed / c.scenario.dt) if speed > 0.0 else np.zeros(3)
-        return OracleResult(brake, 0.0, "backup_emergency", rows)
+        return OracleResult(self.emergency_brake(case.vel), 0.0, "backup_emergency", rows)
+
+    def emergency_brake(self, vel: np.ndarray) -> np.ndarray:
+        """The strongest braking along -v (m/s^2): -v / |v| min(accel_offset, |v| / dt), 0 at rest."""
+        c, speed = self.config, float(np.linalg.norm(vel))
+        return -vel / speed * min(c.accel_offset, speed / c.scenario.dt) if speed > 0.0 else np.zeros(3)
 
     def solve_accepted(self, qp: QPProblem) -> tuple[QPSolution | None, str]:
         """(solution, status) or (None, ""): the closed form first (not with cvxpy), then the solver,
