@@ -26,9 +26,12 @@ Objects and the model's capacity
 The *sensed* objects are those within the sensing radius, ordered nearest first (ties keep input order).
 The shield always gets **all** of them.  The model gets the nearest ``capacity`` (``None``: all);
 beyond the capacity the farthest sensed objects are dropped from the model input only; below it the
-object tokens are padded and masked.  This is the rule of
-:func:`corridor_safe.core.observation.select_sensed` and of ``CorridorEnv(object_capacity=...)``; the
-fields are encoded by the simulator's own :func:`corridor_safe.core.observation.encode`.
+object tokens are padded and masked.  A model with an object *limit* (the shipped one: the manifest's
+``object_capacity``, :class:`~corridor_safe.runtime.onnx_actor.OnnxActor`'s ``object_limit``) gets at
+most the nearest ``limit`` sensed objects, unpadded, so its cost is bounded at any object count.  The
+capacity is the rule of :func:`corridor_safe.core.observation.select_sensed` and of
+``CorridorEnv(object_capacity=...)``; the fields are encoded by the simulator's own
+:func:`corridor_safe.core.observation.encode`.
 """
 
 from __future__ import annotations

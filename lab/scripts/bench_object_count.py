@@ -1,0 +1,121 @@
+"""Time per ``SafePolicy.act()`` call by sensed-object count (all objects inside the sensing radius).
+
+Each case takes recorded simulator views (``corridor_safe.runtime.bench.record_views``, 6 sensed objects)
+and adds objects uniformly inside the sensing ball around the UAV (global frame, m), at rest or moving at up
+to 2 m/s, a third of them cooperative UAVs: at these densities the UAV is never in its safe set, so the shield
+takes its longest path (closed form, solver, relaxed rows, braking).  One thread, garbage collector off
+while timing.  Prints one line per (policy, count): p50 / p99 / max in ms, the statuses seen, and any
+exception other than the documented ones (``ObservationError``, ``ActorError``, ``ShieldError``,
+``PolicyFileError``) with its count.
+
+    python lab/scripts/bench_object_count.py --counts 20 1000 10000 100000 --calls 200
+    python lab/scripts/bench_object_count.py --unbounded ...   # the same without the bounds: the shipped
+        # model given every sensed object, every QP solved whole (what the runtime did before them)
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import time
+from collections import Counter
+
+import numpy as np
+
+from corridor_safe.core.errors import ActorError, ObservationError, PolicyFileError, ShieldError
+from corridor_safe.core.scenario import DEFAULT_SCENARIO
+from corridor_safe.runtime.bench import cpu_name, record_views
+from corridor_safe.runtime.flight import FlightObservation
+from corridor_safe.runtime.policy import SafePolicy
+from corridor_safe.shields import working_set
+
+DOCUMENTED = (ObservationError, ActorError, ShieldError, PolicyFileError)
+
+
+def crowded_views(count: int, views: list[dict], seed: int) -> list[FlightObservation]:
+    """One observation per recorded view with ``count`` objects inside the sensing radius."""
+    rng = np.random.default_rng(seed)
+    radius = DEFAULT_SCENARIO.sensing_radius * (1.0 - 1e-6)
+    out = []
+    for v in views:
+        direction = rng.normal(size=(count, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        offsets = direction * radius * rng.random((count, 1)) ** (1.0 / 3.0)
+        speed = rng.random((count, 1)) * 2.0 * (rng.random((count, 1)) < 0.5)
+        velocity = rng.normal(size=(count, 3))
+        velocity *= speed / np.maximum(np.linalg.norm(velocity, axis=1, keepdims=True), 1e-12)
+        out.append(
+            FlightObservation(
+                v["pos"],
+                v["vel"],
+                v["route"],
+                v["corridor"],
+                v["pos"] + offsets,
+                velocity,
+                rng.random(count) < 1 / 3,
+            )
+        )
+    return out
+
+
+def time_calls(policy: SafePolicy, observations: list[FlightObservation], calls: int) -> tuple[list, Counter]:
+    times, outcomes = [], Counter()
+    for o in observations[:2]:  # warm-up
+        try:
+            policy.act(o)
+        except Exception:
+            pass
+    gc.disable()
+    try:
+        for i in range(calls):
+            o = observations[i % len(observations)]
+            t0 = time.perf_counter()
+            try:
+                outcomes[policy.act(o).status] += 1
+            except DOCUMENTED as exc:
+                outcomes[f"documented {type(exc).__name__}"] += 1
+            except Exception as exc:  # what the targets forbid: reported, not hidden
+                outcomes[f"UNDOCUMENTED {type(exc).__name__}: {str(exc)[:60]}"] += 1
+            times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        gc.enable()
+    return times, outcomes
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--counts", type=int, nargs="+", default=[20, 1000, 10_000, 100_000])
+    parser.add_argument("--calls", type=int, default=200, help="timed calls per case")
+    parser.add_argument("--views", type=int, default=20, help="distinct views per case")
+    parser.add_argument(
+        "--policies", nargs="+", default=["int8", "scripted"], choices=["int8", "fp32", "scripted"]
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--unbounded", action="store_true", help="no object limit, no working set")
+    args = parser.parse_args()
+    if args.unbounded:
+        working_set.WHOLE_PROBLEM_ROWS = 2**62
+    base = record_views(6, args.views, args.seed)
+    policies = {
+        name: SafePolicy.scripted() if name == "scripted" else SafePolicy.default(precision=name)
+        for name in args.policies
+    }
+    for policy in policies.values():
+        if args.unbounded:
+            policy.object_limit = policy.actor.object_limit = None
+    bounds = "unbounded" if args.unbounded else f"object limit {policies[args.policies[0]].object_limit}"
+    print(f"cpu: {cpu_name()}; one thread; {args.calls} calls over {args.views} views per case; {bounds}")
+    for count in args.counts:
+        observations = crowded_views(count, base, args.seed + count)
+        for name, policy in policies.items():
+            times, outcomes = time_calls(policy, observations, args.calls)
+            p50, p99 = np.percentile(times, [50, 99])
+            seen = ", ".join(f"{k} {n}" for k, n in outcomes.most_common())
+            print(
+                f"{name:8s} {count:7d} objects: p50 {p50:8.3f} ms  p99 {p99:8.3f} ms  "
+                f"max {max(times):8.3f} ms  [{seen}]"
+            )
+
+
+if __name__ == "__main__":
+    main()
