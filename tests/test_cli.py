@@ -1,4 +1,5 @@
 import json
+import sys
 
 import pytest
 
@@ -147,3 +148,45 @@ def test_evaluate_removes_its_batches_once_the_table_is_written(tmp_path):
     assert main(["evaluate", "--uavs", "3", "--episodes", "4", "--batch", "2", "--json", str(out)]) == 0
     assert out.exists() and not (tmp_path / "eval.json.batches").exists()
     assert json.loads(out.read_text())["results"][0]["batches_resumed"] == 0
+
+
+def _train(capsys, *args) -> str:
+    assert main(["train", *args]) == 0
+    return capsys.readouterr().out
+
+
+def test_resume_of_a_finished_run_says_nothing_to_do_and_total_iterations_extends_it(tmp_path, capsys):
+    run = tmp_path / "run"
+    first = json.loads(_train(capsys, "--config", "smoke", "--out", str(run)))
+    assert (first["iteration"], first["stopped_by"]) == (2, "total_iterations")
+    written = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    assert _train(capsys, "--resume", str(run)).splitlines() == [
+        f"nothing to do: {run} stopped at iteration 2: its total_iterations = 2 are done; "
+        "extend it with --total-iterations N (more than 2)"
+    ]
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == written
+    extended = json.loads(_train(capsys, "--resume", str(run), "--total-iterations", "3"))
+    assert (extended["iteration"], extended["iterations_run"]) == (3, 1)
+    assert len((run / "progress.jsonl").read_text().splitlines()) == 3
+
+
+def test_a_run_stopped_by_max_seconds_resumes_with_a_larger_budget(tmp_path, capsys):
+    run = tmp_path / "run"
+    first = json.loads(_train(capsys, "--config", "smoke", "--out", str(run), "--max-seconds", "1e-6"))
+    assert first["stopped_by"] == "max_seconds" and first["iteration"] < 2
+    (line,) = _train(capsys, "--resume", str(run)).splitlines()
+    assert line.startswith(f"nothing to do: {run} stopped at iteration {first['iteration']}: its max_seconds")
+    assert "--max-seconds S" in line
+    resumed = json.loads(_train(capsys, "--resume", str(run), "--max-seconds", "0"))
+    assert (resumed["iteration"], resumed["stopped_by"]) == (2, "total_iterations")
+
+
+def test_progress_shows_only_on_a_terminal_and_is_erased_before_the_table(monkeypatch, capsys):
+    args = ["evaluate", "--uavs", "2", "--episodes", "2", "--batch", "1"]
+    assert main(args) == 0
+    assert capsys.readouterr().err == ""  # stderr is no terminal here: no progress at all
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "2/2" in err or "2 UAVs" in err  # the bar was drawn
+    assert "\n" not in err and err.endswith("\r") and err.rsplit("\r", 2)[-2].strip() == ""  # then erased
