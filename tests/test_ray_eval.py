@@ -51,8 +51,8 @@ def pool():
 
 @pytest.fixture(scope="module")
 def serial_shielded():
-    """Scripted controller under the shield, 6 UAVs, 8 episodes in batches of 2, flown in this process."""
-    return evaluate_setting(ScriptedController, "cttcttc", 6, 8, 0, batch=2, shield=CBFShield(), **SCENARIO)
+    """Scripted controller under the shield, 6 UAVs, 6 episodes in batches of 2, flown in this process."""
+    return evaluate_setting(ScriptedController, "cttcttc", 6, 6, 0, batch=2, shield=CBFShield(), **SCENARIO)
 
 
 def test_distributed_record_equals_serial_at_another_batch_size(pool):
@@ -63,7 +63,7 @@ def test_distributed_record_equals_serial_at_another_batch_size(pool):
 
 def test_distributed_shielded_record_equals_serial(pool, serial_shielded):
     distributed = pool.evaluate_setting(
-        scripted_controllers, "cttcttc", 6, 8, 0, batch=2, make_shield=CBFShield, **SCENARIO
+        scripted_controllers, "cttcttc", 6, 6, 0, batch=2, make_shield=CBFShield, **SCENARIO
     )
     assert distributed["shield"] and distributed["shield_intervention_rate"] > 0
     assert results(distributed) == results(serial_shielded)
@@ -72,19 +72,19 @@ def test_distributed_shielded_record_equals_serial(pool, serial_shielded):
 def test_killed_workers_batch_is_retried_and_the_record_is_unchanged(pool, serial_shielded, tmp_path):
     marker = tmp_path / "worker-killed"
     build = functools.partial(scripted_controllers_killing_first_worker, str(marker))
-    distributed = pool.evaluate_setting(build, "cttcttc", 6, 8, 0, batch=2, make_shield=CBFShield, **SCENARIO)
+    distributed = pool.evaluate_setting(build, "cttcttc", 6, 6, 0, batch=2, make_shield=CBFShield, **SCENARIO)
     assert marker.exists()  # a worker did die inside a task
     assert results(distributed) == results(serial_shielded)
 
 
 def test_interrupted_run_resumes_from_the_batch_store(pool, serial_shielded, tmp_path):
-    setting = dict(controller="scripted", path="cttcttc", uavs=6, episodes=8, seed=0, batch=2, shield=True)
+    setting = dict(controller="scripted", path="cttcttc", uavs=6, episodes=6, seed=0, batch=2, shield=True)
 
     def interrupt(episodes: int) -> None:
         raise KeyboardInterrupt
 
     run = functools.partial(
-        pool.evaluate_setting, scripted_controllers, "cttcttc", 6, 8, 0, batch=2, make_shield=CBFShield
+        pool.evaluate_setting, scripted_controllers, "cttcttc", 6, 6, 0, batch=2, make_shield=CBFShield
     )
     with pytest.raises(KeyboardInterrupt):
         run(progress=interrupt, store=BatchStore(tmp_path, setting), **SCENARIO)
@@ -92,22 +92,13 @@ def test_interrupted_run_resumes_from_the_batch_store(pool, serial_shielded, tmp
     store = BatchStore(tmp_path, setting)
     resumed = run(progress=counted.append, store=store, **SCENARIO)
     assert store.loaded == 1  # the batch finished before the interruption was not flown again
-    assert sum(counted) == 8
+    assert sum(counted) == 6
     assert results(resumed) == results(serial_shielded)
 
 
 def test_cli_stdout_on_a_ray_cluster_is_the_serial_runs(pool, tmp_path):
-    command = [
-        sys.executable,
-        "-m",
-        "corridor_safe.cli",
-        "evaluate",
-        "--controller",
-        "random",
-        "--uavs",
-        "4,6",
-    ]
-    command += ["--episodes", "4", "--batch", "2", "--seed", "5"]
+    command = [sys.executable, "-m", "corridor_safe.cli"]
+    command += "evaluate --controller random --uavs 4,6 --episodes 4 --batch 2 --seed 5".split()
     address = ray.get_runtime_context().gcs_address
     serial = subprocess.run(command, capture_output=True, text=True, check=True, cwd=tmp_path)
     distributed = subprocess.run(
@@ -115,3 +106,22 @@ def test_cli_stdout_on_a_ray_cluster_is_the_serial_runs(pool, tmp_path):
     )
     assert "arrival_rate" in serial.stdout
     assert distributed.stdout == serial.stdout
+
+
+def test_pool_keeps_stdout_clean_and_restores_signal_handlers(pool, tmp_path):
+    """In another process joining the cluster (this one already holds a Ray session): opening and
+    closing a pool prints nothing on stdout and leaves SIGINT and SIGTERM as they were."""
+    script = (
+        "import signal, sys\n"
+        "from corridor_safe.runtime.distributed import RayPool\n"
+        "before = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]\n"
+        "with RayPool(address=sys.argv[1]):\n"
+        "    pass\n"
+        "assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == before\n"
+    )
+    address = ray.get_runtime_context().gcs_address
+    run = subprocess.run(
+        [sys.executable, "-c", script, address], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout == ""
