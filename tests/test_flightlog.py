@@ -29,7 +29,9 @@ from corridor_safe.runtime.policy import SafePolicy  # noqa: E402
 
 def views(count: int, seed: int = 3) -> list[FlightObservation]:
     """Flight-software views of the UAVs of a simulated flight (scripted), ``count`` of them."""
-    env = CorridorEnv(num_envs=1, num_uavs=6, patterns=("cttc",), static_ncfos=2, mobile_ncfos=2)
+    env = CorridorEnv(
+        num_envs=1, num_uavs=6, patterns=("cttc",), static_ncfos=2, mobile_ncfos=2, autoreset=True
+    )
     env.reset(seed=seed)
     scripted = ScriptedController()
     out: list[FlightObservation] = []
@@ -56,7 +58,7 @@ def test_recorded_calls_of_the_shipped_policy_replay_with_zero_differences(tmp_p
     assert not (tmp_path / "flight.mcap.partial").exists()
 
     log = read_flight_log(tmp_path / "flight.mcap")
-    assert len(log.calls) == 41
+    assert log.complete and len(log.calls) == 41
     assert log.policy["actor"]["kind"] == "onnx" and len(log.policy["actor"]["sha256"]) == 64
     assert log.calls[0]["action"]["accel"] == actions[0].accel.tolist()
     report = replay(log)
@@ -134,19 +136,21 @@ from corridor_safe.runtime.flightlog import FlightRecorder
 from corridor_safe.runtime.policy import SafePolicy
 from tests.test_flightlog import views
 policy = SafePolicy.scripted()
-recorder = FlightRecorder(sys.argv[1], policy)
+recorder = FlightRecorder(sys.argv[1], policy, chunk_bytes=1)  # (every message its own chunk)
 for obs in views(5):
     policy.act(obs)
 os._exit(9)  # killed mid-flight: no close, no clean-up
 """
 
 
-def test_a_killed_recording_leaves_nothing_at_the_target_path(tmp_path):
+def test_a_killed_recording_leaves_nothing_at_the_target_path_and_its_written_chunks_readable(tmp_path):
     target = tmp_path / "flight.mcap"
     done = subprocess.run([sys.executable, "-c", KILLED_RECORDING, str(target)], capture_output=True)
     assert done.returncode == 9, done.stderr.decode()
     assert not target.exists()
-    assert (tmp_path / "flight.mcap.partial").exists()
+    log = read_flight_log(tmp_path / "flight.mcap.partial")
+    assert (log.complete, len(log.calls)) == (False, 5)
+    assert replay(log).differences == []
 
 
 def test_not_recording_leaves_the_policy_untouched(tmp_path):

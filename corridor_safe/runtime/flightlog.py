@@ -10,7 +10,8 @@ Nothing is written while no recorder is attached (``policy.recorder is None``: o
 call) and nothing goes to stdout.  The log is written to ``<path>.partial`` and renamed to ``<path>``
 when the recorder closes normally; a recording interrupted by an exception is finished (a readable MCAP
 of the calls made until then) and left at ``<path>.partial``, so ``<path>`` only ever holds a complete
-log.  A process killed while recording leaves an unfinished ``<path>.partial`` and nothing at ``<path>``.
+log.  A process killed while recording leaves an unfinished ``<path>.partial`` (its complete chunks readable)
+and nothing at ``<path>``.
 Recording costs the time of one validation and encoding more per call (repeated to log the model input)
 and the JSON encoding of the message; it is not meant for the tightest loops.
 
@@ -179,13 +180,14 @@ _OBSERVATION_FIELDS = ("position", "velocity", "route", "corridor_index") + _OBS
 
 
 def _import_mcap():
-    """The ``mcap`` package's writer and reader entry points (an optional extra)."""
+    """The ``mcap`` package (an optional extra): its writer, its sequential reader and its records."""
     try:
-        from mcap.reader import make_reader
+        from mcap import records
+        from mcap.stream_reader import StreamReader
         from mcap.writer import Writer
     except ImportError:
         raise ModuleNotFoundError(_EXTRA_HINT, name="mcap") from None
-    return Writer, make_reader
+    return Writer, StreamReader, records
 
 
 # --------------------------------------------------------------------------- exact JSON values
@@ -377,12 +379,14 @@ class FlightRecorder:
     """Records every ``act()`` call of ``policy`` to the MCAP file ``path`` (see the module docstring).
 
     A context manager: it attaches itself to ``policy`` (``policy.recorder``) on construction and
-    detaches on close.  ``tag(**values)`` sets labels (JSON-able) written with each following call, e.g.
-    the UAV's name.  One recorder per policy; like SafePolicy, not thread-safe.
+    detaches on close.  Messages reach the file a compressed chunk of ``chunk_bytes`` at a time, so a
+    killed process loses at most the calls of the chunk being filled (a finished chunk is handed to the
+    operating system at once).  ``tag(**values)`` sets labels (JSON-able) written with each
+    following call, e.g. the UAV's name.  One recorder per policy; like SafePolicy, not thread-safe.
     """
 
-    def __init__(self, path: str | os.PathLike, policy: SafePolicy):
-        writer_class, _ = _import_mcap()
+    def __init__(self, path: str | os.PathLike, policy: SafePolicy, chunk_bytes: int = 64 * 1024):
+        writer_class = _import_mcap()[0]
         if getattr(policy, "recorder", None) is not None:
             raise ValueError("this policy already has a recorder attached")
         self.path = Path(path)
@@ -393,7 +397,7 @@ class FlightRecorder:
         self._routes: dict[int, tuple[object, int]] = {}  # id(validated route) -> (it, route_id)
         self._route_ids: dict[str, int] = {}  # a route's JSON -> its route_id
         self._file = open(self.partial_path, "wb")  # noqa: SIM115 (closed in close())
-        self._writer = writer_class(self._file)
+        self._writer = writer_class(self._file, chunk_size=chunk_bytes)
         self._writer.start(profile="", library=f"corridor_safe {importlib.metadata.version('corridor-safe')}")
         self._channels = {
             topic: self._writer.register_channel(
@@ -416,6 +420,7 @@ class FlightRecorder:
         now = time.time_ns()
         data = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
         self._writer.add_message(self._channels[topic], log_time=now, data=data, publish_time=now)
+        self._file.flush()  # (a no-op until the writer has finished a chunk)
 
     def record_act(self, policy: SafePolicy, observation) -> Any:
         """Run ``policy``'s unrecorded ``act`` on ``observation`` and log the call (SafePolicy.act calls
@@ -511,13 +516,15 @@ class FlightRecorder:
 # --------------------------------------------------------------------------- reading
 @dataclass
 class FlightLog:
-    """A flight log read back: the policy message, the routes by id (rebuilt corridors) and the act
-    messages in call order (dicts as written, see the module docstring)."""
+    """A flight log read back: the policy message, the routes by id (rebuilt corridors), the act
+    messages in call order (dicts as written, see the module docstring) and whether the file was
+    finished (False: its recording process was killed; the calls of its complete chunks are here)."""
 
     path: Path
     policy: dict
     routes: dict[int, dict]
     calls: list[dict]
+    complete: bool = True
 
     def observation(self, call: dict) -> FlightObservation:
         """The FlightObservation of one recorded call, rebuilt exactly (route objects shared per route)."""
@@ -553,25 +560,36 @@ class FlightLog:
 
 
 def read_flight_log(path: str | os.PathLike) -> FlightLog:
-    """Read a log written by :class:`FlightRecorder` (also an interrupted ``.partial`` one)."""
-    _, make_reader = _import_mcap()
+    """Read a log written by :class:`FlightRecorder`, also a ``.partial`` one: interrupted (complete) or
+    unfinished (the process was killed: its complete chunks are read, ``complete`` is False)."""
+    _, stream_reader, records = _import_mcap()
     path = Path(path)
-    policy, routes, calls = None, {}, []
+    policy, routes, calls, topics, complete = None, {}, [], {}, False
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            data = json.loads(message.data)
-            if channel.topic == TOPIC_POLICY:
-                policy = data
-            elif channel.topic == TOPIC_ROUTE:
-                routes[data["route_id"]] = data
-            elif channel.topic == TOPIC_ACT:
-                calls.append(data)
+        try:
+            for record in stream_reader(f).records:
+                if isinstance(record, records.Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, records.Message):
+                    data = json.loads(record.data)
+                    topic = topics.get(record.channel_id)
+                    if topic == TOPIC_POLICY:
+                        policy = data
+                    elif topic == TOPIC_ROUTE:
+                        routes[data["route_id"]] = data
+                    elif topic == TOPIC_ACT:
+                        calls.append(data)
+                elif isinstance(record, records.Footer):
+                    complete = True
+        except Exception:  # the end of an unfinished file: a truncated record or chunk (mcap's own errors)
+            if policy is None:
+                raise
     if policy is None or policy.get("format") != LOG_FORMAT:
         raise ValueError(f"{path}: not a corridor_safe flight log (no {TOPIC_POLICY} message)")
     if policy["version"] != LOG_VERSION:
         raise ValueError(f"{path}: flight log version {policy['version']}, this reader reads {LOG_VERSION}")
     calls.sort(key=lambda c: c["call"])
-    return FlightLog(path, policy, routes, calls)
+    return FlightLog(path, policy, routes, calls, complete)
 
 
 def policy_from_log(log: FlightLog, model: str | os.PathLike | None = None) -> SafePolicy:
