@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import logging
 import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from corridor_safe.core.arguments import int_at_least, require_extra
 from corridor_safe.core.env import EpisodeOutcome
 
 from .evaluation import BatchStore, NcfoHits, ShieldStats, episode_seeds, run_batch, setting_record
@@ -176,7 +176,7 @@ def add_distributed_args(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument(
         "--workers",
-        type=int,
+        type=int_at_least(1),
         metavar="N",
         help="fly the batches on a local Ray pool of N worker processes (needs the scale extra)",
     )
@@ -196,6 +196,5 @@ def pool_from_args(args: argparse.Namespace) -> contextlib.AbstractContextManage
     Raises ValueError when they are given without Ray installed."""
     if args.workers is None and args.ray is None:
         return contextlib.nullcontext(None)
-    if importlib.util.find_spec("ray") is None:
-        raise ValueError("--workers and --ray need the scale extra: pip install 'corridor-safe[scale]'")
+    require_extra("--workers and --ray", "scale", "ray")
     return RayPool(workers=args.workers, address=args.ray)
