@@ -10,13 +10,12 @@ import sys
 from pathlib import Path
 
 import pytest
+import ray
 
 from corridor_safe.core.controllers import RandomController, ScriptedController
 from corridor_safe.runtime.distributed import RayPool
 from corridor_safe.runtime.evaluation import BatchStore, evaluate_setting
 from corridor_safe.shields import CBFShield
-
-ray = pytest.importorskip("ray")
 
 SCENARIO = dict(static_ncfos=4, mobile_ncfos=3)
 TIMING_FIELDS = ("shield_solve_us_mean",)  # wall-clock measurements, not results
