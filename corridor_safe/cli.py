@@ -43,7 +43,9 @@ from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, e
 from corridor_safe.runtime.flightlog import (
     RecordedEvaluation,
     add_record_argument,
+    add_render_log_argument,
     add_replay_parser,
+    cmd_render_log,
     record_file,
 )
 from corridor_safe.runtime.onnx_actor import OnnxActor
@@ -403,6 +405,8 @@ def _require_animation_writer(purpose: str, out: str) -> None:
 
 
 def cmd_render(args) -> None:
+    if args.log:
+        return cmd_render_log(args)
     _require_animation_writer("render", args.out)
     _render(
         make_controller_factory(args.controller, args.seed),
@@ -639,6 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=positive, default=None, help="stop after this many steps")
     p.add_argument("--out", default="flight.gif", help="OUT.gif (animation) or OUT.png (last frame)")
     _add_scenario_args(p)
+    add_render_log_argument(p)
     p.set_defaults(func=cmd_render)
 
     add_train_parser(sub)

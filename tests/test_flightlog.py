@@ -172,3 +172,11 @@ def test_evaluate_record_writes_a_log_per_setting_that_replays_clean(tmp_path, c
     assert {c["tags"]["uav"] for c in log.calls} == {0, 1, 2, 3}
     assert main(["replay", str(log_file)]) == 0
     assert f"replayed {len(log.calls)} calls: 0 differences" in capsys.readouterr().out
+
+
+def test_render_draws_a_log_as_a_png(tmp_path):
+    pytest.importorskip("matplotlib")
+    record(tmp_path / "flight.mcap", SafePolicy.scripted(), views(20))
+    out = tmp_path / "flight.png"
+    assert main(["render", "--log", str(tmp_path / "flight.mcap"), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

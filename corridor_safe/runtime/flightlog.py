@@ -69,14 +69,16 @@ import numpy as np
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.errors import ObservationError, PolicyFileError
 from corridor_safe.core.geometry import Cylinder, RigidTransform, Route, Torus
+from corridor_safe.core.io import atomic_path
 from corridor_safe.core.scenario import Scenario
-from corridor_safe.shields import CBFShield, ShieldConfig
+from corridor_safe.shields import BACKUP_STATUSES, CBFShield, ShieldConfig
 
 from .actors import ScriptedActor, load_actor
 from .evaluation import SafePolicyController
 from .flight import FlightObservation, encode_validated, validate_flight
 from .onnx_actor import OnnxActor, file_sha256
 from .policy import SafePolicy
+from .render import TUBE_ALPHA, TUBE_COLORS, tube_surface
 
 __all__ = [
     "LOG_FORMAT",
@@ -93,7 +95,13 @@ __all__ = [
     "replay",
     "RecordedEvaluation",
     "record_file",
+    "STATUS_COLORS",
+    "status_group",
+    "describe_policy",
+    "write_log_snapshot",
     "add_record_argument",
+    "add_render_log_argument",
+    "cmd_render_log",
     "add_replay_parser",
     "cmd_replay",
 ]
@@ -763,6 +771,106 @@ class RecordedEvaluation:
         self.recorder.close()
 
 
+# --------------------------------------------------------------------------- drawing a log
+STATUS_COLORS = {  # trail colour of each call by what the shield did
+    "nominal": "#2ca02c",  # the actor's command flown unchanged
+    "modified": "#ff8c00",  # solved_closed_form, solved, solved_polished, relaxed
+    "backup": "#d62728",  # backup_braking, backup_emergency, recovery
+    "fault": "#000000",  # fault:<field> (fail_safe braking) or act() raised
+    "no_shield": "#1f4fd8",
+}
+
+
+def status_group(status: str | None) -> str:
+    """The :data:`STATUS_COLORS` key of a recorded status (None: the call raised)."""
+    if status is None or status.startswith("fault:"):
+        return "fault"
+    if status in ("nominal", "no_shield"):
+        return status
+    return "backup" if status in BACKUP_STATUSES + ("recovery",) else "modified"
+
+
+def describe_policy(header: dict) -> tuple[str, str]:
+    """One-line descriptions of a log's controller and shield, e.g. ("htransrl_t int8 (htransrl_t.int8.onnx,
+    sha256 1a2b3c4d5e6f)", "CBF-QP shield (osqp, closed form)")."""
+    actor = header["actor"]
+    if actor["kind"] == "onnx":
+        meta = actor["metadata"]
+        controller = (
+            f"{meta.get('model_family', 'onnx')} {meta.get('precision', '')} "
+            f"({Path(actor['path']).name}, sha256 {actor['sha256'][:12]})"
+        )
+    elif actor["kind"] == "scripted":
+        controller = "scripted controller"
+    else:
+        controller = actor["type"]
+    shield = header["shield"]
+    if shield is None:
+        return controller, "no shield"
+    form = ", closed form" if shield["closed_form"] else ""
+    return controller, f"CBF-QP shield ({shield['backend']}{form})"
+
+
+def write_log_snapshot(log: FlightLog, out_path, episode: tuple | None = None, dpi: int = 100) -> str:
+    """Draw one episode of a log to a PNG (written atomically): the route's tubes, each UAV's trail of
+    recorded positions (global frame, m) with every call coloured by the shield's status
+    (:data:`STATUS_COLORS`), the controller and the shield in the title.  ``episode``: the ``(batch,
+    env)`` tags of the calls to draw (default: the first call's; a log without them is one episode).
+    Needs matplotlib (the plot extra).  Returns the path written."""
+    import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3d projection)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    if os.path.splitext(os.fspath(out_path))[1].lower() != ".png":
+        raise ValueError(f"a flight log is drawn as a PNG, got {os.fspath(out_path)!r}")
+    calls = [c for c in log.calls if c["observation"] is not None]
+    if not calls:
+        raise ValueError(f"{log.path}: no call with a valid observation to draw")
+
+    def key(call):
+        return call["tags"].get("batch"), call["tags"].get("env")
+
+    chosen = key(calls[0]) if episode is None else tuple(episode)
+    calls = [c for c in calls if key(c) == chosen]
+    if not calls:
+        raise ValueError(f"{log.path}: no calls tagged batch={chosen[0]}, env={chosen[1]}")
+    route = log._route(calls[0]["observation"]["route_id"])
+    fig = Figure(figsize=(8.0, 6.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(projection="3d")
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.9)
+    for c in getattr(route, "corridors", route):
+        x, y, z = tube_surface(c)
+        ax.plot_surface(x, y, z, color=TUBE_COLORS[c.kind], alpha=TUBE_ALPHA, linewidth=0.0, shade=True)
+    trails: dict = {}
+    for c in calls:
+        trails.setdefault(c["tags"].get("uav"), []).append(c)
+    for trail in trails.values():
+        pos = np.array([c["observation"]["position"] for c in trail], dtype=float)
+        ax.plot(pos[:, 0], pos[:, 1], pos[:, 2], color="#9a9a9a", lw=0.6)
+        colors = [STATUS_COLORS[status_group(c["action"] and c["action"]["status"])] for c in trail]
+        ax.scatter(pos[:, 0], pos[:, 1], pos[:, 2], c=colors, s=5, depthshade=False)
+    ax.set_xlabel("x (m)", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
+    ax.set_zlabel("z (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    handles = [
+        Line2D([], [], ls="none", marker="o", color=color, label=group.replace("_", " "))
+        for group, color in STATUS_COLORS.items()
+    ]
+    fig.legend(handles=handles, loc="upper left", fontsize=7, frameon=False, bbox_to_anchor=(0.01, 0.89))
+    controller, shield = describe_policy(log.policy)
+    where = "" if chosen == (None, None) else f", batch {chosen[0]} env {chosen[1]}"
+    fig.suptitle(
+        f"{controller}, {shield}\n{log.path.name}: {len(calls)} calls, {len(trails)} UAV(s){where}",
+        fontsize=10,
+    )
+    with atomic_path(out_path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return os.fspath(out_path)
+
+
 # --------------------------------------------------------------------------- command line
 def add_record_argument(parser: argparse.ArgumentParser) -> None:
     """``evaluate --record DIR_OR_FILE``."""
@@ -772,6 +880,23 @@ def add_record_argument(parser: argparse.ArgumentParser) -> None:
         help="fly every UAV through its own SafePolicy.act() call and log every call (MCAP; one file per "
         "setting in DIR, or FILE.mcap for one setting); replay with 'corridor-safe replay'",
     )
+
+
+def add_render_log_argument(parser: argparse.ArgumentParser) -> None:
+    """``render --log LOG.mcap``."""
+    parser.add_argument(
+        "--log",
+        metavar="LOG.mcap",
+        help="draw a flight log instead of flying (one episode: trails coloured by shield status; --out PNG)",
+    )
+
+
+def cmd_render_log(args) -> None:
+    """``render --log``: draw the log's first episode to ``args.out``."""
+    out = args.out if args.out.lower().endswith(".png") else str(Path(args.out).with_suffix(".png"))
+    log = read_flight_log(args.log)
+    write_log_snapshot(log, out)
+    print(f"wrote {out}: {args.log} drawn")
 
 
 def add_replay_parser(sub) -> None:
