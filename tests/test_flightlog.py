@@ -1,6 +1,7 @@
 """Flight logs: recorded SafePolicy.act() calls replay bit for bit; a tampered log shows its differences; an
 interrupted recording never leaves a file at the target path."""
 
+import copy
 import json
 import subprocess
 import sys
@@ -78,6 +79,26 @@ def test_a_strict_policy_that_raises_is_recorded_and_replays_the_same_error(tmp_
     assert not (tmp_path / "f.mcap").exists()
     log = read_flight_log(tmp_path / "f.mcap.partial")
     assert [c["error"] and c["error"]["type"] for c in log.calls] == [None, "ObservationError"]
+    assert replay(log).differences == []
+
+
+def test_faulty_inputs_are_logged_as_given_and_replay_to_the_same_fault(tmp_path):
+    policy = SafePolicy.scripted(mode="fail_safe")
+    obs = views(4)
+    obs[0].velocity = [0.0, "fast", 0.0]  # not numbers: logged as its repr
+    obs[1].objects_cooperative = np.full(len(obs[1].objects_position), 0.5)
+    obs[2].route = copy.deepcopy(obs[2].route)
+    obs[2].route.corridors[1].radius = float("nan")  # corrupted after construction
+    recorder = FlightRecorder(tmp_path / "f.mcap", policy)
+    recorder.tag(uav=object())  # not JSON: the call is flown, not logged
+    policy.act(obs[3])
+    recorder.tag(uav="uav-7")
+    statuses = [policy.act(o).status for o in obs[:3]]
+    recorder.close()
+    assert statuses == ["fault:velocity", "fault:objects_cooperative", "fault:route[1].radius"]
+    assert (recorder.calls, recorder.failed_calls) == (3, 1)
+    log = read_flight_log(tmp_path / "f.mcap")
+    assert [c["action"]["status"] for c in log.calls] == statuses
     assert replay(log).differences == []
 
 

@@ -55,6 +55,7 @@ import argparse
 import dataclasses
 import importlib.metadata
 import json
+import logging
 import math
 import os
 import sys
@@ -105,6 +106,8 @@ __all__ = [
     "add_replay_parser",
     "cmd_replay",
 ]
+
+logger = logging.getLogger(__name__)
 
 LOG_FORMAT = "corridor_safe.flightlog"
 LOG_VERSION = 1
@@ -183,8 +186,7 @@ _SCHEMAS = {
         },
     },
 }
-_OBSERVATION_ARRAYS = ("position", "velocity", "objects_position", "objects_velocity", "objects_cooperative")
-_OBSERVATION_FIELDS = ("position", "velocity", "route", "corridor_index") + _OBSERVATION_ARRAYS[2:]
+_OBSERVATION_FIELDS = tuple(f.name for f in dataclasses.fields(FlightObservation))
 
 
 def _import_mcap():
@@ -199,9 +201,6 @@ def _import_mcap():
 
 
 # --------------------------------------------------------------------------- exact JSON values
-_NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
-
-
 def _number(x: float) -> float | str:
     if math.isfinite(x):
         return x
@@ -256,19 +255,19 @@ def _corridor_record(c) -> dict:
     common = {
         "anchor": _json_array(c.anchor),
         "orientation": _json_array(c.orientation),
-        "radius": float(c.radius),
-        "tube_radius": float(c.tube_radius),
+        "radius": _number(float(c.radius)),
+        "tube_radius": _number(float(c.tube_radius)),
         "frame_rotation": _json_array(c.frame.rotation),
         "frame_origin": _json_array(c.frame.origin),
     }
     if type(c) is Cylinder:
-        return {"kind": "cylinder", "length": float(c.length), **common}
+        return {"kind": "cylinder", "length": _number(float(c.length)), **common}
     if type(c) is Torus:
         return {
             "kind": "torus",
             "end_center": _json_array(c.end_center_),
-            "angle": float(c.angle),
-            "major_radius": float(c.major_radius),
+            "angle": _number(float(c.angle)),
+            "major_radius": _number(float(c.major_radius)),
             **common,
         }
     raise TypeError(f"not a Cylinder or Torus: {type(c).__name__}")
@@ -288,7 +287,7 @@ def _corridor_from_record(r: dict):
         c.end_center_, c.angle, c.major_radius = (
             _floats(r["end_center"]),
             float(r["angle"]),
-            r["major_radius"],
+            float(r["major_radius"]),
         )
     return c
 
@@ -400,7 +399,8 @@ class FlightRecorder:
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
         self.policy = policy
-        self.calls = 0
+        self.calls = 0  # calls written
+        self.failed_calls = 0  # calls that could not be written
         self.tags: dict = {}
         self._routes: dict[int, tuple[object, int]] = {}  # id(validated route) -> (it, route_id)
         self._route_ids: dict[str, int] = {}  # a route's JSON -> its route_id
@@ -432,15 +432,27 @@ class FlightRecorder:
 
     def record_act(self, policy: SafePolicy, observation) -> Any:
         """Run ``policy``'s unrecorded ``act`` on ``observation`` and log the call (SafePolicy.act calls
-        this when the recorder is attached).  Returns the action; an exception is logged and re-raised."""
+        this when the recorder is attached).  Returns the action; an exception of ``act`` is logged and
+        re-raised.  Recording never fails the call: a call that cannot be written (e.g. a tag that is not
+        JSON) is counted in ``failed_calls`` and reported once through :mod:`logging`."""
         t0 = time.perf_counter()
         try:
             action = policy._act(observation)
         except Exception as exc:
-            self._record(policy, observation, None, exc, (time.perf_counter() - t0) * 1e6)
+            self._record_safely(policy, observation, None, exc, (time.perf_counter() - t0) * 1e6)
             raise
-        self._record(policy, observation, action, None, (time.perf_counter() - t0) * 1e6)
+        self._record_safely(policy, observation, action, None, (time.perf_counter() - t0) * 1e6)
         return action
+
+    def _record_safely(self, *call) -> None:
+        try:
+            self._record(*call)
+        except Exception as exc:
+            if not self.failed_calls:
+                logger.warning(
+                    "%s: a call could not be recorded (%s: %s)", self.path, type(exc).__name__, exc
+                )
+            self.failed_calls += 1
 
     def _record(self, policy: SafePolicy, observation, action, error, act_us: float) -> None:
         message: dict = {"call": self.calls, "tags": dict(self.tags)}
@@ -589,9 +601,11 @@ def read_flight_log(path: str | os.PathLike) -> FlightLog:
                         calls.append(data)
                 elif isinstance(record, records.Footer):
                     complete = True
-        except Exception:  # the end of an unfinished file: a truncated record or chunk (mcap's own errors)
+        except Exception as exc:  # the end of an unfinished file: a truncated record or chunk (mcap's errors)
             if policy is None:
-                raise
+                raise ValueError(
+                    f"{path}: not a readable MCAP flight log ({type(exc).__name__}: {exc})"
+                ) from None
     if policy is None or policy.get("format") != LOG_FORMAT:
         raise ValueError(f"{path}: not a corridor_safe flight log (no {TOPIC_POLICY} message)")
     if policy["version"] != LOG_VERSION:
