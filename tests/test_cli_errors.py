@@ -174,10 +174,10 @@ def test_help_shows_the_default_of_every_option(capsys):
     for name, sub in commands.items():
         text = sub.format_help()
         for action in sub._actions:
-            if action.default is None or not action.option_strings or action.help == "==SUPPRESS==":
+            if action.default is None or not action.option_strings or action.help == argparse.SUPPRESS:
                 continue
-            if action.dest == "help":
-                continue
+            if action.nargs == 0 and not isinstance(action, argparse.BooleanOptionalAction):
+                continue  # an on/off flag (--help, --keep-training): off unless given
             assert f"(default: {action.default}" in " ".join(text.split()), (name, action.dest)
 
 

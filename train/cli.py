@@ -159,6 +159,10 @@ def cmd_train(args: argparse.Namespace) -> None:
             )
     if config.tensorboard:
         require_extra("train with tensorboard = true", "train", "tensorboard")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"argument --out: cannot create {out} ({exc.strerror})") from None
     summary = run_training(
         config,
         out,

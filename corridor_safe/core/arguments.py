@@ -55,10 +55,12 @@ def one_line(message) -> str:
 
 
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """``--help`` shows ``(default: X)`` after every option that has a default (None shows nothing)."""
+    """``--help`` shows ``(default: X)`` after every option that takes a value and has a default (None
+    shows nothing; an on/off flag is off unless given)."""
 
     def _get_help_string(self, action):
-        if action.default is None or action.help is None or "%(default)" in action.help:
+        flag = action.nargs == 0 and not isinstance(action, argparse.BooleanOptionalAction)
+        if flag or action.default is None or action.help is None or "%(default)" in action.help:
             return action.help
         return super()._get_help_string(action)
 
