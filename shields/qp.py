@@ -6,9 +6,10 @@
 ``a`` is the acceleration (3), ``sigma`` one slack shared by the soft (mobile-NCFO) rows.
 The exact closed form for at most three binding rows is the C core's (``cs_closed_form``); what it
 declines goes to a solver here.  ``OsqpQP`` sets OSQP up once with a fixed sparsity pattern (every row
-pre-allocated, unused rows with infinite bounds) and then only calls ``update`` and ``solve`` with a warm
-start; ``solve_qpsolvers`` runs the same problem through qpsolvers.  (The cvxpy statement of the problem,
-the readable specification, lives in tests/oracle.)
+pre-allocated, unused rows with infinite bounds) and then only updates the data and solves, warm-started
+at the nominal, with an answer that depends on the problem alone (see :meth:`OsqpQP.solve`);
+``solve_qpsolvers`` runs the same problem through qpsolvers.  (The cvxpy statement of the problem, the
+readable specification, lives in tests/oracle.)
 """
 
 from __future__ import annotations
@@ -115,11 +116,25 @@ class OsqpQP:
             adaptive_rho_interval=25,
             max_iter=4000,
         )
+        self._p_values = p.data.copy()  # the upper triangle of P, column-major: its diagonal
+        self._zero_cost = np.zeros(4)
         self.model = osqp.OSQP()
-        self.model.setup(p, np.zeros(4), a, self._l, self._u, **self._settings)
+        self.model.setup(p, self._zero_cost, a, self._l, self._u, **self._settings)
         self._polishing = False
 
     def solve(self, problem: QPProblem, polish: bool = False) -> QPSolution:
+        """Solve ``problem`` (with polishing when ``polish``); the answer is a function of ``problem`` and
+        ``polish`` alone, bit for bit, whatever this instance solved before (tested).
+
+        OSQP re-equilibrates the data (Ruiz scaling, and a cost scaling that reads q) on every matrix
+        update, after un-scaling what it stores, and it keeps the rho it adapted.  Updated naively, the
+        stored P, q, l and u would carry the rounding of earlier problems' scalings and the new scaling
+        would read the previous problem's q: answers that differ by ~1e-16 to 1e-13 with the history,
+        enough for a seeded episode to diverge.  So every call sets, in this order: q to zero (exact under
+        any scaling), P and A to their exact values (the scaling is recomputed from them and q = 0), then
+        q, l and u (scaled by that scaling), the warm start (the nominal command, zero duals, never the
+        previous UAV's solution) and the initial rho.
+        """
         m = len(problem.h)
         if m > self.max_rows:
             raise ValueError(f"{m} rows exceed the {self.max_rows} pre-allocated")
@@ -131,10 +146,9 @@ class OsqpQP:
         u[:m] = problem.h
         u[m:-1] = np.inf
         q = np.concatenate([-2.0 * problem.a_nominal, [0.0]])
-        self.model.update(q=q, Ax=dense[self._rows_of_data, self._cols_of_data], l=self._l, u=u)
-        # Warm start from the nominal command and the initial rho, never from the previous call's (another
-        # UAV's) solution or adapted rho: the answer must depend on this problem alone (same inputs, same
-        # command to rounding, in any order; tested).
+        self.model.update(q=self._zero_cost)
+        self.model.update(Px=self._p_values, Ax=dense[self._rows_of_data, self._cols_of_data])
+        self.model.update(q=q, l=self._l, u=u)
         self.model.warm_start(x=np.concatenate([problem.a_nominal, [0.0]]), y=np.zeros(self.n))
         self.model.update_settings(rho=RHO_INITIAL)
         if polish != self._polishing:

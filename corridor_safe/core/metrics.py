@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
@@ -15,8 +16,9 @@ def summarize(outcomes: Iterable[EpisodeOutcome], **setting) -> dict:
     """Aggregate finished episodes into the DESIGN.md record.
 
     ``arrival_rate`` is arrived UAVs / participating UAVs; incident fields count UAVs; travel time (s) and
-    speed (m/s, path length over travel time) are means over arrived UAVs (None when none arrived).
-    ``setting`` (path, uavs, shield, ...) is copied into the record first.
+    speed (m/s, path length over travel time) are means over arrived UAVs (None when none arrived), summed
+    exactly (``math.fsum``), so they do not depend on the order of the outcomes.  ``setting`` (path, uavs,
+    shield, ...) is copied into the record first.
     """
     outcomes = list(outcomes)
     status = np.concatenate([o.status for o in outcomes]) if outcomes else np.zeros(0, np.int8)
@@ -32,11 +34,16 @@ def summarize(outcomes: Iterable[EpisodeOutcome], **setting) -> dict:
         collisions_ncfo=int((status == COLLIDED_NCFO).sum()),
         breaches=int((status == BREACHED).sum()),
         timeouts=int((status == TIMED_OUT).sum()),
-        mean_travel_time=float(travel[arrived].mean()) if arrived.any() else None,
-        mean_speed=float((path[arrived] / travel[arrived]).mean()) if arrived.any() else None,
+        mean_travel_time=_exact_mean(travel[arrived]),
+        mean_speed=_exact_mean(path[arrived] / travel[arrived]),
     )
     record.setdefault("shield", False)
     return record
+
+
+def _exact_mean(values: np.ndarray) -> float | None:
+    """The mean of ``values`` from their correctly rounded sum (None for no values)."""
+    return math.fsum(values) / len(values) if len(values) else None
 
 
 TABLE_COLUMNS = (

@@ -6,9 +6,10 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,8 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def _add_fields(self, other) -> None:
-    """Add ``other``'s counters into this dataclass of counters, field by field."""
+    """Add ``other``'s counters into this dataclass of counters, field by field (lists of per-episode
+    values are concatenated)."""
     for name in self.__dataclass_fields__:
         setattr(self, name, getattr(self, name) + getattr(other, name))
 
@@ -107,13 +109,19 @@ def classify_ncfo_hits(
 
 @dataclass
 class ShieldStats:
-    """Shield activity summed over the agent-steps flown (zero when flying without the shield)."""
+    """Shield activity over the agent-steps flown (zero when flying without the shield).
+
+    Counters are integers.  A float quantity is kept per episode, in episode order (each episode's sum
+    over its own steps and UAVs, a function of the episode alone), and the record sums those exactly
+    (``math.fsum``): the record is the same whatever the batch size.  ``solve_us`` is wall-clock time,
+    not a result.
+    """
 
     agent_steps: int = 0
     interventions: int = 0
     backups: int = 0
     relaxed: int = 0
-    slack_sum: float = 0.0
+    episode_slack_sums: list[float] = field(default_factory=list)  # slack summed over each episode
     deadlocked_uavs: int = 0
     solve_us: float = 0.0
 
@@ -127,7 +135,7 @@ class ShieldStats:
             "shield_backups": self.backups,
             "shield_backup_rate": self.backups / steps,
             "shield_relaxed": self.relaxed,
-            "shield_slack_mean": self.slack_sum / steps,
+            "shield_slack_mean": math.fsum(self.episode_slack_sums) / steps,
             "shield_solve_us_mean": self.solve_us / max(self.interventions, 1),
             "deadlocks": self.deadlocked_uavs,
             "agent_steps": self.agent_steps,
@@ -223,6 +231,7 @@ def run_batch(
     stuck = np.zeros(env.flying.shape, np.int64)
     deadlocked = np.zeros(env.flying.shape, bool)
     first_sensed = np.full(env.flying.shape + (env.n_ncfos,), np.iinfo(np.int64).max)
+    slack_sums = np.zeros(len(seeds))  # per episode, summed in its own step and UAV order
     while len(finished) < len(seeds):
         accel = controller(env)
         flying = env.flying
@@ -236,7 +245,7 @@ def run_batch(
             stats.interventions += int(shielded.intervened.sum())
             stats.backups += int(shielded.backup.sum())
             stats.relaxed += int((shielded.status == relaxed_code).sum())
-            stats.slack_sum += float(shielded.slack.sum())
+            slack_sums += shielded.slack.sum(axis=1)
             stats.solve_us += shielded.solve_us
             slow = flying & shielded.intervened & (np.linalg.norm(env.vel, axis=-1) < DEADLOCK_SPEED)
             stuck = np.where(slow, stuck + 1, 0)
@@ -262,6 +271,7 @@ def run_batch(
         for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
             finished[int(e)] = outcome
     stats.deadlocked_uavs += int(deadlocked.sum())
+    stats.episode_slack_sums = slack_sums.tolist()
     return [finished[e] for e in range(len(seeds))], stats, hits
 
 
