@@ -15,9 +15,9 @@ and nothing at ``<path>``.
 Recording costs the time of one validation and encoding more per call (repeated to log the model input)
 and the JSON encoding of the message; it is not meant for the tightest loops.
 
-File layout (MCAP, zstd-compressed chunks; one channel per message kind, message encoding ``json``,
-schema encoding ``jsonschema``: Foxglove and the ``mcap`` CLI read it as it is)
---------------------------------------------------------------------------------------------------------
+File layout (MCAP, zstd-compressed chunks; one channel per message kind, message encoding ``json`` with
+schema encoding ``jsonschema``, the MCAP well-known encodings Foxglove and the ``mcap`` CLI decode)
+---------------------------------------------------------------------------------------------------------
 * ``/corridor_safe/policy`` (one message, first): the actor (``{"kind": "onnx", "path", "sha256",
   "metadata"}``, ``{"kind": "scripted", "controller": {...}}`` or ``{"kind": "other", "type"}``), the
   shield (``null`` or ``{"backend", "closed_form", "config": {...}}``), the scenario, ``mode``,
@@ -45,8 +45,10 @@ times are wall-clock nanoseconds since the Unix epoch.
 
 Replay (:func:`replay`, ``corridor-safe replay LOG.mcap``) rebuilds the policy from the policy message
 (the model file checked against its recorded SHA-256, or one given with ``--model``; the shield from its
-recorded config), feeds it every recorded observation in order, and compares the encoded input, the
-action and the error bit for bit (timings are not compared).
+recorded config), feeds that one fresh policy every recorded observation in the recorded order (a
+shield's solver workspaces may carry state from one call to the next, as in flight), and compares the
+encoded input, the action and the error bit for bit (timings are not compared).  ``evaluate --record``
+gives each setting its own fresh policy and log, so each log replays on its own.
 """
 
 from __future__ import annotations
