@@ -5,9 +5,12 @@ Ray pools of each worker count, in one run of this script.
         [--json lab/results/bench/ray_eval.json]
 
 Scripted controller under the CBF shield on cttcttc, 4 static + 3 mobile NCFOs.  Per pool: Ray's start-up
-cost (``ray.init``, then the first trivial task's round trip), the evaluation's wall time once started,
-and whether its record equals the serial one (timing fields aside).  The serial run is flown first and
-again last, so the two show how much the machine's speed drifted (the load averages are recorded too).
+cost (``ray.init``, then one warm-up task per worker that imports the package, as the first batch would),
+the evaluation's wall time once started, and whether its record equals the serial one (timing fields
+aside).  The serial run is flown first and again last, so the two show how much the machine's speed
+drifted (the load averages are recorded too).  Ray starts its workers at niceness 15
+(``RAY_worker_niceness``), so on a machine busy with other work they get less CPU than the serial run;
+``RAY_worker_niceness=0 python lab/scripts/bench_ray_eval.py --json ...`` compares at equal priority.
 Episodes/s counts the evaluation only; ``with_startup_episodes_per_s`` adds both start-up costs.
 """
 
@@ -33,8 +36,11 @@ def scripted_controllers():
     return ScriptedController
 
 
-def noop() -> int:
-    return 0
+def warm_up() -> int:
+    """Import what a batch needs; the worker's niceness."""
+    import corridor_safe.runtime.distributed  # noqa: F401
+
+    return os.nice(0)
 
 
 def results(record: dict) -> dict:
@@ -73,20 +79,21 @@ def main() -> None:
     for workers in args.workers:
         with RayPool(workers=workers) as pool:
             t0 = time.perf_counter()
-            ray.get(ray.remote(noop).remote())
-            first_task_s = time.perf_counter() - t0
+            niceness = ray.get([ray.remote(warm_up).remote() for _ in range(workers)])[0]
+            warm_up_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             record = pool.evaluate_setting(
                 scripted_controllers, *setting, batch=args.batch, make_shield=CBFShield, **SCENARIO
             )
             wall_s = time.perf_counter() - t0
-        total_s = pool.startup_s + first_task_s + wall_s
+        total_s = pool.startup_s + warm_up_s + wall_s
         rows.append(
             {
                 "run": "ray",
                 "workers": workers,
                 "ray_init_s": pool.startup_s,
-                "first_task_s": first_task_s,
+                "warm_up_s": warm_up_s,
+                "worker_niceness": niceness,
                 "wall_s": wall_s,
                 "episodes_per_s": args.episodes / wall_s,
                 "with_startup_episodes_per_s": args.episodes / total_s,
@@ -94,7 +101,7 @@ def main() -> None:
             }
         )
         print(
-            f"{workers} worker(s): ray.init {pool.startup_s:.1f} s, first task {first_task_s:.1f} s, "
+            f"{workers} worker(s): ray.init {pool.startup_s:.1f} s, warm-up {warm_up_s:.1f} s, "
             f"evaluation {wall_s:.1f} s = {args.episodes / wall_s:.2f} episodes/s "
             f"({args.episodes / total_s:.2f} with start-up); record equals serial: "
             f"{rows[-1]['record_equals_serial']}"
