@@ -174,8 +174,10 @@ static void read_route(Route *r, int index, int *failures) {
 }
 
 static int outcome_code(const char *name) {
-    static const char *names[] = {"nominal", "closed_form", "recovery", "needs_solver", "closed_form_rejected"};
-    static const int codes[] = {CS_NOMINAL, CS_CLOSED_FORM, CS_RECOVERY, CS_NEEDS_SOLVER, CS_CLOSED_FORM_REJECTED};
+    static const char *names[] = {"nominal", "closed_form", "recovery", "needs_solver",
+                                  "closed_form_rejected"};
+    static const int codes[] = {CS_NOMINAL, CS_CLOSED_FORM, CS_RECOVERY, CS_NEEDS_SOLVER,
+                                CS_CLOSED_FORM_REJECTED};
     for (int i = 0; i < 5; i++)
         if (strcmp(name, names[i]) == 0) return codes[i];
     die("an outcome name");
@@ -199,10 +201,10 @@ static int check_row(const char *name, int i, const cs_problem *p, const double 
     int ok = near(p->g[3 * i], g[0]) && near(p->g[3 * i + 1], g[1]) && near(p->g[3 * i + 2], g[2]) &&
              near(p->h[i], h) && (p->soft[i] != 0) == (soft != 0) && (p->is_object[i] != 0) == (object != 0);
     if (!ok && (*reported)++ < MAX_ROW_REPORTS)
-        printf("FAIL case %s row %d: g (%.17g %.17g %.17g) h %.17g soft %d object %d, expected g (%.17g %.17g "
-               "%.17g) h %.17g soft %d object %d\n",
-               name, i, p->g[3 * i], p->g[3 * i + 1], p->g[3 * i + 2], p->h[i], p->soft[i], p->is_object[i], g[0],
-               g[1], g[2], h, soft, object);
+        printf("FAIL case %s row %d: g (%.17g %.17g %.17g) h %.17g soft %d object %d, expected g "
+               "(%.17g %.17g %.17g) h %.17g soft %d object %d\n",
+               name, i, p->g[3 * i], p->g[3 * i + 1], p->g[3 * i + 2], p->h[i], p->soft[i], p->is_object[i],
+               g[0], g[1], g[2], h, soft, object);
     return ok;
 }
 
@@ -220,7 +222,8 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
     expect_word("objects");
     int k = read_int();
     if (k < 0) die("an object count");
-    double *obj_pos = allocate(sizeof(double) * 3 * (size_t)k), *obj_vel = allocate(sizeof(double) * 3 * (size_t)k);
+    double *obj_pos = allocate(sizeof(double) * 3 * (size_t)k);
+    double *obj_vel = allocate(sizeof(double) * 3 * (size_t)k);
     unsigned char *coop = allocate((size_t)k), *mobile = allocate((size_t)k);
     for (int i = 0; i < k; i++) {
         read_doubles(obj_pos + 3 * i, 3);
@@ -238,7 +241,8 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
     const Block *block = &blocks[b];
     int listed = expected_outcome == CS_RECOVERY ? 0 : rows - block->n_accel;
     if (listed < 0) die("a case's row count");
-    double *row_g = allocate(sizeof(double) * 3 * (size_t)listed), *row_h = allocate(sizeof(double) * (size_t)listed);
+    double *row_g = allocate(sizeof(double) * 3 * (size_t)listed);
+    double *row_h = allocate(sizeof(double) * (size_t)listed);
     int *row_flags = allocate(sizeof(int) * 2 * (size_t)listed);
     for (int i = 0; i < listed; i++) {
         read_doubles(row_g + 3 * i, 3);

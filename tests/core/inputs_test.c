@@ -37,13 +37,15 @@ static cs_settings default_settings(void) {
 
 /* A straight corridor of 10 m along +z, centred at the origin. */
 static cs_corridor cylinder(void) {
-    cs_corridor c = {CS_CYLINDER, {0.0, 0.0, 0.0}, {1, 0, 0, 0, 1, 0, 0, 0, 1}, 10.0, 0.0, 0.0, 2.0, {0, 0, 5}};
+    cs_corridor c = {CS_CYLINDER, {0.0, 0.0, 0.0}, {1, 0, 0, 0, 1, 0, 0, 0, 1}, 10.0, 0.0, 0.0, 2.0,
+                     {0.0, 0.0, 5.0}};
     return c;
 }
 
 /* A full ring of radius 6 m about +z. */
 static cs_corridor ring(void) {
-    cs_corridor c = {CS_TORUS, {0.0, 0.0, 0.0}, {1, 0, 0, 0, 1, 0, 0, 0, 1}, 0.0, 6.0, 2.0 * PI, 2.0, {0, 6, 0}};
+    cs_corridor c = {CS_TORUS, {0.0, 0.0, 0.0}, {1, 0, 0, 0, 1, 0, 0, 0, 1}, 0.0, 6.0, 2.0 * PI, 2.0,
+                     {0.0, 6.0, 0.0}};
     return c;
 }
 
@@ -73,7 +75,7 @@ static void settings_checks(void) {
     check(refused_naming(s, "v_max"), "v_max = a_max dt refused without the sensing guarantee");
     s = default_settings();
     s.sensing_margin = 5.0; /* the guarantee leaves v_cap below a_max */
-    check(refused_naming(s, "sensing_margin"), "a sensing-capped v_cap <= a_max dt refused naming sensing_margin");
+    check(refused_naming(s, "sensing_margin"), "a sensing-capped v_cap <= a_max dt refused naming it");
 }
 
 static void workspace_checks(const cs_shield *shield) {
@@ -190,11 +192,11 @@ static void filter_checks(const cs_shield *shield) {
     check(cs_recheck(shield, &route, 0, pos, vel, nan_a, &objects) == 0, "recheck: NaN command fails closed");
     check(cs_recheck(shield, &route, 0, NULL, vel, a, &objects) == 0, "recheck: NULL position fails closed");
     check(cs_recheck(shield, &route, 0, pos, vel, NULL, &objects) == 0, "recheck: NULL command fails closed");
-    check(cs_recheck(shield, &route, 2, pos, vel, a, &objects) == 0, "recheck: corridor out of range fails closed");
+    check(cs_recheck(shield, &route, 2, pos, vel, a, &objects) == 0, "recheck: corridor 2 of 1 fails closed");
     check(cs_recheck(shield, &route, 0, pos, nan_a, a, NULL) == 0, "recheck: NaN velocity fails closed");
     check(cs_state_safe(shield, &route, 0, pos, vel, &objects) == 1, "state_safe: valid call passes");
-    check(cs_state_safe(shield, &route, 0, pos, nan_a, &objects) == 0, "state_safe: NaN velocity fails closed");
-    check(cs_state_safe(shield, &route, 0, pos, NULL, &objects) == 0, "state_safe: NULL velocity fails closed");
+    check(cs_state_safe(shield, &route, 0, pos, nan_a, &objects) == 0, "state_safe: NaN velocity: 0");
+    check(cs_state_safe(shield, &route, 0, pos, NULL, &objects) == 0, "state_safe: NULL velocity: 0");
     check(cs_state_safe(shield, &route, -1, pos, vel, &objects) == 0, "state_safe: corridor -1 fails closed");
     obj_pos[1] = NAN;
     check(cs_state_safe(shield, &route, 0, pos, vel, &objects) == 0, "state_safe: NaN object fails closed");
@@ -226,7 +228,7 @@ static void geometry_checks(const cs_shield *shield) {
           "recovery: corridor out of range refused, accel untouched");
     check(cs_recovery(shield, &route, 0, nan_point, vel, accel) == CS_ERR_ARGUMENT && accel[0] == 7.0,
           "recovery: NaN position refused, accel untouched");
-    check(cs_recovery(shield, &route, 0, centre, vel, NULL) == CS_ERR_ARGUMENT, "recovery: NULL accel refused");
+    check(cs_recovery(shield, &route, 0, centre, vel, NULL) == CS_ERR_ARGUMENT, "recovery: NULL accel");
     check(cs_recovery(shield, &route, 0, centre, vel, accel) == CS_OK && accel[0] == 0.0,
           "recovery: valid call at rest on the centre line gives 0");
 }
