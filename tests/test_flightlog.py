@@ -102,6 +102,51 @@ def test_faulty_inputs_are_logged_as_given_and_replay_to_the_same_fault(tmp_path
     assert replay(log).differences == []
 
 
+SCALAR_TYPES = {"number": (int, float, str), "integer": int, "string": str, "boolean": bool}
+
+
+def check_declared(schema: dict, value, where: str) -> None:
+    """Fail unless ``schema`` keeps to what Foxglove's JSON-schema reader turns into datatypes (one type
+    per field: objects with properties, arrays of scalars or objects, scalars) and ``value`` (a message,
+    None where a field is null) has the declared type in every declared field ("number" may be a
+    non-finite value's string)."""
+    kind = schema["type"]
+    assert isinstance(kind, str), f"{where}: one type per field, got {kind!r}"
+    if value is None:
+        return
+    if kind == "object":
+        assert isinstance(schema["properties"], dict) and isinstance(value, dict), where
+        for name, field in schema["properties"].items():
+            check_declared(field, value.get(name), f"{where}.{name}")
+    elif kind == "array":
+        assert schema["items"]["type"] in (*SCALAR_TYPES, "object"), f"{where}: array of arrays"
+        for i, item in enumerate(value):
+            check_declared(schema["items"], item, f"{where}[{i}]")
+    else:
+        assert isinstance(value, SCALAR_TYPES[kind]) and (kind == "boolean" or not isinstance(value, bool)), (
+            f"{where}: {value!r} is not {kind}"
+        )
+
+
+def test_every_channel_has_a_schema_foxglove_reads_and_the_messages_match_it(tmp_path):
+    policy = SafePolicy.default(mode="fail_safe")
+    faulty = views(1)[0]
+    faulty.velocity = np.array([np.inf, 0.0, 0.0])
+    record(tmp_path / "f.mcap", policy, views(5) + [faulty])
+    with open(tmp_path / "f.mcap", "rb") as f:
+        reader = make_reader(f)
+        channels = reader.get_summary().channels.values()
+        assert {(c.topic, c.message_encoding) for c in channels} == {
+            (topic, "json") for topic in ("/corridor_safe/policy", "/corridor_safe/route", TOPIC_ACT)
+        }
+        checked = 0
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "jsonschema"
+            check_declared(json.loads(schema.data), json.loads(message.data), channel.topic)
+            checked += 1
+    assert checked == 1 + 1 + 6  # the policy, one route, six calls
+
+
 def rewrite(source, target, change) -> None:
     """Copy an MCAP file, passing each act message (a dict) through ``change(message)`` first."""
     with open(source, "rb") as f, open(target, "wb") as out:

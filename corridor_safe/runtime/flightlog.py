@@ -16,7 +16,8 @@ Recording costs the time of one validation and encoding more per call (repeated 
 and the JSON encoding of the message; it is not meant for the tightest loops.
 
 File layout (MCAP, zstd-compressed chunks; one channel per message kind, message encoding ``json`` with
-schema encoding ``jsonschema``, the MCAP well-known encodings Foxglove and the ``mcap`` CLI decode)
+schema encoding ``jsonschema``, MCAP well-known encodings that Foxglove decodes; the schemas keep to the
+part of JSON Schema Foxglove's reader takes, see ``_SCHEMAS``)
 ---------------------------------------------------------------------------------------------------------
 * ``/corridor_safe/policy`` (one message, first): the actor (``{"kind": "onnx", "path", "sha256",
   "metadata"}``, ``{"kind": "scripted", "controller": {...}}`` or ``{"kind": "other", "type"}``), the
@@ -119,74 +120,88 @@ TOPIC_ACT = "/corridor_safe/act"
 PARTIAL_SUFFIX = ".partial"
 _EXTRA_HINT = "flight logs need the log extra: pip install 'corridor-safe[log]'"
 
-_NUMBER = {
-    "type": ["number", "string"],
-    "description": "a float; non-finite as 'NaN', 'Infinity', '-Infinity'",
-}
+# Message schemas, in the subset of JSON Schema that Foxglove's reader turns into datatypes: one type per
+# field ("object" with its "properties", "array" of scalars or objects, "number", "integer", "string",
+# "boolean"), so a field that may be null (an invalid observation, a call that raised) is declared by its
+# non-null type, and nested arrays ((K, 3) objects, (3, 3) rotations, the (4, 15) corridor tokens) are left
+# undeclared: they are in every message, outside the datatypes.  A "number" may hold a non-finite value's
+# string ("NaN", "Infinity", "-Infinity").
+_NUMBER = {"type": "number"}
+_INTEGER = {"type": "integer"}
+_STRING = {"type": "string"}
+_BOOLEAN = {"type": "boolean"}
 _VECTOR = {"type": "array", "items": _NUMBER}
-_ROWS = {"type": "array", "items": _VECTOR}
-_OBJECT = {"type": "object"}
+_FLAGS = {"type": "array", "items": _BOOLEAN}
+
+
+def _object(**properties) -> dict:
+    return {"type": "object", "properties": properties}
+
+
 _SCHEMAS = {
-    TOPIC_POLICY: {
-        "title": "corridor_safe.flightlog.Policy",
-        "type": "object",
-        "properties": {
-            "format": {"type": "string"},
-            "version": {"type": "integer"},
-            "corridor_safe_version": {"type": "string"},
-            "actor": _OBJECT,
-            "shield": {"type": ["object", "null"]},
-            "scenario": _OBJECT,
-            "mode": {"type": "string"},
-            "object_capacity": {"type": ["integer", "null"]},
-        },
-    },
-    TOPIC_ROUTE: {
-        "title": "corridor_safe.flightlog.Route",
-        "type": "object",
-        "properties": {
-            "route_id": {"type": "integer"},
-            "given_as_route": {"type": "boolean"},
-            "corridors": {"type": "array", "items": _OBJECT},
-        },
-    },
-    TOPIC_ACT: {
-        "title": "corridor_safe.flightlog.Act",
-        "type": "object",
-        "properties": {
-            "call": {"type": "integer"},
-            "tags": _OBJECT,
-            "observation": {
-                "type": ["object", "null"],
-                "properties": {
-                    "position": _VECTOR,
-                    "velocity": _VECTOR,
-                    "route_id": {"type": "integer"},
-                    "corridor_index": {"type": "integer"},
-                    "objects_position": _ROWS,
-                    "objects_velocity": _ROWS,
-                    "objects_cooperative": {"type": "array", "items": {"type": "boolean"}},
-                },
+    TOPIC_POLICY: dict(
+        title="corridor_safe.flightlog.Policy",
+        **_object(
+            format=_STRING,
+            version=_INTEGER,
+            corridor_safe_version=_STRING,
+            actor=_object(kind=_STRING, path=_STRING, sha256=_STRING, type=_STRING, metadata=_object()),
+            shield=_object(backend=_STRING, closed_form=_BOOLEAN, config=_object()),
+            scenario=_object(),
+            mode=_STRING,
+            object_capacity=_INTEGER,
+        ),
+    ),
+    TOPIC_ROUTE: dict(
+        title="corridor_safe.flightlog.Route",
+        **_object(
+            route_id=_INTEGER,
+            given_as_route=_BOOLEAN,
+            corridors={
+                "type": "array",
+                "items": _object(
+                    kind=_STRING,
+                    anchor=_VECTOR,
+                    orientation=_VECTOR,
+                    length=_NUMBER,
+                    radius=_NUMBER,
+                    tube_radius=_NUMBER,
+                    end_center=_VECTOR,
+                    angle=_NUMBER,
+                    major_radius=_NUMBER,
+                    frame_origin=_VECTOR,
+                ),
             },
-            "observation_raw": {"type": ["object", "null"]},
-            "encoded": {"type": ["object", "null"]},
-            "action": {
-                "type": ["object", "null"],
-                "properties": {
-                    "accel": _VECTOR,
-                    "nominal": _VECTOR,
-                    "status": {"type": "string"},
-                    "intervened": {"type": "boolean"},
-                    "slack": _NUMBER,
-                    "state_safe": {"type": ["boolean", "null"]},
-                    "objects_sensed": {"type": "integer"},
-                    "objects_to_model": {"type": "integer"},
-                },
-            },
-            "error": {"type": ["object", "null"]},
-            "timing_us": {"type": ["object", "null"]},
-        },
-    },
+        ),
+    ),
+    TOPIC_ACT: dict(
+        title="corridor_safe.flightlog.Act",
+        **_object(
+            call=_INTEGER,
+            tags=_object(),
+            observation=_object(
+                position=_VECTOR,
+                velocity=_VECTOR,
+                route_id=_INTEGER,
+                corridor_index=_INTEGER,
+                objects_cooperative=_FLAGS,
+            ),
+            observation_raw=_object(),
+            encoded=_object(self_state=_VECTOR, corridor_valid=_FLAGS, object_valid=_FLAGS),
+            action=_object(
+                accel=_VECTOR,
+                nominal=_VECTOR,
+                status=_STRING,
+                intervened=_BOOLEAN,
+                slack=_NUMBER,
+                state_safe=_BOOLEAN,
+                objects_sensed=_INTEGER,
+                objects_to_model=_INTEGER,
+            ),
+            error=_object(type=_STRING, message=_STRING),
+            timing_us=_object(act=_NUMBER, encode=_NUMBER, inference=_NUMBER, shield=_NUMBER, solve=_NUMBER),
+        ),
+    ),
 }
 _OBSERVATION_FIELDS = tuple(f.name for f in dataclasses.fields(FlightObservation))
 
