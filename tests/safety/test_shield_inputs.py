@@ -140,6 +140,16 @@ def test_a_non_finite_state_raises_shield_input_error_naming_the_argument(argume
     )
 
 
+def test_build_problem_refuses_a_non_finite_nominal_naming_it():
+    """The rows would not depend on it, but a problem whose objective is NaN has no answer to give."""
+    shield = CBFShield()
+    state = safe_states(shield, 1, seed=8)[0]
+    with pytest.raises(ShieldInputError, match=r"^shield input accel_nominal: contains NaN or infinity$"):
+        shield.build_problem(
+            state["pos"], state["vel"], [0.0, np.inf, 0.0], state["route"], state["corridor"]
+        )
+
+
 def test_filter_batch_names_the_uav_or_the_sensed_body_with_a_nan():
     env = CorridorEnv(num_envs=2, num_uavs=6, patterns=("ctc",))
     env.reset(seed=5)
