@@ -707,13 +707,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; a user mistake is one line on stderr (``corridor-safe CMD: error: ...``) and exit
-    status 2, never a traceback.  Returns the exit status (0 after ``--help``)."""
+    status 2, never a traceback; Ctrl-C is one line and status 130.  Returns the exit status (0 after
+    ``--help``; a command may return its own)."""
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as stop:  # --help, --version, or a command line refused (already printed)
         return int(stop.code or 0)
     try:
-        args.func(args)
+        status = args.func(args)
+    except KeyboardInterrupt:
+        _Progress.close_all()
+        print(f"corridor-safe {args.command}: interrupted", file=sys.stderr)
+        return 130
     except (CliError, ValueError, PolicyUnavailableError, OSError) as exc:
         message = one_line(exc)
     except ModuleNotFoundError as exc:  # an optional extra imported deeper down than the command's check
@@ -722,7 +727,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         message = f"{exc.name} is not installed: pip install 'corridor-safe[{extra}]'"
     else:
-        return 0
+        return int(status or 0)
     _Progress.close_all()
     print(f"corridor-safe {args.command}: error: {message}", file=sys.stderr)
     return 2

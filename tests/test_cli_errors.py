@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+import corridor_safe.cli
 from corridor_safe.cli import build_parser, main
 from corridor_safe.runtime.shipped import shipped_models
 from corridor_safe.train.config import CONFIG_DIR
@@ -187,3 +188,12 @@ def test_errors_are_one_line_without_a_usage_block(capsys):
         "corridor-safe bench: error: argument target: invalid choice: 'everything' "
         "(choose from 'sim', 'shield', 'act')"
     ]
+
+
+def test_ctrl_c_is_one_line_and_status_130(monkeypatch, capsys):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(corridor_safe.cli, "evaluate_setting", interrupted)
+    assert main(["evaluate", "--uavs", "2", "--episodes", "1"]) == 130
+    assert capsys.readouterr().err.splitlines() == ["corridor-safe evaluate: interrupted"]
