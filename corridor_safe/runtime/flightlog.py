@@ -225,7 +225,10 @@ def _number(x: float) -> float | str:
 
 
 def _json_array(a) -> Any:
-    """A numpy array (or scalar) as nested lists of exact JSON numbers (non-finite ones as strings)."""
+    """A numpy array or a scalar (None stays None) as nested lists of exact JSON numbers (non-finite ones
+    as strings)."""
+    if a is None or isinstance(a, str):
+        return a
     a = np.asarray(a)
     if a.dtype.kind == "f" and not np.isfinite(a).all():
         return _map_floats(a.tolist())
@@ -382,16 +385,24 @@ def _encoded_record(encoded) -> dict:
 
 
 def _action_record(action) -> dict:
+    """Every field of a SafeAction but its timings (``*_us``, logged apart and not compared on replay)."""
     return {
-        "accel": _json_array(action.accel),
-        "nominal": _json_array(action.nominal),
-        "status": action.status,
-        "intervened": bool(action.intervened),
-        "slack": _number(float(action.slack)),
-        "state_safe": action.state_safe,
-        "objects_sensed": int(action.objects_sensed),
-        "objects_to_model": int(action.objects_to_model),
+        f.name: _json_array(getattr(action, f.name))
+        for f in dataclasses.fields(action)
+        if not f.name.endswith("_us")
     }
+
+
+def _timing_record(action, act_us: float) -> dict:
+    """The call's time and the action's timings (``inference_us`` -> ``inference``), microseconds."""
+    timings = {"act": act_us}
+    if action is not None:
+        timings.update(
+            (f.name[: -len("_us")], float(getattr(action, f.name)))
+            for f in dataclasses.fields(action)
+            if f.name.endswith("_us")
+        )
+    return timings
 
 
 def _error_record(exc: BaseException) -> dict:
@@ -500,14 +511,7 @@ class FlightRecorder:
             message["encoded"] = _encoded_record(encoding.encoded)
         message["action"] = None if action is None else _action_record(action)
         message["error"] = None if error is None else _error_record(error)
-        message["timing_us"] = {"act": act_us}
-        if action is not None:
-            message["timing_us"].update(
-                encode=action.encode_us,
-                inference=action.inference_us,
-                shield=action.shield_us,
-                solve=action.solve_us,
-            )
+        message["timing_us"] = _timing_record(action, act_us)
         self._write(TOPIC_ACT, message)
         self.calls += 1
 
