@@ -5,6 +5,7 @@ import copy
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,6 +197,7 @@ def test_a_tampered_log_replays_with_one_line_per_difference_and_a_non_zero_exit
     assert f"{len(report.differences)} differences in 2 calls" in lines[-1]
 
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
 KILLED_RECORDING = """
 import os, sys
 from corridor_safe.runtime.flightlog import FlightRecorder
@@ -211,7 +213,9 @@ os._exit(9)  # killed mid-flight: no close, no clean-up
 
 def test_a_killed_recording_leaves_nothing_at_the_target_path_and_its_written_chunks_readable(tmp_path):
     target = tmp_path / "flight.mcap"
-    done = subprocess.run([sys.executable, "-c", KILLED_RECORDING, str(target)], capture_output=True)
+    done = subprocess.run(
+        [sys.executable, "-c", KILLED_RECORDING, str(target)], capture_output=True, cwd=REPO_ROOT
+    )
     assert done.returncode == 9, done.stderr.decode()
     assert not target.exists()
     log = read_flight_log(tmp_path / "flight.mcap.partial")
