@@ -332,8 +332,8 @@ done:
 }
 
 static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
-    PyObject *g_o, *h_o, *soft_o, *anom_o;
-    if (!ready(self) || !PyArg_ParseTuple(args, "OOOO", &g_o, &h_o, &soft_o, &anom_o)) return NULL;
+    PyObject *g_o, *h_o, *soft_o, *anom_o, *object_o = Py_None;
+    if (!ready(self) || !PyArg_ParseTuple(args, "OOOO|O", &g_o, &h_o, &soft_o, &anom_o, &object_o)) return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
     cs_problem p;
@@ -347,6 +347,8 @@ static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
     p.n_rows = (int)b.views[b.held - 1].len;
     p.soft = (unsigned char *)soft;
     p.is_object = NULL;
+    if (object_o != Py_None && !(p.is_object = (unsigned char *)get(&b, object_o, "?", p.n_rows, "is_object", 0)))
+        goto done;
     if (!(p.g = get(&b, g_o, "d", 3 * (Py_ssize_t)p.n_rows, "g", 0)) ||
         !(p.h = get(&b, h_o, "d", p.n_rows, "h", 0)) || !(a_nom = get(&b, anom_o, "d", 3, "a_nominal", 0)))
         goto done;
@@ -587,7 +589,8 @@ static PyMethodDef shield_methods[] = {
      "build_problem(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile) -> "
      "(g, h, soft, is_object) as bytes: cs_build_problem."},
     {"closed_form", (PyCFunction)shield_closed_form, METH_VARARGS,
-     "closed_form(g, h, soft, a_nominal) -> (ax, ay, az, sigma) or None: cs_closed_form."},
+     "closed_form(g, h, soft, a_nominal, is_object=None) -> (ax, ay, az, sigma) or None: cs_closed_form "
+     "(is_object: the rows of sensed objects, for the working set of a problem with many)."},
     {"recheck", (PyCFunction)shield_recheck, METH_VARARGS,
      "recheck(route, corridor, pos, vel, accel, obj_pos, obj_vel, cooperative) -> bool: cs_recheck."},
     {"state_safe", (PyCFunction)shield_state_safe, METH_VARARGS,

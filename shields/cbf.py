@@ -220,6 +220,7 @@ class CBFShield:
             np.frombuffer(h),
             np.frombuffer(soft, bool),
             self.config.slack_weight,
+            np.frombuffer(is_object, bool),
         )
         self._solver_s = closed_form_us * 1e-6
         if outcome == _core.NEEDS_SOLVER:
@@ -235,9 +236,7 @@ class CBFShield:
             return ShieldResult(brake, a_nom, True, 0.0, "backup_braking", True, rows, self._solver_s * 1e6)
         # Already outside the safe set: the best escape that keeps the corridor rows, re-checked against
         # the route and the balls only (the predicted objects are what it escapes from).
-        relaxed = QPProblem(
-            qp.a_nominal, qp.g, qp.h, qp.soft | np.frombuffer(is_object, bool), qp.slack_weight
-        )
+        relaxed = QPProblem(qp.a_nominal, qp.g, qp.h, qp.soft | qp.is_object, qp.slack_weight, qp.is_object)
         sol, _ = self.solve_accepted(relaxed)
         no_objects = obj_pos[:0], obj_vel[:0], coop[:0]
         us = self._solver_s * 1e6
@@ -277,8 +276,9 @@ class CBFShield:
             np.frombuffer(h),
             np.frombuffer(soft, bool),
             self.config.slack_weight,
+            np.frombuffer(is_object, bool),
         )
-        return problem, np.frombuffer(is_object, bool)
+        return problem, problem.is_object
 
     def solve_closed_form(self, problem: QPProblem) -> QPSolution | None:
         """The C core's exact optimum when at most three rows bind at it (proved by the KKT conditions),
@@ -288,6 +288,7 @@ class CBFShield:
             np.ascontiguousarray(problem.h, dtype=float),
             np.ascontiguousarray(problem.soft, dtype=bool),
             np.ascontiguousarray(problem.a_nominal, dtype=float),
+            None if problem.is_object is None else np.ascontiguousarray(problem.is_object, dtype=bool),
         )
         if found is None:
             return None

@@ -42,6 +42,7 @@ class QPProblem:
     h: np.ndarray  # (n,)
     soft: np.ndarray  # (n,) bool
     slack_weight: float
+    is_object: np.ndarray | None = None  # (n,) bool: rows of sensed objects (a working set may hold a subset)
 
     def violation(self, a: np.ndarray, sigma: float = 0.0) -> float:
         """Largest row violation of (a, sigma) (<= 0 when every row holds)."""

@@ -325,9 +325,31 @@ static size_t raw_rows(const cs_shield *shield, const cs_route *route, int n_obj
     return add_sizes(rows, 2 * straight);
 }
 
+/* The closed form's working set (cs_closed_form): a problem of more than CF_ROUND_ROWS object rows is
+   solved on every other row plus at most CF_ROUNDS rounds of up to CF_ROUND_ROWS object rows added. */
+#define CF_ROUND_ROWS 48
+#define CF_ROUNDS 8
+#define CF_WHOLE_AFTER_DECLINE 512 /* rows up to which a decline on the working set tries every row */
+
+/* Workspace of the working-set closed form over n problem rows: membership flags, the selection heap, the
+   subproblem's rows and the closed form over them. */
+static size_t working_set_bytes(const cs_shield *shield, size_t n) {
+    size_t total = add_sizes(bytes_of(n), bytes_of(CF_ROUND_ROWS * sizeof(int)) + doubles(CF_ROUND_ROWS));
+    total = add_sizes(total, add_sizes(doubles(mul_sizes(4, n)), mul_sizes(2, bytes_of(n))));
+    return add_sizes(total, add_sizes(closed_form_bytes(shield, n + 1), 64));
+}
+
+/* Workspace of cs_closed_form over n problem rows (the sigma row added). */
+static size_t closed_form_call_bytes(const cs_shield *shield, size_t n) {
+    size_t whole = closed_form_bytes(shield, n + 1);
+    if (n <= CF_ROUND_ROWS) return whole;
+    size_t set = working_set_bytes(shield, n);
+    return set > whole ? set : whole;
+}
+
 size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows) {
     if (!shield || n_rows < 0) return 0;
-    return closed_form_bytes(shield, (size_t)n_rows + 1);
+    return closed_form_call_bytes(shield, (size_t)n_rows);
 }
 
 size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int max_objects) {
@@ -341,7 +363,7 @@ size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int ma
     shapes = add_sizes(shapes, doubles(2 * (size_t)shield->settings.tube_facets));
     size_t total = add_sizes(shapes, add_sizes(doubles(mul_sizes(4, raw)), mul_sizes(2, bytes_of(raw))));
     total = add_sizes(total, add_sizes(doubles(mul_sizes(4, rows)), mul_sizes(2, bytes_of(rows))));
-    total = add_sizes(total, add_sizes(closed_form_bytes(shield, rows + 1), 256));
+    total = add_sizes(total, add_sizes(closed_form_call_bytes(shield, rows), 256));
     return total == SIZE_MAX ? 0 : total;
 }
 
@@ -670,7 +692,17 @@ static int build_problem(const cs_shield *shield, const cs_route *route, int cor
         n++;
     }
     /* Unit rows: residuals and tolerances in m/s^2.  A row no |a| <= a_max can violate is dropped; a row
-       with a NaN (an overflow) is kept, so that cs_violation is NaN. */
+       with a NaN (an overflow) is kept, so that cs_violation is NaN.  The pruning is exact.  Every row is a
+       constraint on the one acceleration a held over the control period: its g and h already carry the
+       step (the next position p + v dt + a dt^2 / 2, the next stop point after it, the object's own motion
+       over dt and T_b), so "cannot bind within one step" is the row's own statement about a, for the real
+       dt.  The answers the rows serve all lie in the a_max ball: the closed form's and the solver's satisfy
+       the acceleration polytope's rows (to accept_tol, below their 2 accept_tol tightening), the polytope
+       is inscribed in the ball, and the re-check refuses |a| > a_max.  Over the ball max g . a = |g| a_max,
+       so a row with |g| a_max <= h (its untightened bound) holds at every answer: the feasible set, the
+       optimum, the closed form's KKT certificate (the row slack, its multiplier zero) and the acceptance
+       are those of the problem with the row.  (Its tightened copy h / |g| - 2 accept_tol could be missed
+       by at most 2 accept_tol, which is what the tightening absorbs.) */
     for (int i = 0; i < raw.n; i++) {
         const double *g = raw.g + 3 * i;
         double norm = sqrt(dot(g, g));
@@ -859,14 +891,9 @@ static void sort_desc(int *idx, int n, const double *key) {
     }
 }
 
-int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
-                   double *sigma) {
-    if (!shield || !problem || !ws || !accel || !sigma || problem->n_rows < 0) return CS_ERR_ARGUMENT;
-    size_t rows_in = (size_t)problem->n_rows;
-    if (rows_in > 0 && (!problem->g || !problem->h || !problem->soft)) return CS_ERR_ARGUMENT;
-    if (!all_finite(problem->a_nominal, 3) || !all_finite(problem->h, rows_in) ||
-        !all_finite(problem->g, 3 * rows_in) || !(problem->slack_weight > 0.0 && isfinite(problem->slack_weight)))
-        return CS_ERR_ARGUMENT;
+/* The closed form on every row of a checked problem (cs_closed_form). */
+static int closed_form_whole(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
+                             double *sigma) {
     const cs_settings *st = &shield->settings;
     int m = problem->n_rows, with_slack = 0;
     for (int i = 0; i < m; i++) with_slack |= problem->soft[i] != 0;
@@ -952,6 +979,114 @@ int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_worksp
     return 1;
 }
 
+/* Row i's violation at (a, sigma): g_i . a - soft_i sigma - h_i. */
+static double row_violation(const cs_problem *p, int i, const double *a, double sigma) {
+    return dot(p->g + 3 * (size_t)i, a) - (p->soft[i] ? sigma : 0.0) - p->h[i];
+}
+
+/* Add to the working set `in` the (at most CF_ROUND_ROWS) object rows outside it that (a, sigma) violates
+   most, by more than `tol`; returns how many were added.  One pass over the rows with a min-heap of the
+   largest violations seen so far (ties: the lower index kept). */
+static int add_most_violated(const cs_problem *p, unsigned char *in, const double *a, double sigma, double tol,
+                             int *heap, double *key) {
+    int size = 0;
+    for (int i = 0; i < p->n_rows; i++) {
+        if (in[i] || !p->is_object[i]) continue;
+        double v = row_violation(p, i, a, sigma);
+        if (!(v > tol)) continue;
+        if (size == CF_ROUND_ROWS && !(v > key[0])) continue;
+        int at;
+        if (size < CF_ROUND_ROWS) { /* sift up from the end */
+            at = size++;
+            while (at > 0 && key[(at - 1) / 2] > v) {
+                heap[at] = heap[(at - 1) / 2];
+                key[at] = key[(at - 1) / 2];
+                at = (at - 1) / 2;
+            }
+        } else { /* replace the smallest: sift down from the root */
+            at = 0;
+            for (;;) {
+                int c = 2 * at + 1;
+                if (c >= size) break;
+                if (c + 1 < size && key[c + 1] < key[c]) c++;
+                if (!(key[c] < v)) break;
+                heap[at] = heap[c];
+                key[at] = key[c];
+                at = c;
+            }
+        }
+        heap[at] = i;
+        key[at] = v;
+    }
+    for (int j = 0; j < size; j++) in[heap[j]] = 1;
+    return size;
+}
+
+/* Exactness of the working set.  The QP restricted to a subset W of the rows is a relaxation of the whole
+   QP (the same strictly convex objective, fewer constraints).  closed_form_whole accepts a point only at
+   a KKT point of W's problem (dual feasible multipliers, every row of W holding to closed_form_tol); when
+   every row outside W holds there too (to the same tolerance), the multipliers extended by zeros satisfy
+   the KKT conditions of the whole problem, whose optimum it therefore is: what closed_form_whole accepts
+   on all rows.  Otherwise the object rows it violates most join W and the closed form runs again.  W
+   always holds every row that is not an object row, and starts with the object rows the nominal violates
+   most.  A decline on W (more than three rows bind, or the search fails) tries the closed form on every
+   row when there are at most CF_WHOLE_AFTER_DECLINE, else declines the whole problem: the caller's solver
+   takes it, as it takes any declined problem.  Cost per round: the closed form over W (the other rows
+   and at most CF_ROUNDS * CF_ROUND_ROWS object rows) and one pass over every row. */
+static int closed_form_working_set(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws,
+                                   double accel[3], double *sigma) {
+    int n = problem->n_rows;
+    double tol = shield->settings.closed_form_tol;
+    arena a = arena_of(ws);
+    unsigned char *in = take(&a, (size_t)n);
+    int *heap = take(&a, CF_ROUND_ROWS * sizeof(int));
+    double *key = take(&a, sizeof(double) * CF_ROUND_ROWS);
+    cs_problem sub = {0,           take(&a, sizeof(double) * 3 * (size_t)n), take(&a, sizeof(double) * (size_t)n),
+                      take(&a, (size_t)n), take(&a, (size_t)n), {0.0, 0.0, 0.0}, problem->slack_weight};
+    if (!in || !heap || !key || !sub.g || !sub.h || !sub.soft || !sub.is_object) return CS_ERR_WORKSPACE;
+    memcpy(sub.a_nominal, problem->a_nominal, sizeof(sub.a_nominal));
+    cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL};
+    for (int i = 0; i < n; i++) in[i] = !problem->is_object[i];
+    add_most_violated(problem, in, problem->a_nominal, 0.0, 0.0, heap, key);
+    for (int round = 0; round < CF_ROUNDS; round++) {
+        sub.n_rows = 0;
+        for (int i = 0; i < n; i++) { /* W's rows in the problem's order */
+            if (!in[i]) continue;
+            int k = sub.n_rows++;
+            memcpy(sub.g + 3 * k, problem->g + 3 * (size_t)i, 3 * sizeof(double));
+            sub.h[k] = problem->h[i];
+            sub.soft[k] = problem->soft[i];
+            sub.is_object[k] = problem->is_object[i];
+        }
+        double x[3], s = 0.0;
+        int found = closed_form_whole(shield, &sub, &rest, x, &s);
+        if (found == 0 && n <= CF_WHOLE_AFTER_DECLINE) return closed_form_whole(shield, problem, ws, accel, sigma);
+        if (found != 1) return found;
+        if (round == CF_ROUNDS - 1 || add_most_violated(problem, in, x, s, tol, heap, key) == 0) {
+            for (int i = 0; i < n; i++) /* (the last round's answer must hold every row as well) */
+                if (!in[i] && row_violation(problem, i, x, s) > tol) return 0;
+            memcpy(accel, x, 3 * sizeof(double));
+            *sigma = s;
+            return 1;
+        }
+    }
+    return 0;
+}
+
+int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
+                   double *sigma) {
+    if (!shield || !problem || !ws || !accel || !sigma || problem->n_rows < 0) return CS_ERR_ARGUMENT;
+    size_t rows_in = (size_t)problem->n_rows;
+    if (rows_in > 0 && (!problem->g || !problem->h || !problem->soft)) return CS_ERR_ARGUMENT;
+    if (!all_finite(problem->a_nominal, 3) || !all_finite(problem->h, rows_in) ||
+        !all_finite(problem->g, 3 * rows_in) || !(problem->slack_weight > 0.0 && isfinite(problem->slack_weight)))
+        return CS_ERR_ARGUMENT;
+    int object_rows = 0;
+    for (int i = 0; problem->is_object && i < problem->n_rows; i++) object_rows += problem->is_object[i] != 0;
+    if (object_rows <= CF_ROUND_ROWS) return closed_form_whole(shield, problem, ws, accel, sigma);
+    return closed_form_working_set(shield, problem, ws, accel, sigma);
+}
+
 /* ------------------------------------------------------------------ checks */
 
 /* [1, t, t^2 / 2] at sample i of n over one step (numpy.linspace(0, 1, n) * dt). */
@@ -987,6 +1122,13 @@ int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, con
             rv[j] = vel[j] - ov[j];
             ra[j] = a[j] + (objects->cooperative[o] ? shield->kappa * ov[j] : 0.0);
         }
+        /* Every point the test below looks at (the samples q(t) = rp + rv t + ra t^2 / 2, t in [0, dt], and
+           the chords between them) is rp + rv s + ra u with s in [0, dt] and u in [0, dt^2 / 2] (a convex
+           combination of two samples), so its distance is at least |rp| - |rv| dt - |ra| dt^2 / 2.  An
+           object farther than that reach plus d (with a relative margin far above the rounding of these
+           sums) cannot fail the test: skipped, the result unchanged. */
+        double reach = d + sqrt(dot(rv, rv)) * dt + 0.5 * sqrt(dot(ra, ra)) * dt * dt;
+        if (dot(rp, rp) > reach * reach * (1.0 + 1e-9)) continue;
         for (int i = 0; i < ns; i++) {
             double w[3], q[3];
             step_powers(st, i, spacing, w);

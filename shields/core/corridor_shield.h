@@ -199,7 +199,13 @@ double cs_violation(const cs_problem *problem, const double a[3], double sigma);
    Returns 1 with accel (m/s^2) and *sigma set, 0 when declined, or an error code (< 0: CS_ERR_ARGUMENT for
    NULL pointers, a negative n_rows, NULL g, h or soft with n_rows > 0, a NaN or infinity in g, h or
    a_nominal, or a slack_weight not finite and > 0; CS_ERR_WORKSPACE).  Its workspace
-   needs cs_closed_form_bytes(shield, problem->n_rows) bytes (cs_filter passes it what remains of its own). */
+   needs cs_closed_form_bytes(shield, problem->n_rows) bytes (cs_filter passes it what remains of its own).
+   A problem with more than 48 object rows (is_object set) is taken on a working set: every other row and
+   the object rows the nominal violates most, then in at most 8 rounds the object rows (up to 48 a round)
+   each answer violates; an answer on the working set that holds every row (to closed_form_tol) is the
+   whole problem's optimum, since the working set's problem is a relaxation of it.  A decline on the
+   working set tries every row of a problem of at most 512 rows and declines a larger one (bounded cost:
+   at most 384 object rows in the closed form, and one pass over every row a round). */
 size_t cs_closed_form_bytes(const cs_shield *shield, int n_rows);
 
 int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],

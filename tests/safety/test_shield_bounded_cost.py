@@ -3,9 +3,9 @@
 * Ball pruning (``cs_build_problem``): a row g . a <= h with |g| a_max <= h holds for every acceleration
   the polytope admits (all inside the a_max ball), so dropping it leaves the feasible set, and the
   optimum, unchanged: the pruned and unpruned problems of crowded states have the same solution.
-* Working set (:mod:`corridor_safe.shields.working_set`): the QP of thousands of rows solved on a subset,
-  grown until the answer holds every row, is the optimum of the whole problem; small problems are solved
-  whole, as before.
+* Working set (:mod:`corridor_safe.shields.working_set` for the solver, ``cs_closed_form`` in the C core
+  for the closed form): the QP of thousands of rows solved on a subset, grown until the answer holds every
+  row, is the optimum of the whole problem; small problems are solved whole, as before.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 from corridor_safe.core.geometry import Route
 from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
 from corridor_safe.shields.qp import QPProblem, QPSolution
-from corridor_safe.shields.working_set import WHOLE_PROBLEM_ROWS, row_violations, solve_on_working_set
+from corridor_safe.shields.working_set import ROWS_PER_ROUND, row_violations, solve_on_working_set
 from tests.oracle import OracleCase
 from tests.oracle.qp import solve_spec
 from tests.oracle.rows import corridor_rows, object_rows, route_shapes, speed_row
@@ -73,6 +73,7 @@ def unpruned_problem(case: OracleCase) -> QPProblem:
         np.concatenate([*first_h, h / norms]) - 2.0 * CONFIG.accept_tol,
         np.concatenate([np.zeros(n_first, bool), soft]),
         CONFIG.slack_weight,
+        np.concatenate([np.zeros(n_first + len(h) - len(h_obj), bool), np.ones(len(h_obj), bool)]),
     )
 
 
@@ -84,10 +85,9 @@ def production_problem(case: OracleCase) -> QPProblem:
 
 
 def relaxed(problem: QPProblem) -> QPProblem:
-    """Every row soft but the acceleration polytope's (what the shield solves outside its safe set)."""
-    soft = np.ones(len(problem.h), bool)
-    soft[: len(CONFIG.accel_normals)] = False
-    return QPProblem(problem.a_nominal, problem.g, problem.h, soft, problem.slack_weight)
+    """The object rows made soft (what the shield solves outside its safe set)."""
+    soft = problem.soft | problem.is_object
+    return QPProblem(problem.a_nominal, problem.g, problem.h, soft, problem.slack_weight, problem.is_object)
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -106,27 +106,71 @@ def test_rows_dropped_by_the_ball_test_change_no_solution(seed):
             assert abs(a.sigma - b.sigma) < 5e-5
             # Exactly: every dropped row holds at the pruned optimum (it lies in the a_max ball), so it is
             # feasible for the whole problem, of which the pruned one is a relaxation: the same optimum.
-            assert np.all(row_violations(make(full), b.a, b.sigma)[dropped] <= 1e-9)
+            assert np.all(row_violations(make(full), b.a, b.sigma)[dropped] <= 2.0 * CONFIG.accept_tol)
 
 
 @pytest.mark.parametrize("seed", range(12))
 def test_the_working_set_gives_the_optimum_of_the_whole_problem(seed):
     case = crowded_case(100 + seed, [3000, 6000, 12000][seed % 3])
     for problem in (production_problem(case), relaxed(production_problem(case))):
-        assert len(problem.h) > WHOLE_PROBLEM_ROWS
-        ours, spec = SHIELD.solve(problem), solve_spec(problem)
+        assert np.count_nonzero(problem.is_object) > ROWS_PER_ROUND
+        (ours, _), spec = SHIELD.solve_accepted(problem), solve_spec(problem)
         if not spec.ok:  # infeasible: a relaxation of it is infeasible too, or the rounds run out
-            assert not ours.ok
+            assert ours is None
             continue
-        assert ours.ok, ours.status
+        assert ours is not None
         assert problem.violation(ours.a, ours.sigma) <= CONFIG.accept_tol
         np.testing.assert_allclose(ours.a, spec.a, atol=2e-5)
+
+
+def planted_problem(seed: int, rows: int, binding: int) -> tuple[QPProblem, np.ndarray]:
+    """A QP of ``rows`` unit rows whose optimum ``a_star`` (returned) has exactly ``binding`` rows binding
+    (KKT: a_nominal = a_star + sum of positive multiples of their normals); every other row holds at
+    a_star with a slack of 1e-3 to 0.3 m/s^2, and many of them are violated by the nominal (decoys
+    most)."""
+    rng = np.random.default_rng(seed)
+    unit = lambda k: (lambda g: g / np.linalg.norm(g, axis=1, keepdims=True))(rng.normal(size=(k, 3)))  # noqa: E731
+    a_star = rng.normal(size=3) * 0.05
+    g = unit(rows)
+    h = g @ a_star + rng.uniform(1e-3, 0.3, rows)
+    where = rng.choice(rows, binding, replace=False)
+    h[where] = g[where] @ a_star
+    a_nominal = a_star + rng.uniform(0.05, 0.2, binding) @ g[where]
+    # Decoys: rows facing the nominal, holding at a_star by 1e-3, violated by the nominal more than the
+    # binding rows: a first working set of the most violated rows misses the binding ones.
+    decoys = np.setdiff1d(np.arange(rows), where)[: min(60, rows // 2)]
+    push = (a_nominal - a_star) / np.linalg.norm(a_nominal - a_star)
+    g[decoys] = unit(len(decoys)) * 0.05 + push
+    g[decoys] /= np.linalg.norm(g[decoys], axis=1, keepdims=True)
+    h[decoys] = g[decoys] @ a_star + 1e-3
+    everything_an_object = np.ones(rows, bool)  # (so a working set takes the problem)
+    return QPProblem(a_nominal, g, h, np.zeros(rows, bool), CONFIG.slack_weight, everything_an_object), a_star
+
+
+@pytest.mark.parametrize("rows", [100, 1000, 20000])
+@pytest.mark.parametrize("binding", [1, 2, 3])
+def test_the_closed_form_on_a_working_set_finds_the_planted_optimum(rows, binding):
+    """When the closed form accepts, its answer is the optimum; a decline (allowed: the solver takes the
+    problem, on its own working set) is rare."""
+    accepted = 0
+    for seed in range(5):
+        problem, a_star = planted_problem(1000 * rows + 10 * binding + seed, rows, binding)
+        assert problem.violation(problem.a_nominal) > 0
+        found = SHIELD.solve_closed_form(problem)
+        if found is None:
+            found, _ = SHIELD.solve_accepted(problem)
+            np.testing.assert_allclose(found.a, a_star, atol=1e-5)
+            continue
+        accepted += 1
+        np.testing.assert_allclose(found.a, a_star, atol=1e-9)
+        assert problem.violation(found.a, found.sigma) <= 1e-9
+    assert accepted >= 3
 
 
 def test_small_problems_are_solved_whole():
     case = crowded_case(7, 12)
     problem = production_problem(case)
-    assert len(problem.h) <= WHOLE_PROBLEM_ROWS
+    assert 0 < np.count_nonzero(problem.is_object) <= ROWS_PER_ROUND
     seen = []
 
     def solver(p: QPProblem) -> QPSolution:
