@@ -128,3 +128,11 @@ def test_every_stored_runs_config_still_loads():
     assert stored
     for path in stored:
         TrainConfig.from_dict(json.loads(path.read_text())["config"])
+
+
+def test_a_base_that_is_not_a_file_name_is_named(tmp_path):
+    path = tmp_path / "base.toml"
+    path.write_text("base = 3\n")
+    with pytest.raises(ValueError) as err:
+        load_config(path)
+    assert str(err.value) == f"training config {path}: base must be a file name (a string), got 3"

@@ -1,4 +1,5 @@
-"""Every training hyperparameter in one flat dataclass, filled from a TOML file (``configs/*.toml``).
+"""Every training hyperparameter in one flat dataclass, filled from a TOML file (``configs/*.toml``, also
+loadable by name: ``load_config("default")``), each field checked for type and range.
 
 Units: metres, seconds; rewards in the paper's units before ``reward_scale``.  TOML has no null, so
 ``object_capacity = 0`` means "every sensed object".
@@ -308,4 +309,6 @@ def _read_toml(path: Path, chain: tuple[Path, ...]) -> dict:
     base = data.pop("base", None)
     if base is None:
         return data
+    if not isinstance(base, str):
+        raise ValueError(f"training config {path}: base must be a file name (a string), got {base!r}")
     return {**_read_toml(path.parent / base, chain + (path,)), **data}
