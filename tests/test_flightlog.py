@@ -188,9 +188,7 @@ def test_a_tampered_log_replays_with_one_line_per_difference_and_a_non_zero_exit
     assert {d.field for d in report.differences if d.call == 9} >= {"encoded", "action"}
     assert {d.call for d in report.differences} == {4, 9}
 
-    with pytest.raises(SystemExit) as exit_status:  # (the console script exits with it)
-        main(["replay", str(tmp_path / "tampered.mcap")])
-    assert exit_status.value.code == 1
+    assert main(["replay", str(tmp_path / "tampered.mcap")]) == 1
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("call 4: action.accel[1]: recorded ")
     assert len(lines) == len(report.differences) + 1

@@ -61,7 +61,6 @@ import json
 import logging
 import math
 import os
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -945,8 +944,8 @@ def add_replay_parser(sub) -> None:
     p.set_defaults(func=cmd_replay)
 
 
-def cmd_replay(args) -> None:
-    """Print one line per difference and a summary; exit status 1 when anything differs."""
+def cmd_replay(args) -> int:
+    """Print one line per difference and a summary; returns the exit status, 1 when anything differs."""
     log = read_flight_log(args.log)
     actor = log.policy["actor"]
     if args.model is not None and actor.get("sha256") not in (None, file_sha256(args.model)):
@@ -957,6 +956,4 @@ def cmd_replay(args) -> None:
     if len(report.differences) > args.max_lines:
         print(f"... {len(report.differences) - args.max_lines} more differences")
     print(f"{args.log}: {report.summary()}")
-    if report.differences:
-        sys.stdout.flush()
-        raise SystemExit(1)
+    return 1 if report.differences else 0
