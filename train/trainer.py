@@ -330,8 +330,9 @@ def run_training(
                     _write_snapshot(out, snapshot, config)
     except TrainingInterrupted as exc:
         stopped_by = "interrupted"
+        bar.close()  # erase the progress line first
         print(
-            f"\n{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
+            f"{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
             file=sys.stderr,
         )
     finally:
