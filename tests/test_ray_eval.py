@@ -60,9 +60,9 @@ def test_distributed_record_equals_serial_at_another_batch_size(pool):
     assert results(distributed) == results(serial)
 
 
-def test_distributed_shielded_record_equals_serial(pool, serial_shielded):
+def test_distributed_shielded_record_equals_serial_at_another_batch_size(pool, serial_shielded):
     distributed = pool.evaluate_setting(
-        scripted_controllers, "cttcttc", 6, 6, 0, batch=2, make_shield=CBFShield, **SCENARIO
+        scripted_controllers, "cttcttc", 6, 6, 0, batch=3, make_shield=CBFShield, **SCENARIO
     )
     assert distributed["shield"] and distributed["shield_intervention_rate"] > 0
     assert results(distributed) == results(serial_shielded)
@@ -71,7 +71,7 @@ def test_distributed_shielded_record_equals_serial(pool, serial_shielded):
 def test_killed_workers_batch_is_retried_and_the_record_is_unchanged(pool, serial_shielded, tmp_path):
     marker = tmp_path / "worker-killed"
     build = functools.partial(scripted_controllers_killing_first_worker, str(marker))
-    distributed = pool.evaluate_setting(build, "cttcttc", 6, 6, 0, batch=2, make_shield=CBFShield, **SCENARIO)
+    distributed = pool.evaluate_setting(build, "cttcttc", 6, 6, 0, batch=3, make_shield=CBFShield, **SCENARIO)
     assert marker.exists()  # a worker did die inside a task
     assert results(distributed) == results(serial_shielded)
 
