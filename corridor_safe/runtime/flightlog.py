@@ -940,7 +940,12 @@ def add_replay_parser(sub) -> None:
     p.add_argument(
         "--model", metavar="FILE.onnx", help="the actor to replay with (default: the recorded file)"
     )
-    p.add_argument("--max-lines", type=int, default=50, help="differences printed at most (all are counted)")
+    p.add_argument(
+        "--max-lines",
+        type=int,
+        default=None,
+        help="print at most this many differences (all are counted; default: every one)",
+    )
     p.set_defaults(func=cmd_replay)
 
 
@@ -951,9 +956,10 @@ def cmd_replay(args) -> int:
     if args.model is not None and actor.get("sha256") not in (None, file_sha256(args.model)):
         print(f"note: {args.model} is not the recorded model file (SHA-256 {actor['sha256'][:16]}...)")
     report = replay(log, policy_from_log(log, args.model))
-    for d in report.differences[: args.max_lines]:
+    shown = report.differences if args.max_lines is None else report.differences[: max(args.max_lines, 0)]
+    for d in shown:
         print(d.line())
-    if len(report.differences) > args.max_lines:
-        print(f"... {len(report.differences) - args.max_lines} more differences")
+    if len(shown) < len(report.differences):
+        print(f"... {len(report.differences) - len(shown)} more differences")
     print(f"{args.log}: {report.summary()}")
     return 1 if report.differences else 0
