@@ -2,7 +2,16 @@
 the C core's (shields/core/corridor_shield.h, shipped in this package for flight software); OSQP or a
 qpsolvers backend solves what the closed form declines."""
 
-from .cbf import BACKUP_STATUSES, STATUSES, BatchShieldResult, CBFShield, ShieldResult
+from .cbf import (
+    BACKUP_STATUSES,
+    INTERVENTION_THRESHOLD,
+    STATUSES,
+    BatchShieldResult,
+    CBFShield,
+    ShieldResult,
+    correction,
+    intervened,
+)
 from .constraints import ShieldConfig, mobile_flags
 
 __all__ = [
@@ -12,5 +21,8 @@ __all__ = [
     "BatchShieldResult",
     "STATUSES",
     "BACKUP_STATUSES",
+    "INTERVENTION_THRESHOLD",
+    "correction",
+    "intervened",
     "mobile_flags",
 ]

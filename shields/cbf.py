@@ -18,6 +18,11 @@ Order of decisions for one UAV (every result carries its ``status``):
    never leaves the corridor.  ``backup_emergency``: even that fails - the strongest braking along -v.
    Never the unfiltered command.
 
+``intervened`` (:class:`ShieldResult`, :class:`BatchShieldResult`) has one definition for every status:
+the command flown differs from the nominal by more than INTERVENTION_THRESHOLD, |a_flown - a_nominal| >
+0.01 m/s^2 (:func:`intervened`).  An answer that moves the command by less (a row that barely binds) is
+not an intervention, whatever its status.
+
 Steps 1-3 (the closed form and its re-check included) are one call into the C core
 (shields/core/corridor_shield.h, through the binding ``_core``); the rows it hands back when the closed
 form declines go to OSQP (or a qpsolvers backend) here, and the core re-checks the answer.  The two brakes
@@ -41,7 +46,17 @@ from .constraints import ShieldConfig, mobile_flags
 from .qp import OsqpQP, QPProblem, QPSolution, solve_qpsolvers
 from .working_set import solve_on_working_set
 
-__all__ = ["CBFShield", "ShieldResult", "BatchShieldResult", "STATUSES", "BACKUP_STATUSES", "pack_routes"]
+__all__ = [
+    "CBFShield",
+    "ShieldResult",
+    "BatchShieldResult",
+    "STATUSES",
+    "BACKUP_STATUSES",
+    "INTERVENTION_THRESHOLD",
+    "correction",
+    "intervened",
+    "pack_routes",
+]
 
 
 OSQP_ROWS_AT_CONSTRUCTION = (32, 64, 128)  # 20 sensed objects make ~48 rows; 128 covers ~60 objects
@@ -57,6 +72,26 @@ STATUSES = (
     "recovery",
 )
 BACKUP_STATUSES = ("backup_braking", "backup_emergency")
+INTERVENTION_THRESHOLD = 0.01  # m/s^2 (3 % of a_max): a command changed by more is an intervention
+
+
+def correction(accel, nominal) -> np.ndarray:
+    """|a_flown - a_nominal| in m/s^2: the Euclidean norm, over the last axis, of the difference of two
+    global-frame accelerations (any leading shape; NaN where the nominal is not finite)."""
+    return np.linalg.norm(np.asarray(accel, dtype=float) - np.asarray(nominal, dtype=float), axis=-1)
+
+
+def intervened(accel, nominal) -> np.ndarray:
+    """Whether the command flown, ``accel``, differs from ``nominal`` by more than INTERVENTION_THRESHOLD
+    (:func:`correction`; a non-finite nominal, replaced by braking, counts).  Bool, the leading shape."""
+    return _beyond_threshold(correction(accel, nominal))
+
+
+def _beyond_threshold(change: np.ndarray) -> np.ndarray:
+    """change (m/s^2) > INTERVENTION_THRESHOLD, NaN included."""
+    return ~(change <= INTERVENTION_THRESHOLD)
+
+
 _STATUS_OF_OUTCOME = {
     _core.NOMINAL: STATUSES.index("nominal"),
     _core.CLOSED_FORM: STATUSES.index("solved_closed_form"),
@@ -72,12 +107,21 @@ class ShieldResult:
 
     accel: np.ndarray
     nominal: np.ndarray
-    intervened: bool
     slack: float
     status: str
     state_safe: bool  # the current state was in the shield's safe set
     rows: int  # constraint rows after pruning
     solve_us: float  # time inside the QP solver(s) (closed form included) for this call, microseconds
+
+    @property
+    def correction(self) -> float:
+        """|accel - nominal|, m/s^2 (:func:`correction`)."""
+        return float(correction(self.accel, self.nominal))
+
+    @property
+    def intervened(self) -> bool:
+        """|accel - nominal| > INTERVENTION_THRESHOLD (:func:`intervened`)."""
+        return bool(intervened(self.accel, self.nominal))
 
     @property
     def backup(self) -> bool:
@@ -86,13 +130,21 @@ class ShieldResult:
 
 @dataclass
 class BatchShieldResult:
+    """Outcome for every UAV of a batch; accelerations in the global frame, m/s^2.  UAVs not flying have
+    status -1 and correction 0."""
+
     accel: np.ndarray  # (E, M, 3)
-    intervened: np.ndarray  # (E, M) bool
+    correction: np.ndarray  # (E, M) |accel - nominal| (:func:`correction`), m/s^2
     backup: np.ndarray  # (E, M) bool
     slack: np.ndarray  # (E, M)
     status: np.ndarray  # (E, M) index into STATUSES (-1 for UAVs not flying)
     solve_us: float = 0.0
     counts: dict = field(default_factory=dict)
+
+    @property
+    def intervened(self) -> np.ndarray:
+        """(E, M) bool: correction > INTERVENTION_THRESHOLD (:func:`intervened`)."""
+        return _beyond_threshold(self.correction)
 
 
 def pack_routes(ra: RouteArrays) -> np.ndarray:
@@ -201,18 +253,18 @@ class CBFShield:
             route, corridor, pos, vel, a_nom, obj_pos, obj_vel, coop, mobile, self.closed_form
         )
         if outcome == _core.NOMINAL:
-            return ShieldResult(a_nom.copy(), a_nom, False, 0.0, "nominal", True, rows, 0.0)
+            return ShieldResult(a_nom.copy(), a_nom, 0.0, "nominal", True, rows, 0.0)
         if outcome == _core.CLOSED_FORM:
             accel = np.array((ax, ay, az))
-            return ShieldResult(accel, a_nom, True, sigma, "solved_closed_form", True, rows, closed_form_us)
+            return ShieldResult(accel, a_nom, sigma, "solved_closed_form", True, rows, closed_form_us)
         if outcome == _core.RECOVERY:
-            return ShieldResult(np.array((ax, ay, az)), a_nom, True, 0.0, "recovery", False, 0, 0.0)
+            return ShieldResult(np.array((ax, ay, az)), a_nom, 0.0, "recovery", False, 0, 0.0)
         if outcome == _core.NOMINAL_NOT_FINITE:  # a NaN or infinity: nothing to filter or relax, so brake
             if self._core.state_safe(route, corridor, pos, vel, obj_pos, obj_vel, coop, mobile):
                 brake = linear_braking(vel, self.config.kappa)
-                return ShieldResult(brake, a_nom, True, 0.0, "backup_braking", True, 0, 0.0)
+                return ShieldResult(brake, a_nom, 0.0, "backup_braking", True, 0, 0.0)
             brake = fail_safe_braking(vel, self.config.accel_offset, self.config.scenario.dt)
-            return ShieldResult(brake, a_nom, True, 0.0, "backup_emergency", False, 0, 0.0)
+            return ShieldResult(brake, a_nom, 0.0, "backup_emergency", False, 0, 0.0)
         g, h, soft, is_object = problem
         qp = QPProblem(
             a_nom,
@@ -229,11 +281,11 @@ class CBFShield:
                 route, corridor, pos, vel, sol.a, obj_pos, obj_vel, coop
             ):
                 status = "solved_polished" if polished else "solved"
-                return ShieldResult(sol.a, a_nom, True, sol.sigma, status, True, rows, self._solver_s * 1e6)
+                return ShieldResult(sol.a, a_nom, sol.sigma, status, True, rows, self._solver_s * 1e6)
         # (outcome CLOSED_FORM_REJECTED: the exact optimum failed the re-check; no solver would do better)
         if self._core.state_safe(route, corridor, pos, vel, obj_pos, obj_vel, coop, mobile):
             brake = linear_braking(vel, self.config.kappa)
-            return ShieldResult(brake, a_nom, True, 0.0, "backup_braking", True, rows, self._solver_s * 1e6)
+            return ShieldResult(brake, a_nom, 0.0, "backup_braking", True, rows, self._solver_s * 1e6)
         # Already outside the safe set: the best escape that keeps the corridor rows, re-checked against
         # the route and the balls only (the predicted objects are what it escapes from).
         relaxed = QPProblem(qp.a_nominal, qp.g, qp.h, qp.soft | qp.is_object, qp.slack_weight, qp.is_object)
@@ -241,9 +293,9 @@ class CBFShield:
         no_objects = obj_pos[:0], obj_vel[:0], coop[:0]
         us = self._solver_s * 1e6
         if sol is not None and self._core.recheck(route, corridor, pos, vel, sol.a, *no_objects):
-            return ShieldResult(sol.a, a_nom, True, sol.sigma, "relaxed", False, rows, us)
+            return ShieldResult(sol.a, a_nom, sol.sigma, "relaxed", False, rows, us)
         brake = fail_safe_braking(vel, self.config.accel_offset, self.config.scenario.dt)
-        return ShieldResult(brake, a_nom, True, 0.0, "backup_emergency", False, rows, us)
+        return ShieldResult(brake, a_nom, 0.0, "backup_emergency", False, rows, us)
 
     # ------------------------------------------------------------------ the QP
     def build_problem(
@@ -417,7 +469,6 @@ class CBFShield:
         status = np.full((e_n, m_n), -1, np.int8)
         for code, index_of_status in _STATUS_OF_OUTCOME.items():
             status[outcome == code] = index_of_status
-        intervened = (outcome >= 0) & (outcome != _core.NOMINAL)
         backup = np.zeros((e_n, m_n), bool)
         for e, m in zip(*np.nonzero(np.isin(outcome, _OUTCOMES_FINISHED_HERE))):
             idx = index[e, m][valid[e, m]]
@@ -433,8 +484,9 @@ class CBFShield:
                 body_mobile[e, idx],
             )
             out[e, m] = r.accel
-            intervened[e, m], backup[e, m], slack[e, m] = r.intervened, r.backup, r.slack
+            backup[e, m], slack[e, m] = r.backup, r.slack
             status[e, m] = STATUSES.index(r.status)
             solve_us += r.solve_us
         counts = {name: int((status == i).sum()) for i, name in enumerate(STATUSES)}
-        return BatchShieldResult(out, intervened, backup, slack, status, solve_us, counts)
+        delta = np.where(outcome >= 0, correction(out, a_nom), 0.0)
+        return BatchShieldResult(out, delta, backup, slack, status, solve_us, counts)

@@ -18,7 +18,7 @@ from corridor_safe.core.env import COLLIDED_NCFO, CorridorEnv, EpisodeOutcome
 from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.kinematics import integrate, positions_in_step, segment_min_distance
 from corridor_safe.core.metrics import summarize
-from corridor_safe.shields import BACKUP_STATUSES, STATUSES, BatchShieldResult
+from corridor_safe.shields import BACKUP_STATUSES, STATUSES, BatchShieldResult, correction
 
 from .flight import FlightObservation
 
@@ -51,10 +51,18 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def _add_fields(self, other) -> None:
-    """Add ``other``'s counters into this dataclass of counters, field by field (lists of per-episode
-    values are concatenated)."""
+    """Add ``other``'s counters into this dataclass of counters, field by field: numbers are added, lists
+    of per-episode values concatenated (``other``'s episodes after these), dicts of counts added key by
+    key."""
     for name in self.__dataclass_fields__:
-        setattr(self, name, getattr(self, name) + getattr(other, name))
+        mine, theirs = getattr(self, name), getattr(other, name)
+        if isinstance(mine, dict):
+            merged = dict(mine)
+            for key, count in theirs.items():
+                merged[key] = merged.get(key, 0) + count
+            setattr(self, name, merged)
+        else:
+            setattr(self, name, mine + theirs)
 
 
 @dataclass
@@ -113,30 +121,39 @@ class ShieldStats:
 
     Counters are integers.  A float quantity is kept per episode, in episode order (each episode's sum
     over its own steps and UAVs, a function of the episode alone), and the record sums those exactly
-    (``math.fsum``): the record is the same whatever the batch size.  ``solve_us`` is wall-clock time,
-    not a result.
+    (``math.fsum``): the record is the same whatever the batch size.  An intervention is an agent-step
+    whose command the shield changed by more than INTERVENTION_THRESHOLD (:func:`corridor_safe.shields.
+    intervened`).  ``solve_us`` is wall-clock time, not a result.
     """
 
     agent_steps: int = 0
     interventions: int = 0
-    backups: int = 0
-    relaxed: int = 0
+    status_steps: dict[str, int] = field(default_factory=dict)  # agent-steps per shield status
     episode_slack_sums: list[float] = field(default_factory=list)  # slack summed over each episode
+    episode_correction_sums: list[float] = field(default_factory=list)  # |a_flown - a_nominal| (m/s^2)
     deadlocked_uavs: int = 0
     solve_us: float = 0.0
 
     add = _add_fields
 
     def as_record(self) -> dict:
+        """The record's shield fields: rates and means are per agent-step flown; ``shield_delta_a_mean``
+        is the mean |a_flown - a_nominal| in m/s^2, ``shield_status_share`` the share of agent-steps per
+        status (:data:`~corridor_safe.shields.STATUSES`), ``shield_solve_us_mean`` the solver time per
+        agent-step the shield did not pass unchanged (status other than nominal), microseconds."""
         steps = max(self.agent_steps, 1)
+        backups = sum(self.status_steps.get(name, 0) for name in BACKUP_STATUSES)
+        filtered = self.agent_steps - self.status_steps.get("nominal", 0)
         return {
             "shield_interventions": self.interventions,
             "shield_intervention_rate": self.interventions / steps,
-            "shield_backups": self.backups,
-            "shield_backup_rate": self.backups / steps,
-            "shield_relaxed": self.relaxed,
+            "shield_delta_a_mean": math.fsum(self.episode_correction_sums) / steps,
+            "shield_status_share": {name: self.status_steps.get(name, 0) / steps for name in STATUSES},
+            "shield_backups": backups,
+            "shield_backup_rate": backups / steps,
+            "shield_relaxed": self.status_steps.get("relaxed", 0),
             "shield_slack_mean": math.fsum(self.episode_slack_sums) / steps,
-            "shield_solve_us_mean": self.solve_us / max(self.interventions, 1),
+            "shield_solve_us_mean": self.solve_us / max(filtered, 1),
             "deadlocks": self.deadlocked_uavs,
             "agent_steps": self.agent_steps,
         }
@@ -170,7 +187,7 @@ class SafePolicyController:
     def __call__(self, env: CorridorEnv):
         accel = np.zeros(env.flying.shape + (3,))
         shape = env.flying.shape
-        intervened, backup = np.zeros(shape, bool), np.zeros(shape, bool)
+        change, backup = np.zeros(shape), np.zeros(shape, bool)
         slack, status = np.zeros(shape), np.full(shape, -1, np.int8)
         solve_us = 0.0
         recorder = getattr(self.policy, "recorder", None)  # a flight log: calls tagged with UAV and step
@@ -182,7 +199,7 @@ class SafePolicyController:
             if action.status in STATUSES:
                 status[e, m] = STATUSES.index(action.status)
                 backup[e, m] = action.status in BACKUP_STATUSES
-            intervened[e, m], slack[e, m] = action.intervened, action.slack
+            change[e, m], slack[e, m] = correction(action.accel, action.nominal), action.slack
             solve_us += action.solve_us
             if self.timings is not None:
                 self.timings.append(
@@ -190,7 +207,7 @@ class SafePolicyController:
                 )
         if self.policy.shield is None:
             return accel
-        return BatchShieldResult(accel, intervened, backup, slack, status, solve_us)
+        return BatchShieldResult(accel, change, backup, slack, status, solve_us)
 
 
 @dataclass(frozen=True)
@@ -222,7 +239,6 @@ def run_batch(
     :class:`corridor_safe.shields.CBFShield`) every command is filtered before it is flown.  ``on_step``,
     if given, is called after every step with the environment (state after the step) and a
     :class:`StepRecord` (for diagnostics such as ``lab/scripts/find_static_hits.py``)."""
-    relaxed_code = STATUSES.index("relaxed")
     stats, hits = ShieldStats(), NcfoHits()
     env = CorridorEnv(num_envs=len(seeds), **env_kwargs)
     env.reset(episode_seeds=seeds)
@@ -231,7 +247,9 @@ def run_batch(
     stuck = np.zeros(env.flying.shape, np.int64)
     deadlocked = np.zeros(env.flying.shape, bool)
     first_sensed = np.full(env.flying.shape + (env.n_ncfos,), np.iinfo(np.int64).max)
-    slack_sums = np.zeros(len(seeds))  # per episode, summed in its own step and UAV order
+    # Per episode, summed in its own step and UAV order.
+    slack_sums, correction_sums = np.zeros(len(seeds)), np.zeros(len(seeds))
+    status_steps = np.zeros(len(STATUSES), np.int64)
     while len(finished) < len(seeds):
         accel = controller(env)
         flying = env.flying
@@ -243,9 +261,9 @@ def run_batch(
         if shielded is not None:
             accel = shielded.accel
             stats.interventions += int(shielded.intervened.sum())
-            stats.backups += int(shielded.backup.sum())
-            stats.relaxed += int((shielded.status == relaxed_code).sum())
+            status_steps += np.bincount(shielded.status[shielded.status >= 0], minlength=len(STATUSES))
             slack_sums += shielded.slack.sum(axis=1)
+            correction_sums += shielded.correction.sum(axis=1)
             stats.solve_us += shielded.solve_us
             slow = flying & shielded.intervened & (np.linalg.norm(env.vel, axis=-1) < DEADLOCK_SPEED)
             stuck = np.where(slow, stuck + 1, 0)
@@ -272,6 +290,8 @@ def run_batch(
             finished[int(e)] = outcome
     stats.deadlocked_uavs += int(deadlocked.sum())
     stats.episode_slack_sums = slack_sums.tolist()
+    stats.episode_correction_sums = correction_sums.tolist()
+    stats.status_steps = {name: int(n) for name, n in zip(STATUSES, status_steps)}
     return [finished[e] for e in range(len(seeds))], stats, hits
 
 

@@ -59,7 +59,7 @@ from corridor_safe.core.errors import ObservationError, ShieldError
 from corridor_safe.core.geometry import Route
 from corridor_safe.core.kinematics import clip_norm, fail_safe_braking
 from corridor_safe.core.scenario import Scenario
-from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
+from corridor_safe.shields import CBFShield, ShieldConfig, intervened, mobile_flags
 from corridor_safe.shields.constraints import check_control_period
 
 from .actors import ActorContext, ScriptedActor, actor_output, load_actor
@@ -81,7 +81,10 @@ class SafeAction:
 
     accel:        the acceleration to fly (finite, |accel| <= a_max).
     nominal:      the actor's proposal (zeros when there was none: a fault).
-    intervened:   the shield changed the command (or a fault replaced it by braking).
+    intervened:   the command flown differs from the nominal by more than the shields' threshold,
+                  |accel - nominal| > INTERVENTION_THRESHOLD = 0.01 m/s^2
+                  (:func:`corridor_safe.shields.intervened`), whatever changed it: the shield, a fault's
+                  braking, or the a_max limit without a shield.
     slack:        slack the shield used on soft (mobile-NCFO) rows.
     status:       the shield's status (:data:`corridor_safe.shields.STATUSES`), ``"no_shield"``,
                   ``"route_complete"`` (a RouteTracker says the route is flown), or ``"fault:<field>"``
@@ -237,10 +240,11 @@ class SafePolicy:
         inference_us = (t2 - t1) * 1e6
         a_max = self.scenario.a_max
         if self.shield is None:
+            accel = clip_norm(nominal, a_max)
             return SafeAction(
-                clip_norm(nominal, a_max),
+                accel,
                 nominal,
-                False,
+                bool(intervened(accel, nominal)),
                 0.0,
                 "no_shield",
                 inference_us,
@@ -288,7 +292,7 @@ class SafePolicy:
         return SafeAction(
             accel,
             nominal,
-            bool(result.intervened),
+            bool(intervened(accel, nominal)),
             float(result.slack),
             str(result.status),
             inference_us,
@@ -348,10 +352,11 @@ class SafePolicy:
         accel = fail_safe_braking(velocity, self.braking_accel, self.scenario.dt)
         if encode_us is None:
             encode_us = (time.perf_counter() - t0) * 1e6
+        nominal = np.zeros(3) if nominal is None else nominal
         return SafeAction(
             accel,
-            np.zeros(3) if nominal is None else nominal,
-            True,
+            nominal,
+            bool(intervened(accel, nominal)),
             0.0,
             f"fault:{name}",
             inference_us,

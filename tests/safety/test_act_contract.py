@@ -16,7 +16,7 @@ from corridor_safe.core.geometry import Cylinder, Route, Torus
 from corridor_safe.core.kinematics import fail_safe_braking
 from corridor_safe.runtime.actors import ScriptedActor
 from corridor_safe.runtime.evaluation import flight_observation
-from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
+from corridor_safe.shields import INTERVENTION_THRESHOLD, STATUSES, CBFShield, ShieldConfig
 
 A_MAX = 0.3
 H_A = ShieldConfig().accel_offset
@@ -296,8 +296,10 @@ def test_malformed_input_strict_raises_fail_safe_brakes(case):
     assert err.reason and str(err).startswith(f"observation.{err.field}: ")
     action = FAIL_SAFE.act(obs)
     assert action.status == f"fault:{err.field}" and action.fault == err.field
-    assert within_ball(action.accel, H_A) and action.intervened and action.state_safe is False
+    assert within_ball(action.accel, H_A) and action.state_safe is False
     np.testing.assert_array_equal(action.accel, fail_safe_braking(obs.velocity, H_A))
+    # No nominal (zeros): an intervention where the braking command is more than the threshold.
+    assert action.intervened == (np.linalg.norm(action.accel - action.nominal) > INTERVENTION_THRESHOLD)
 
 
 BAD_PARAMETERS = {
