@@ -2,7 +2,9 @@
 exit status 2, and nothing written or flown first."""
 
 import argparse
+import io
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -32,6 +34,11 @@ CASES = {
         "export --checkpoint smoke.toml --out out.onnx",
         "corridor-safe export: error: argument --checkpoint: smoke.toml: not a checkpoint written by "
         "corridor-safe train ...",
+    ),
+    "export-truncated-checkpoint": (
+        "export --checkpoint truncated.pt --out out.onnx",
+        "corridor-safe export: error: argument --checkpoint: truncated.pt: not a checkpoint written by "
+        "corridor-safe train (...",
     ),
     "config-d_model-word": (
         "train --config d_model.toml --out run",
@@ -137,6 +144,10 @@ def workdir(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     Path("truncated.onnx").write_bytes(FP32_ONNX.read_bytes()[:3000])
     Path("fp32.onnx").write_bytes(FP32_ONNX.read_bytes())
+    archive = io.BytesIO()  # torch.save writes a zip archive; this one is cut short
+    with zipfile.ZipFile(archive, "w") as z:
+        z.writestr("checkpoint/data.pkl", bytes(2000))
+    Path("truncated.pt").write_bytes(archive.getvalue()[:1000])
     Path("smoke.toml").write_text((CONFIG_DIR / "smoke.toml").read_text())
     Path("d_model.toml").write_text('d_model = "sixteen"\n')
     Path("actor_lr.toml").write_text("actor_lr = -1\n")

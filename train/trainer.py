@@ -96,7 +96,9 @@ def load_checkpoint(path: str | Path) -> dict:
         state = torch.load(Path(path), map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ValueError(f"{path}: no such checkpoint file") from None
-    except (pickle.UnpicklingError, RuntimeError, EOFError) as exc:
+    except pickle.UnpicklingError:  # not a torch.save file, or one holding more than tensors and primitives
+        raise ValueError(f"{path}: not a checkpoint written by corridor-safe train") from None
+    except (RuntimeError, EOFError, OSError) as exc:  # a truncated or damaged torch.save archive
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"{path}: not a checkpoint written by corridor-safe train ({reason})") from None
     checkpoint_format = state.get("format") if isinstance(state, dict) else None
