@@ -33,7 +33,7 @@ CASES = {
     "export-config-as-checkpoint": (
         "export --checkpoint smoke.toml --out out.onnx",
         "corridor-safe export: error: argument --checkpoint: smoke.toml: not a checkpoint written by "
-        "corridor-safe train ...",
+        "corridor-safe train",
     ),
     "export-truncated-checkpoint": (
         "export --checkpoint truncated.pt --out out.onnx",
