@@ -29,23 +29,22 @@ static double monotonic_us(void) {
 }
 
 /* ------------------------------------------------------------------ settings */
-static const char *SETTING_NAMES[] = {"dt", "a_max", "v_max", "collision_distance", "sensing_radius",
-                                      "tube_radius", "wall_margin", "collision_margin", "sensing_guarantee",
-                                      "sensing_margin", "accel_faces", "tube_facets", "ring_facet_deg",
-                                      "slack_weight", "accept_tol", "geometry_tol", "max_candidate_rows",
-                                      "initial_pool_rows", "search_steps", "closed_form_tol", "in_step_samples",
-                                      NULL};
+static const char *SETTING_NAMES[] = {
+    "dt", "a_max", "v_max", "collision_distance", "sensing_radius", "tube_radius", "wall_margin",
+    "collision_margin", "sensing_guarantee", "sensing_margin", "accel_faces", "tube_facets", "ring_facet_deg",
+    "slack_weight", "accept_tol", "geometry_tol", "max_candidate_rows", "initial_pool_rows", "search_steps",
+    "closed_form_tol", "in_step_samples", NULL};
 
 /* cs_shield from keyword arguments (every field of cs_settings by name); 0 with ValueError set. */
 static int shield_from_kwargs(PyObject *args, PyObject *kwargs, cs_shield *shield) {
     cs_settings s;
     memset(&s, 0, sizeof(s));
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "$ddddddddpdiiddddiiidi", (char **)SETTING_NAMES, &s.dt,
-                                     &s.a_max, &s.v_max, &s.collision_distance, &s.sensing_radius, &s.tube_radius,
-                                     &s.wall_margin, &s.collision_margin, &s.sensing_guarantee, &s.sensing_margin,
-                                     &s.accel_faces, &s.tube_facets, &s.ring_facet_deg, &s.slack_weight,
-                                     &s.accept_tol, &s.geometry_tol, &s.max_candidate_rows, &s.initial_pool_rows,
-                                     &s.search_steps, &s.closed_form_tol, &s.in_step_samples))
+    if (!PyArg_ParseTupleAndKeywords(
+            args, kwargs, "$ddddddddpdiiddddiiidi", (char **)SETTING_NAMES, &s.dt, &s.a_max, &s.v_max,
+            &s.collision_distance, &s.sensing_radius, &s.tube_radius, &s.wall_margin, &s.collision_margin,
+            &s.sensing_guarantee, &s.sensing_margin, &s.accel_faces, &s.tube_facets, &s.ring_facet_deg,
+            &s.slack_weight, &s.accept_tol, &s.geometry_tol, &s.max_candidate_rows, &s.initial_pool_rows,
+            &s.search_steps, &s.closed_form_tol, &s.in_step_samples))
         return 0;
     const char *field = "?";
     if (cs_shield_init(shield, &s, &field) != CS_OK) {
@@ -67,7 +66,8 @@ static void release(buffers *b) {
 }
 
 /* A C-contiguous buffer of `format` with `count` items (count < 0: any), or NULL with an exception set. */
-static void *get(buffers *b, PyObject *obj, const char *format, Py_ssize_t count, const char *name, int writable) {
+static void *get(buffers *b, PyObject *obj, const char *format, Py_ssize_t count, const char *name,
+                 int writable) {
     Py_buffer *v = &b->views[b->held];
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, v, flags) < 0) return NULL;
@@ -76,8 +76,8 @@ static void *get(buffers *b, PyObject *obj, const char *format, Py_ssize_t count
     Py_ssize_t itemsize = (format[0] == 'd' || int64) ? 8 : 1;
     int same = v->format && (strcmp(v->format, format) == 0 || (int64 && strcmp(v->format, "l") == 0));
     if (v->itemsize != itemsize || !same) {
-        PyErr_Format(PyExc_TypeError, "%s: expected a contiguous array of format '%s', got '%s'", name, format,
-                     v->format ? v->format : "?");
+        PyErr_Format(PyExc_TypeError, "%s: expected a contiguous array of format '%s', got '%s'", name,
+                     format, v->format ? v->format : "?");
         return NULL;
     }
     if (count >= 0 && v->len != count * itemsize) {
@@ -200,9 +200,11 @@ static int workspace(ShieldObject *self, const cs_route *route, int n_objects, c
 }
 
 static int raise_core(int code) {
-    if (code == CS_ERR_ROUTE) PyErr_SetString(PyExc_ValueError, "corridor index out of range or malformed route");
+    if (code == CS_ERR_ROUTE)
+        PyErr_SetString(PyExc_ValueError, "corridor index out of range or malformed route");
     else if (code == CS_ERR_WORKSPACE) PyErr_SetString(PyExc_RuntimeError, "shield workspace too small");
-    else if (code == CS_ERR_ARGUMENT) PyErr_SetString(PyExc_ValueError, "shield core: a NaN or infinity in the input");
+    else if (code == CS_ERR_ARGUMENT)
+        PyErr_SetString(PyExc_ValueError, "shield core: a NaN or infinity in the input");
     else PyErr_Format(PyExc_ValueError, "shield core error %d", code);
     return 0;
 }
@@ -232,8 +234,9 @@ static int raise_uav(int code, const one_uav *u) {
     return input_error("pos, vel and objects", "so large that a row of the shield's QP overflows");
 }
 
-static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corridor, PyObject *pos_o, PyObject *vel_o,
-                     PyObject *op_o, PyObject *ov_o, PyObject *coop_o, PyObject *mob_o, one_uav *u) {
+static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corridor, PyObject *pos_o,
+                     PyObject *vel_o, PyObject *op_o, PyObject *ov_o, PyObject *coop_o, PyObject *mob_o,
+                     one_uav *u) {
     const double *packed = get(b, route_o, "d", -1, "route", 0);
     if (!packed) return 0;
     if (b->views[b->held - 1].len % (8 * PACKED_CORRIDOR)) {
@@ -269,15 +272,15 @@ static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corr
 
 static PyObject *problem_tuple(const cs_problem *p) {
     Py_ssize_t n = p->n_rows;
-    return Py_BuildValue("(y#y#y#y#)", (const char *)p->g, 24 * n, (const char *)p->h, 8 * n, (const char *)p->soft,
-                         n, (const char *)p->is_object, n);
+    return Py_BuildValue("(y#y#y#y#)", (const char *)p->g, 24 * n, (const char *)p->h, 8 * n,
+                         (const char *)p->soft, n, (const char *)p->is_object, n);
 }
 
 static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
     int corridor, closed_form;
-    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o,
-                                          &ov_o, &coop_o, &mob_o, &closed_form))
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &anom_o,
+                                          &op_o, &ov_o, &coop_o, &mob_o, &closed_form))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -288,7 +291,8 @@ static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u)) goto done;
     if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
     if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
-    int code = cs_filter(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, closed_form, &ws, &r);
+    int code =
+        cs_filter(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, closed_form, &ws, &r);
     if (code != CS_OK) {
         raise_uav(code, &u);
         goto done;
@@ -310,8 +314,8 @@ done:
 static PyObject *shield_build_problem(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
     int corridor;
-    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &anom_o, &op_o,
-                                          &ov_o, &coop_o, &mob_o))
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &anom_o,
+                                          &op_o, &ov_o, &coop_o, &mob_o))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -322,7 +326,8 @@ static PyObject *shield_build_problem(ShieldObject *self, PyObject *args) {
     if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u)) goto done;
     if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
     if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
-    int code = cs_build_problem(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, &ws, &p);
+    int code =
+        cs_build_problem(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, &ws, &p);
     if (code == CS_ERR_ARGUMENT && !finite3(a_nom)) input_error("accel_nominal", NOT_FINITE);
     else if (code != CS_OK) raise_uav(code, &u);
     else out = problem_tuple(&p);
@@ -333,7 +338,8 @@ done:
 
 static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
     PyObject *g_o, *h_o, *soft_o, *anom_o, *object_o = Py_None;
-    if (!ready(self) || !PyArg_ParseTuple(args, "OOOO|O", &g_o, &h_o, &soft_o, &anom_o, &object_o)) return NULL;
+    if (!ready(self) || !PyArg_ParseTuple(args, "OOOO|O", &g_o, &h_o, &soft_o, &anom_o, &object_o))
+        return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
     cs_problem p;
@@ -347,7 +353,8 @@ static PyObject *shield_closed_form(ShieldObject *self, PyObject *args) {
     p.n_rows = (int)b.views[b.held - 1].len;
     p.soft = (unsigned char *)soft;
     p.is_object = NULL;
-    if (object_o != Py_None && !(p.is_object = (unsigned char *)get(&b, object_o, "?", p.n_rows, "is_object", 0)))
+    if (object_o != Py_None &&
+        !(p.is_object = (unsigned char *)get(&b, object_o, "?", p.n_rows, "is_object", 0)))
         goto done;
     if (!(p.g = get(&b, g_o, "d", 3 * (Py_ssize_t)p.n_rows, "g", 0)) ||
         !(p.h = get(&b, h_o, "d", p.n_rows, "h", 0)) || !(a_nom = get(&b, anom_o, "d", 3, "a_nominal", 0)))
@@ -387,8 +394,8 @@ done:
 static PyObject *shield_state_safe(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *op_o, *ov_o, *coop_o, *mob_o;
     int corridor;
-    if (!ready(self) ||
-        !PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &op_o, &ov_o, &coop_o, &mob_o))
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOO", &route_o, &corridor, &pos_o, &vel_o, &op_o, &ov_o,
+                                          &coop_o, &mob_o))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -425,7 +432,8 @@ static PyObject *shield_inside_route(ShieldObject *self, PyObject *args) {
     }
     Py_ssize_t n = b.views[b.held - 1].len / 24;
     if (!(inside = get(&b, out_o, "?", n, "inside", 1))) goto done;
-    for (Py_ssize_t i = 0; i < n; i++) inside[i] = (unsigned char)cs_inside_route(&self->shield, &route, corridor, points + 3 * i);
+    for (Py_ssize_t i = 0; i < n; i++)
+        inside[i] = (unsigned char)cs_inside_route(&self->shield, &route, corridor, points + 3 * i);
     out = Py_NewRef(Py_None);
 done:
     release(&b);
@@ -435,8 +443,8 @@ done:
 /* A failed call for UAV m of environment e in filter_batch: ShieldInputError naming pos[e, m], vel[e, m]
    or the first sensed body's body_pos[e, b] / body_vel[e, b] with a NaN or infinity (see raise_uav). */
 static int raise_batch(int code, Py_ssize_t e, Py_ssize_t m, const double *pos, const double *vel,
-                       const long long *index, const unsigned char *valid, Py_ssize_t k_n, const double *body_pos,
-                       const double *body_vel) {
+                       const long long *index, const unsigned char *valid, Py_ssize_t k_n,
+                       const double *body_pos, const double *body_vel) {
     if (code != CS_ERR_ARGUMENT) return raise_core(code);
     char name[80];
     if (!finite3(pos) || !finite3(vel)) {
@@ -465,8 +473,8 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
     PyObject *o[18];
     int closed_form;
     if (!ready(self) ||
-        !PyArg_ParseTuple(args, "OOOOOOOOOOOOOpOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
-                          &o[9], &o[10], &o[11], &o[12], &closed_form, &o[13], &o[14], &o[15], &o[16]))
+        !PyArg_ParseTuple(args, "OOOOOOOOOOOOOpOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
+                          &o[8], &o[9], &o[10], &o[11], &o[12], &closed_form, &o[13], &o[14], &o[15], &o[16]))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -555,12 +563,12 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
             cs_objects objects = {k, obj_pos, obj_vel, obj_coop, obj_mobile};
             cs_result r;
             if (corridor[u] < 0 || corridor[u] >= n_corr[e]) {
-                PyErr_Format(PyExc_ValueError, "corridor[%zd, %zd] = %lld: out of range [0, %lld)", e, m, corridor[u],
-                             n_corr[e]);
+                PyErr_Format(PyExc_ValueError, "corridor[%zd, %zd] = %lld: out of range [0, %lld)", e, m,
+                             corridor[u], n_corr[e]);
                 goto done;
             }
-            int code = cs_filter(&self->shield, &route, (int)corridor[u], pos + 3 * u, vel + 3 * u, a_nom + 3 * u,
-                                 &objects, closed_form, &ws, &r);
+            int code = cs_filter(&self->shield, &route, (int)corridor[u], pos + 3 * u, vel + 3 * u,
+                                 a_nom + 3 * u, &objects, closed_form, &ws, &r);
             if (code != CS_OK) {
                 raise_batch(code, e, m, pos + 3 * u, vel + 3 * u, index + u * k_n, valid + u * k_n, k_n,
                             body_pos + 3 * e * b_n, body_vel + 3 * e * b_n);
@@ -582,9 +590,9 @@ done:
 
 static PyMethodDef shield_methods[] = {
     {"filter", (PyCFunction)shield_filter, METH_VARARGS,
-     "filter(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile, closed_form) -> "
-     "(outcome, ax, ay, az, sigma, rows, closed_form_us, problem): cs_filter; problem (g, h, soft, is_object as "
-     "bytes) for the outcomes needs_solver and closed_form_rejected, else None."},
+     "filter(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile, closed_form) "
+     "-> (outcome, ax, ay, az, sigma, rows, closed_form_us, problem): cs_filter; problem (g, h, soft, "
+     "is_object as bytes) for the outcomes needs_solver and closed_form_rejected, else None."},
     {"build_problem", (PyCFunction)shield_build_problem, METH_VARARGS,
      "build_problem(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile) -> "
      "(g, h, soft, is_object) as bytes: cs_build_problem."},
@@ -610,20 +618,22 @@ static PyObject *shield_derived(ShieldObject *self, void *closure) {
     PyObject *normals = PyTuple_New(s->n_accel);
     if (!normals) return NULL;
     for (int i = 0; i < s->n_accel; i++) {
-        PyObject *row = Py_BuildValue("(ddd)", s->accel_normals[i][0], s->accel_normals[i][1], s->accel_normals[i][2]);
+        PyObject *row =
+            Py_BuildValue("(ddd)", s->accel_normals[i][0], s->accel_normals[i][1], s->accel_normals[i][2]);
         if (!row) {
             Py_DECREF(normals);
             return NULL;
         }
         PyTuple_SET_ITEM(normals, i, row);
     }
-    return Py_BuildValue("{s:N,s:d,s:d,s:d,s:d}", "accel_normals", normals, "accel_offset", s->accel_offset, "v_cap",
-                         s->v_cap, "kappa", s->kappa, "t_stop", s->t_stop);
+    return Py_BuildValue("{s:N,s:d,s:d,s:d,s:d}", "accel_normals", normals, "accel_offset", s->accel_offset,
+                         "v_cap", s->v_cap, "kappa", s->kappa, "t_stop", s->t_stop);
 }
 
 static PyGetSetDef shield_getset[] = {
     {"derived", (getter)shield_derived, NULL,
-     "What cs_shield_init derived: accel_normals, accel_offset (m/s^2), v_cap (m/s), kappa (1/s), t_stop (s).",
+     "What cs_shield_init derived: accel_normals, accel_offset (m/s^2), v_cap (m/s), kappa (1/s), "
+     "t_stop (s).",
      NULL},
     {NULL, NULL, NULL, NULL, NULL}};
 
@@ -631,7 +641,8 @@ static PyTypeObject ShieldType = {
     PyVarObject_HEAD_INIT(NULL, 0).tp_name = "corridor_safe.shields._core.Shield",
     .tp_basicsize = sizeof(ShieldObject),
     .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "Shield(**settings): the C shield core with its workspace; settings are the fields of cs_settings.",
+    .tp_doc =
+        "Shield(**settings): the C shield core with its workspace; settings are the fields of cs_settings.",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)shield_init,
     .tp_dealloc = (destructor)shield_dealloc,
@@ -639,8 +650,8 @@ static PyTypeObject ShieldType = {
     .tp_getset = shield_getset,
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_core", "The CPython binding of the C shield core.", -1,
-                                    NULL};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_core",
+                                    "The CPython binding of the C shield core.", -1, NULL};
 
 PyMODINIT_FUNC PyInit__core(void) {
     if (PyType_Ready(&ShieldType) < 0) return NULL;

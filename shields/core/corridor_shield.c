@@ -90,11 +90,13 @@ int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_fie
     if (!(s->dt > 0.0 && isfinite(s->dt))) return bad(bad_field, "dt");
     if (!(s->a_max > 0.0 && isfinite(s->a_max))) return bad(bad_field, "a_max");
     if (!(s->v_max > 0.0 && isfinite(s->v_max))) return bad(bad_field, "v_max");
-    if (!(s->collision_distance > 0.0 && isfinite(s->collision_distance))) return bad(bad_field, "collision_distance");
+    if (!(s->collision_distance > 0.0 && isfinite(s->collision_distance)))
+        return bad(bad_field, "collision_distance");
     if (!(s->sensing_radius > 0.0 && isfinite(s->sensing_radius))) return bad(bad_field, "sensing_radius");
     if (!(s->tube_radius > 0.0 && isfinite(s->tube_radius))) return bad(bad_field, "tube_radius");
     if (!(s->wall_margin >= 0.0 && s->wall_margin < s->tube_radius)) return bad(bad_field, "wall_margin");
-    if (!(s->collision_margin >= 0.0 && isfinite(s->collision_margin))) return bad(bad_field, "collision_margin");
+    if (!(s->collision_margin >= 0.0 && isfinite(s->collision_margin)))
+        return bad(bad_field, "collision_margin");
     if (s->sensing_guarantee != 0 && s->sensing_guarantee != 1) return bad(bad_field, "sensing_guarantee");
     if (!(s->sensing_margin >= 0.0 && isfinite(s->sensing_margin))) return bad(bad_field, "sensing_margin");
     if (s->accel_faces != 14 && s->accel_faces != 26) return bad(bad_field, "accel_faces");
@@ -107,7 +109,8 @@ int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_fie
     if (s->max_candidate_rows < 1) return bad(bad_field, "max_candidate_rows");
     if (s->initial_pool_rows < 1) return bad(bad_field, "initial_pool_rows");
     if (s->search_steps < 0) return bad(bad_field, "search_steps");
-    if (!(s->closed_form_tol >= 0.0 && isfinite(s->closed_form_tol))) return bad(bad_field, "closed_form_tol");
+    if (!(s->closed_form_tol >= 0.0 && isfinite(s->closed_form_tol)))
+        return bad(bad_field, "closed_form_tol");
     if (s->in_step_samples < 2) return bad(bad_field, "in_step_samples");
     memset(shield, 0, sizeof(*shield));
     shield->settings = *s;
@@ -152,7 +155,8 @@ static int corridor_ok(const cs_corridor *c) {
     if (!(c->tube_radius > 0.0 && isfinite(c->tube_radius))) return 0;
     if (c->kind == CS_CYLINDER) return c->length > 0.0 && isfinite(c->length);
     if (c->kind == CS_TORUS)
-        return c->angle > 0.0 && c->angle <= 2.0 * PI && c->major_radius > c->tube_radius && isfinite(c->major_radius);
+        return c->angle > 0.0 && c->angle <= 2.0 * PI && c->major_radius > c->tube_radius &&
+               isfinite(c->major_radius);
     return 0;
 }
 
@@ -186,7 +190,8 @@ static double torus_polar(double x, double y, double mu) {
     return m - PI + 0.5 * mu;
 }
 
-int cs_span_and_wall(const cs_corridor *c, const double point[3], double *progress, double *span, double *wall) {
+int cs_span_and_wall(const cs_corridor *c, const double point[3], double *progress, double *span,
+                     double *wall) {
     if (!c || !point || !progress || !span || !wall) return CS_ERR_ARGUMENT;
     double q[3];
     to_local(c, point, q);
@@ -205,7 +210,8 @@ int cs_span_and_wall(const cs_corridor *c, const double point[3], double *progre
 }
 
 int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor, const double p[3]) {
-    if (!shield || !route || !route->corridors || !p || corridor < 0 || corridor >= route->n_corridors) return 0;
+    if (!shield || !route || !route->corridors || !p || corridor < 0 || corridor >= route->n_corridors)
+        return 0;
     if (!all_finite(p, 3)) return 0;
     double tol = shield->settings.geometry_tol;
     int last = route->n_corridors - 1;
@@ -215,7 +221,8 @@ int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor
         cs_span_and_wall(&route->corridors[k], p, &progress, &span, &wall);
         if (wall >= -tol && progress >= -tol && progress <= span + tol) return 1;
     }
-    if (corridor + ROUTE_LOOKAHEAD - 1 >= last) { /* arrived: past the final end plane, in the tube's extension */
+    /* arrived: past the final end plane, in the tube's extension */
+    if (corridor + ROUTE_LOOKAHEAD - 1 >= last) {
         const cs_corridor *c = &route->corridors[last];
         double end_t[3], rel[3] = {p[0] - c->end_center[0], p[1] - c->end_center[1], p[2] - c->end_center[2]};
         if (c->kind == CS_TORUS) {
@@ -369,8 +376,8 @@ size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int ma
 
 /* ------------------------------------------------------------------ corridor shapes */
 
-
-/* cos and sin of the polygon's facet normal angles 2 pi (i + 1/2) / n, i < n (in the tube's cross-section). */
+/* cos and sin of the polygon's facet normal angles 2 pi (i + 1/2) / n, i < n (in the tube's
+   cross-section). */
 static void facet_directions(int n, double *cos_sin) {
     for (int i = 0; i < n; i++) {
         double ang = 2.0 * PI * (i + 0.5) / n;
@@ -393,7 +400,8 @@ static void tube_planes(const cs_shield *shield, const double *facets, const dou
 }
 
 /* The shape of corridor c; ``facets``: facet_directions of the tube polygon. */
-static int build_shape(const cs_shield *shield, const double *facets, const cs_corridor *c, arena *a, shape *s) {
+static int build_shape(const cs_shield *shield, const double *facets, const cs_corridor *c, arena *a,
+                       shape *s) {
     shape_counts n = counts_of(shield, c);
     s->corridor = c;
     s->n_wall = n.n_wall;
@@ -450,7 +458,8 @@ static int build_shape(const cs_shield *shield, const double *facets, const cs_c
     /* The straight tube beyond the end plane: frame (radial ey, ring axis ez, end tangent -ex). */
     tube_planes(shield, facets, ey, ez, c->end_center, s->straight_g, s->straight_h);
     s->stretch = big_r / (big_r - c->tube_radius);
-    double start_local[3] = {big_r * cos(a0), big_r * sin(a0), 0.0}, tangent_local[3] = {-sin(a0), cos(a0), 0.0};
+    double start_local[3] = {big_r * cos(a0), big_r * sin(a0), 0.0},
+           tangent_local[3] = {-sin(a0), cos(a0), 0.0};
     to_global(c, start_local, s->start_center);
     for (int j = 0; j < 3; j++) s->start_center[j] += c->origin[j];
     to_global(c, tangent_local, s->start_tangent);
@@ -464,7 +473,8 @@ typedef struct {
     int n;
 } rows;
 
-static void add_row(rows *r, double g0, double g1, double g2, double h, unsigned char soft, unsigned char object) {
+static void add_row(rows *r, double g0, double g1, double g2, double h, unsigned char soft,
+                    unsigned char object) {
     double *g = r->g + 3 * r->n;
     g[0] = g0;
     g[1] = g1;
@@ -490,7 +500,8 @@ static void torus_inner_rows(rows *r, const shape *s, double q0[2][3], const dou
                              const double *seg1) {
     const cs_corridor *cor = s->corridor;
     const double *rot = cor->rotation;
-    double ex[3] = {rot[0], rot[3], rot[6]}, ey[3] = {rot[1], rot[4], rot[7]}, ez[3] = {rot[2], rot[5], rot[8]};
+    double ex[3] = {rot[0], rot[3], rot[6]}, ey[3] = {rot[1], rot[4], rot[7]},
+           ez[3] = {rot[2], rot[5], rot[8]};
     double sx[SEGMENT_PROBES], sy[SEGMENT_PROBES], sz[SEGMENT_PROBES], rho[SEGMENT_PROBES];
     for (int i = 0; i < SEGMENT_PROBES; i++) {
         double f = (double)i / (SEGMENT_PROBES - 1), q[3];
@@ -514,7 +525,8 @@ static void torus_inner_rows(rows *r, const shape *s, double q0[2][3], const dou
             }
             double scale = rho[best] > 1e-9 ? rho[best] : 1e-9, normal[3];
             for (int j = 0; j < 3; j++) normal[j] = (sx[best] * ex[j] + sy[best] * ey[j]) / scale - k * ez[j];
-            add_row(r, -c[p] * normal[0], -c[p] * normal[1], -c[p] * normal[2], dot(rel, normal) - s->cone_c0[f], 0, 0);
+            add_row(r, -c[p] * normal[0], -c[p] * normal[1], -c[p] * normal[2],
+                    dot(rel, normal) - s->cone_c0[f], 0, 0);
         }
     }
 }
@@ -563,7 +575,8 @@ static int corridor_rows(const cs_shield *shield, const cs_route *route, int cor
         }
     }
     stop_only[0] = 0;
-    for (int k = 1; k < spanned; k++) stop_only[k] = sh[k - 1].corridor->kind == CS_TORUS && !stop_only[k - 1];
+    for (int k = 1; k < spanned; k++)
+        stop_only[k] = sh[k - 1].corridor->kind == CS_TORUS && !stop_only[k - 1];
     int straight = beyond_last && sh[spanned - 1].corridor->kind == CS_TORUS;
     for (int p = 0; p < 2; p++) {
         for (int k = 0; k < spanned; k++)
@@ -605,7 +618,8 @@ static inline void closest_to_origin(const double *start, const double *w, doubl
    deviation delta = a + kappa v covers ``share`` of the remaining margin (1/2 for a cooperative pair):
    -c n . a <= share (n . q - D) + c kappa n . v, q = rel_p + rel_v t - c kappa w (w: the UAV's own velocity
    for a mobile object, else rel_v). */
-static void object_rows(const cs_shield *shield, const double *pos, const double *vel, const cs_objects *o, rows *r) {
+static void object_rows(const cs_shield *shield, const double *pos, const double *vel, const cs_objects *o,
+                        rows *r) {
     double dt = shield->settings.dt, t_stop = shield->t_stop, kappa = shield->kappa, d = shield->row_distance;
     double c[2] = {0.5 * dt * dt, 0.5 * dt * dt + t_stop * dt}, t[2] = {dt, dt + t_stop};
     int first = r->n, k = o->count;
@@ -634,7 +648,8 @@ static void object_rows(const cs_shield *shield, const double *pos, const double
             for (int j = 0; j < 3; j++) n[j] = closest[j] / dist;
         }
         double n_rel_v = dot(n, rv), n_vel = dot(n, vel), n_w = mobile ? n_vel : n_rel_v;
-        for (int p = 0; p < 2; p++) { /* row first + i: the next position's; first + k + i: the stop point's */
+        /* row first + i: the next position's; first + k + i: the stop point's */
+        for (int p = 0; p < 2; p++) {
             double h = share * (dot(n, rp) + t[p] * n_rel_v - c[p] * kappa * n_w - d) + c[p] * kappa * n_vel;
             r->n = first + p * k + i;
             add_row(r, -c[p] * n[0], -c[p] * n[1], -c[p] * n[2], h, (unsigned char)mobile, 1);
@@ -656,8 +671,10 @@ static int build_problem(const cs_shield *shield, const cs_route *route, int cor
     const cs_settings *st = &shield->settings;
     int n_obj = objects ? objects->count : 0;
     size_t cap = raw_rows(shield, route, n_obj, NULL);
-    if (cap > (size_t)INT_MAX - (size_t)shield->n_accel - 2) return CS_ERR_WORKSPACE; /* as cs_workspace_bytes */
-    rows raw = {take(a, sizeof(double) * 3 * cap), take(a, sizeof(double) * cap), take(a, cap), take(a, cap), 0};
+    if (cap > (size_t)INT_MAX - (size_t)shield->n_accel - 2)
+        return CS_ERR_WORKSPACE; /* as cs_workspace_bytes */
+    rows raw = {take(a, sizeof(double) * 3 * cap), take(a, sizeof(double) * cap), take(a, cap), take(a, cap),
+                0};
     if (!raw.g || !raw.h || !raw.soft || !raw.object) return CS_ERR_WORKSPACE;
     arena shapes = *a; /* shapes are scratch: their memory is reused below */
     int err = corridor_rows(shield, route, corridor, pos, vel, &shapes, &raw);
@@ -833,8 +850,8 @@ static int next_subset(int *s, int k, int n) {
    with ``found`` set at the first KKT point (dual feasible, every residual <= tol); else updates ``best``
    with the least violating dual-feasible candidate (``need``: a pool position the set must contain, or
    -1) and, when ``row_worst`` is given, each row's largest residual over the dual-feasible candidates. */
-static int candidates(const cf_state *cf, const int *pool, int np_, int k, double tol, int need, candidate *best,
-                      candidate *found, double *row_worst) {
+static int candidates(const cf_state *cf, const int *pool, int np_, int k, double tol, int need,
+                      candidate *best, candidate *found, double *row_worst) {
     int s[3];
     for (int i = 0; i < k; i++) s[i] = i;
     do {
@@ -892,8 +909,8 @@ static void sort_desc(int *idx, int n, const double *key) {
 }
 
 /* The closed form on every row of a checked problem (cs_closed_form). */
-static int closed_form_whole(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws, double accel[3],
-                             double *sigma) {
+static int closed_form_whole(const cs_shield *shield, const cs_problem *problem, cs_workspace *ws,
+                             double accel[3], double *sigma) {
     const cs_settings *st = &shield->settings;
     int m = problem->n_rows, with_slack = 0;
     for (int i = 0; i < m; i++) with_slack |= problem->soft[i] != 0;
@@ -920,7 +937,8 @@ static int closed_form_whole(const cs_shield *shield, const cs_problem *problem,
     double x0[4] = {problem->a_nominal[0], problem->a_nominal[1], problem->a_nominal[2], 0.0};
     for (int i = 0; i < n; i++) {
         double bound = i < m ? problem->h[i] : 0.0;
-        ex[i] = (A[4 * i] * x0[0] + A[4 * i + 1] * x0[1] + A[4 * i + 2] * x0[2] + A[4 * i + 3] * x0[3]) - bound;
+        ex[i] =
+            (A[4 * i] * x0[0] + A[4 * i + 1] * x0[1] + A[4 * i + 2] * x0[2] + A[4 * i + 3] * x0[3]) - bound;
     }
     cf_state cf = {n, pool_cap, A, W, ex, cross};
     double tol = st->closed_form_tol;
@@ -987,8 +1005,8 @@ static double row_violation(const cs_problem *p, int i, const double *a, double 
 /* Add to the working set `in` the (at most CF_ROUND_ROWS) object rows outside it that (a, sigma) violates
    most, by more than `tol`; returns how many were added.  One pass over the rows with a min-heap of the
    largest violations seen so far (ties: the lower index kept). */
-static int add_most_violated(const cs_problem *p, unsigned char *in, const double *a, double sigma, double tol,
-                             int *heap, double *key) {
+static int add_most_violated(const cs_problem *p, unsigned char *in, const double *a, double sigma,
+                             double tol, int *heap, double *key) {
     int size = 0;
     for (int i = 0; i < p->n_rows; i++) {
         if (in[i] || !p->is_object[i]) continue;
@@ -1041,8 +1059,13 @@ static int closed_form_working_set(const cs_shield *shield, const cs_problem *pr
     unsigned char *in = take(&a, (size_t)n);
     int *heap = take(&a, CF_ROUND_ROWS * sizeof(int));
     double *key = take(&a, sizeof(double) * CF_ROUND_ROWS);
-    cs_problem sub = {0,           take(&a, sizeof(double) * 3 * (size_t)n), take(&a, sizeof(double) * (size_t)n),
-                      take(&a, (size_t)n), take(&a, (size_t)n), {0.0, 0.0, 0.0}, problem->slack_weight};
+    cs_problem sub = {0,
+                      take(&a, sizeof(double) * 3 * (size_t)n),
+                      take(&a, sizeof(double) * (size_t)n),
+                      take(&a, (size_t)n),
+                      take(&a, (size_t)n),
+                      {0.0, 0.0, 0.0},
+                      problem->slack_weight};
     if (!in || !heap || !key || !sub.g || !sub.h || !sub.soft || !sub.is_object) return CS_ERR_WORKSPACE;
     memcpy(sub.a_nominal, problem->a_nominal, sizeof(sub.a_nominal));
     cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL};
@@ -1060,7 +1083,8 @@ static int closed_form_working_set(const cs_shield *shield, const cs_problem *pr
         }
         double x[3], s = 0.0;
         int found = closed_form_whole(shield, &sub, &rest, x, &s);
-        if (found == 0 && n <= CF_WHOLE_AFTER_DECLINE) return closed_form_whole(shield, problem, ws, accel, sigma);
+        if (found == 0 && n <= CF_WHOLE_AFTER_DECLINE)
+            return closed_form_whole(shield, problem, ws, accel, sigma);
         if (found != 1) return found;
         if (round == CF_ROUNDS - 1 || add_most_violated(problem, in, x, s, tol, heap, key) == 0) {
             for (int i = 0; i < n; i++) /* (the last round's answer must hold every row as well) */
@@ -1079,7 +1103,8 @@ int cs_closed_form(const cs_shield *shield, const cs_problem *problem, cs_worksp
     size_t rows_in = (size_t)problem->n_rows;
     if (rows_in > 0 && (!problem->g || !problem->h || !problem->soft)) return CS_ERR_ARGUMENT;
     if (!all_finite(problem->a_nominal, 3) || !all_finite(problem->h, rows_in) ||
-        !all_finite(problem->g, 3 * rows_in) || !(problem->slack_weight > 0.0 && isfinite(problem->slack_weight)))
+        !all_finite(problem->g, 3 * rows_in) ||
+        !(problem->slack_weight > 0.0 && isfinite(problem->slack_weight)))
         return CS_ERR_ARGUMENT;
     int object_rows = 0;
     for (int i = 0; problem->is_object && i < problem->n_rows; i++) object_rows += problem->is_object[i] != 0;
@@ -1248,7 +1273,8 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
         return CS_OK;
     }
     result->sigma = sigma;
-    result->outcome = cs_recheck(shield, route, corridor, pos, vel, result->accel, objects) ? CS_CLOSED_FORM
-                                                                                           : CS_CLOSED_FORM_REJECTED;
+    result->outcome = cs_recheck(shield, route, corridor, pos, vel, result->accel, objects)
+                          ? CS_CLOSED_FORM
+                          : CS_CLOSED_FORM_REJECTED;
     return CS_OK;
 }
