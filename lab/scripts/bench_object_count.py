@@ -9,8 +9,8 @@ exception other than the documented ones (``ObservationError``, ``ActorError``, 
 ``PolicyFileError``) with its count.
 
     python lab/scripts/bench_object_count.py --counts 20 1000 10000 100000 --calls 200
-    python lab/scripts/bench_object_count.py --unbounded ...   # the same without the bounds: the shipped
-        # model given every sensed object, every QP solved whole (what the runtime did before them)
+    python lab/scripts/bench_object_count.py --unbounded ...   # the shipped model given every sensed
+        # object (the shield's working sets stay: time the code before them from a checkout of it)
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.runtime.bench import cpu_name, record_views
 from corridor_safe.runtime.flight import FlightObservation
 from corridor_safe.runtime.policy import SafePolicy
-from corridor_safe.shields import working_set
 
 DOCUMENTED = (ObservationError, ActorError, ShieldError, PolicyFileError)
 
@@ -91,10 +90,8 @@ def main() -> None:
         "--policies", nargs="+", default=["int8", "scripted"], choices=["int8", "fp32", "scripted"]
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--unbounded", action="store_true", help="no object limit, no working set")
+    parser.add_argument("--unbounded", action="store_true", help="the model given every sensed object")
     args = parser.parse_args()
-    if args.unbounded:
-        working_set.WHOLE_PROBLEM_ROWS = 2**62
     base = record_views(6, args.views, args.seed)
     policies = {
         name: SafePolicy.scripted() if name == "scripted" else SafePolicy.default(precision=name)
@@ -103,7 +100,7 @@ def main() -> None:
     for policy in policies.values():
         if args.unbounded:
             policy.object_limit = policy.actor.object_limit = None
-    bounds = "unbounded" if args.unbounded else f"object limit {policies[args.policies[0]].object_limit}"
+    bounds = f"object limit {getattr(policies[args.policies[0]], 'object_limit', None)}"
     print(f"cpu: {cpu_name()}; one thread; {args.calls} calls over {args.views} views per case; {bounds}")
     for count in args.counts:
         observations = crowded_views(count, base, args.seed + count)
