@@ -191,6 +191,7 @@ static const char *outcome_name(int code) {
     case CS_RECOVERY: return "recovery";
     case CS_NEEDS_SOLVER: return "needs_solver";
     case CS_CLOSED_FORM_REJECTED: return "closed_form_rejected";
+    case CS_NOMINAL_NOT_FINITE: return "nominal_not_finite";
     default: return "unknown";
     }
 }
