@@ -16,8 +16,11 @@ until none is violated:
   the bound is reached before every row holds, the result is a failed solve (status
   ``"working_set_limit"``), which the shield handles as any failed solve (linear braking from a safe
   state, else the relaxed rows, else the bounded emergency brake);
-* invisible for ordinary problems: with at most :data:`ROWS_PER_ROUND` object rows (24 sensed objects),
-  or without an ``is_object`` mask, the whole problem goes to the solver, exactly as before.
+* invisible for ordinary problems: with at most :data:`WHOLE_OBJECT_ROWS` object rows (24 sensed
+  objects), or without an ``is_object`` mask, the whole problem goes to the solver, exactly as before;
+* small rounds: OSQP's time per solve grows with its rows while its iterations do not fall with more of
+  them, so rounds of 12 rows cost less than rounds of 48 (``lab/scripts/bench_object_count.py`` times
+  ``act()`` on crowded views).
 
 The C core's closed form (``cs_closed_form``) takes problems with many object rows on a working set by the
 same rule.
@@ -31,10 +34,11 @@ import numpy as np
 
 from .qp import QPProblem, QPSolution
 
-__all__ = ["ROWS_PER_ROUND", "MAX_ROUNDS", "row_violations", "solve_on_working_set"]
+__all__ = ["WHOLE_OBJECT_ROWS", "ROWS_PER_ROUND", "MAX_ROUNDS", "row_violations", "solve_on_working_set"]
 
-ROWS_PER_ROUND = 48  # object rows in the first working set, and at most this many added per round
-MAX_ROUNDS = 8  # solves per problem at most (so at most 384 object rows in the last one)
+WHOLE_OBJECT_ROWS = 48  # problems with at most this many object rows are solved whole
+ROWS_PER_ROUND = 12  # object rows in the first working set, and at most this many added per round
+MAX_ROUNDS = 16  # solves per problem at most (so at most 192 object rows in the last one)
 
 
 def row_violations(problem: QPProblem, a: np.ndarray, sigma: float) -> np.ndarray:
@@ -62,13 +66,13 @@ def _add_most_violated(in_set: np.ndarray, violation: np.ndarray, count: int) ->
 
 
 def solve_on_working_set(problem: QPProblem, solve: Callable[[QPProblem], QPSolution]) -> QPSolution:
-    """``solve(problem)`` for a problem of at most :data:`ROWS_PER_ROUND` object rows (or no
+    """``solve(problem)`` for a problem of at most :data:`WHOLE_OBJECT_ROWS` object rows (or no
     ``is_object`` mask), else the same optimum by working-set rounds (module docstring).  The first
     working set holds every row but the object rows, and the object rows the nominal command violates
     most; each round adds the object rows outside it that the last answer violates most (by any positive
     amount)."""
     movable = problem.is_object
-    if movable is None or np.count_nonzero(movable) <= ROWS_PER_ROUND:
+    if movable is None or np.count_nonzero(movable) <= WHOLE_OBJECT_ROWS:
         return solve(problem)
     objects = np.flatnonzero(movable)
     chosen = np.zeros(len(objects), bool)

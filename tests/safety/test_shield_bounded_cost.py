@@ -16,7 +16,7 @@ import pytest
 from corridor_safe.core.geometry import Route
 from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
 from corridor_safe.shields.qp import QPProblem, QPSolution
-from corridor_safe.shields.working_set import ROWS_PER_ROUND, row_violations, solve_on_working_set
+from corridor_safe.shields.working_set import WHOLE_OBJECT_ROWS, row_violations, solve_on_working_set
 from tests.oracle import OracleCase
 from tests.oracle.qp import solve_spec
 from tests.oracle.rows import corridor_rows, object_rows, route_shapes, speed_row
@@ -113,7 +113,7 @@ def test_rows_dropped_by_the_ball_test_change_no_solution(seed):
 def test_the_working_set_gives_the_optimum_of_the_whole_problem(seed):
     case = crowded_case(100 + seed, [3000, 6000, 12000][seed % 3])
     for problem in (production_problem(case), relaxed(production_problem(case))):
-        assert np.count_nonzero(problem.is_object) > ROWS_PER_ROUND
+        assert np.count_nonzero(problem.is_object) > WHOLE_OBJECT_ROWS
         (ours, _), spec = SHIELD.solve_accepted(problem), solve_spec(problem)
         if not spec.ok:  # infeasible: a relaxation of it is infeasible too, or the rounds run out
             assert ours is None
@@ -170,7 +170,7 @@ def test_the_closed_form_on_a_working_set_finds_the_planted_optimum(rows, bindin
 def test_small_problems_are_solved_whole():
     case = crowded_case(7, 12)
     problem = production_problem(case)
-    assert 0 < np.count_nonzero(problem.is_object) <= ROWS_PER_ROUND
+    assert 0 < np.count_nonzero(problem.is_object) <= WHOLE_OBJECT_ROWS
     seen = []
 
     def solver(p: QPProblem) -> QPSolution:
