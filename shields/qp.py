@@ -30,6 +30,7 @@ __all__ = [
 ]
 
 
+MAX_ITERATIONS = 10_000  # OSQP iterations per solve
 RHO_INITIAL = (
     0.1  # OSQP's ADMM step size at the start of every solve (OSQP's default; it adapts within a solve)
 )
@@ -101,11 +102,12 @@ class OsqpQP:
         self._u = np.full(self.n, np.inf)
         self._l[-1], self._u[-1] = 0.0, np.inf
         # A fixed rho-adaptation interval: OSQP's default (0) times it from the set-up time, so iterates -
-        # and answers - would depend on the machine's load.  Every 25 iterations also converges faster on
-        # the shield's problems (the 48 of 2,000 bench views at 20 objects that reach OSQP: mean iterations
-        # of the solved ones 556 -> 372, worst 4000 -> 675).  Infeasibility is declared at 1e-3 (OSQP:
-        # 1e-4): that verdict only sends the UAV down the fallback order (braking backup or relaxation),
-        # and it comes after 109 instead of 179 iterations on average.
+        # and answers - would depend on the machine's load; every 25 iterations also converges faster on the
+        # shield's problems.  Infeasibility is declared at 1e-3 (OSQP: 1e-4): that verdict only sends the
+        # UAV down the fallback order (braking backup or relaxation).  The iteration limit leaves room for
+        # the slow relaxed problems of crowded states: where ADMM's rho adaptation makes a problem converge
+        # in ~4,200 iterations on one rounding of its rows and in fewer on another, a limit at 4,000 turns
+        # a rounding difference into a different decision.
         self._settings = dict(
             rho=RHO_INITIAL,
             verbose=False,
@@ -115,7 +117,7 @@ class OsqpQP:
             eps_rel=eps,
             eps_prim_inf=1e-3,
             adaptive_rho_interval=25,
-            max_iter=4000,
+            max_iter=MAX_ITERATIONS,
         )
         self._p_values = p.data.copy()  # the upper triangle of P, column-major: its diagonal
         self._zero_cost = np.zeros(4)
