@@ -116,7 +116,7 @@ def test_shipped_files_verify_against_the_manifest_and_a_flipped_copy_does_not(t
         )
         with pytest.raises(PolicyFileError, match="differs from the expected"):
             SafePolicy.load(flipped, expected_sha256=digest)
-        with pytest.raises(PolicyFileError, match="carries no content_sha256"):  # no digest of its own
+        with pytest.raises(PolicyFileError, match="differs from its content_sha256 entry"):  # its own digest
             SafePolicy.load(flipped)
 
 
@@ -125,3 +125,15 @@ def test_a_file_that_is_not_protobuf_is_refused_before_onnxruntime(tmp_path):
     junk.write_bytes(np.random.default_rng(0).bytes(4096))
     with pytest.raises(PolicyFileError, match="junk.onnx: is not a loadable ONNX model"):
         OnnxActor(junk)
+
+
+def test_shipped_files_carry_their_lineage_back_to_the_warm_start():
+    for path, _ in shipped_models().values():
+        metadata = OnnxActor(path, warmup=1).metadata
+        lineage = json.loads(metadata["lineage"])
+        assert lineage[0]["config_sha256"] == metadata["config_sha256"]
+        assert lineage[0]["iteration"] == int(metadata["training_iteration"])
+        assert (
+            metadata["warm_start"]
+            == f"{lineage[1]['checkpoint'].split(' ')[0]} (iteration {lineage[1]['iteration']})"
+        )
