@@ -150,10 +150,11 @@ def fail_safe_braking(velocity, accel_limit: float, dt: float = DEFAULT_SCENARIO
     The result is always finite with norm <= ``accel_limit`` (m/s^2), also for huge finite speeds.
     """
     try:
-        v = np.asarray(velocity, dtype=float)
+        raw = np.asarray(velocity)
+        v = raw.astype(float) if raw.dtype.kind in "fiu" else None  # no bools, complex or objects
     except (TypeError, ValueError):
         return np.zeros(3)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
+    if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
         return np.zeros(3)
     scale = float(np.max(np.abs(v)))
     if scale == 0.0:

@@ -236,6 +236,9 @@ def select_sensed(
     return index, valid
 
 
+STABLE_SORT_BODIES = 4096  # up to this many bodies one UAV's stable sort beats the unstable sort + tie pass
+
+
 def nearest_first(
     d2, body_valid, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius, capacity: int | None = None
 ):
@@ -250,7 +253,7 @@ def nearest_first(
     # fast unstable sort orders all bodies as a stable sort would, except in rows where two keys tie: those
     # are sorted again, stably.
     key = np.where(sensed, d2, 2.0 * sensing_radius**2 + 1.0 + np.arange(b))
-    if key.ndim == 1:  # one UAV (SafePolicy.act): the stable sort itself is the cheapest
+    if key.ndim == 1 and b <= STABLE_SORT_BODIES:  # one UAV among few bodies: the stable sort is cheapest
         order = np.argsort(key, kind="stable")[None]
         ranked = key[order]
     else:

@@ -463,6 +463,5 @@ def _sense(obs: FlightObservation, sensing_radius: float) -> tuple[np.ndarray, n
     distances (K,) m^2, and the indices of the sensed ones, nearest first (select_sensed's rule)."""
     offsets = obs.objects_position - obs.position
     d2 = dot3(offsets, offsets)
-    # (as a batch of one: nearest_first's fast unstable sort with ties re-sorted stably, the same order)
-    order, ok, _ = nearest_first(d2[None], np.ones((1, len(d2)), bool), sensing_radius)
-    return offsets, d2, order[0][ok[0]]
+    order, ok, _ = nearest_first(d2, np.ones(len(d2), bool), sensing_radius)
+    return offsets, d2, order[ok]
