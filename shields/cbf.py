@@ -109,7 +109,9 @@ class ShieldResult:
     nominal: np.ndarray
     slack: float
     status: str
-    state_safe: bool  # the current state was in the shield's safe set
+    # False when the current state was found outside the safe set; checked only where no QP answer was
+    # accepted (backup_braking, relaxed, backup_emergency) and False for recovery; otherwise True unchecked
+    state_safe: bool
     rows: int  # constraint rows after pruning
     solve_us: float  # time inside the QP solver(s) (closed form included) for this call, microseconds
 
@@ -203,8 +205,8 @@ class CBFShield:
         self._osqp: dict[int, OsqpQP] = {}  # by row capacity: OSQP's cost grows with pre-allocated rows
         self._route_cache: dict[int, tuple[Route, np.ndarray]] = {}
         self._solver_s = 0.0  # time spent inside the QP solver(s) during the current filter call
-        if backend == "osqp":  # before flight, not at the first deferred problem: the first set-up in a
-            for rows in OSQP_ROWS_AT_CONSTRUCTION:  # process imports osqp and scipy (~0.3 s measured)
+        if backend == "osqp":  # set up before flight, not at the first problem the closed form declines:
+            for rows in OSQP_ROWS_AT_CONSTRUCTION:  # the first set-up in a process imports osqp and scipy
                 self._osqp_for(rows)
 
     # ------------------------------------------------------------------ one UAV

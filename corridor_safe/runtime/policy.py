@@ -91,7 +91,8 @@ class SafeAction:
                   (fail_safe mode; see the module docstring).
     inference_us: time in the actor; shield_us: time in ``CBFShield.filter`` (rows, QP, re-check);
                   encode_us: validation and encoding.
-    state_safe:   the shield found the current state in its safe set (None without a shield).
+    state_safe:   False where the shield found the current state outside its safe set (checked only when
+                  no QP answer was accepted; see ShieldResult); None without a shield.
     objects_sensed / objects_to_model: sensed objects (all go to the shield) / those given to the model.
     solve_us:     time inside the QP solver(s), part of shield_us.
     """

@@ -1,6 +1,6 @@
 """The C shield core (through CBFShield) against the readable specification in tests/oracle: the same
-statuses, row counts and commands on simulated views and random safe states; settings the old compiled
-path could not take; the batched entry against the per-UAV one; settings validation; the shipped sources."""
+statuses, row counts and commands on simulated views and random safe states; settings with many facets
+and faces; the batched entry against the per-UAV one; settings validation; the shipped sources."""
 
 from importlib import resources
 
@@ -82,8 +82,8 @@ def test_the_core_agrees_with_the_specification_on_random_safe_states_and_advers
 
 
 @pytest.mark.parametrize("settings", [dict(tube_facets=129), dict(tube_facets=5, accel_faces=26)])
-def test_settings_beyond_the_old_fixed_caps_work_and_agree(settings):
-    """129 tube facets made the old compiled path raise 'malformed packed corridor shape' (a cap of 64)."""
+def test_settings_with_many_facets_or_faces_work_and_agree(settings):
+    """No fixed cap: 129 tube facets (more than 64) and the 26-face polytope agree with the specification."""
     config = ShieldConfig(**settings)
     shield, oracle = CBFShield(config), OracleShield(config)
     for v in record_views(6, 150, seed=2):
