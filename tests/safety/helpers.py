@@ -146,3 +146,19 @@ def nominal(kind: str, state, rng) -> np.ndarray:
     if kind == "backward":
         return -tangent * a_max
     return tangent * a_max  # forward (and toward_object without objects)
+
+
+def filter_one_uav(shield: CBFShield, env, traffic, accel_nominal, e: int, m: int):
+    """``shield.filter`` of UAV ``m`` of environment ``e`` alone, with the objects it senses in ``traffic``
+    (``env.traffic()``): the per-UAV call that ``filter_batch`` must agree with."""
+    idx = traffic.sensed_index[e, m][traffic.sensed_valid[e, m]]
+    return shield.filter(
+        env.pos[e, m],
+        env.vel[e, m],
+        accel_nominal[e, m],
+        env.routes[e],
+        env.corridor[e, m],
+        traffic.body_pos[e, idx],
+        traffic.body_vel[e, idx],
+        traffic.body_is_uav[idx],
+    )

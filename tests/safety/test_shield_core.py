@@ -12,7 +12,7 @@ from corridor_safe.core.env import CorridorEnv
 from corridor_safe.runtime.bench import record_views
 from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 from tests.oracle import OracleCase, OracleShield
-from tests.safety.helpers import NOMINALS, nominal, random_safe_state
+from tests.safety.helpers import NOMINALS, filter_one_uav, nominal, random_safe_state
 
 ITERATIVE_TOL = 1e-9  # m/s^2: the same OSQP set-up on rows equal to rounding
 
@@ -100,17 +100,7 @@ def test_the_batched_entry_gives_what_the_per_uav_entry_gives():
         traffic = env.traffic()
         batch = shield.filter_batch(traffic, a_nom)
         for e, m in zip(*np.nonzero(env.flying)):
-            idx = traffic.sensed_index[e, m][traffic.sensed_valid[e, m]]
-            one = shield.filter(
-                env.pos[e, m],
-                env.vel[e, m],
-                a_nom[e, m],
-                env.routes[e],
-                env.corridor[e, m],
-                traffic.body_pos[e, idx],
-                traffic.body_vel[e, idx],
-                traffic.body_is_uav[idx],
-            )
+            one = filter_one_uav(shield, env, traffic, a_nom, e, m)
             assert STATUSES[batch.status[e, m]] == one.status
             # (bitwise where the core answers; an OSQP answer repeats to rounding only)
             tol = 0.0 if one.status in ("nominal", "solved_closed_form", "recovery") else ITERATIVE_TOL

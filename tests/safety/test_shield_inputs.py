@@ -16,7 +16,7 @@ from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig, _core
 from corridor_safe.shields.cbf import pack_routes
 from tests.oracle import OracleCase, OracleShield
-from tests.safety.helpers import random_safe_state
+from tests.safety.helpers import filter_one_uav, random_safe_state
 
 NOT_FINITE = [np.nan, np.inf, -np.inf]
 
@@ -95,17 +95,7 @@ def test_filter_batch_brakes_the_uav_whose_nominal_is_nan_and_shields_the_others
     assert STATUSES[batch.status[e, m]] in ("backup_braking", "backup_emergency")
     assert batch.backup[e, m] and batch.intervened[e, m]
     assert np.isfinite(batch.accel[env.flying]).all()
-    idx = traffic.sensed_index[e, m][traffic.sensed_valid[e, m]]
-    one = shield.filter(
-        env.pos[e, m],
-        env.vel[e, m],
-        a_nom[e, m],
-        env.routes[e],
-        env.corridor[e, m],
-        traffic.body_pos[e, idx],
-        traffic.body_vel[e, idx],
-        traffic.body_is_uav[idx],
-    )
+    one = filter_one_uav(shield, env, traffic, a_nom, e, m)
     assert STATUSES[batch.status[e, m]] == one.status and np.array_equal(batch.accel[e, m], one.accel)
 
 
