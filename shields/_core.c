@@ -33,18 +33,19 @@ static const char *SETTING_NAMES[] = {
     "dt", "a_max", "v_max", "collision_distance", "sensing_radius", "tube_radius", "wall_margin",
     "collision_margin", "sensing_guarantee", "sensing_margin", "accel_faces", "tube_facets", "ring_facet_deg",
     "slack_weight", "accept_tol", "geometry_tol", "max_candidate_rows", "initial_pool_rows", "search_steps",
-    "closed_form_tol", "in_step_samples", NULL};
+    "closed_form_tol", "in_step_samples", "safe_set", "body_radius", "path_spacing", "blend_steps", NULL};
 
 /* cs_shield from keyword arguments (every field of cs_settings by name); 0 with ValueError set. */
 static int shield_from_kwargs(PyObject *args, PyObject *kwargs, cs_shield *shield) {
     cs_settings s;
     memset(&s, 0, sizeof(s));
     if (!PyArg_ParseTupleAndKeywords(
-            args, kwargs, "$ddddddddpdiiddddiiidi", (char **)SETTING_NAMES, &s.dt, &s.a_max, &s.v_max,
+            args, kwargs, "$ddddddddpdiiddddiiidiiddi", (char **)SETTING_NAMES, &s.dt, &s.a_max, &s.v_max,
             &s.collision_distance, &s.sensing_radius, &s.tube_radius, &s.wall_margin, &s.collision_margin,
             &s.sensing_guarantee, &s.sensing_margin, &s.accel_faces, &s.tube_facets, &s.ring_facet_deg,
             &s.slack_weight, &s.accept_tol, &s.geometry_tol, &s.max_candidate_rows, &s.initial_pool_rows,
-            &s.search_steps, &s.closed_form_tol, &s.in_step_samples))
+            &s.search_steps, &s.closed_form_tol, &s.in_step_samples, &s.safe_set, &s.body_radius,
+            &s.path_spacing, &s.blend_steps))
         return 0;
     const char *field = "?";
     if (cs_shield_init(shield, &s, &field) != CS_OK) {
@@ -95,7 +96,9 @@ typedef struct {
     size_t bytes;
     cs_corridor *corridors; /* the route of the current call */
     int corridor_capacity;
-    double *objects; /* gathered objects of the batch: pos, vel (K, 3) each */
+    double *objects; /* gathered objects of the batch: pos, vel, committed (K, 3) each */
+    double *committed; /* filter_batch, braking path: the commands of one environment's UAVs so far (M, 3) */
+    Py_ssize_t committed_capacity;
     unsigned char *flags; /* cooperative, mobile (K,) each */
     int object_capacity;
 } ShieldObject;
@@ -104,6 +107,7 @@ static void shield_dealloc(ShieldObject *self) {
     free(self->memory);
     free(self->corridors);
     free(self->objects);
+    free(self->committed);
     free(self->flags);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
@@ -258,6 +262,7 @@ static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corr
         return 0;
     }
     u->objects.count = (int)k;
+    u->objects.committed = NULL;
     u->objects.cooperative = coop;
     if (!(u->objects.pos = get(b, op_o, "d", 3 * k, "obj_pos", 0)) ||
         !(u->objects.vel = get(b, ov_o, "d", 3 * k, "obj_vel", 0)))
@@ -276,11 +281,18 @@ static PyObject *problem_tuple(const cs_problem *p) {
                          (const char *)p->soft, n, (const char *)p->is_object, n);
 }
 
+/* The optional committed commands (K, 3) of a one-UAV call's objects (None: none); 0 with an error set. */
+static int parse_committed(buffers *b, PyObject *committed_o, one_uav *u) {
+    if (committed_o == Py_None) return 1;
+    u->objects.committed = get(b, committed_o, "d", 3 * (Py_ssize_t)u->objects.count, "committed", 0);
+    return u->objects.committed != NULL;
+}
+
 static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
-    PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o;
+    PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o, *committed_o = Py_None;
     int corridor, closed_form;
-    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &anom_o,
-                                          &op_o, &ov_o, &coop_o, &mob_o, &closed_form))
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp|O", &route_o, &corridor, &pos_o, &vel_o, &anom_o,
+                                          &op_o, &ov_o, &coop_o, &mob_o, &closed_form, &committed_o))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -289,6 +301,7 @@ static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     cs_result r;
     const double *a_nom;
     if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u)) goto done;
+    if (!parse_committed(&b, committed_o, &u)) goto done;
     if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
     if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
     int code =
@@ -389,6 +402,37 @@ static PyObject *shield_recheck(ShieldObject *self, PyObject *args) {
 done:
     release(&b);
     return out;
+}
+
+static PyObject *shield_path_safe(ShieldObject *self, PyObject *args) {
+    PyObject *route_o, *pos_o, *vel_o, *a_o, *op_o, *ov_o, *coop_o, *mob_o, *committed_o;
+    int corridor, with_mobile;
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOOp", &route_o, &corridor, &pos_o, &vel_o, &a_o, &op_o,
+                                          &ov_o, &coop_o, &mob_o, &committed_o, &with_mobile))
+        return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    one_uav u;
+    const double *a;
+    if (!parse_uav(self, &b, route_o, corridor, pos_o, vel_o, op_o, ov_o, coop_o, mob_o, &u)) goto done;
+    if (!parse_committed(&b, committed_o, &u)) goto done;
+    if (!(a = get(&b, a_o, "d", 3, "accel", 0))) goto done;
+    out = PyBool_FromLong(
+        cs_path_safe(&self->shield, &u.route, u.corridor, u.pos, u.vel, a, &u.objects, with_mobile));
+done:
+    release(&b);
+    return out;
+}
+
+static PyObject *shield_braking(ShieldObject *self, PyObject *args) {
+    double v[3], a[3];
+    if (!ready(self) || !PyArg_ParseTuple(args, "(ddd)", &v[0], &v[1], &v[2])) return NULL;
+    if (!finite3(v)) {
+        input_error("vel", NOT_FINITE);
+        return NULL;
+    }
+    cs_braking(&self->shield, v, a);
+    return Py_BuildValue("(ddd)d", a[0], a[1], a[2], cs_stop_distance(&self->shield, sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])));
 }
 
 static PyObject *shield_state_safe(ShieldObject *self, PyObject *args) {
@@ -521,7 +565,7 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
     long long *rows = sigma ? get(&b, o[16], "q", e_n * m_n, "rows", 1) : NULL;
     if (!rows) goto done;
     if (k_n > self->object_capacity) {
-        double *grown = realloc(self->objects, sizeof(double) * 6 * (size_t)k_n);
+        double *grown = realloc(self->objects, sizeof(double) * 9 * (size_t)k_n);
         unsigned char *flags = grown ? realloc(self->flags, 2 * (size_t)k_n) : NULL;
         if (grown) self->objects = grown;
         if (!flags) {
@@ -531,8 +575,20 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
         self->flags = flags;
         self->object_capacity = (int)k_n;
     }
+    int braking_path = self->shield.settings.safe_set == CS_BRAKING_PATH;
+    if (braking_path && m_n > self->committed_capacity) {
+        double *grown = realloc(self->committed, sizeof(double) * 3 * (size_t)m_n);
+        if (!grown) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        self->committed = grown;
+        self->committed_capacity = m_n;
+    }
     double total_us = 0.0;
     for (Py_ssize_t e = 0; e < e_n; e++) {
+        /* Braking path: UAVs decide in index order, each knowing the commands of those before it. */
+        for (Py_ssize_t i = 0; braking_path && i < 3 * m_n; i++) self->committed[i] = NAN;
         cs_route route;
         cs_workspace ws;
         if (n_corr[e] < 1 || n_corr[e] > c_n) {
@@ -545,6 +601,7 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
             Py_ssize_t u = e * m_n + m;
             if (!flying[u]) continue;
             double *obj_pos = self->objects, *obj_vel = self->objects + 3 * k_n;
+            double *obj_committed = self->objects + 6 * k_n;
             unsigned char *obj_coop = self->flags, *obj_mobile = self->flags + k_n;
             int k = 0;
             for (Py_ssize_t s = 0; s < k_n; s++) {
@@ -558,9 +615,11 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
                 memcpy(obj_vel + 3 * k, body_vel + 3 * (e * b_n + body), 3 * sizeof(double));
                 obj_coop[k] = coop[body];
                 obj_mobile[k] = mobile[e * b_n + body];
+                for (int j = 0; j < 3; j++)
+                    obj_committed[3 * k + j] = braking_path && body < m_n ? self->committed[3 * body + j] : NAN;
                 k++;
             }
-            cs_objects objects = {k, obj_pos, obj_vel, obj_coop, obj_mobile};
+            cs_objects objects = {k, obj_pos, obj_vel, obj_coop, obj_mobile, obj_committed};
             cs_result r;
             if (corridor[u] < 0 || corridor[u] >= n_corr[e]) {
                 PyErr_Format(PyExc_ValueError, "corridor[%zd, %zd] = %lld: out of range [0, %lld)", e, m,
@@ -578,8 +637,12 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
             rows[u] = r.rows;
             sigma[u] = r.sigma;
             total_us += r.closed_form_us;
-            if (r.outcome == CS_NOMINAL || r.outcome == CS_CLOSED_FORM || r.outcome == CS_RECOVERY)
+            if (r.outcome == CS_NOMINAL || r.outcome == CS_CLOSED_FORM || r.outcome == CS_RECOVERY ||
+                r.outcome == CS_BLENDED || r.outcome == CS_BRAKING || r.outcome == CS_BRAKING_UNSAFE ||
+                r.outcome == CS_RECOVERING) {
                 memcpy(accel + 3 * u, r.accel, sizeof(r.accel));
+                if (braking_path) memcpy(self->committed + 3 * m, r.accel, sizeof(r.accel));
+            }
         }
     }
     out = PyFloat_FromDouble(total_us);
@@ -592,7 +655,8 @@ static PyMethodDef shield_methods[] = {
     {"filter", (PyCFunction)shield_filter, METH_VARARGS,
      "filter(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile, closed_form) "
      "-> (outcome, ax, ay, az, sigma, rows, closed_form_us, problem): cs_filter; problem (g, h, soft, "
-     "is_object as bytes) for the outcomes needs_solver and closed_form_rejected, else None."},
+     "is_object as bytes) for the outcomes needs_solver and closed_form_rejected, else None.  An optional "
+     "last argument: the objects' committed commands (K, 3) (braking path)."},
     {"build_problem", (PyCFunction)shield_build_problem, METH_VARARGS,
      "build_problem(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile) -> "
      "(g, h, soft, is_object) as bytes: cs_build_problem."},
@@ -601,6 +665,11 @@ static PyMethodDef shield_methods[] = {
      "(is_object: the rows of sensed objects, for the working set of a problem with many)."},
     {"recheck", (PyCFunction)shield_recheck, METH_VARARGS,
      "recheck(route, corridor, pos, vel, accel, obj_pos, obj_vel, cooperative) -> bool: cs_recheck."},
+    {"path_safe", (PyCFunction)shield_path_safe, METH_VARARGS,
+     "path_safe(route, corridor, pos, vel, accel, obj_pos, obj_vel, cooperative, mobile, committed or None, "
+     "with_mobile) -> bool: cs_path_safe."},
+    {"braking", (PyCFunction)shield_braking, METH_VARARGS,
+     "braking((vx, vy, vz)) -> ((ax, ay, az), stop_distance): cs_braking and cs_stop_distance."},
     {"state_safe", (PyCFunction)shield_state_safe, METH_VARARGS,
      "state_safe(route, corridor, pos, vel, obj_pos, obj_vel, cooperative, mobile) -> bool: cs_state_safe."},
     {"inside_route", (PyCFunction)shield_inside_route, METH_VARARGS,
@@ -675,6 +744,12 @@ PyMODINIT_FUNC PyInit__core(void) {
         PyModule_AddIntConstant(m, "NEEDS_SOLVER", CS_NEEDS_SOLVER) < 0 ||
         PyModule_AddIntConstant(m, "CLOSED_FORM_REJECTED", CS_CLOSED_FORM_REJECTED) < 0 ||
         PyModule_AddIntConstant(m, "NOMINAL_NOT_FINITE", CS_NOMINAL_NOT_FINITE) < 0 ||
+        PyModule_AddIntConstant(m, "BLENDED", CS_BLENDED) < 0 ||
+        PyModule_AddIntConstant(m, "BRAKING", CS_BRAKING) < 0 ||
+        PyModule_AddIntConstant(m, "BRAKING_UNSAFE", CS_BRAKING_UNSAFE) < 0 ||
+        PyModule_AddIntConstant(m, "RECOVERING", CS_RECOVERING) < 0 ||
+        PyModule_AddIntConstant(m, "LINEAR_BRAKING", CS_LINEAR_BRAKING) < 0 ||
+        PyModule_AddIntConstant(m, "BRAKING_PATH", CS_BRAKING_PATH) < 0 ||
         PyModule_AddIntConstant(m, "MAX_TUBE_FACETS", CS_MAX_TUBE_FACETS) < 0) {
         Py_DECREF(m);
         return NULL;

@@ -70,6 +70,7 @@ STATUSES = (
     "backup_braking",
     "backup_emergency",
     "recovery",
+    "blended",
 )
 BACKUP_STATUSES = ("backup_braking", "backup_emergency")
 INTERVENTION_THRESHOLD = 0.01  # m/s^2 (3 % of a_max): a command changed by more is an intervention
@@ -96,6 +97,16 @@ _STATUS_OF_OUTCOME = {
     _core.NOMINAL: STATUSES.index("nominal"),
     _core.CLOSED_FORM: STATUSES.index("solved_closed_form"),
     _core.RECOVERY: STATUSES.index("recovery"),
+    _core.BLENDED: STATUSES.index("blended"),
+    _core.BRAKING: STATUSES.index("backup_braking"),
+    _core.BRAKING_UNSAFE: STATUSES.index("backup_emergency"),
+    _core.RECOVERING: STATUSES.index("relaxed"),
+}
+_BRAKING_PATH_OUTCOMES = {  # outcome: (status, state_safe)
+    _core.BLENDED: ("blended", True),
+    _core.BRAKING: ("backup_braking", True),
+    _core.BRAKING_UNSAFE: ("backup_emergency", False),
+    _core.RECOVERING: ("relaxed", False),
 }
 # the core's outcomes that _filter_packed finishes (a solver, or a brake), UAV by UAV
 _OUTCOMES_FINISHED_HERE = (_core.NEEDS_SOLVER, _core.CLOSED_FORM_REJECTED, _core.NOMINAL_NOT_FINITE)
@@ -221,11 +232,15 @@ class CBFShield:
         obj_vel=None,
         cooperative=None,
         mobile=None,
+        committed=None,
     ) -> ShieldResult:
         """Shield one UAV.  Global frame: pos (3,) m, vel (3,) m/s, accel_nominal (3,) m/s^2; ``route`` and
         the index of the current ``corridor``; sensed objects obj_pos, obj_vel (K, 3) flagged
         ``cooperative`` (UAVs running this shield) or ``mobile`` (moving non-cooperative objects; by
-        default :func:`mobile_flags`).  A nominal with a NaN or infinity is never flown: it brakes
+        default :func:`mobile_flags`).  ``committed`` (K, 3) m/s^2, braking path only: the commands the
+        cooperative objects have committed to for this step (a NaN row: not decided yet; None: none) - see
+        :mod:`corridor_safe.shields` for the order in which UAVs decide.  A nominal with a NaN or infinity is
+        never flown: it brakes
         (``backup_braking``, outside the safe set ``backup_emergency``; ``recovery`` outside the route); a
         NaN or infinity in the state raises :class:`~corridor_safe.core.errors.ShieldInputError`."""
         k = 0 if obj_pos is None else len(obj_pos)
@@ -237,6 +252,7 @@ class CBFShield:
             self._packed_route(route),
             int(corridor),
             *_objects(k, obj_pos, obj_vel, cooperative, mobile),
+            None if committed is None else as_float(committed, dtype=float).reshape(k, 3),
         )
 
     def _packed_route(self, route: Route) -> np.ndarray:
@@ -249,11 +265,14 @@ class CBFShield:
         return cached[1]
 
     def _filter_packed(
-        self, pos, vel, a_nom, route, corridor, obj_pos, obj_vel, coop, mobile
+        self, pos, vel, a_nom, route, corridor, obj_pos, obj_vel, coop, mobile, committed=None
     ) -> ShieldResult:
         outcome, ax, ay, az, sigma, rows, closed_form_us, problem = self._core.filter(
-            route, corridor, pos, vel, a_nom, obj_pos, obj_vel, coop, mobile, self.closed_form
+            route, corridor, pos, vel, a_nom, obj_pos, obj_vel, coop, mobile, self.closed_form, committed
         )
+        if outcome in _BRAKING_PATH_OUTCOMES:
+            status, safe = _BRAKING_PATH_OUTCOMES[outcome]
+            return ShieldResult(np.array((ax, ay, az)), a_nom, 0.0, status, safe, rows, 0.0)
         if outcome == _core.NOMINAL:
             return ShieldResult(a_nom.copy(), a_nom, 0.0, "nominal", True, rows, 0.0)
         if outcome == _core.CLOSED_FORM:
@@ -489,6 +508,7 @@ class CBFShield:
             backup[e, m], slack[e, m] = r.backup, r.slack
             status[e, m] = STATUSES.index(r.status)
             solve_us += r.solve_us
+        backup |= np.isin(outcome, (_core.BRAKING, _core.BRAKING_UNSAFE))
         counts = {name: int((status == i).sum()) for i, name in enumerate(STATUSES)}
         delta = np.where(outcome >= 0, correction(out, a_nom), 0.0)
         return BatchShieldResult(out, delta, backup, slack, status, solve_us, counts)

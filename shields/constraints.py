@@ -24,11 +24,13 @@ __all__ = [
     "mobile_flags",
     "check_control_period",
     "CONTROL_PERIOD",
+    "SAFE_SETS",
     "CLOSED_FORM_TOL",
     "MAX_CANDIDATE_ROWS",
     "INITIAL_POOL_ROWS",
 ]
 
+SAFE_SETS = ("linear_braking", "braking_path")  # the core's enum cs_safe_set, in order
 CONTROL_PERIOD = 1.0  # s: the dt the shield's rows are exact for and the policy was trained at
 
 MAX_CANDIDATE_ROWS = 12  # rows the closed form combines into active sets (more go to the solver)
@@ -53,8 +55,13 @@ _CHECKS = {  # field: (test, what it must be)
     "slack_weight": (lambda v, c: 0.0 < v < math.inf, "finite and > 0"),
     "eps": (lambda v, c: 0.0 < v < math.inf, "finite and > 0"),
     "accept_tol": (lambda v, c: 0.0 <= v < math.inf, "finite and >= 0"),
+    "path_spacing": (
+        lambda v, c: 0.0 < v < c.scenario.tube_radius - c.wall_margin - c.scenario.body_radius,
+        "in (0, tube_radius - wall_margin - body_radius)",
+    ),
+    "blend_steps": (lambda v, c: 0 <= v <= 60, "an integer in [0, 60]"),
 }
-_INTEGERS = ("accel_faces", "tube_facets")
+_INTEGERS = ("accel_faces", "tube_facets", "blend_steps")
 _SPEED_OF_THE_SAFE_SET = (
     "the speed of the safe set v_cap (v_max, or less under the sensing guarantee when the margins leave "
     "little of the sensing radius) must exceed a_max dt and reach a_max"
@@ -77,6 +84,9 @@ class ShieldConfig:
     slack_weight: float = 100.0  # cost of the slack on soft rows (1e4 stalls OSQP; same optimum)
     eps: float = 1e-6  # OSQP absolute and relative tolerance (rows are unit-normalised)
     accept_tol: float = 1e-6  # rows must hold to this (m/s^2) after the solve
+    safe_set: str = "braking_path"  # "braking_path" or "linear_braking" (SAFE_SETS)
+    path_spacing: float = 0.05  # m, certified sample spacing of the braking path's route test
+    blend_steps: int = 6  # bisection steps of the blend toward braking (braking path)
     # Derived (filled in __post_init__ by the C core).
     accel_normals: np.ndarray = field(init=False, repr=False)  # (faces, 3) unit normals, N a <= accel_offset
     accel_offset: float = field(init=False)  # m/s^2, the polytope's inradius h_a
@@ -88,6 +98,13 @@ class ShieldConfig:
         if not isinstance(self.scenario, Scenario):
             raise ValueError(f"scenario must be a Scenario, got {type(self.scenario).__name__}")
         check_control_period(self.scenario)
+        if self.safe_set not in SAFE_SETS:
+            raise ValueError(f"safe_set must be one of {SAFE_SETS}, got {self.safe_set!r}")
+        if not self.scenario.body_radius + self.wall_margin < self.scenario.tube_radius:
+            raise ValueError(
+                f"wall_margin must leave room for the body: body_radius {self.scenario.body_radius} + "
+                f"wall_margin {self.wall_margin!r} must be below tube_radius {self.scenario.tube_radius}"
+            )
         if not isinstance(self.sensing_guarantee, bool | np.bool_):
             raise ValueError(f"sensing_guarantee must be a bool, got {self.sensing_guarantee!r}")
         for name, (test, must) in _CHECKS.items():
@@ -137,6 +154,10 @@ class ShieldConfig:
             search_steps=SEARCH_STEPS,
             closed_form_tol=CLOSED_FORM_TOL,
             in_step_samples=IN_STEP_SAMPLES,
+            safe_set=SAFE_SETS.index(self.safe_set),
+            body_radius=s.body_radius,
+            path_spacing=self.path_spacing,
+            blend_steps=int(self.blend_steps),
         )
 
     @property

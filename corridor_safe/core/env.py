@@ -25,6 +25,7 @@ that collided during the step.
 from __future__ import annotations
 
 from collections.abc import Sequence
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,6 +121,9 @@ class StepResult:
         default_factory=list
     )  # ended this step, in np.flatnonzero(episode_done) order
     corridor_ends: np.ndarray | None = None  # (E, M) corridor end planes passed this step
+    # (E, M) the body (radius body_radius) reached through the wall at a sample of this step before any
+    # event - counted, not an event: a breach is the centre's, as the paper counts it
+    body_breached: np.ndarray | None = None
 
 
 class CorridorEnv:
@@ -464,7 +468,7 @@ class CorridorEnv:
         return np.einsum("emij,emj->emi", rot, accel_local)
 
     # ------------------------------------------------------------------ dynamics
-    def _route_membership(self, motion: np.ndarray, flying: np.ndarray):
+    def _route_membership(self, motion: np.ndarray, flying: np.ndarray, wall_inset: float = 0.0):
         """Membership of the S samples after the step start of each flying UAV's motion rows (E, M, 3, 3)
         (see :func:`kinematics.motion_rows`) along its route from its current corridor, by
         :func:`~corridor_safe.core.geometry.route_membership` (the rule a RouteTracker follows in flight).
@@ -472,15 +476,19 @@ class CorridorEnv:
         Returns (inside (E, M, S): in the current, next or next-but-one corridor;
         arrived (E, M, S): beyond the final end plane, inside the tube's extension; passed (E, M): corridor
         end planes passed by the last sample, counted in a row from the current one).  Rows of UAVs that are
-        not flying are all False / 0.
+        not flying are all False / 0.  ``wall_inset`` (m) moves every tube wall inward (the body's
+        radius: membership of the whole body).
         """
         shape, n_samples = flying.shape, self.substeps
         inside = np.zeros((flying.size, n_samples), bool)
         arrived = np.zeros((flying.size, n_samples), bool)
         passed = np.zeros(flying.size, np.int64)
         rows = np.flatnonzero(flying)  # flat rows e * M + m of the flying UAVs
+        arrays = self.route_arrays
+        if wall_inset:
+            arrays = dataclasses.replace(arrays, tube_radius=arrays.tube_radius - wall_inset)
         inside[rows], arrived[rows], passed[rows] = route_membership(
-            self.route_arrays,
+            arrays,
             rows // self.num_uavs,
             self.corridor.reshape(-1)[rows],
             motion.reshape(-1, 3, 3)[rows],
@@ -563,6 +571,8 @@ class CorridorEnv:
         outside = ~inside & ~arrived
         seg = np.arange(n_seg)
         breach_at = first_true(outside & (seg < arrive_at[..., None]))
+        body_inside, body_arrived, _ = self._route_membership(motion, flying, s.body_radius)
+        body_outside = ~body_inside & ~body_arrived & ~arrived
         # Closest approaches of UAV pairs and UAV-NCFO pairs.
         coll_uav_at, coll_ncfo_at = self._collision_segments(motion, ncfo_motion, flying)
 
@@ -576,6 +586,8 @@ class CorridorEnv:
         event[breached] = BREACHED
         arrived_now = flying & ~collided & ~breached & (arrive_at < never)
         event[arrived_now] = ARRIVED
+        first_event = np.minimum(np.minimum(coll_at, breach_at), arrive_at)
+        body_breached = flying & (body_outside & (seg <= first_event[..., None])).any(axis=-1)
 
         # Rewards.
         reward = np.where(flying, s.reward_step, 0.0)
@@ -615,7 +627,9 @@ class CorridorEnv:
         if self.autoreset:
             for e in np.flatnonzero(episode_done):
                 self._new_episode(e)
-        return StepResult(self.observe(), reward, terminated, truncated, event, episode_done, outcomes, ends)
+        return StepResult(
+            self.observe(), reward, terminated, truncated, event, episode_done, outcomes, ends, body_breached
+        )
 
     def _hits(self, rel: np.ndarray, dist: float) -> np.ndarray:
         """Per-segment collision flags for sampled relative trajectories (n, S+1, 3) -> (n, S)."""

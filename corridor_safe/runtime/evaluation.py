@@ -133,6 +133,9 @@ class ShieldStats:
     episode_correction_sums: list[float] = field(default_factory=list)  # |a_flown - a_nominal| (m/s^2)
     deadlocked_uavs: int = 0
     solve_us: float = 0.0
+    # UAVs whose body (not only the centre) reached through a tube wall at some in-step sample, shield or
+    # not (StepResult.body_breached)
+    body_breached_uavs: int = 0
 
     add = _add_fields
 
@@ -155,6 +158,7 @@ class ShieldStats:
             "shield_slack_mean": math.fsum(self.episode_slack_sums) / steps,
             "shield_solve_us_mean": self.solve_us / max(filtered, 1),
             "deadlocks": self.deadlocked_uavs,
+            "breaches_body": self.body_breached_uavs,
             "agent_steps": self.agent_steps,
         }
 
@@ -246,6 +250,7 @@ def run_batch(
     finished: dict[int, EpisodeOutcome] = {}
     stuck = np.zeros(env.flying.shape, np.int64)
     deadlocked = np.zeros(env.flying.shape, bool)
+    body_breached = np.zeros(env.flying.shape, bool)
     first_sensed = np.full(env.flying.shape + (env.n_ncfos,), np.iinfo(np.int64).max)
     # Per episode, summed in its own step and UAV order.
     slack_sums, correction_sums = np.zeros(len(seeds)), np.zeros(len(seeds))
@@ -281,6 +286,7 @@ def run_batch(
             env.ncfo_vel.copy(),
         )
         result = env.step(accel)
+        body_breached |= result.body_breached
         classify_ncfo_hits(env, *before[:2], accel, *before[2:], result.event, first_sensed, hits)
         if on_step is not None:
             on_step(
@@ -289,6 +295,7 @@ def run_batch(
         for e, outcome in zip(np.flatnonzero(result.episode_done), result.outcomes):
             finished[int(e)] = outcome
     stats.deadlocked_uavs += int(deadlocked.sum())
+    stats.body_breached_uavs += int(body_breached.sum())
     stats.episode_slack_sums = slack_sums.tolist()
     stats.episode_correction_sums = correction_sums.tolist()
     stats.status_steps = {name: int(n) for name, n in zip(STATUSES, status_steps)}

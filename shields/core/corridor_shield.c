@@ -112,6 +112,12 @@ int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_fie
     if (!(s->closed_form_tol >= 0.0 && isfinite(s->closed_form_tol)))
         return bad(bad_field, "closed_form_tol");
     if (s->in_step_samples < 2) return bad(bad_field, "in_step_samples");
+    if (s->safe_set != CS_LINEAR_BRAKING && s->safe_set != CS_BRAKING_PATH) return bad(bad_field, "safe_set");
+    if (!(s->body_radius >= 0.0 && s->body_radius + s->wall_margin < s->tube_radius))
+        return bad(bad_field, "body_radius");
+    if (!(s->path_spacing > 0.0 && s->path_spacing < s->tube_radius - s->wall_margin - s->body_radius))
+        return bad(bad_field, "path_spacing");
+    if (s->blend_steps < 0 || s->blend_steps > 60) return bad(bad_field, "blend_steps");
     memset(shield, 0, sizeof(*shield));
     shield->settings = *s;
     double circum = ball_polytope(s->accel_faces, shield->accel_normals, &shield->n_accel);
@@ -1173,6 +1179,11 @@ int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, con
 int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                   const double vel[3], const cs_objects *objects) {
     if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK) return 0;
+    if (shield->settings.safe_set == CS_BRAKING_PATH) {
+        double brake[3];
+        cs_braking(shield, vel, brake);
+        return cs_path_safe(shield, route, corridor, pos, vel, brake, objects, 0);
+    }
     if (sqrt(dot(vel, vel)) > shield->v_cap + 1e-9) return 0;
     double t_stop = shield->t_stop, seg[3];
     for (int j = 0; j < 3; j++) seg[j] = (pos[j] + t_stop * vel[j]) - pos[j];
@@ -1230,6 +1241,416 @@ int cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, co
     return CS_OK;
 }
 
+/* ------------------------------------------------------------------ the braking-path safe set */
+
+/* The strongest braking: b(v) = -min(a_max, |v| / dt) v / |v| (0 at rest).  It keeps the direction of v,
+   so the UAV brakes along the straight ray p + s v/|v| and stops after cs_stop_distance(|v|). */
+void cs_braking(const cs_shield *shield, const double vel[3], double accel[3]) {
+    const cs_settings *st = &shield->settings;
+    double speed = sqrt(dot(vel, vel));
+    if (!(speed > 0.0)) {
+        accel[0] = accel[1] = accel[2] = 0.0;
+        return;
+    }
+    double magnitude = speed / st->dt < st->a_max ? speed / st->dt : st->a_max;
+    for (int j = 0; j < 3; j++) accel[j] = -magnitude * (vel[j] / speed);
+}
+
+/* Distance the discrete double integrator travels under cs_braking from speed s >= 0: n = floor(s / (a dt))
+   full steps of (s - k a dt) dt - a dt^2 / 2, then the rest r = s - n a dt at r / dt over one step, r dt / 2:
+   S(s) = n s dt - a dt^2 n^2 / 2 + r dt / 2 (continuous in s; s^2 / (2 a) <= S <= s^2 / (2 a) + a dt^2 / 8). */
+double cs_stop_distance(const cs_shield *shield, double speed) {
+    const cs_settings *st = &shield->settings;
+    if (!(speed > 0.0)) return 0.0;
+    double per_step = st->a_max * st->dt, n = floor(speed / per_step);
+    double rest = speed - n * per_step;
+    if (rest < 0.0) rest = 0.0; /* rounding of n * per_step */
+    return n * speed * st->dt - 0.5 * per_step * st->dt * n * n + 0.5 * rest * st->dt;
+}
+
+/* Radius r >= spacing of a ball around point x that lies inside the route with every point at least
+   `clearance` from the tube wall, or -1 when x is not certified.  x is certified in corridor k of the
+   inside-route window when its progress is in k's span and wall_k(x) >= clearance + spacing.  The ball's
+   radius is then min(wall_k - clearance, the distances to k's two end planes) when that is >= spacing: the
+   tube's wall distance is 1-Lipschitz (a distance to the centre line or ring), and a ball that meets
+   neither end plane stays in k's slab (cylinder) or wedge (torus).  Otherwise it is `spacing`: a point
+   within `spacing` of x either stays in k's span (wall >= clearance, Lipschitz) or crosses one end plane by
+   less than `spacing` into the adjacent corridor, whose centre line leaves k's tangentially (routes are
+   G1 at their junctions), so its wall distance is within spacing^2 / (4 R_min) <= spacing / 2 of k's.
+   Past the route's final end plane: the straight extension of the last tube, lateral offset at most
+   tube_radius - clearance - spacing, radius `spacing`. */
+typedef struct {
+    double clearance; /* m every point of the path keeps from the tube wall */
+    double spacing;   /* m, the certified spacing of the samples */
+    double next;      /* m the next position keeps from the wall (-INFINITY: no more than clearance) */
+} wall_rule;
+
+/* The wall rule of the safe set: the body's radius plus the wall margin, samples at path_spacing. */
+static wall_rule safe_set_rule(const cs_shield *shield) {
+    wall_rule rule = {shield->settings.body_radius + shield->settings.wall_margin,
+                      shield->settings.path_spacing, -INFINITY};
+    return rule;
+}
+
+/* The largest wall distance of x over the corridors of the inside-route window whose span holds x (m;
+   -INFINITY when none does). */
+static double wall_clearance(const cs_route *route, int corridor, const double *x) {
+    int last = route->n_corridors - 1;
+    int stop = corridor + ROUTE_LOOKAHEAD - 1 < last ? corridor + ROUTE_LOOKAHEAD - 1 : last;
+    double best = -INFINITY;
+    for (int k = corridor; k <= stop; k++) {
+        double progress, span, wall;
+        cs_span_and_wall(&route->corridors[k], x, &progress, &span, &wall);
+        if (progress >= 0.0 && progress <= span && wall > best) best = wall;
+    }
+    return best;
+}
+
+static double certified_radius(const cs_route *route, int corridor, const double *x, const wall_rule *rule) {
+    double spacing = rule->spacing, clearance = rule->clearance, best = -1.0;
+    int last = route->n_corridors - 1;
+    int stop = corridor + ROUTE_LOOKAHEAD - 1 < last ? corridor + ROUTE_LOOKAHEAD - 1 : last;
+    for (int k = corridor; k <= stop; k++) {
+        const cs_corridor *c = &route->corridors[k];
+        double progress, span, wall, q[3], planes;
+        cs_span_and_wall(c, x, &progress, &span, &wall);
+        if (!(progress >= 0.0 && progress <= span && wall >= clearance + spacing)) continue;
+        if (c->kind == CS_TORUS) {
+            to_local(c, x, q);
+            double start = fabs(-q[0] * cos(c->angle) + q[1] * sin(c->angle)), end = fabs(q[0]);
+            planes = start < end ? start : end;
+        } else {
+            planes = progress < span - progress ? progress : span - progress;
+        }
+        double r = wall - clearance < planes ? wall - clearance : planes;
+        if (r < spacing) r = spacing;
+        if (r > best) best = r;
+    }
+    if (best < 0.0 && corridor + ROUTE_LOOKAHEAD - 1 >= last) {
+        const cs_corridor *c = &route->corridors[last];
+        double end_t[3], rel[3] = {x[0] - c->end_center[0], x[1] - c->end_center[1], x[2] - c->end_center[2]};
+        if (c->kind == CS_TORUS) {
+            end_t[0] = -c->rotation[0]; end_t[1] = -c->rotation[3]; end_t[2] = -c->rotation[6];
+        } else {
+            end_t[0] = c->rotation[2]; end_t[1] = c->rotation[5]; end_t[2] = c->rotation[8];
+        }
+        double along = dot(rel, end_t);
+        double lat[3] = {rel[0] - along * end_t[0], rel[1] - along * end_t[1], rel[2] - along * end_t[2]};
+        if (along >= 0.0 && sqrt(dot(lat, lat)) <= c->tube_radius - clearance - spacing) best = spacing;
+    }
+    return best;
+}
+
+/* The path of one UAV under a candidate command a: one step at a, then cs_braking to rest. */
+typedef struct {
+    double p[3], v[3], a[3]; /* start of the step, and its command */
+    double next_p[3], next_v[3];
+    double direction[3]; /* next_v / |next_v| (0 at rest) */
+    double stop;         /* cs_stop_distance(|next_v|) */
+} braking_path;
+
+static void path_of(const cs_shield *shield, const double *p, const double *v, const double *a,
+                    braking_path *path) {
+    double dt = shield->settings.dt;
+    for (int j = 0; j < 3; j++) {
+        path->p[j] = p[j];
+        path->v[j] = v[j];
+        path->a[j] = a[j];
+        path->next_p[j] = p[j] + v[j] * dt + 0.5 * a[j] * dt * dt;
+        path->next_v[j] = v[j] + a[j] * dt;
+    }
+    double speed = sqrt(dot(path->next_v, path->next_v));
+    for (int j = 0; j < 3; j++) path->direction[j] = speed > 0.0 ? path->next_v[j] / speed : 0.0;
+    path->stop = cs_stop_distance(shield, speed);
+}
+
+/* Position and velocity along a path at step `step` (0: the commanded step; >= 1: braking) and time
+   t in [0, dt] within it. */
+static void path_state(const cs_shield *shield, const braking_path *path, int step, double t, double *pos,
+                       double *vel) {
+    if (step == 0) {
+        for (int j = 0; j < 3; j++) {
+            pos[j] = path->p[j] + path->v[j] * t + 0.5 * path->a[j] * t * t;
+            vel[j] = path->v[j] + path->a[j] * t;
+        }
+        return;
+    }
+    /* braking: the speed along the ray drops by a_max dt a step; distance covered before `step` */
+    const cs_settings *st = &shield->settings;
+    double speed = sqrt(dot(path->next_v, path->next_v)), per_step = st->a_max * st->dt, s;
+    double start_speed = speed - (step - 1) * per_step;
+    if (start_speed <= 0.0) {
+        s = path->stop;
+        start_speed = 0.0;
+    } else {
+        s = path->stop - cs_stop_distance(shield, start_speed);
+    }
+    double decel = start_speed / st->dt < st->a_max ? start_speed / st->dt : st->a_max;
+    double along = s + start_speed * t - 0.5 * decel * t * t, speed_now = start_speed - decel * t;
+    for (int j = 0; j < 3; j++) {
+        pos[j] = path->next_p[j] + along * path->direction[j];
+        vel[j] = speed_now * path->direction[j];
+    }
+}
+
+/* Steps of braking until rest from speed s: ceil(s / (a_max dt)). */
+static int braking_steps(const cs_shield *shield, const braking_path *path) {
+    double speed = sqrt(dot(path->next_v, path->next_v)), per_step = shield->settings.a_max * shield->settings.dt;
+    return speed > 0.0 ? (int)ceil(speed / per_step - 1e-12) : 0;
+}
+
+/* Every point of the path inside the route with the body's clearance from the wall: the commanded step
+   walked in time (its speed, convex along the step, is at most max(|v|, |v+|), so a time step of
+   r / that speed covers at most r of path), then the braking ray walked in distance. */
+static int path_inside_route(const cs_shield *shield, const cs_route *route, int corridor,
+                             const braking_path *path, const wall_rule *rule) {
+    const cs_settings *st = &shield->settings;
+    if (rule->next > -INFINITY && !(wall_clearance(route, corridor, path->next_p) >= rule->next)) return 0;
+    double speed0 = sqrt(dot(path->v, path->v)), speed1 = sqrt(dot(path->next_v, path->next_v));
+    double fastest = speed0 > speed1 ? speed0 : speed1, t = 0.0, x[3], u[3];
+    for (;;) {
+        path_state(shield, path, 0, t, x, u);
+        double r = certified_radius(route, corridor, x, rule);
+        if (r < 0.0) return 0;
+        if (t >= st->dt) break;
+        t = fastest > 0.0 ? t + r / fastest : st->dt;
+        if (t > st->dt) t = st->dt;
+    }
+    for (double s = 0.0;;) {
+        for (int j = 0; j < 3; j++) x[j] = path->next_p[j] + s * path->direction[j];
+        double r = certified_radius(route, corridor, x, rule);
+        if (r < 0.0) return 0;
+        if (s >= path->stop) break;
+        s = s + r < path->stop ? s + r : path->stop;
+    }
+    return 1;
+}
+
+/* Smallest distance between two quadratic motions over one interval: q(t) = q0 + q1 t + q2 t^2 / 2 (the
+   relative position), t in [0, h], tested on `chords` chords: a chord's points are within |q2| (h /
+   chords)^2 / 8 of the curve, so chord distance >= d + that bound proves curve distance >= d. */
+static int quadratic_clear(const double *q0, const double *q1, const double *q2, double h, double d,
+                           int chords) {
+    double reach = sqrt(dot(q1, q1)) * h + 0.5 * sqrt(dot(q2, q2)) * h * h;
+    if (dot(q0, q0) > (d + reach) * (d + reach) * (1.0 + 1e-9)) return 1;
+    double piece = h / chords, sag = sqrt(dot(q2, q2)) * piece * piece / 8.0, need = d + sag, prev[3];
+    for (int i = 0; i <= chords; i++) {
+        double t = i == chords ? h : i * piece, q[3];
+        for (int j = 0; j < 3; j++) q[j] = q0[j] + q1[j] * t + 0.5 * q2[j] * t * t;
+        if (i > 0) {
+            double chord[3] = {q[0] - prev[0], q[1] - prev[1], q[2] - prev[2]}, c[3];
+            closest_to_origin(prev, chord, c);
+            if (dot(c, c) < need * need) return 0;
+        }
+        memcpy(prev, q, sizeof(prev));
+    }
+    return 1;
+}
+
+#define PATH_CHORDS 8 /* chords per step in the distance tests of moving paths */
+
+/* The path clear of a static object by d: the commanded step (quadratic) and the braking ray (a segment). */
+static int path_clear_of_point(const cs_shield *shield, const braking_path *path, const double *op, double d) {
+    double q0[3], ray[3], c[3];
+    for (int j = 0; j < 3; j++) q0[j] = path->p[j] - op[j];
+    if (!quadratic_clear(q0, path->v, path->a, shield->settings.dt, d, PATH_CHORDS)) return 0;
+    for (int j = 0; j < 3; j++) {
+        q0[j] = path->next_p[j] - op[j];
+        ray[j] = path->stop * path->direction[j];
+    }
+    closest_to_origin(q0, ray, c);
+    return dot(c, c) >= d * d;
+}
+
+/* Two paths clear of each other by d at every time: step by step, each step's relative motion quadratic
+   (braking's last step of each UAV and rest included), until both are at rest. */
+static int paths_clear(const cs_shield *shield, const braking_path *mine, const braking_path *theirs,
+                       double d) {
+    int steps = braking_steps(shield, mine), other = braking_steps(shield, theirs);
+    if (other > steps) steps = other;
+    double dt = shield->settings.dt;
+    for (int k = 0; k <= steps; k++) {
+        double p0[3], v0[3], p1[3], v1[3], p_end[3], v_end[3], q0[3], q1[3], q2[3];
+        path_state(shield, mine, k, 0.0, p0, v0);
+        path_state(shield, theirs, k, 0.0, p1, v1);
+        path_state(shield, mine, k, dt, p_end, v_end);
+        double a_mine[3], a_theirs[3];
+        for (int j = 0; j < 3; j++) a_mine[j] = (v_end[j] - v0[j]) / dt;
+        path_state(shield, theirs, k, dt, p_end, v_end);
+        for (int j = 0; j < 3; j++) a_theirs[j] = (v_end[j] - v1[j]) / dt;
+        for (int j = 0; j < 3; j++) {
+            q0[j] = p0[j] - p1[j];
+            q1[j] = v0[j] - v1[j];
+            q2[j] = a_mine[j] - a_theirs[j];
+        }
+        if (!quadratic_clear(q0, q1, q2, dt, d, PATH_CHORDS)) return 0;
+    }
+    return 1;
+}
+
+/* The path clear of an object moving at constant velocity ov from op, by d, until the UAV is at rest. */
+static int path_clear_of_moving(const cs_shield *shield, const braking_path *path, const double *op,
+                                const double *ov, double d) {
+    int steps = braking_steps(shield, path);
+    double dt = shield->settings.dt;
+    for (int k = 0; k <= steps; k++) {
+        double p0[3], v0[3], p_end[3], v_end[3], q0[3], q1[3], q2[3];
+        path_state(shield, path, k, 0.0, p0, v0);
+        path_state(shield, path, k, dt, p_end, v_end);
+        for (int j = 0; j < 3; j++) {
+            q0[j] = p0[j] - (op[j] + ov[j] * (k * dt));
+            q1[j] = v0[j] - ov[j];
+            q2[j] = (v_end[j] - v0[j]) / dt;
+        }
+        if (!quadratic_clear(q0, q1, q2, dt, d, PATH_CHORDS)) return 0;
+    }
+    return 1;
+}
+
+static int path_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                     const double vel[3], const double a[3], const cs_objects *objects, int with_mobile,
+                     const wall_rule *rule) {
+    if (!all_finite(a, 3)) return 0;
+    const cs_settings *st = &shield->settings;
+    double dt = st->dt, d = shield->row_distance;
+    braking_path mine;
+    path_of(shield, pos, vel, a, &mine);
+    if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(mine.next_v, mine.next_v)) > st->v_max + 1e-9) return 0;
+    if (st->sensing_guarantee) {
+        /* An object unsensed now is farther than R_s from pos: every point of the path within R_s - margin
+           - D of pos keeps the path at least D from it (the commanded step reaches at most |v| dt + |a|
+           dt^2 / 2, the braking ray's farthest point from pos is one of its ends). */
+        double reach = st->sensing_radius - st->sensing_margin - d, end[3], rel_next[3];
+        for (int j = 0; j < 3; j++) {
+            end[j] = mine.next_p[j] + mine.stop * mine.direction[j] - pos[j];
+            rel_next[j] = mine.next_p[j] - pos[j];
+        }
+        double step_reach = sqrt(dot(vel, vel)) * dt + 0.5 * sqrt(dot(a, a)) * dt * dt;
+        if (step_reach > reach || dot(end, end) > reach * reach || dot(rel_next, rel_next) > reach * reach)
+            return 0;
+    }
+    if (!path_inside_route(shield, route, corridor, &mine, rule)) return 0;
+    int n_obj = objects ? objects->count : 0;
+    for (int o = 0; o < n_obj; o++) {
+        const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        if (objects->cooperative[o]) {
+            const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
+            double theirs_a[3];
+            if (committed && all_finite(committed, 3))
+                memcpy(theirs_a, committed, sizeof(theirs_a));
+            else
+                cs_braking(shield, ov, theirs_a);
+            braking_path theirs;
+            path_of(shield, op, ov, theirs_a, &theirs);
+            if (!paths_clear(shield, &mine, &theirs, d)) return 0;
+        } else if (objects->mobile[o]) {
+            if (with_mobile && !path_clear_of_moving(shield, &mine, op, ov, d)) return 0;
+        } else if (!path_clear_of_point(shield, &mine, op, d)) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+int cs_path_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                 const double vel[3], const double a[3], const cs_objects *objects, int with_mobile) {
+    if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK || !a) return 0;
+    wall_rule rule = safe_set_rule(shield);
+    return path_safe(shield, route, corridor, pos, vel, a, objects, with_mobile, &rule);
+}
+
+/* The nominal (projected on the a_max ball) when its path is safe under `rule`, else the blend start +
+   lambda (target - start) with the smallest lambda bisection finds whose path is safe; first with moving
+   non-cooperative objects kept clear at constant velocity, then (when there are any) without them.
+   Returns 1 with result->accel and outcome set, 0 when none passes (or the nominal is not finite). */
+static int first_safe_blend(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                            const double *vel, const double *a_nom, const double *target,
+                            const cs_objects *objects, const wall_rule *rule, int found_outcome,
+                            cs_result *result) {
+    const cs_settings *st = &shield->settings;
+    if (!all_finite(a_nom, 3)) return 0;
+    int has_mobile = 0;
+    for (int o = 0; objects && o < objects->count; o++)
+        has_mobile |= objects->mobile[o] && !objects->cooperative[o];
+    double norm = sqrt(dot(a_nom, a_nom)), scale = norm > st->a_max ? st->a_max / norm : 1.0, start[3];
+    for (int j = 0; j < 3; j++) start[j] = a_nom[j] * scale;
+    for (int tier = 1; tier >= (has_mobile ? 0 : 1); tier--) {
+        if (path_safe(shield, route, corridor, pos, vel, start, objects, tier, rule)) {
+            memcpy(result->accel, start, sizeof(start));
+            result->outcome = scale == 1.0 && found_outcome == CS_BLENDED ? CS_NOMINAL : found_outcome;
+            return 1;
+        }
+        double lo = 0.0, hi = 1.0, best[3];
+        int found = 0;
+        for (int i = 0; i < st->blend_steps; i++) {
+            double mid = 0.5 * (lo + hi), a[3];
+            for (int j = 0; j < 3; j++) a[j] = start[j] + mid * (target[j] - start[j]);
+            if (path_safe(shield, route, corridor, pos, vel, a, objects, tier, rule)) {
+                hi = mid;
+                memcpy(best, a, sizeof(best));
+                found = 1;
+            } else {
+                lo = mid;
+            }
+        }
+        if (found) {
+            memcpy(result->accel, best, sizeof(best));
+            result->blend = hi;
+            result->outcome = found_outcome;
+            return 1;
+        }
+        if (tier == 1 && has_mobile && path_safe(shield, route, corridor, pos, vel, target, objects, 1, rule)) {
+            memcpy(result->accel, target, 3 * sizeof(double));
+            result->blend = 1.0;
+            result->outcome = found_outcome == CS_BLENDED ? CS_BRAKING : found_outcome;
+            return 1; /* the target keeps clear of the moving objects too: prefer it to ignoring them */
+        }
+    }
+    return 0;
+}
+
+/* The braking-path filter (cs_filter with safe_set CS_BRAKING_PATH): the nominal (projected on the a_max
+   ball) when its path is safe, else the blend a_nom + lambda (b - a_nom) toward the braking command b with
+   the smallest lambda bisection finds whose path is safe, else b.  First with moving non-cooperative
+   objects kept clear at constant velocity, then (when there are any) without them. */
+static void braking_path_filter(const cs_shield *shield, const cs_route *route, int corridor,
+                                const double *pos, const double *vel, const double *a_nom,
+                                const cs_objects *objects, cs_result *result) {
+    double brake[3];
+    cs_braking(shield, vel, brake);
+    wall_rule rule = safe_set_rule(shield);
+    if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, objects, &rule, CS_BLENDED, result))
+        return;
+    /* A nominal that no braking makes safe pushes toward the wall: blend it toward the centre line instead
+       (cs_recovery's command), which keeps a UAV at rest from waiting there for ever. */
+    double toward[3];
+    int steer = cs_recovery(shield, route, corridor, pos, vel, toward) == CS_OK;
+    if (steer &&
+        first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &rule, CS_BLENDED, result))
+        return;
+    memcpy(result->accel, brake, sizeof(brake));
+    result->blend = 1.0;
+    if (path_safe(shield, route, corridor, pos, vel, brake, objects, 0, &rule)) {
+        result->outcome = CS_BRAKING;
+        return;
+    }
+    /* Outside the safe set.  Where the wall is nearer than the rule keeps (a UAV released against it, or
+       handed over drifting toward it): the same search toward cs_recovery's command, with the wall kept no
+       nearer than it is now, never nearer at the next position, and certified on samples 10x as dense;
+       every sensed object, the speed bounds and the sensing reach as in the safe set. */
+    double now = wall_clearance(route, corridor, pos);
+    if (isfinite(now) && now < rule.clearance + rule.spacing) {
+        wall_rule relaxed = {now - 0.1 * rule.spacing, 0.1 * rule.spacing, now};
+        if (steer &&
+            first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &relaxed, CS_RECOVERING,
+                             result))
+            return;
+    }
+    memcpy(result->accel, brake, sizeof(brake));
+    result->blend = 1.0;
+    result->outcome = CS_BRAKING_UNSAFE;
+}
+
 /* ------------------------------------------------------------------ the common path */
 int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
               const double vel[3], const double accel_nominal[3], const cs_objects *objects,
@@ -1241,6 +1662,10 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
     if (!cs_inside_route(shield, route, corridor, pos)) {
         result->outcome = CS_RECOVERY;
         return cs_recovery(shield, route, corridor, pos, vel, result->accel);
+    }
+    if (shield->settings.safe_set == CS_BRAKING_PATH) {
+        braking_path_filter(shield, route, corridor, pos, vel, accel_nominal, objects, result);
+        return CS_OK;
     }
     if (!all_finite(accel_nominal, 3)) { /* nothing to filter: the caller brakes (steps 6-7) */
         result->outcome = CS_NOMINAL_NOT_FINITE;

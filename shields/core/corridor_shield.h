@@ -59,9 +59,24 @@ enum cs_outcome {
     CS_RECOVERY = 2,             /* outside the route: accel = cs_recovery's command */
     CS_NEEDS_SOLVER = 3,         /* the closed form declined: result.problem holds the rows for a solver */
     CS_CLOSED_FORM_REJECTED = 4, /* the closed-form optimum failed cs_recheck: go to step 6 (no solver) */
-    CS_NOMINAL_NOT_FINITE = 5    /* inside the route, but the nominal command holds a NaN or infinity:
+    CS_NOMINAL_NOT_FINITE = 5,   /* inside the route, but the nominal command holds a NaN or infinity:
                                     nothing to filter, no rows built; go to step 6, and outside the safe
                                     set to the bounded brake of step 7 (there is no command to relax) */
+    /* The braking-path safe set (safe_set CS_BRAKING_PATH) decides every UAV in cs_filter: */
+    CS_BLENDED = 6,              /* accel = a_nom + blend (b - a_nom), the first blend found whose path
+                                    passes cs_path_safe (b = cs_braking) */
+    CS_BRAKING = 7,              /* accel = cs_braking; the braking path of the current state passes
+                                    cs_path_safe (the state is in the safe set) */
+    CS_BRAKING_UNSAFE = 8,       /* accel = cs_braking; the current state is outside the safe set */
+    CS_RECOVERING = 9            /* outside the safe set, nearer the wall than it keeps: accel = the nominal
+                                    or its blend toward cs_recovery, whose path keeps the wall no nearer
+                                    than now and every sensed object clear */
+};
+
+/* The safe sets (cs_settings.safe_set). */
+enum cs_safe_set {
+    CS_LINEAR_BRAKING = 0, /* rows keeping the linear-braking stop point inside the route (steps 2-7) */
+    CS_BRAKING_PATH = 1    /* the path of one step at a then cs_braking to rest, checked (cs_path_safe) */
 };
 
 enum cs_corridor_kind { CS_CYLINDER = 0, CS_TORUS = 1 };
@@ -97,6 +112,13 @@ typedef struct cs_settings {
     int search_steps;          /* local-search steps of the closed form (>= 0; 6) */
     double closed_form_tol;    /* m/s^2, largest row residual the closed form accepts (>= 0; 1e-9) */
     int in_step_samples;       /* positions per step the re-check tests, both ends included (>= 2; 9) */
+    /* The braking-path safe set. */
+    int safe_set;              /* enum cs_safe_set */
+    double body_radius;        /* m, the UAV's body radius: the braking path keeps body_radius +
+                                  wall_margin from the tube wall (>= 0; with wall_margin < tube_radius) */
+    double path_spacing;       /* m, the certified spacing of the route test along a path (> 0, below
+                                  tube_radius - body_radius - wall_margin; corridor_safe: 0.05) */
+    int blend_steps;           /* bisection steps of the blend toward braking (>= 0, <= 60; 6) */
 } cs_settings;
 
 /* One corridor of a route (global frame). */
@@ -123,6 +145,9 @@ typedef struct cs_objects {
     const double *vel;                /* (K, 3) m/s */
     const unsigned char *cooperative; /* (K,) 1: a UAV running this shield */
     const unsigned char *mobile;      /* (K,) 1: a moving non-cooperative object (soft rows) */
+    const double *committed;          /* (K, 3) m/s^2 or NULL: the command a cooperative UAV has committed
+                                         to for this step (braking path; a row with a NaN: not yet decided,
+                                         it brakes along its braking path or commits after this one) */
 } cs_objects;
 
 /* ------------------------------------------------------------------ derived state */
@@ -235,7 +260,8 @@ int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor
 int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                const double vel[3], const double a[3], const cs_objects *objects);
 
-/* 1 when (pos, vel) is in the safe set on the true geometry: |v| <= v_cap (+ 1e-9), the stop segment
+/* 1 when (pos, vel) is in the safe set on the true geometry.  Braking path: cs_path_safe of cs_braking
+   (moving non-cooperative objects ignored).  Linear braking: |v| <= v_cap (+ 1e-9), the stop segment
    [p, p + T_b v] inside the route (sampled every 0.1 m, at least 9 points), and the relative stop segment
    to every static object and cooperative UAV at least D from it (- 1e-9); mobile objects are ignored.  0
    (fail closed) also for bad arguments, as cs_recheck. */
@@ -249,6 +275,30 @@ int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, 
 int cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                 const double vel[3], double accel[3]);
 
+/* ------------------------------------------------------------------ the braking-path safe set */
+
+/* The strongest braking along -v: accel = -min(a_max, |v| / dt) v / |v| (0 at rest), m/s^2.  It keeps the
+   direction of v: the UAV brakes along the straight ray from its position and stops after
+   cs_stop_distance(|v|) m.  Preconditions: shield initialised, vel finite. */
+void cs_braking(const cs_shield *shield, const double vel[3], double accel[3]);
+
+/* The exact distance (m) cs_braking covers from speed `speed` (m/s) to rest on the discrete dynamics
+   (v^2 / (2 a_max) <= S <= v^2 / (2 a_max) + a_max dt^2 / 8; 0 for speed <= 0 or NaN). */
+double cs_stop_distance(const cs_shield *shield, double speed);
+
+/* 1 when acceleration a (m/s^2), held for one step from (pos, vel), then cs_braking to rest, is safe:
+   |a| <= a_max and |v + a dt| <= v_max (each + 1e-9); with sensing_guarantee, the whole path within
+   sensing_radius - sensing_margin - D of pos (D = collision_distance + collision_margin); every point of
+   the path inside the route (cs_inside_route's corridors) at least body_radius + wall_margin from the tube
+   wall, certified on samples spaced by their wall clearance (at least path_spacing); the path at least D
+   from every static object, and at every time from every cooperative UAV's own path (its committed
+   command, else cs_braking, then cs_braking to rest); with with_mobile, also from every moving
+   non-cooperative object at constant velocity until rest.  Distances within a step are tested on chords
+   with their sag bound, so they hold at every time.  0 (fail closed) also for bad arguments, as
+   cs_recheck.  Precondition (not checked): settings.path_spacing set as cs_shield_init validates. */
+int cs_path_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
+                 const double vel[3], const double a[3], const cs_objects *objects, int with_mobile);
+
 /* ------------------------------------------------------------------ the common path */
 typedef struct cs_result {
     int outcome;        /* enum cs_outcome */
@@ -256,6 +306,7 @@ typedef struct cs_result {
     double sigma;       /* slack of the closed form (>= 0) */
     int rows;           /* rows of the problem (0 for RECOVERY) */
     double closed_form_us; /* time in cs_closed_form when ws->clock_us is set, else 0 */
+    double blend;       /* BLENDED, BRAKING, BRAKING_UNSAFE: the blend lambda toward braking (1: braking) */
     cs_problem problem; /* the rows (not for RECOVERY), in the workspace */
 } cs_result;
 
