@@ -33,19 +33,20 @@ static const char *SETTING_NAMES[] = {
     "dt", "a_max", "v_max", "collision_distance", "sensing_radius", "tube_radius", "wall_margin",
     "collision_margin", "sensing_guarantee", "sensing_margin", "accel_faces", "tube_facets", "ring_facet_deg",
     "slack_weight", "accept_tol", "geometry_tol", "max_candidate_rows", "initial_pool_rows", "search_steps",
-    "closed_form_tol", "in_step_samples", "safe_set", "body_radius", "path_spacing", "blend_steps", NULL};
+    "closed_form_tol", "in_step_samples", "safe_set", "body_radius", "path_spacing", "blend_steps",
+    "backup_turn_share", NULL};
 
 /* cs_shield from keyword arguments (every field of cs_settings by name); 0 with ValueError set. */
 static int shield_from_kwargs(PyObject *args, PyObject *kwargs, cs_shield *shield) {
     cs_settings s;
     memset(&s, 0, sizeof(s));
     if (!PyArg_ParseTupleAndKeywords(
-            args, kwargs, "$ddddddddpdiiddddiiidiiddi", (char **)SETTING_NAMES, &s.dt, &s.a_max, &s.v_max,
+            args, kwargs, "$ddddddddpdiiddddiiidiiddid", (char **)SETTING_NAMES, &s.dt, &s.a_max, &s.v_max,
             &s.collision_distance, &s.sensing_radius, &s.tube_radius, &s.wall_margin, &s.collision_margin,
             &s.sensing_guarantee, &s.sensing_margin, &s.accel_faces, &s.tube_facets, &s.ring_facet_deg,
             &s.slack_weight, &s.accept_tol, &s.geometry_tol, &s.max_candidate_rows, &s.initial_pool_rows,
             &s.search_steps, &s.closed_form_tol, &s.in_step_samples, &s.safe_set, &s.body_radius,
-            &s.path_spacing, &s.blend_steps))
+            &s.path_spacing, &s.blend_steps, &s.backup_turn_share))
         return 0;
     const char *field = "?";
     if (cs_shield_init(shield, &s, &field) != CS_OK) {
@@ -424,15 +425,31 @@ done:
     return out;
 }
 
-static PyObject *shield_braking(ShieldObject *self, PyObject *args) {
-    double v[3], a[3];
-    if (!ready(self) || !PyArg_ParseTuple(args, "(ddd)", &v[0], &v[1], &v[2])) return NULL;
-    if (!finite3(v)) {
-        input_error("vel", NOT_FINITE);
+static PyObject *shield_backup(ShieldObject *self, PyObject *args) {
+    PyObject *route_o;
+    double p[3], v[3], a[3];
+    if (!ready(self) ||
+        !PyArg_ParseTuple(args, "O(ddd)(ddd)", &route_o, &p[0], &p[1], &p[2], &v[0], &v[1], &v[2]))
         return NULL;
+    buffers b = {.held = 0};
+    PyObject *out = NULL;
+    cs_route route;
+    const double *packed = get(&b, route_o, "d", -1, "route", 0);
+    if (!packed) goto done;
+    if (b.views[b.held - 1].len % (8 * PACKED_CORRIDOR)) {
+        PyErr_SetString(PyExc_ValueError, "route: expected rows of 20 numbers (pack_routes)");
+        goto done;
     }
-    cs_braking(&self->shield, v, a);
-    return Py_BuildValue("(ddd)d", a[0], a[1], a[2], cs_stop_distance(&self->shield, sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])));
+    if (!unpack_route(self, packed, b.views[b.held - 1].len / (8 * PACKED_CORRIDOR), &route)) goto done;
+    if (!finite3(p) || !finite3(v)) {
+        input_error(finite3(p) ? "vel" : "pos", NOT_FINITE);
+        goto done;
+    }
+    cs_backup(&self->shield, &route, p, v, a);
+    out = Py_BuildValue("(ddd)", a[0], a[1], a[2]);
+done:
+    release(&b);
+    return out;
 }
 
 static PyObject *shield_state_safe(ShieldObject *self, PyObject *args) {
@@ -641,7 +658,7 @@ static PyObject *shield_filter_batch(ShieldObject *self, PyObject *args) {
                 r.outcome == CS_BLENDED || r.outcome == CS_BRAKING || r.outcome == CS_BRAKING_UNSAFE ||
                 r.outcome == CS_RECOVERING) {
                 memcpy(accel + 3 * u, r.accel, sizeof(r.accel));
-                if (braking_path) memcpy(self->committed + 3 * m, r.accel, sizeof(r.accel));
+                if (braking_path) memcpy(self->committed + 3 * m, r.flown, sizeof(r.flown));
             }
         }
     }
@@ -668,8 +685,8 @@ static PyMethodDef shield_methods[] = {
     {"path_safe", (PyCFunction)shield_path_safe, METH_VARARGS,
      "path_safe(route, corridor, pos, vel, accel, obj_pos, obj_vel, cooperative, mobile, committed or None, "
      "with_mobile) -> bool: cs_path_safe."},
-    {"braking", (PyCFunction)shield_braking, METH_VARARGS,
-     "braking((vx, vy, vz)) -> ((ax, ay, az), stop_distance): cs_braking and cs_stop_distance."},
+    {"backup", (PyCFunction)shield_backup, METH_VARARGS,
+     "backup(route, (x, y, z), (vx, vy, vz)) -> (ax, ay, az): cs_backup."},
     {"state_safe", (PyCFunction)shield_state_safe, METH_VARARGS,
      "state_safe(route, corridor, pos, vel, obj_pos, obj_vel, cooperative, mobile) -> bool: cs_state_safe."},
     {"inside_route", (PyCFunction)shield_inside_route, METH_VARARGS,

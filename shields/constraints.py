@@ -60,6 +60,7 @@ _CHECKS = {  # field: (test, what it must be)
         "in (0, tube_radius - wall_margin - body_radius)",
     ),
     "blend_steps": (lambda v, c: 0 <= v <= 60, "an integer in [0, 60]"),
+    "backup_turn_share": (lambda v, c: 0.0 <= v <= 0.9, "in [0, 0.9]"),
 }
 _INTEGERS = ("accel_faces", "tube_facets", "blend_steps")
 _SPEED_OF_THE_SAFE_SET = (
@@ -87,6 +88,7 @@ class ShieldConfig:
     safe_set: str = "braking_path"  # "braking_path" or "linear_braking" (SAFE_SETS)
     path_spacing: float = 0.05  # m, certified sample spacing of the braking path's route test
     blend_steps: int = 6  # bisection steps of the blend toward braking (braking path)
+    backup_turn_share: float = 0.0  # of a_max, the most the backup spends turning along a torus (0: straight)
     # Derived (filled in __post_init__ by the C core).
     accel_normals: np.ndarray = field(init=False, repr=False)  # (faces, 3) unit normals, N a <= accel_offset
     accel_offset: float = field(init=False)  # m/s^2, the polytope's inradius h_a
@@ -158,6 +160,7 @@ class ShieldConfig:
             body_radius=s.body_radius,
             path_spacing=self.path_spacing,
             blend_steps=int(self.blend_steps),
+            backup_turn_share=self.backup_turn_share,
         )
 
     @property

@@ -118,6 +118,7 @@ int cs_shield_init(cs_shield *shield, const cs_settings *s, const char **bad_fie
     if (!(s->path_spacing > 0.0 && s->path_spacing < s->tube_radius - s->wall_margin - s->body_radius))
         return bad(bad_field, "path_spacing");
     if (s->blend_steps < 0 || s->blend_steps > 60) return bad(bad_field, "blend_steps");
+    if (!(s->backup_turn_share >= 0.0 && s->backup_turn_share <= 0.9)) return bad(bad_field, "backup_turn_share");
     memset(shield, 0, sizeof(*shield));
     shield->settings = *s;
     double circum = ball_polytope(s->accel_faces, shield->accel_normals, &shield->n_accel);
@@ -1181,7 +1182,7 @@ int cs_state_safe(const cs_shield *shield, const cs_route *route, int corridor, 
     if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK) return 0;
     if (shield->settings.safe_set == CS_BRAKING_PATH) {
         double brake[3];
-        cs_braking(shield, vel, brake);
+        cs_backup(shield, route, pos, vel, brake);
         return cs_path_safe(shield, route, corridor, pos, vel, brake, objects, 0);
     }
     if (sqrt(dot(vel, vel)) > shield->v_cap + 1e-9) return 0;
@@ -1243,42 +1244,100 @@ int cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, co
 
 /* ------------------------------------------------------------------ the braking-path safe set */
 
-/* The strongest braking: b(v) = -min(a_max, |v| / dt) v / |v| (0 at rest).  It keeps the direction of v,
-   so the UAV brakes along the straight ray p + s v/|v| and stops after cs_stop_distance(|v|). */
-void cs_braking(const cs_shield *shield, const double vel[3], double accel[3]) {
+#define MAX_BACKUP_STEPS 64    /* a backup not at rest by then fails the check (fail closed) */
+#define PATH_CHORDS 8          /* chords per step in the distance tests */
+
+/* The corridor the backup law steers by: the lowest index whose span holds the point inside its tube
+   (within geometry_tol), or -1.  It depends on the point and the route alone, not on the corridor index
+   of the call, so the law is the same function of the state at every call. */
+static int law_corridor(const cs_shield *shield, const cs_route *route, const double *p) {
+    double tol = shield->settings.geometry_tol;
+    for (int k = 0; k < route->n_corridors; k++) {
+        double progress, span, wall;
+        cs_span_and_wall(&route->corridors[k], p, &progress, &span, &wall);
+        if (wall >= -tol && progress >= -tol && progress <= span + tol) return k;
+    }
+    return -1;
+}
+
+void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[3], const double vel[3],
+               double accel[3]) {
     const cs_settings *st = &shield->settings;
-    double speed = sqrt(dot(vel, vel));
+    double speed = sqrt(dot(vel, vel)), dt = st->dt, a_max = st->a_max, u[3], bend[3] = {0.0, 0.0, 0.0};
     if (!(speed > 0.0)) {
         accel[0] = accel[1] = accel[2] = 0.0;
         return;
     }
-    double magnitude = speed / st->dt < st->a_max ? speed / st->dt : st->a_max;
-    for (int j = 0; j < 3; j++) accel[j] = -magnitude * (vel[j] / speed);
+    for (int j = 0; j < 3; j++) u[j] = vel[j] / speed;
+    double turn = 0.0; /* m/s^2 along bend, perpendicular to v, toward the ring axis */
+    int k = law_corridor(shield, route, pos);
+    if (k >= 0 && route->corridors[k].kind == CS_TORUS) {
+        const cs_corridor *c = &route->corridors[k];
+        double q[3], inward_local[3], inward[3];
+        to_local(c, pos, q);
+        double rho = hypot(q[0], q[1]);
+        if (rho > 1e-9) {
+            inward_local[0] = -q[0] / rho;
+            inward_local[1] = -q[1] / rho;
+            inward_local[2] = 0.0;
+            to_global(c, inward_local, inward);
+            double along = dot(inward, u);
+            for (int j = 0; j < 3; j++) bend[j] = inward[j] - along * u[j];
+            double norm = sqrt(dot(bend, bend));
+            if (norm > 1e-6) {
+                for (int j = 0; j < 3; j++) bend[j] /= norm;
+                turn = speed * speed / rho;
+                if (turn > st->backup_turn_share * a_max) turn = st->backup_turn_share * a_max;
+            }
+        }
+    }
+    double brake = sqrt(a_max * a_max - turn * turn);
+    if (speed <= brake * dt) { /* the last step: to rest exactly */
+        for (int j = 0; j < 3; j++) accel[j] = -vel[j] / dt;
+        return;
+    }
+    for (int j = 0; j < 3; j++) accel[j] = -brake * u[j] + turn * bend[j];
 }
 
-/* Distance the discrete double integrator travels under cs_braking from speed s >= 0: n = floor(s / (a dt))
-   full steps of (s - k a dt) dt - a dt^2 / 2, then the rest r = s - n a dt at r / dt over one step, r dt / 2:
-   S(s) = n s dt - a dt^2 n^2 / 2 + r dt / 2 (continuous in s; s^2 / (2 a) <= S <= s^2 / (2 a) + a dt^2 / 8). */
-double cs_stop_distance(const cs_shield *shield, double speed) {
-    const cs_settings *st = &shield->settings;
-    if (!(speed > 0.0)) return 0.0;
-    double per_step = st->a_max * st->dt, n = floor(speed / per_step);
-    double rest = speed - n * per_step;
-    if (rest < 0.0) rest = 0.0; /* rounding of n * per_step */
-    return n * speed * st->dt - 0.5 * per_step * st->dt * n * n + 0.5 * rest * st->dt;
+/* One UAV's path: the commanded step, then cs_backup to rest (state k at the start of step k; after the
+   last step the UAV rests at p[steps]). */
+typedef struct {
+    int steps;
+    double p[MAX_BACKUP_STEPS + 1][3], v[MAX_BACKUP_STEPS + 1][3], a[MAX_BACKUP_STEPS][3];
+} backup_path;
+
+/* 1 with the path filled, 0 when the backup is not at rest after MAX_BACKUP_STEPS steps. */
+static int path_of(const cs_shield *shield, const cs_route *route, const double *pos, const double *vel,
+                   const double *first, backup_path *path) {
+    double dt = shield->settings.dt;
+    memcpy(path->p[0], pos, 3 * sizeof(double));
+    memcpy(path->v[0], vel, 3 * sizeof(double));
+    memcpy(path->a[0], first, 3 * sizeof(double));
+    for (int k = 0; k < MAX_BACKUP_STEPS; k++) {
+        if (k > 0) cs_backup(shield, route, path->p[k], path->v[k], path->a[k]);
+        for (int j = 0; j < 3; j++) {
+            path->p[k + 1][j] = path->p[k][j] + path->v[k][j] * dt + 0.5 * path->a[k][j] * dt * dt;
+            path->v[k + 1][j] = path->v[k][j] + path->a[k][j] * dt;
+        }
+        if (dot(path->v[k + 1], path->v[k + 1]) <= 1e-24) { /* at rest (the last step leaves v - v) */
+            path->steps = k + 1;
+            return 1;
+        }
+    }
+    return 0;
 }
 
-/* Radius r >= spacing of a ball around point x that lies inside the route with every point at least
-   `clearance` from the tube wall, or -1 when x is not certified.  x is certified in corridor k of the
-   inside-route window when its progress is in k's span and wall_k(x) >= clearance + spacing.  The ball's
-   radius is then min(wall_k - clearance, the distances to k's two end planes) when that is >= spacing: the
-   tube's wall distance is 1-Lipschitz (a distance to the centre line or ring), and a ball that meets
-   neither end plane stays in k's slab (cylinder) or wedge (torus).  Otherwise it is `spacing`: a point
-   within `spacing` of x either stays in k's span (wall >= clearance, Lipschitz) or crosses one end plane by
-   less than `spacing` into the adjacent corridor, whose centre line leaves k's tangentially (routes are
-   G1 at their junctions), so its wall distance is within spacing^2 / (4 R_min) <= spacing / 2 of k's.
-   Past the route's final end plane: the straight extension of the last tube, lateral offset at most
-   tube_radius - clearance - spacing, radius `spacing`. */
+/* Start of step k of a path (beyond its last step: at rest at its end). */
+static void step_start(const backup_path *path, int k, double *p, double *v, double *a) {
+    if (k < path->steps) {
+        memcpy(p, path->p[k], 3 * sizeof(double));
+        memcpy(v, path->v[k], 3 * sizeof(double));
+        memcpy(a, path->a[k], 3 * sizeof(double));
+        return;
+    }
+    memcpy(p, path->p[path->steps], 3 * sizeof(double));
+    v[0] = v[1] = v[2] = a[0] = a[1] = a[2] = 0.0;
+}
 typedef struct {
     double clearance; /* m every point of the path keeps from the tube wall */
     double spacing;   /* m, the certified spacing of the samples */
@@ -1341,87 +1400,24 @@ static double certified_radius(const cs_route *route, int corridor, const double
     return best;
 }
 
-/* The path of one UAV under a candidate command a: one step at a, then cs_braking to rest. */
-typedef struct {
-    double p[3], v[3], a[3]; /* start of the step, and its command */
-    double next_p[3], next_v[3];
-    double direction[3]; /* next_v / |next_v| (0 at rest) */
-    double stop;         /* cs_stop_distance(|next_v|) */
-} braking_path;
-
-static void path_of(const cs_shield *shield, const double *p, const double *v, const double *a,
-                    braking_path *path) {
-    double dt = shield->settings.dt;
-    for (int j = 0; j < 3; j++) {
-        path->p[j] = p[j];
-        path->v[j] = v[j];
-        path->a[j] = a[j];
-        path->next_p[j] = p[j] + v[j] * dt + 0.5 * a[j] * dt * dt;
-        path->next_v[j] = v[j] + a[j] * dt;
-    }
-    double speed = sqrt(dot(path->next_v, path->next_v));
-    for (int j = 0; j < 3; j++) path->direction[j] = speed > 0.0 ? path->next_v[j] / speed : 0.0;
-    path->stop = cs_stop_distance(shield, speed);
-}
-
-/* Position and velocity along a path at step `step` (0: the commanded step; >= 1: braking) and time
-   t in [0, dt] within it. */
-static void path_state(const cs_shield *shield, const braking_path *path, int step, double t, double *pos,
-                       double *vel) {
-    if (step == 0) {
-        for (int j = 0; j < 3; j++) {
-            pos[j] = path->p[j] + path->v[j] * t + 0.5 * path->a[j] * t * t;
-            vel[j] = path->v[j] + path->a[j] * t;
-        }
-        return;
-    }
-    /* braking: the speed along the ray drops by a_max dt a step; distance covered before `step` */
-    const cs_settings *st = &shield->settings;
-    double speed = sqrt(dot(path->next_v, path->next_v)), per_step = st->a_max * st->dt, s;
-    double start_speed = speed - (step - 1) * per_step;
-    if (start_speed <= 0.0) {
-        s = path->stop;
-        start_speed = 0.0;
-    } else {
-        s = path->stop - cs_stop_distance(shield, start_speed);
-    }
-    double decel = start_speed / st->dt < st->a_max ? start_speed / st->dt : st->a_max;
-    double along = s + start_speed * t - 0.5 * decel * t * t, speed_now = start_speed - decel * t;
-    for (int j = 0; j < 3; j++) {
-        pos[j] = path->next_p[j] + along * path->direction[j];
-        vel[j] = speed_now * path->direction[j];
-    }
-}
-
-/* Steps of braking until rest from speed s: ceil(s / (a_max dt)). */
-static int braking_steps(const cs_shield *shield, const braking_path *path) {
-    double speed = sqrt(dot(path->next_v, path->next_v)), per_step = shield->settings.a_max * shield->settings.dt;
-    return speed > 0.0 ? (int)ceil(speed / per_step - 1e-12) : 0;
-}
-
-/* Every point of the path inside the route with the body's clearance from the wall: the commanded step
-   walked in time (its speed, convex along the step, is at most max(|v|, |v+|), so a time step of
-   r / that speed covers at most r of path), then the braking ray walked in distance. */
+/* Every point of the path inside the route under `rule`: each step walked in time (a step's speed is
+   convex in t, so at most the larger of its end speeds: a time step of r / that speed covers at most r of
+   path, and certified_radius certifies the ball of radius r). */
 static int path_inside_route(const cs_shield *shield, const cs_route *route, int corridor,
-                             const braking_path *path, const wall_rule *rule) {
-    const cs_settings *st = &shield->settings;
-    if (rule->next > -INFINITY && !(wall_clearance(route, corridor, path->next_p) >= rule->next)) return 0;
-    double speed0 = sqrt(dot(path->v, path->v)), speed1 = sqrt(dot(path->next_v, path->next_v));
-    double fastest = speed0 > speed1 ? speed0 : speed1, t = 0.0, x[3], u[3];
-    for (;;) {
-        path_state(shield, path, 0, t, x, u);
-        double r = certified_radius(route, corridor, x, rule);
-        if (r < 0.0) return 0;
-        if (t >= st->dt) break;
-        t = fastest > 0.0 ? t + r / fastest : st->dt;
-        if (t > st->dt) t = st->dt;
-    }
-    for (double s = 0.0;;) {
-        for (int j = 0; j < 3; j++) x[j] = path->next_p[j] + s * path->direction[j];
-        double r = certified_radius(route, corridor, x, rule);
-        if (r < 0.0) return 0;
-        if (s >= path->stop) break;
-        s = s + r < path->stop ? s + r : path->stop;
+                             const backup_path *path, const wall_rule *rule) {
+    double dt = shield->settings.dt;
+    if (rule->next > -INFINITY && !(wall_clearance(route, corridor, path->p[1]) >= rule->next)) return 0;
+    for (int k = 0; k < path->steps; k++) {
+        double fastest = sqrt(larger(dot(path->v[k], path->v[k]), dot(path->v[k + 1], path->v[k + 1])));
+        for (double t = 0.0;;) {
+            double x[3];
+            for (int j = 0; j < 3; j++) x[j] = path->p[k][j] + path->v[k][j] * t + 0.5 * path->a[k][j] * t * t;
+            double r = certified_radius(route, corridor, x, rule);
+            if (r < 0.0) return 0;
+            if (t >= dt) break;
+            t = fastest > 0.0 ? t + r / fastest : dt;
+            if (t > dt) t = dt;
+        }
     }
     return 1;
 }
@@ -1447,105 +1443,85 @@ static int quadratic_clear(const double *q0, const double *q1, const double *q2,
     return 1;
 }
 
-#define PATH_CHORDS 8 /* chords per step in the distance tests of moving paths */
-
-/* The path clear of a static object by d: the commanded step (quadratic) and the braking ray (a segment). */
-static int path_clear_of_point(const cs_shield *shield, const braking_path *path, const double *op, double d) {
-    double q0[3], ray[3], c[3];
-    for (int j = 0; j < 3; j++) q0[j] = path->p[j] - op[j];
-    if (!quadratic_clear(q0, path->v, path->a, shield->settings.dt, d, PATH_CHORDS)) return 0;
-    for (int j = 0; j < 3; j++) {
-        q0[j] = path->next_p[j] - op[j];
-        ray[j] = path->stop * path->direction[j];
-    }
-    closest_to_origin(q0, ray, c);
-    return dot(c, c) >= d * d;
-}
-
-/* Two paths clear of each other by d at every time: step by step, each step's relative motion quadratic
-   (braking's last step of each UAV and rest included), until both are at rest. */
-static int paths_clear(const cs_shield *shield, const braking_path *mine, const braking_path *theirs,
-                       double d) {
-    int steps = braking_steps(shield, mine), other = braking_steps(shield, theirs);
-    if (other > steps) steps = other;
+/* The path at least d from an object moving at constant velocity ov from op (ov = 0: a static object) at
+   every time, until the UAV is at rest (a static object: for ever after, at its rest point). */
+static int path_clear_of_moving(const cs_shield *shield, const backup_path *path, const double *op,
+                                const double *ov, double d, int horizon) {
     double dt = shield->settings.dt;
-    for (int k = 0; k <= steps; k++) {
-        double p0[3], v0[3], p1[3], v1[3], p_end[3], v_end[3], q0[3], q1[3], q2[3];
-        path_state(shield, mine, k, 0.0, p0, v0);
-        path_state(shield, theirs, k, 0.0, p1, v1);
-        path_state(shield, mine, k, dt, p_end, v_end);
-        double a_mine[3], a_theirs[3];
-        for (int j = 0; j < 3; j++) a_mine[j] = (v_end[j] - v0[j]) / dt;
-        path_state(shield, theirs, k, dt, p_end, v_end);
-        for (int j = 0; j < 3; j++) a_theirs[j] = (v_end[j] - v1[j]) / dt;
+    int moving = dot(ov, ov) > 0.0;
+    for (int k = 0; k <= path->steps && k < horizon; k++) {
+        if (k == path->steps && moving) break; /* after rest: the object's business (it moves on) */
+        double p[3], v[3], a[3], q0[3], q1[3];
+        step_start(path, k, p, v, a);
         for (int j = 0; j < 3; j++) {
-            q0[j] = p0[j] - p1[j];
-            q1[j] = v0[j] - v1[j];
-            q2[j] = a_mine[j] - a_theirs[j];
+            q0[j] = p[j] - (op[j] + ov[j] * (k * dt));
+            q1[j] = v[j] - ov[j];
         }
-        if (!quadratic_clear(q0, q1, q2, dt, d, PATH_CHORDS)) return 0;
+        if (!quadratic_clear(q0, q1, a, dt, d, PATH_CHORDS)) return 0;
     }
     return 1;
 }
 
-/* The path clear of an object moving at constant velocity ov from op, by d, until the UAV is at rest. */
-static int path_clear_of_moving(const cs_shield *shield, const braking_path *path, const double *op,
-                                const double *ov, double d) {
-    int steps = braking_steps(shield, path);
-    double dt = shield->settings.dt;
+/* Two paths at least d apart at every time, step by step until both are at rest. */
+static int paths_clear(const cs_shield *shield, const backup_path *mine, const backup_path *theirs, double d) {
+    int steps = mine->steps > theirs->steps ? mine->steps : theirs->steps;
     for (int k = 0; k <= steps; k++) {
-        double p0[3], v0[3], p_end[3], v_end[3], q0[3], q1[3], q2[3];
-        path_state(shield, path, k, 0.0, p0, v0);
-        path_state(shield, path, k, dt, p_end, v_end);
+        double p0[3], v0[3], a0[3], p1[3], v1[3], a1[3], q0[3], q1[3], q2[3];
+        step_start(mine, k, p0, v0, a0);
+        step_start(theirs, k, p1, v1, a1);
         for (int j = 0; j < 3; j++) {
-            q0[j] = p0[j] - (op[j] + ov[j] * (k * dt));
-            q1[j] = v0[j] - ov[j];
-            q2[j] = (v_end[j] - v0[j]) / dt;
+            q0[j] = p0[j] - p1[j];
+            q1[j] = v0[j] - v1[j];
+            q2[j] = a0[j] - a1[j];
         }
-        if (!quadratic_clear(q0, q1, q2, dt, d, PATH_CHORDS)) return 0;
+        if (!quadratic_clear(q0, q1, q2, shield->settings.dt, d, PATH_CHORDS)) return 0;
     }
     return 1;
 }
 
 static int path_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
-                     const double vel[3], const double a[3], const cs_objects *objects, int with_mobile,
+                     const double vel[3], const double a[3], const cs_objects *objects, int mobile_steps,
                      const wall_rule *rule) {
     if (!all_finite(a, 3)) return 0;
     const cs_settings *st = &shield->settings;
-    double dt = st->dt, d = shield->row_distance;
-    braking_path mine;
-    path_of(shield, pos, vel, a, &mine);
-    if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(mine.next_v, mine.next_v)) > st->v_max + 1e-9) return 0;
+    double dt = st->dt, d = shield->row_distance, zero[3] = {0.0, 0.0, 0.0};
+    double next_v[3] = {vel[0] + a[0] * dt, vel[1] + a[1] * dt, vel[2] + a[2] * dt};
+    if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(next_v, next_v)) > st->v_max + 1e-9) return 0;
+    backup_path mine;
+    if (!path_of(shield, route, pos, vel, a, &mine)) return 0;
     if (st->sensing_guarantee) {
         /* An object unsensed now is farther than R_s from pos: every point of the path within R_s - margin
-           - D of pos keeps the path at least D from it (the commanded step reaches at most |v| dt + |a|
-           dt^2 / 2, the braking ray's farthest point from pos is one of its ends). */
-        double reach = st->sensing_radius - st->sensing_margin - d, end[3], rel_next[3];
-        for (int j = 0; j < 3; j++) {
-            end[j] = mine.next_p[j] + mine.stop * mine.direction[j] - pos[j];
-            rel_next[j] = mine.next_p[j] - pos[j];
+           - D of pos keeps the path at least D from it.  A step's arc lies within its sag |a| dt^2 / 8 of
+           its chord, whose farthest point from pos is one of its ends. */
+        double reach = st->sensing_radius - st->sensing_margin - d;
+        for (int k = 0; k < mine.steps; k++) {
+            double r0[3], r1[3];
+            for (int j = 0; j < 3; j++) {
+                r0[j] = mine.p[k][j] - pos[j];
+                r1[j] = mine.p[k + 1][j] - pos[j];
+            }
+            double far = sqrt(larger(dot(r0, r0), dot(r1, r1))) + sqrt(dot(mine.a[k], mine.a[k])) * dt * dt / 8.0;
+            if (far > reach) return 0;
         }
-        double step_reach = sqrt(dot(vel, vel)) * dt + 0.5 * sqrt(dot(a, a)) * dt * dt;
-        if (step_reach > reach || dot(end, end) > reach * reach || dot(rel_next, rel_next) > reach * reach)
-            return 0;
     }
     if (!path_inside_route(shield, route, corridor, &mine, rule)) return 0;
     int n_obj = objects ? objects->count : 0;
     for (int o = 0; o < n_obj; o++) {
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
         if (objects->cooperative[o]) {
+            /* another UAV of this route: its committed command, else its backup, then its backup to rest */
             const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
-            double theirs_a[3];
+            double first[3];
             if (committed && all_finite(committed, 3))
-                memcpy(theirs_a, committed, sizeof(theirs_a));
+                memcpy(first, committed, sizeof(first));
             else
-                cs_braking(shield, ov, theirs_a);
-            braking_path theirs;
-            path_of(shield, op, ov, theirs_a, &theirs);
-            if (!paths_clear(shield, &mine, &theirs, d)) return 0;
+                cs_backup(shield, route, op, ov, first);
+            backup_path theirs;
+            if (!path_of(shield, route, op, ov, first, &theirs) || !paths_clear(shield, &mine, &theirs, d))
+                return 0;
         } else if (objects->mobile[o]) {
-            if (with_mobile && !path_clear_of_moving(shield, &mine, op, ov, d)) return 0;
-        } else if (!path_clear_of_point(shield, &mine, op, d)) {
+            if (!path_clear_of_moving(shield, &mine, op, ov, d, mobile_steps)) return 0;
+        } else if (!path_clear_of_moving(shield, &mine, op, zero, d, MAX_BACKUP_STEPS + 1)) {
             return 0;
         }
     }
@@ -1556,7 +1532,8 @@ int cs_path_safe(const cs_shield *shield, const cs_route *route, int corridor, c
                  const double vel[3], const double a[3], const cs_objects *objects, int with_mobile) {
     if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK || !a) return 0;
     wall_rule rule = safe_set_rule(shield);
-    return path_safe(shield, route, corridor, pos, vel, a, objects, with_mobile, &rule);
+    return path_safe(shield, route, corridor, pos, vel, a, objects, with_mobile ? MAX_BACKUP_STEPS + 1 : 0,
+                     &rule);
 }
 
 /* The nominal (projected on the a_max ball) when its path is safe under `rule`, else the blend start +
@@ -1572,12 +1549,21 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
     int has_mobile = 0;
     for (int o = 0; objects && o < objects->count; o++)
         has_mobile |= objects->mobile[o] && !objects->cooperative[o];
-    double norm = sqrt(dot(a_nom, a_nom)), scale = norm > st->a_max ? st->a_max / norm : 1.0, start[3];
-    for (int j = 0; j < 3; j++) start[j] = a_nom[j] * scale;
-    for (int tier = 1; tier >= (has_mobile ? 0 : 1); tier--) {
+    /* The step the dynamics fly for the nominal: clipped onto the a_max ball, then v+ clipped to v_max
+       along its direction (corridor_safe.core.kinematics.integrate); within both balls, as the blends. */
+    double dt = st->dt, norm = sqrt(dot(a_nom, a_nom)), scale = norm > st->a_max ? st->a_max / norm : 1.0;
+    double start[3], next_v[3];
+    for (int j = 0; j < 3; j++) next_v[j] = vel[j] + a_nom[j] * scale * dt;
+    double speed = sqrt(dot(next_v, next_v)), shrink = speed > st->v_max ? st->v_max / speed : 1.0;
+    for (int j = 0; j < 3; j++) start[j] = (next_v[j] * shrink - vel[j]) / dt;
+    /* Moving objects clear until rest, then over the next two steps, the next one, not at all. */
+    static const int horizons[] = {MAX_BACKUP_STEPS + 1, 2, 1, 0};
+    for (int h = has_mobile ? 0 : 3; h < 4; h++) {
+        int tier = horizons[h];
         if (path_safe(shield, route, corridor, pos, vel, start, objects, tier, rule)) {
-            memcpy(result->accel, start, sizeof(start));
-            result->outcome = scale == 1.0 && found_outcome == CS_BLENDED ? CS_NOMINAL : found_outcome;
+            memcpy(result->accel, a_nom, sizeof(start));
+            memcpy(result->flown, start, sizeof(start));
+            result->outcome = found_outcome == CS_BLENDED ? CS_NOMINAL : found_outcome;
             return 1;
         }
         double lo = 0.0, hi = 1.0, best[3];
@@ -1595,12 +1581,14 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
         }
         if (found) {
             memcpy(result->accel, best, sizeof(best));
+            memcpy(result->flown, best, sizeof(best));
             result->blend = hi;
             result->outcome = found_outcome;
             return 1;
         }
-        if (tier == 1 && has_mobile && path_safe(shield, route, corridor, pos, vel, target, objects, 1, rule)) {
+        if (tier > 0 && path_safe(shield, route, corridor, pos, vel, target, objects, tier, rule)) {
             memcpy(result->accel, target, 3 * sizeof(double));
+            memcpy(result->flown, target, 3 * sizeof(double));
             result->blend = 1.0;
             result->outcome = found_outcome == CS_BLENDED ? CS_BRAKING : found_outcome;
             return 1; /* the target keeps clear of the moving objects too: prefer it to ignoring them */
@@ -1617,8 +1605,9 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
                                 const double *pos, const double *vel, const double *a_nom,
                                 const cs_objects *objects, cs_result *result) {
     double brake[3];
-    cs_braking(shield, vel, brake);
+    cs_backup(shield, route, pos, vel, brake);
     wall_rule rule = safe_set_rule(shield);
+    memcpy(result->flown, brake, sizeof(brake)); /* the backup's, unless a search below finds better */
     if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, objects, &rule, CS_BLENDED, result))
         return;
     /* A nominal that no braking makes safe pushes toward the wall: blend it toward the centre line instead
@@ -1629,6 +1618,7 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
         first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &rule, CS_BLENDED, result))
         return;
     memcpy(result->accel, brake, sizeof(brake));
+    memcpy(result->flown, brake, sizeof(brake));
     result->blend = 1.0;
     if (path_safe(shield, route, corridor, pos, vel, brake, objects, 0, &rule)) {
         result->outcome = CS_BRAKING;
@@ -1647,6 +1637,7 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
             return;
     }
     memcpy(result->accel, brake, sizeof(brake));
+    memcpy(result->flown, brake, sizeof(brake));
     result->blend = 1.0;
     result->outcome = CS_BRAKING_UNSAFE;
 }
@@ -1661,7 +1652,9 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
     memset(result, 0, sizeof(*result));
     if (!cs_inside_route(shield, route, corridor, pos)) {
         result->outcome = CS_RECOVERY;
-        return cs_recovery(shield, route, corridor, pos, vel, result->accel);
+        err = cs_recovery(shield, route, corridor, pos, vel, result->accel);
+        memcpy(result->flown, result->accel, sizeof(result->flown));
+        return err;
     }
     if (shield->settings.safe_set == CS_BRAKING_PATH) {
         braking_path_filter(shield, route, corridor, pos, vel, accel_nominal, objects, result);

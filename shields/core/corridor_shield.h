@@ -54,7 +54,7 @@ enum cs_error {
 
 /* Outcomes of cs_filter (steps 1-4 above). */
 enum cs_outcome {
-    CS_NOMINAL = 0,              /* accel = the nominal command */
+    CS_NOMINAL = 0,              /* accel = the nominal command (braking path: its flown step passed) */
     CS_CLOSED_FORM = 1,          /* accel (and sigma) = the closed-form optimum, re-checked */
     CS_RECOVERY = 2,             /* outside the route: accel = cs_recovery's command */
     CS_NEEDS_SOLVER = 3,         /* the closed form declined: result.problem holds the rows for a solver */
@@ -64,10 +64,10 @@ enum cs_outcome {
                                     set to the bounded brake of step 7 (there is no command to relax) */
     /* The braking-path safe set (safe_set CS_BRAKING_PATH) decides every UAV in cs_filter: */
     CS_BLENDED = 6,              /* accel = a_nom + blend (b - a_nom), the first blend found whose path
-                                    passes cs_path_safe (b = cs_braking) */
-    CS_BRAKING = 7,              /* accel = cs_braking; the braking path of the current state passes
+                                    passes cs_path_safe (b = cs_backup) */
+    CS_BRAKING = 7,              /* accel = cs_backup; the backup path of the current state passes
                                     cs_path_safe (the state is in the safe set) */
-    CS_BRAKING_UNSAFE = 8,       /* accel = cs_braking; the current state is outside the safe set */
+    CS_BRAKING_UNSAFE = 8,       /* accel = cs_backup; the current state is outside the safe set */
     CS_RECOVERING = 9            /* outside the safe set, nearer the wall than it keeps: accel = the nominal
                                     or its blend toward cs_recovery, whose path keeps the wall no nearer
                                     than now and every sensed object clear */
@@ -76,7 +76,7 @@ enum cs_outcome {
 /* The safe sets (cs_settings.safe_set). */
 enum cs_safe_set {
     CS_LINEAR_BRAKING = 0, /* rows keeping the linear-braking stop point inside the route (steps 2-7) */
-    CS_BRAKING_PATH = 1    /* the path of one step at a then cs_braking to rest, checked (cs_path_safe) */
+    CS_BRAKING_PATH = 1    /* the path of one step at a then cs_backup to rest, checked (cs_path_safe) */
 };
 
 enum cs_corridor_kind { CS_CYLINDER = 0, CS_TORUS = 1 };
@@ -119,6 +119,8 @@ typedef struct cs_settings {
     double path_spacing;       /* m, the certified spacing of the route test along a path (> 0, below
                                   tube_radius - body_radius - wall_margin; corridor_safe: 0.05) */
     int blend_steps;           /* bisection steps of the blend toward braking (>= 0, <= 60; 6) */
+    double backup_turn_share;  /* of a_max, the most cs_backup spends turning along a torus (in [0, 0.9];
+                                  0: straight braking; corridor_safe: 0) */
 } cs_settings;
 
 /* One corridor of a route (global frame). */
@@ -260,7 +262,7 @@ int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor
 int cs_recheck(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
                const double vel[3], const double a[3], const cs_objects *objects);
 
-/* 1 when (pos, vel) is in the safe set on the true geometry.  Braking path: cs_path_safe of cs_braking
+/* 1 when (pos, vel) is in the safe set on the true geometry.  Braking path: cs_path_safe of cs_backup
    (moving non-cooperative objects ignored).  Linear braking: |v| <= v_cap (+ 1e-9), the stop segment
    [p, p + T_b v] inside the route (sampled every 0.1 m, at least 9 points), and the relative stop segment
    to every static object and cooperative UAV at least D from it (- 1e-9); mobile objects are ignored.  0
@@ -277,22 +279,22 @@ int cs_recovery(const cs_shield *shield, const cs_route *route, int corridor, co
 
 /* ------------------------------------------------------------------ the braking-path safe set */
 
-/* The strongest braking along -v: accel = -min(a_max, |v| / dt) v / |v| (0 at rest), m/s^2.  It keeps the
-   direction of v: the UAV brakes along the straight ray from its position and stops after
-   cs_stop_distance(|v|) m.  Preconditions: shield initialised, vel finite. */
-void cs_braking(const cs_shield *shield, const double vel[3], double accel[3]);
+/* The backup law (m/s^2, |accel| <= a_max): a function of the state and the route alone.  At rest 0.
+   In a torus (the lowest-index corridor whose span holds pos inside its tube), it turns toward the ring
+   axis, perpendicular to v, by min(|v|^2 / rho, backup_turn_share a_max) (rho: the distance from the
+   ring axis), and
+   brakes along -v with the rest of the a_max ball; elsewhere it brakes along -v at a_max.  Its last step
+   stops the UAV exactly (-v / dt, once |v| <= the braking share times dt); its speed falls every step. */
+void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[3], const double vel[3],
+               double accel[3]);
 
-/* The exact distance (m) cs_braking covers from speed `speed` (m/s) to rest on the discrete dynamics
-   (v^2 / (2 a_max) <= S <= v^2 / (2 a_max) + a_max dt^2 / 8; 0 for speed <= 0 or NaN). */
-double cs_stop_distance(const cs_shield *shield, double speed);
-
-/* 1 when acceleration a (m/s^2), held for one step from (pos, vel), then cs_braking to rest, is safe:
+/* 1 when acceleration a (m/s^2), held for one step from (pos, vel), then cs_backup to rest, is safe:
    |a| <= a_max and |v + a dt| <= v_max (each + 1e-9); with sensing_guarantee, the whole path within
    sensing_radius - sensing_margin - D of pos (D = collision_distance + collision_margin); every point of
    the path inside the route (cs_inside_route's corridors) at least body_radius + wall_margin from the tube
    wall, certified on samples spaced by their wall clearance (at least path_spacing); the path at least D
-   from every static object, and at every time from every cooperative UAV's own path (its committed
-   command, else cs_braking, then cs_braking to rest); with with_mobile, also from every moving
+   from every static object, and at every time from every cooperative UAV's own path on this route (its
+   committed command, else cs_backup, then cs_backup to rest); with with_mobile, also from every moving
    non-cooperative object at constant velocity until rest.  Distances within a step are tested on chords
    with their sag bound, so they hold at every time.  0 (fail closed) also for bad arguments, as
    cs_recheck.  Precondition (not checked): settings.path_spacing set as cs_shield_init validates. */
@@ -307,6 +309,9 @@ typedef struct cs_result {
     int rows;           /* rows of the problem (0 for RECOVERY) */
     double closed_form_us; /* time in cs_closed_form when ws->clock_us is set, else 0 */
     double blend;       /* BLENDED, BRAKING, BRAKING_UNSAFE: the blend lambda toward braking (1: braking) */
+    double flown[3];    /* braking path: the step the dynamics fly for accel - the nominal clipped onto the
+                           a_max ball and then to |v + a dt| <= v_max (corridor_safe.core.kinematics.
+                           integrate), else accel; what the UAV commits to (cs_objects.committed) */
     cs_problem problem; /* the rows (not for RECOVERY), in the workspace */
 } cs_result;
 
