@@ -115,6 +115,11 @@ static void read_block(Block *b, int index, int *failures) {
     s.search_steps = read_int();
     s.closed_form_tol = read_double();
     s.in_step_samples = read_int();
+    s.safe_set = read_int();
+    s.body_radius = read_double();
+    s.path_spacing = read_double();
+    s.blend_steps = read_int();
+    s.backup_turn_share = read_double();
     expect_word("derived");
     b->n_accel = read_int();
     if (b->n_accel < 0) die("the polytope's size");
@@ -174,11 +179,13 @@ static void read_route(Route *r, int index, int *failures) {
 }
 
 static int outcome_code(const char *name) {
-    static const char *names[] = {"nominal", "closed_form", "recovery", "needs_solver",
-                                  "closed_form_rejected"};
-    static const int codes[] = {CS_NOMINAL, CS_CLOSED_FORM, CS_RECOVERY, CS_NEEDS_SOLVER,
-                                CS_CLOSED_FORM_REJECTED};
-    for (int i = 0; i < 5; i++)
+    static const char *names[] = {"nominal",  "closed_form", "recovery",       "needs_solver",
+                                  "closed_form_rejected", "blended", "braking", "braking_unsafe",
+                                  "recovering"};
+    static const int codes[] = {CS_NOMINAL, CS_CLOSED_FORM, CS_RECOVERY,       CS_NEEDS_SOLVER,
+                                CS_CLOSED_FORM_REJECTED, CS_BLENDED, CS_BRAKING, CS_BRAKING_UNSAFE,
+                                CS_RECOVERING};
+    for (int i = 0; i < 9; i++)
         if (strcmp(name, names[i]) == 0) return codes[i];
     die("an outcome name");
     return -1;
@@ -192,6 +199,10 @@ static const char *outcome_name(int code) {
     case CS_NEEDS_SOLVER: return "needs_solver";
     case CS_CLOSED_FORM_REJECTED: return "closed_form_rejected";
     case CS_NOMINAL_NOT_FINITE: return "nominal_not_finite";
+    case CS_BLENDED: return "blended";
+    case CS_BRAKING: return "braking";
+    case CS_BRAKING_UNSAFE: return "braking_unsafe";
+    case CS_RECOVERING: return "recovering";
     default: return "unknown";
     }
 }
@@ -209,6 +220,54 @@ static int check_row(const char *name, int i, const cs_problem *p, const double 
     return ok;
 }
 
+/* Three numbers against the expected ones; prints and returns 0 on a mismatch. */
+static int check3(const char *name, const char *what, const double *got, const double *expected) {
+    int ok = 1;
+    for (int j = 0; j < 3; j++)
+        if (!near(got[j], expected[j])) {
+            printf("FAIL case %s: %s[%d] %.17g, expected %.17g\n", name, what, j, got[j], expected[j]);
+            ok = 0;
+        }
+    return ok;
+}
+
+static int check_flag(const char *name, const char *what, int got, int expected) {
+    if ((got != 0) == (expected != 0)) return 1;
+    printf("FAIL case %s: %s %d, expected %d\n", name, what, got, expected);
+    return 0;
+}
+
+/* The braking-path answers of one case (the "path" line): the flown step, the blend (NaN: none defined for
+   the outcome), cs_path_safe of the nominal with and without moving objects and of the flown step without
+   them, and cs_backup of the state. */
+static int check_braking_path(const char *name, const cs_shield *shield, const cs_route *route, int corridor,
+                              const double *pos, const double *vel, const double *a_nom,
+                              const cs_objects *objects, const cs_result *result, int outcome_ok) {
+    double flown[3], blend, backup[3], got_backup[3];
+    expect_word("path");
+    read_doubles(flown, 3);
+    blend = read_double();
+    int nominal_safe = read_int(), nominal_safe_static = read_int(), flown_safe = read_int();
+    read_doubles(backup, 3);
+    int ok = 1;
+    if (outcome_ok) {
+        ok &= check3(name, "flown", result->flown, flown);
+        if (!isnan(blend) && !near(result->blend, blend)) {
+            printf("FAIL case %s: blend %.17g, expected %.17g\n", name, result->blend, blend);
+            ok = 0;
+        }
+    }
+    ok &= check_flag(name, "cs_path_safe(nominal, with_mobile 1)",
+                     cs_path_safe(shield, route, corridor, pos, vel, a_nom, objects, 1), nominal_safe);
+    ok &= check_flag(name, "cs_path_safe(nominal, with_mobile 0)",
+                     cs_path_safe(shield, route, corridor, pos, vel, a_nom, objects, 0), nominal_safe_static);
+    ok &= check_flag(name, "cs_path_safe(expected flown, with_mobile 0)",
+                     cs_path_safe(shield, route, corridor, pos, vel, flown, objects, 0), flown_safe);
+    cs_backup(shield, route, pos, vel, got_backup);
+    ok &= check3(name, "cs_backup", got_backup, backup);
+    return ok;
+}
+
 /* Reads and runs one case; returns 1 when it passes. */
 static int run_case(const Block *blocks, int n_blocks, const Route *routes, int n_routes) {
     char name[NAME_CHARS], status[NAME_CHARS], outcome[NAME_CHARS];
@@ -221,16 +280,18 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
     read_doubles(vel, 3);
     read_doubles(a_nom, 3);
     expect_word("objects");
-    int k = read_int();
+    int k = read_int(), with_committed = read_int();
     if (k < 0) die("an object count");
     double *obj_pos = allocate(sizeof(double) * 3 * (size_t)k);
     double *obj_vel = allocate(sizeof(double) * 3 * (size_t)k);
+    double *committed = allocate(sizeof(double) * 3 * (size_t)k);
     unsigned char *coop = allocate((size_t)k), *mobile = allocate((size_t)k);
     for (int i = 0; i < k; i++) {
         read_doubles(obj_pos + 3 * i, 3);
         read_doubles(obj_vel + 3 * i, 3);
         coop[i] = (unsigned char)read_int();
         mobile[i] = (unsigned char)read_int();
+        if (with_committed) read_doubles(committed + 3 * i, 3);
     }
     expect_word("expect");
     read_word(outcome);
@@ -240,7 +301,9 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
     read_doubles(command, 4);
     int expected_outcome = outcome_code(outcome);
     const Block *block = &blocks[b];
-    int listed = expected_outcome == CS_RECOVERY ? 0 : rows - block->n_accel;
+    const cs_shield *shield = &block->shield;
+    int braking_path = shield->settings.safe_set == CS_BRAKING_PATH;
+    int listed = expected_outcome == CS_RECOVERY || braking_path ? 0 : rows - block->n_accel;
     if (listed < 0) die("a case's row count");
     double *row_g = allocate(sizeof(double) * 3 * (size_t)listed);
     double *row_h = allocate(sizeof(double) * (size_t)listed);
@@ -252,9 +315,8 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
         row_flags[2 * i + 1] = read_int();
     }
 
-    const cs_shield *shield = &block->shield;
     const cs_route *route = &routes[r].route;
-    cs_objects objects = {k, obj_pos, obj_vel, coop, mobile};
+    cs_objects objects = {k, obj_pos, obj_vel, coop, mobile, with_committed ? committed : NULL};
     cs_workspace ws = {NULL, cs_workspace_bytes(shield, route, k), NULL};
     ws.memory = allocate(ws.bytes);
     int ok = 1;
@@ -270,6 +332,7 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
     }
     cs_result result;
     int code = cs_filter(shield, route, corridor, pos, vel, a_nom, &objects, 1, &ws, &result);
+    int outcome_ok = code == CS_OK && result.outcome == expected_outcome;
     if (code != CS_OK) {
         printf("FAIL case %s: cs_filter returns error %d\n", name, code);
         ok = 0;
@@ -283,9 +346,9 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
             printf("FAIL case %s: %d rows, expected %d\n", name, result.rows, rows);
             ok = 0;
         }
-        int with_command = expected_outcome == CS_NOMINAL || expected_outcome == CS_CLOSED_FORM ||
-                           expected_outcome == CS_RECOVERY;
-        if (with_command && result.outcome == expected_outcome) {
+        int with_command = braking_path || expected_outcome == CS_NOMINAL ||
+                           expected_outcome == CS_CLOSED_FORM || expected_outcome == CS_RECOVERY;
+        if (with_command && outcome_ok) {
             const double got[4] = {result.accel[0], result.accel[1], result.accel[2], result.sigma};
             for (int j = 0; j < 4; j++)
                 if (!near(got[j], command[j])) {
@@ -294,7 +357,7 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
                 }
         }
         const cs_problem *p = &result.problem;
-        if (expected_outcome != CS_RECOVERY && result.outcome != CS_RECOVERY) {
+        if (!braking_path && expected_outcome != CS_RECOVERY && result.outcome != CS_RECOVERY) {
             if (p->n_rows != rows) {
                 printf("FAIL case %s: the problem holds %d rows, expected %d\n", name, p->n_rows, rows);
                 ok = 0;
@@ -311,12 +374,15 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
             }
         }
     }
+    if (braking_path)
+        ok &= check_braking_path(name, shield, route, corridor, pos, vel, a_nom, &objects, &result, outcome_ok);
     free(row_g);
     free(row_h);
     free(row_flags);
     free(ws.memory);
     free(obj_pos);
     free(obj_vel);
+    free(committed);
     free(coop);
     free(mobile);
     return ok;
@@ -332,7 +398,7 @@ int main(int argc, char **argv) {
     if (!golden) die("the file");
     skip_comments();
     expect_word("corridor_shield_golden");
-    if (read_int() != 1) die("format version 1");
+    if (read_int() != 2) die("format version 2");
     int failures = 0;
     expect_word("settings");
     int n_blocks = read_int();

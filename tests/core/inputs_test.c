@@ -28,10 +28,17 @@ static void check(int ok, const char *what) {
     }
 }
 
-/* corridor_safe's DEFAULT_SCENARIO and ShieldConfig(). */
+/* corridor_safe's DEFAULT_SCENARIO and ShieldConfig() (the braking-path safe set). */
 static cs_settings default_settings(void) {
     cs_settings s = {1.0, 0.3, 1.5, 0.4, 6.0, 2.0, 0.1, 0.05, 1, 0.1, 14, 16, 7.5, 100.0, 1e-6, 1e-9,
-                     12, 6, 6, 1e-9, 9};
+                     12, 6, 6, 1e-9, 9, CS_BRAKING_PATH, 0.2, 0.05, 6, 0.0};
+    return s;
+}
+
+/* The same with the linear-braking safe set (the rows of cs_build_problem). */
+static cs_settings linear_settings(void) {
+    cs_settings s = default_settings();
+    s.safe_set = CS_LINEAR_BRAKING;
     return s;
 }
 
@@ -76,16 +83,131 @@ static void settings_checks(void) {
     s = default_settings();
     s.sensing_margin = 5.0; /* the guarantee leaves v_cap below a_max */
     check(refused_naming(s, "sensing_margin"), "a sensing-capped v_cap <= a_max dt refused naming it");
+
+    /* The braking-path fields. */
+    s = linear_settings();
+    check(cs_shield_init(&shield, &s, NULL) == CS_OK, "linear braking accepted");
+    s.safe_set = 2;
+    check(refused_naming(s, "safe_set"), "safe_set 2 refused naming it");
+    s.safe_set = -1;
+    check(refused_naming(s, "safe_set"), "safe_set -1 refused naming it");
+    s = default_settings();
+    s.body_radius = -1e-9;
+    check(refused_naming(s, "body_radius"), "body_radius < 0 refused naming it");
+    s.body_radius = NAN;
+    check(refused_naming(s, "body_radius"), "body_radius NaN refused naming it");
+    s.body_radius = s.tube_radius - s.wall_margin; /* no room left for the body */
+    check(refused_naming(s, "body_radius"), "body_radius + wall_margin = tube_radius refused naming it");
+    s = default_settings();
+    s.path_spacing = 0.0;
+    check(refused_naming(s, "path_spacing"), "path_spacing 0 refused naming it");
+    s.path_spacing = -0.05;
+    check(refused_naming(s, "path_spacing"), "path_spacing < 0 refused naming it");
+    s.path_spacing = s.tube_radius - s.wall_margin - s.body_radius;
+    check(refused_naming(s, "path_spacing"), "path_spacing = tube_radius - wall_margin - body_radius refused");
+    s.path_spacing = NAN;
+    check(refused_naming(s, "path_spacing"), "path_spacing NaN refused naming it");
+    s = default_settings();
+    s.blend_steps = 61;
+    check(refused_naming(s, "blend_steps"), "blend_steps 61 refused naming it");
+    s.blend_steps = -1;
+    check(refused_naming(s, "blend_steps"), "blend_steps -1 refused naming it");
+    s.blend_steps = 60;
+    check(cs_shield_init(&shield, &s, NULL) == CS_OK, "blend_steps 60 accepted");
+    s.blend_steps = 0;
+    check(cs_shield_init(&shield, &s, NULL) == CS_OK, "blend_steps 0 accepted");
+    s = default_settings();
+    s.backup_turn_share = 0.95;
+    check(refused_naming(s, "backup_turn_share"), "backup_turn_share 0.95 refused naming it");
+    s.backup_turn_share = -0.01;
+    check(refused_naming(s, "backup_turn_share"), "backup_turn_share < 0 refused naming it");
+    s.backup_turn_share = NAN;
+    check(refused_naming(s, "backup_turn_share"), "backup_turn_share NaN refused naming it");
+    s.backup_turn_share = 0.9;
+    check(cs_shield_init(&shield, &s, NULL) == CS_OK, "backup_turn_share 0.9 accepted");
+}
+
+/* cs_path_safe fails closed (0) on bad arguments, as cs_recheck; cs_backup at rest gives 0 and keeps
+   |accel| <= a_max.  (The header promises nothing of cs_backup on NULL pointers: not called so.) */
+static void braking_path_checks(const cs_shield *shield) {
+    cs_corridor c = cylinder(), broken = cylinder();
+    broken.tube_radius = -1.0;
+    cs_route route = {&c, 1}, malformed = {&broken, 1}, no_corridors = {NULL, 1};
+    double obj_pos[3] = {1.0, 0.0, -3.0}, obj_vel[3] = {0.0, 0.0, 0.0}, committed[3] = {NAN, 0.0, 0.0};
+    unsigned char coop[1] = {1}, mobile[1] = {0};
+    cs_objects objects = {1, obj_pos, obj_vel, coop, mobile, committed};
+    cs_objects null_pos = {1, NULL, obj_vel, coop, mobile, NULL}, negative = {-1, NULL, NULL, NULL, NULL, NULL};
+    double pos[3] = {0.0, 0.0, 0.0}, vel[3] = {0.0, 0.0, 0.5}, a[3] = {0.0, 0.0, -0.1};
+    double nan3[3] = {NAN, 0.0, 0.0}, inf3[3] = {0.0, INFINITY, 0.0}, big[3] = {0.0, 0.0, -0.31};
+
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, &objects, 1) == 1, "path_safe: valid call passes");
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, NULL, 1) == 1, "path_safe: no objects (NULL) passes");
+    check(cs_path_safe(NULL, &route, 0, pos, vel, a, &objects, 1) == 0, "path_safe: NULL shield: 0");
+    check(cs_path_safe(shield, NULL, 0, pos, vel, a, &objects, 1) == 0, "path_safe: NULL route: 0");
+    check(cs_path_safe(shield, &no_corridors, 0, pos, vel, a, &objects, 1) == 0,
+          "path_safe: NULL corridors: 0");
+    check(cs_path_safe(shield, &route, 0, NULL, vel, a, &objects, 1) == 0, "path_safe: NULL position: 0");
+    check(cs_path_safe(shield, &route, 0, pos, NULL, a, &objects, 1) == 0, "path_safe: NULL velocity: 0");
+    check(cs_path_safe(shield, &route, 0, pos, vel, NULL, &objects, 1) == 0, "path_safe: NULL command: 0");
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, &null_pos, 1) == 0, "path_safe: NULL object pos: 0");
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, &negative, 1) == 0, "path_safe: negative count: 0");
+    check(cs_path_safe(shield, &route, -1, pos, vel, a, &objects, 1) == 0, "path_safe: corridor -1: 0");
+    check(cs_path_safe(shield, &route, 1, pos, vel, a, &objects, 1) == 0, "path_safe: corridor 1 of 1: 0");
+    check(cs_path_safe(shield, &malformed, 0, pos, vel, a, &objects, 1) == 0, "path_safe: malformed route: 0");
+    check(cs_path_safe(shield, &route, 0, nan3, vel, a, &objects, 1) == 0, "path_safe: NaN position: 0");
+    check(cs_path_safe(shield, &route, 0, pos, inf3, a, &objects, 1) == 0, "path_safe: infinite velocity: 0");
+    check(cs_path_safe(shield, &route, 0, pos, vel, nan3, &objects, 1) == 0, "path_safe: NaN command: 0");
+    check(cs_path_safe(shield, &route, 0, pos, vel, inf3, &objects, 0) == 0, "path_safe: infinite command: 0");
+    check(cs_path_safe(shield, &route, 0, pos, vel, big, &objects, 1) == 0, "path_safe: |a| > a_max: 0");
+    obj_vel[0] = NAN;
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, &objects, 1) == 0, "path_safe: NaN object velocity: 0");
+    obj_vel[0] = 0.0;
+    obj_pos[2] = INFINITY;
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, &objects, 1) == 0, "path_safe: infinite object: 0");
+    obj_pos[2] = -3.0;
+    committed[0] = INFINITY; /* not a decided command: the UAV is taken to brake, as for NaN */
+    check(cs_path_safe(shield, &route, 0, pos, vel, a, &objects, 1) == 1,
+          "path_safe: an infinite committed command reads as not decided");
+
+    /* A nominal with a NaN or infinity is never flown: the core brakes (cs_backup), inside the safe set
+       CS_BRAKING, else CS_BRAKING_UNSAFE. */
+    size_t need = cs_workspace_bytes(shield, &route, 1);
+    void *memory = malloc(need);
+    cs_workspace ws = {memory, need, NULL};
+    cs_result r;
+    double brake[3];
+    cs_backup(shield, &route, pos, vel, brake);
+    check(cs_filter(shield, &route, 0, pos, vel, nan3, &objects, 1, &ws, &r) == CS_OK &&
+              (r.outcome == CS_BRAKING || r.outcome == CS_BRAKING_UNSAFE) && r.accel[2] == brake[2] &&
+              r.accel[0] == brake[0] && r.flown[2] == brake[2] && r.blend == 1.0,
+          "filter (braking path): a NaN nominal brakes");
+    check(cs_filter(shield, &route, 0, pos, vel, a, &null_pos, 1, &ws, &r) == CS_ERR_ARGUMENT,
+          "filter (braking path): NULL object pos refused");
+    free(memory);
+
+    double accel[3] = {7.0, 7.0, 7.0}, rest[3] = {0.0, 0.0, 0.0}, fast[3] = {0.0, 1.5, 0.0};
+    cs_backup(shield, &route, pos, rest, accel);
+    check(accel[0] == 0.0 && accel[1] == 0.0 && accel[2] == 0.0, "backup: at rest gives 0");
+    cs_backup(shield, &route, pos, fast, accel);
+    check(fabs(sqrt(accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2]) - 0.3) <= 1e-12 &&
+              accel[1] < 0.0,
+          "backup: at v_max brakes along -v at a_max");
+    cs_backup(shield, &route, pos, vel, accel);
+    check(accel[0] == 0.0 && accel[1] == 0.0 && fabs(accel[2] + 0.3) <= 1e-15, "backup: brakes at a_max");
+    double slow[3] = {0.0, 0.0, 0.2};
+    cs_backup(shield, &route, pos, slow, accel);
+    check(accel[2] == -0.2 / shield->settings.dt, "backup: the last step stops exactly (-v / dt)");
 }
 
 static void workspace_checks(const cs_shield *shield) {
+    /* (the linear-braking shield: cs_build_problem's rows) */
     cs_corridor c = cylinder(), r = ring();
     cs_route route = {&c, 1}, full_ring = {&r, 1};
     check(cs_workspace_bytes(NULL, &route, 0) == 0, "workspace: NULL shield gives 0");
     check(cs_workspace_bytes(shield, &route, -1) == 0, "workspace: negative max_objects gives 0");
     check(cs_workspace_bytes(shield, &route, INT_MAX) == 0, "workspace: rows beyond INT_MAX give 0");
     check(cs_workspace_bytes(shield, &route, 1000) > 0, "workspace: 1000 objects fit");
-    cs_settings s = default_settings();
+    cs_settings s = linear_settings();
     s.tube_facets = CS_MAX_TUBE_FACETS;
     s.ring_facet_deg = CS_MIN_RING_FACET_DEG;
     cs_shield finest;
@@ -107,7 +229,7 @@ static void filter_checks(const cs_shield *shield) {
     cs_route route = {&c, 1}, malformed = {&broken, 1};
     double obj_pos[3] = {1.0, 0.0, 1.0}, obj_vel[3] = {0.0, 0.0, 0.0};
     unsigned char coop[1] = {0}, mobile[1] = {0};
-    cs_objects objects = {1, obj_pos, obj_vel, coop, mobile};
+    cs_objects objects = {1, obj_pos, obj_vel, coop, mobile, NULL};
     size_t need = cs_workspace_bytes(shield, &route, 1);
     void *memory = malloc(need);
     cs_workspace ws = {memory, need, NULL};
@@ -234,9 +356,9 @@ static void geometry_checks(const cs_shield *shield) {
 }
 
 int main(void) {
-    cs_settings s = default_settings();
-    cs_shield shield;
-    if (cs_shield_init(&shield, &s, NULL) != CS_OK) {
+    cs_settings s = linear_settings(), b = default_settings();
+    cs_shield shield, braking;
+    if (cs_shield_init(&shield, &s, NULL) != CS_OK || cs_shield_init(&braking, &b, NULL) != CS_OK) {
         printf("FAIL default settings refused\n");
         return 1;
     }
@@ -244,6 +366,7 @@ int main(void) {
     workspace_checks(&shield);
     filter_checks(&shield);
     geometry_checks(&shield);
+    braking_path_checks(&braking);
     printf("inputs: %d checks, %d failures\n", checks, failures);
     return failures == 0 ? 0 : 1;
 }

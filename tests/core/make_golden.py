@@ -1,19 +1,21 @@
-"""Golden vectors of the C shield core, generated from the readable specification (tests.oracle).
+"""Golden vectors of the C shield core: the linear-braking safe set generated from the readable
+specification (tests.oracle), and the braking-path safe set recorded from the current core.
 
 Run from the repository root:  ``python -m tests.core.make_golden`` writes tests/core/golden_cases.txt;
 ``python -m tests.core.make_golden --check`` regenerates it in memory and says whether the committed file
 is current (exit status 1 when it is not).
 
 The file (whitespace-separated tokens, read with fscanf; every number printed so that it reads back as
-the same double; lines starting with ``#`` only at the top):
+the same double, NaN as ``nan``; lines starting with ``#`` only at the top):
 
-    corridor_shield_golden 1
+    corridor_shield_golden 2
     settings S
       S times:
-        the 21 fields of cs_settings in declaration order (dt a_max v_max collision_distance
+        the 26 fields of cs_settings in declaration order (dt a_max v_max collision_distance
           sensing_radius tube_radius wall_margin collision_margin sensing_guarantee sensing_margin
           accel_faces tube_facets ring_facet_deg slack_weight accept_tol geometry_tol max_candidate_rows
-          initial_pool_rows search_steps closed_form_tol in_step_samples)
+          initial_pool_rows search_steps closed_form_tol in_step_samples safe_set body_radius path_spacing
+          blend_steps backup_turn_share)
         derived n_accel accel_offset v_cap kappa t_stop row_distance tube_inner_radius
         n_accel lines: a unit normal of the acceleration polytope (x y z), in row order
     routes R
@@ -25,50 +27,79 @@ the same double; lines starting with ``#`` only at the top):
       N times:
         case NAME SETTINGS ROUTE CORRIDOR                          (0-based indices)
         pos(3) vel(3) accel_nominal(3)
-        objects K
-        K lines: pos(3) vel(3) cooperative mobile
+        objects K COMMITTED                                        (COMMITTED 0: cs_objects.committed NULL)
+        K lines: pos(3) vel(3) cooperative mobile [committed(3) when COMMITTED is 1; NaN: not decided]
         expect OUTCOME STATUS INSIDE STATE_SAFE ROWS ax ay az sigma
-        ROWS - n_accel lines (none for recovery): g(3) h soft is_object
+        linear-braking settings (safe_set 0): ROWS - n_accel lines (none for recovery): g(3) h soft is_object
+        braking-path settings (safe_set 1): one line
+          path flown(3) BLEND PATH_SAFE_NOMINAL PATH_SAFE_NOMINAL_STATIC PATH_SAFE_FLOWN backup(3)
 
-OUTCOME is what cs_filter (with the closed form) answers: nominal, closed_form, recovery, needs_solver or
-closed_form_rejected; the command (ax ay az sigma) is given for the first three (zeros otherwise).
-STATUS is the full decision order's status (the Python shield's, e.g. "solved" or "backup_braking" after
-a solver), for reading only.  INSIDE is cs_inside_route of pos, STATE_SAFE cs_state_safe.  ROWS counts
-every row of the problem; the first n_accel are the acceleration polytope (the settings' normals with
-bound accel_offset - 2 accept_tol), the rows listed follow them (the speed row when present, then the
-corridor and object rows), with the tightened h.  Units: m, s, m/s, m/s^2, rad; global frame.
+Linear braking (blocks 0-3, safe_set 0, generated from tests.oracle).  OUTCOME is what cs_filter (with the
+closed form) answers: nominal, closed_form, recovery, needs_solver or closed_form_rejected; the command
+(ax ay az sigma) is given for the first three (zeros otherwise).  STATUS is the full decision order's status
+(the Python shield's, e.g. "solved" or "backup_braking" after a solver), for reading only.  INSIDE is
+cs_inside_route of pos, STATE_SAFE cs_state_safe.  ROWS counts every row of the problem; the first n_accel
+are the acceleration polytope (the settings' normals with bound accel_offset - 2 accept_tol), the rows
+listed follow them (the speed row when present, then the corridor and object rows), with the tightened h.
+Units: m, s, m/s, m/s^2, rad; global frame.  Cases: three route patterns (cttcttc, ttctt, cttcttcttc) and
+four settings blocks (default, tube_facets=129, accel_faces=26, and wider margins without the sensing
+guarantee); 0, 6 and 20 sensed objects; states near tori, at and beyond the final end plane, outside the
+route; objects on the UAV, on its stop segment, coincident, cooperative and mobile.  A drawn state whose
+decisions sit on a rounding tie (a row at its pruning threshold, the nominal on a row) is skipped, so that a
+correct core cannot disagree with the file.
 
-Cases: three route patterns (cttcttc, ttctt, cttcttcttc) and four settings blocks (default,
-tube_facets=129, accel_faces=26, and wider margins without the sensing guarantee); 0, 6 and 20 sensed
-objects; states near tori, at and beyond the final end plane, outside the route; objects on the UAV, on
-its stop segment, coincident, cooperative and mobile.  A drawn state whose decisions sit on a rounding
-tie (a row at its pruning threshold, the nominal on a row) is skipped, so that a correct core cannot
-disagree with the file.
+Braking path (the last block: ShieldConfig(), safe_set 1).  These cases are NOT from tests.oracle: they are
+regression vectors recorded from the current core through its Python binding, so that a C-only build
+(golden_test.c, no Python) proves it computes what the core computed here.  OUTCOME: nominal, blended,
+braking, braking_unsafe, recovering or recovery; the command (ax ay az sigma) is checked for every outcome;
+ROWS is 0.  flown is cs_result.flown (derived as design.md defines it: the nominal's step clipped as the
+dynamics clip it for nominal, and for recovering when its command is the nominal; else the command; checked
+against filter_batch, whose UAVs commit it in index order); BLEND is cs_result.blend for blended, braking
+and braking_unsafe (the bisection's lambda, read off the command), NaN for the outcomes the header defines
+none for; PATH_SAFE_NOMINAL(_STATIC) is cs_path_safe of the nominal with_mobile 1 (0), PATH_SAFE_FLOWN
+cs_path_safe of flown with_mobile 0; backup is cs_backup(pos, vel); STATE_SAFE is cs_state_safe (the
+braking path's: cs_path_safe of cs_backup without moving objects, the committed commands included).
+Cases: UAVs of simulated traffic (CorridorEnv with static and mobile NCFOs, the scripted and the random
+controller, flown through the shield; cooperative objects carry the committed steps of the UAVs before them,
+NaN for the later ones), and drawn states on the golden routes: random with 0, 6 and 20 objects, near the
+wall, in tori, about the start plane, toward and past the final end plane, at rest, at v_max, objects on the
+braking path, a nominal with a NaN or infinity; committed commands none (NULL), not decided, the object's
+backup, inside and beyond the a_max ball; then states sought until each outcome has OUTCOME_MINIMUM cases.
+A state whose decisions change when pos moves by 1e-9 m (a rounding tie), whose blend cannot be told, or
+whose braking command is not cs_backup (against the header) is skipped.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from corridor_safe.core.controllers import RandomController, ScriptedController
+from corridor_safe.core.env import CorridorEnv
 from corridor_safe.core.geometry import GEOMETRY_TOL, PARAM_END, TORUS, Route, RouteArrays
-from corridor_safe.shields import ShieldConfig, mobile_flags
+from corridor_safe.shields import CBFShield, ShieldConfig, _core, mobile_flags
+from corridor_safe.shields.cbf import _BRAKING_PATH_OUTCOMES, _route_of
+from corridor_safe.shields.constraints import SAFE_SETS
 from tests.oracle import OracleCase, OracleShield, corridor_rows, object_rows, solve_closed_form
 from tests.oracle.qp import CLOSED_FORM_TOL, INITIAL_POOL_ROWS, MAX_CANDIDATE_ROWS, SEARCH_STEPS
 from tests.oracle.shield import IN_STEP_SAMPLES
 
 GOLDEN_PATH = Path(__file__).with_name("golden_cases.txt")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 PATTERNS = ("cttcttc", "ttctt", "cttcttcttc")
-SETTINGS = (
-    ShieldConfig(),
-    ShieldConfig(tube_facets=129),
-    ShieldConfig(accel_faces=26),
-    ShieldConfig(sensing_guarantee=False, wall_margin=0.2, collision_margin=0.1, ring_facet_deg=5.0),
+LINEAR = "linear_braking"
+SETTINGS = (  # the linear-braking blocks, answered by tests.oracle
+    ShieldConfig(safe_set=LINEAR),
+    ShieldConfig(safe_set=LINEAR, tube_facets=129),
+    ShieldConfig(safe_set=LINEAR, accel_faces=26),
+    ShieldConfig(
+        safe_set=LINEAR, sensing_guarantee=False, wall_margin=0.2, collision_margin=0.1, ring_facet_deg=5.0
+    ),
 )
 TIE = 1e-9  # decisions closer than this to their threshold are not golden material
 # Cases per settings block: the default block gets the most.
@@ -116,6 +147,11 @@ def settings_fields(config: ShieldConfig) -> list:
         SEARCH_STEPS,
         CLOSED_FORM_TOL,
         IN_STEP_SAMPLES,
+        SAFE_SETS.index(config.safe_set),
+        s.body_radius,
+        config.path_spacing,
+        config.blend_steps,
+        config.backup_turn_share,
     ]
 
 
@@ -217,7 +253,7 @@ def case_text(name: str, block: int, route_index: int, case: OracleCase, result:
     lines = [
         f"case {name} {block} {route_index} {case.corridor}",
         f"{numbers(case.pos)} {numbers(case.vel)} {numbers(case.accel_nominal)}",
-        f"objects {len(case.obj_pos)}",
+        f"objects {len(case.obj_pos)} 0",
     ]
     for p, v, coop, mob in zip(case.obj_pos, case.obj_vel, case.cooperative, case.mobile):
         lines.append(f"{numbers(p)} {numbers(v)} {int(coop)} {int(mob)}")
@@ -364,20 +400,408 @@ def add_case(cases: list, oracle: OracleShield, block: int, name: str, drawn, wa
     return True
 
 
+# --------------------------------------------------------------------------- the braking-path safe set
+BRAKING_PATH = ShieldConfig()  # the default: safe_set "braking_path" (its block follows SETTINGS)
+OUTCOME_NAMES = {
+    _core.NOMINAL: "nominal",
+    _core.RECOVERY: "recovery",
+    _core.BLENDED: "blended",
+    _core.BRAKING: "braking",
+    _core.BRAKING_UNSAFE: "braking_unsafe",
+    _core.RECOVERING: "recovering",
+}
+STATUS_OF_OUTCOME = {  # the Python shield's status of each outcome (for reading)
+    "nominal": "nominal",
+    "recovery": "recovery",
+    **{OUTCOME_NAMES[code]: status for code, (status, _) in _BRAKING_PATH_OUTCOMES.items()},
+}
+BLEND_DEFINED = ("blended", "braking", "braking_unsafe")  # the outcomes whose blend the header defines
+TRAFFIC_PATTERNS = ("cttcttc", "cttcttcttc")
+TRAFFIC_STEPS = 60  # steps flown per controller; states recorded at TRAFFIC_RECORD_EVERY
+TRAFFIC_RECORD_EVERY = 10
+TRAFFIC_PER_RECORD = 2  # UAVs recorded per environment and recorded step
+# Drawn states per kind (see BrakingDraw.case); then each outcome sought up to OUTCOME_MINIMUM cases.
+BRAKING_DRAWS = {
+    "random0": 10,
+    "random6": 16,
+    "random20": 6,
+    "wall": 10,
+    "torus": 10,
+    "start": 6,
+    "end": 6,
+    "beyond": 6,
+    "rest": 6,
+    "fast": 6,
+    "on-path": 6,
+    "not-finite": 2,
+}
+OUTCOME_MINIMUM = 6
+SOUGHT_BRAKING_ATTEMPTS = 1500
+PERTURBATIONS = 1e-9 * np.vstack([np.eye(3), -np.eye(3)])  # pos moved by 1e-9 m (the tie test)
+
+
+@dataclasses.dataclass
+class BrakingCase:
+    """One braking-path state: the objects' committed commands are None (a NULL pointer) or (K, 3) with
+    NaN rows (not decided)."""
+
+    route: int
+    corridor: int
+    pos: np.ndarray
+    vel: np.ndarray
+    accel_nominal: np.ndarray
+    obj_pos: np.ndarray
+    obj_vel: np.ndarray
+    cooperative: np.ndarray
+    mobile: np.ndarray
+    committed: np.ndarray | None
+
+
+def flown_step(config: ShieldConfig, vel, a) -> np.ndarray:
+    """The step the dynamics fly for command a (corridor_safe.core.kinematics.integrate): a clipped onto
+    the a_max ball, then v + a dt clipped to v_max along its direction; the constant acceleration of the
+    step.  Operation for operation as the core computes it."""
+    s = config.scenario
+    norm = math.sqrt(sum(x * x for x in a))
+    scale = s.a_max / norm if norm > s.a_max else 1.0
+    next_v = [vel[j] + a[j] * scale * s.dt for j in range(3)]
+    speed = math.sqrt(sum(x * x for x in next_v))
+    shrink = s.v_max / speed if speed > s.v_max else 1.0
+    return np.array([(next_v[j] * shrink - vel[j]) / s.dt for j in range(3)])
+
+
+class BrakingRecorder:
+    """What the current core (through its Python binding) answers for braking-path cases."""
+
+    def __init__(self, routes: list[Route]):
+        self.shield = CBFShield(BRAKING_PATH)
+        self.core = self.shield._core
+        self.routes = routes
+        self.packed = [_route_of(RouteArrays.stack([route]), 0) for route in routes]
+
+    def answer(self, case: BrakingCase, pos=None) -> dict:
+        """Every recorded decision of ``case`` (at ``pos`` when given, for the tie test)."""
+        pos = case.pos if pos is None else pos
+        route, core = self.packed[case.route], self.core
+        objects = (case.obj_pos, case.obj_vel, case.cooperative, case.mobile)
+        answer = core.filter(
+            route, case.corridor, pos, case.vel, case.accel_nominal, *objects, True, case.committed
+        )
+        outcome, ax, ay, az, sigma, rows = answer[:6]
+        accel = np.array([ax, ay, az])
+        name = OUTCOME_NAMES[outcome]
+        a_nom = case.accel_nominal
+        if name == "nominal" or (name == "recovering" and np.array_equal(accel, a_nom)):
+            flown = flown_step(BRAKING_PATH, case.vel, a_nom)
+        else:
+            flown = accel
+        if len(answer) > 8:  # a binding that returns cs_result.flown: the derivation above is its value
+            assert np.allclose(answer[8], flown, rtol=0.0, atol=1e-12), (answer[8], flown)
+        backup = np.array(core.backup(route, tuple(pos), tuple(case.vel)))
+        inside = np.zeros(1, bool)
+        core.inside_route(route, case.corridor, np.ascontiguousarray(pos[None]), inside)
+
+        def path_safe(a, with_mobile):
+            a = np.ascontiguousarray(a, dtype=float)
+            return core.path_safe(
+                route, case.corridor, pos, case.vel, a, *objects, case.committed, with_mobile
+            )
+
+        # cs_state_safe of the braking path is cs_path_safe of cs_backup without moving objects (the header);
+        # the binding's state_safe takes no committed commands, so it is asked only where there are none
+        state_safe = path_safe(backup, False)
+        if case.committed is None:
+            assert state_safe == core.state_safe(route, case.corridor, pos, case.vel, *objects)
+        return dict(
+            outcome=name,
+            accel=accel,
+            sigma=sigma,
+            rows=rows,
+            flown=flown,
+            blend=self.blend(case, pos, name, accel, backup),
+            inside=bool(inside[0]),
+            state_safe=state_safe,
+            nominal_safe=path_safe(a_nom, True),
+            nominal_safe_static=path_safe(a_nom, False),
+            flown_safe=path_safe(flown, False),
+            backup=backup,
+        )
+
+    def blend(self, case: BrakingCase, pos, name: str, accel, backup) -> float:
+        """The blend lambda of the command: the bisection's lambda j / 2^blend_steps toward the backup or
+        cs_recovery's command from the flown nominal (1 for braking); NaN where the header defines none,
+        or where no lambda reproduces the command (the case is then not recorded)."""
+        if name not in BLEND_DEFINED:
+            return math.nan
+        if name != "blended":
+            return 1.0
+        start = flown_step(BRAKING_PATH, case.vel, case.accel_nominal)
+        toward = centre_line_command(self.routes[case.route], case.corridor, pos, case.vel)
+        n = 2**BRAKING_PATH.blend_steps
+        found = {
+            j / n
+            for target in (backup, toward)
+            for j in range(1, n + 1)
+            if np.all(np.abs(start + (j / n) * (target - start) - accel) <= 1e-12)
+        }
+        return found.pop() if len(found) == 1 else math.nan
+
+    def expected(self, case: BrakingCase) -> dict | None:
+        """The recorded answer, or None when moving pos by 1e-9 m changes a decision (a rounding tie) or
+        a blend cannot be told."""
+        result = self.answer(case)
+        if result["outcome"] == "blended" and math.isnan(result["blend"]):
+            return None
+        braking = result["outcome"] in ("braking", "braking_unsafe")
+        if braking and not np.array_equal(result["accel"], result["backup"]):
+            return None  # against the header (braking: accel = cs_backup), not golden material
+        flags = ("outcome", "inside", "state_safe", "nominal_safe", "nominal_safe_static", "flown_safe")
+        for dp in PERTURBATIONS:
+            moved = self.answer(case, case.pos + dp)
+            if any(moved[f] != result[f] for f in flags):
+                return None
+            if any(np.max(np.abs(moved[f] - result[f])) > 1e-6 for f in ("accel", "flown", "backup")):
+                return None
+            if not (
+                moved["blend"] == result["blend"] or math.isnan(moved["blend"]) == math.isnan(result["blend"])
+            ):
+                return None
+        result["status"] = STATUS_OF_OUTCOME[result["outcome"]]
+        return result
+
+
+_RECOVERY_ORACLE = OracleShield(ShieldConfig(safe_set=LINEAR))  # cs_recovery's law (the same accel_offset)
+
+
+def centre_line_command(route: Route, corridor: int, pos, vel) -> np.ndarray:
+    """cs_recovery's command (the oracle's recovery: toward the closest centre-line point of the corridor,
+    damping velocity, clipped to accel_offset), the second target of the blend."""
+    return _RECOVERY_ORACLE.recovery(OracleCase.of(route, corridor, pos, vel, np.zeros(3)))
+
+
+def braking_case_text(name: str, block: int, case: BrakingCase, result: dict) -> list[str]:
+    with_committed = case.committed is not None
+    lines = [
+        f"case {name} {block} {case.route} {case.corridor}",
+        f"{numbers(case.pos)} {numbers(case.vel)} {numbers(case.accel_nominal)}",
+        f"objects {len(case.obj_pos)} {int(with_committed)}",
+    ]
+    for i in range(len(case.obj_pos)):
+        line = f"{numbers(case.obj_pos[i])} {numbers(case.obj_vel[i])} {int(case.cooperative[i])} "
+        line += str(int(case.mobile[i]))
+        lines.append(line + (f" {numbers(case.committed[i])}" if with_committed else ""))
+    r = result
+    lines.append(
+        f"expect {r['outcome']} {r['status']} {int(r['inside'])} {int(r['state_safe'])} {r['rows']} "
+        f"{numbers(r['accel'])} {number(r['sigma'])}"
+    )
+    lines.append(
+        f"path {numbers(r['flown'])} {number(r['blend'])} {int(r['nominal_safe'])} "
+        f"{int(r['nominal_safe_static'])} {int(r['flown_safe'])} {numbers(r['backup'])}"
+    )
+    return lines
+
+
+class BrakingDraw(Draw):
+    """Braking-path states on the golden routes: Draw's states, with committed commands for cooperative
+    objects (none, not decided, their backup, or any command in and beyond the a_max ball)."""
+
+    def __init__(self, routes: list[Route], recorder: BrakingRecorder, rng: np.random.Generator):
+        super().__init__(BRAKING_PATH, routes, rng)
+        self.recorder = recorder
+
+    def committed(self, r: int, obj_pos, obj_vel, cooperative) -> np.ndarray | None:
+        rng = self.rng
+        if rng.random() < 0.25:
+            return None
+        committed = np.full((len(obj_pos), 3), np.nan)
+        for i in np.flatnonzero(cooperative):
+            kind = rng.integers(4)
+            if kind == 1:
+                committed[i] = self.recorder.core.backup(
+                    self.recorder.packed[r], tuple(obj_pos[i]), tuple(obj_vel[i])
+                )
+            elif kind >= 2:
+                committed[i] = rng.normal(size=3) * self.config.scenario.a_max * (0.6 if kind == 2 else 1.5)
+        return committed
+
+    def braking_case(self, r: int, case: OracleCase) -> BrakingCase:
+        committed = self.committed(r, case.obj_pos, case.obj_vel, case.cooperative)
+        return BrakingCase(
+            r,
+            case.corridor,
+            case.pos,
+            case.vel,
+            case.accel_nominal,
+            np.asarray(case.obj_pos, float).reshape(-1, 3),
+            np.asarray(case.obj_vel, float).reshape(-1, 3),
+            np.asarray(case.cooperative, bool),
+            np.asarray(case.mobile, bool),
+            committed,
+        )
+
+    def case(self, kind: str) -> BrakingCase:
+        """A state of ``kind`` (BRAKING_DRAWS): random with 0, 6 or 20 objects; near a wall; in a torus;
+        at the start plane; toward and past the final end plane; at rest; at v_max; objects on the
+        backup path; a nominal with a NaN or infinity."""
+        rng, s = self.rng, self.config.scenario
+        if kind.startswith("random"):
+            return self.braking_case(*self.state(int(kind[len("random") :])))
+        if kind == "wall":  # within a few body clearances of the tube wall, some objects
+            return self.braking_case(*self.state(int(rng.integers(4)), radius_range=(1.55, 1.99)))
+        if kind == "torus":
+            r = self.route()
+            tori = [k for k in range(len(self.routes[r])) if self.routes[r][k].kind == TORUS]
+            return self.braking_case(*self.state(int(rng.integers(4)), r, int(rng.choice(tori))))
+        if kind == "start":  # about the start plane of the first corridor (before it: recovery)
+            r = self.route()
+            first = self.routes[r][0]
+            basis = first.start_plane_basis()
+            lateral = basis.T @ rng.normal(size=2)
+            pos = first.start_center + first.start_tangent * rng.uniform(-0.2, 1.0)
+            pos = pos + lateral / np.linalg.norm(lateral) * rng.uniform(0.0, 1.6)
+            vel = first.start_tangent * rng.uniform(0.0, s.v_max)
+            case = OracleCase.of(self.routes[r], 0, pos, vel, self.nominal(pos, first.start_tangent, pos, []))
+            return self.braking_case(r, case)
+        if kind in ("end", "beyond"):
+            r, case = self.special(kind)
+            obj = self.objects(case.pos, case.vel, self.routes[r][case.corridor].end_tangent, 3)
+            return self.braking_case(
+                r,
+                dataclasses.replace(case, obj_pos=obj[0], obj_vel=obj[1], cooperative=obj[2], mobile=obj[3]),
+            )
+        if kind == "rest":
+            r, case = self.state(int(rng.integers(7)))
+            return self.braking_case(r, dataclasses.replace(case, vel=np.zeros(3)))
+        if kind == "fast":  # at v_max, nominal along the velocity (the speed clip) or any
+            r, case = self.state(int(rng.integers(4)))
+            vel = case.vel / max(np.linalg.norm(case.vel), 1e-9) * s.v_max
+            a_nom = vel / s.v_max * s.a_max if rng.random() < 0.5 else case.accel_nominal
+            return self.braking_case(r, dataclasses.replace(case, vel=vel, accel_nominal=a_nom))
+        if kind == "on-path":  # objects on and beside the braking path, static, cooperative and mobile
+            r, case = self.state(0, radius_range=(0.0, 1.2))
+            speed = np.linalg.norm(case.vel)
+            stop = case.pos + case.vel * (0.5 * speed / s.a_max + 0.5)
+            side = np.cross(case.vel, rng.normal(size=3))
+            side *= rng.uniform(0.2, 0.8) / max(np.linalg.norm(side), 1e-9)
+            obj_pos = np.array([stop, stop + side, 0.5 * (case.pos + stop) + side, case.pos + 2.0 * side])
+            obj_vel = np.array([np.zeros(3), -case.vel, rng.normal(size=3) * 0.5, case.vel])
+            cooperative = np.array([False, True, False, True])
+            return self.braking_case(
+                r,
+                dataclasses.replace(
+                    case,
+                    obj_pos=obj_pos,
+                    obj_vel=obj_vel,
+                    cooperative=cooperative,
+                    mobile=mobile_flags(obj_vel, cooperative),
+                ),
+            )
+        if kind == "not-finite":
+            r, case = self.state(int(rng.integers(3)))
+            a_nom = np.array([np.nan, 0.0, 0.1]) if rng.random() < 0.5 else np.array([0.0, np.inf, 0.0])
+            return self.braking_case(r, dataclasses.replace(case, accel_nominal=a_nom))
+        raise ValueError(kind)
+
+
+def traffic_cases(recorder: BrakingRecorder, rng: np.random.Generator):
+    """(name, case) of UAVs in simulated traffic (CorridorEnv with static and mobile NCFOs), flown by the
+    scripted and the random controller through the braking-path shield; each UAV's cooperative objects
+    carry the flown steps of the UAVs before it (filter_batch's order), the later ones not decided.
+    Appends the environments' routes to recorder.routes."""
+    out = []
+    for c, controller in enumerate((ScriptedController(), RandomController(seed=3))):
+        env = CorridorEnv(num_envs=2, num_uavs=12, patterns=TRAFFIC_PATTERNS, zeta=1.0)
+        env.reset(seed=20261222 + c)
+        base = len(recorder.routes)
+        for route in env.routes:
+            recorder.routes.append(route)
+            recorder.packed.append(_route_of(RouteArrays.stack([route]), 0))
+        for t in range(TRAFFIC_STEPS):
+            accel = controller(env)
+            traffic = env.traffic()
+            batch = recorder.shield.filter_batch(traffic, accel)
+            if t % TRAFFIC_RECORD_EVERY == TRAFFIC_RECORD_EVERY - 1:
+                for e in range(env.num_envs):
+                    cases = in_index_order(recorder, traffic, accel, e, base + e)
+                    for m, _case, (command, _flown) in cases:
+                        # the per-UAV calls in index order are filter_batch's (so flown is derived right)
+                        assert np.allclose(command, batch.accel[e, m], rtol=0, atol=1e-12), (t, e, m)
+                    chosen = rng.choice(len(cases), size=min(TRAFFIC_PER_RECORD, len(cases)), replace=False)
+                    out += [(f"traffic-{'scripted' if c == 0 else 'random'}", cases[i][1]) for i in chosen]
+            env.step(batch.accel)
+    return out
+
+
+def in_index_order(recorder: BrakingRecorder, traffic, accel, e: int, route: int):
+    """(m, case, (command, flown)) of every flying UAV of environment e, decided in index order."""
+    flown = {}
+    out = []
+    for m in np.flatnonzero(traffic.flying[e]):
+        idx = traffic.sensed_index[e, m][traffic.sensed_valid[e, m]]
+        obj_vel = np.ascontiguousarray(traffic.body_vel[e, idx], float)
+        coop = np.asarray(traffic.body_is_uav[idx], bool)
+        committed = np.array([flown.get(int(i), np.full(3, np.nan)) for i in idx]).reshape(-1, 3)
+        case = BrakingCase(
+            route,
+            int(traffic.corridor[e, m]),
+            np.array(traffic.pos[e, m], float),
+            np.array(traffic.vel[e, m], float),
+            np.array(accel[e, m], float),
+            np.ascontiguousarray(traffic.body_pos[e, idx], float),
+            obj_vel,
+            coop,
+            mobile_flags(obj_vel, coop),
+            committed,
+        )
+        result = recorder.answer(case)
+        flown[int(m)] = result["flown"]
+        out.append((int(m), case, (result["accel"], result["flown"])))
+    return out
+
+
+def braking_cases(routes: list[Route], block: int, rng: np.random.Generator) -> tuple[list, list[Route]]:
+    """The braking-path cases (lines) and the routes they add (simulated traffic's)."""
+    recorder = BrakingRecorder(list(routes))
+    draw = BrakingDraw(routes, recorder, rng)
+    cases: list[list[str]] = []
+    counts: dict[str, int] = {}
+
+    def add(name: str, case: BrakingCase, wanted=None) -> bool:
+        result = recorder.expected(case)
+        if result is None or (wanted is not None and result["outcome"] != wanted):
+            return False
+        counts[result["outcome"]] = counts.get(result["outcome"], 0) + 1
+        cases.append(braking_case_text(f"bp-{name}-{len(cases)}", block, case, result))
+        return True
+
+    for name, case in traffic_cases(recorder, rng):
+        add(name, case)
+    for kind, count in BRAKING_DRAWS.items():
+        added = 0
+        while added < count:
+            added += add(kind, draw.case(kind))
+    kinds = [k for k in BRAKING_DRAWS if k != "not-finite"]
+    for outcome in OUTCOME_NAMES.values():
+        for _ in range(SOUGHT_BRAKING_ATTEMPTS):
+            if counts.get(outcome, 0) >= OUTCOME_MINIMUM:
+                break
+            add(outcome.replace("_", "-"), draw.case(kinds[int(rng.integers(len(kinds)))]), outcome)
+    return cases, recorder.routes[len(routes) :]
+
+
 def generate() -> str:
     rng = np.random.default_rng(20261221)
     routes = golden_routes(rng)
     lines = [
         "# Golden vectors of the C shield core; the format is documented in tests/core/make_golden.py.",
-        "# Generated from tests.oracle by `python -m tests.core.make_golden`; do not edit.",
+        "# Generated by `python -m tests.core.make_golden` (linear braking from tests.oracle, braking path",
+        "# recorded from the core); do not edit.",
         f"corridor_shield_golden {FORMAT_VERSION}",
-        f"settings {len(SETTINGS)}",
+        f"settings {len(SETTINGS) + 1}",
     ]
-    for config in SETTINGS:
+    for config in (*SETTINGS, BRAKING_PATH):
         lines += settings_text(config)
-    lines.append(f"routes {len(routes)}")
-    for route in routes:
-        lines += route_text(route)
     cases: list[list[str]] = []
     for block, config in enumerate(SETTINGS):
         oracle, draw = OracleShield(config), Draw(config, routes, rng)
@@ -396,6 +820,11 @@ def generate() -> str:
                     break
                 name = outcome.replace("_", "-")
                 found += add_case(cases, oracle, block, name, draw.state(**how), outcome)
+    braking, traffic_routes = braking_cases(routes, len(SETTINGS), np.random.default_rng(20261222))
+    cases += braking
+    lines.append(f"routes {len(routes) + len(traffic_routes)}")
+    for route in routes + traffic_routes:
+        lines += route_text(route)
     lines.append(f"cases {len(cases)}")
     for case in cases:
         lines += case

@@ -1,5 +1,6 @@
 """The C shield core proves its build on the golden vectors: a C99 program (no Python) linking
-shields/core/corridor_shield.c answers every committed case as the specification (tests.oracle) does."""
+shields/core/corridor_shield.c answers every committed case as the specification (tests.oracle) does for
+the linear-braking safe set, and as the core recorded it for the braking-path safe set."""
 
 from __future__ import annotations
 
@@ -59,8 +60,51 @@ def test_the_core_answers_every_golden_case(golden_program):
     assert result.returncode == 0, result.stdout + result.stderr
     summary = SUMMARY.search(result.stdout)
     assert summary is not None, result.stdout
-    assert int(summary.group(1)) == len(cases_in(GOLDEN_PATH.read_text())) >= 150
+    assert int(summary.group(1)) == len(cases_in(GOLDEN_PATH.read_text())) >= 290
     assert int(summary.group(2)) == 0
+
+
+BRAKING_PATH_OUTCOMES = ("nominal", "blended", "braking", "braking_unsafe", "recovering", "recovery")
+
+
+def braking_path_outcomes(text: str) -> list[str]:
+    """The expected outcome of every braking-path case (those with a ``path`` line)."""
+    return re.findall(r"^expect (\S+) .*\npath ", text, re.MULTILINE)
+
+
+def test_the_braking_path_cases_cover_every_outcome_with_a_small_file():
+    text = GOLDEN_PATH.read_text()
+    outcomes = braking_path_outcomes(text)
+    assert len(outcomes) >= 140
+    for outcome in BRAKING_PATH_OUTCOMES:
+        assert outcomes.count(outcome) >= 6, outcome
+    assert len(re.findall(r"^case bp-traffic-", text, re.MULTILINE)) >= 40
+    assert len(text.encode()) < 700_000
+
+
+@needs_core
+@pytest.mark.parametrize("field, what", [(1, "flown[0]"), (4, "blend"), (8, "cs_backup[0]")])
+def test_a_braking_path_answer_moved_fails_naming_its_case(golden_program, tmp_path, field, what):
+    """One flown step, blend or backup number of one blended case moved by 1e-6: the program exits non-zero
+    and names that case and that answer."""
+    lines = GOLDEN_PATH.read_text().split("\n")
+    i = next(
+        i
+        for i, line in enumerate(lines)
+        if line.startswith("expect blended ") and lines[i + 1][:5] == "path "
+    )
+    case_name = next(line.split()[1] for line in reversed(lines[:i]) if line.startswith("case "))
+    fields = lines[i + 1].split()
+    fields[field] = repr(float(fields[field]) + 1e-6)
+    lines[i + 1] = " ".join(fields)
+    moved = tmp_path / "golden_moved.txt"
+    moved.write_text("\n".join(lines))
+    result = run_program(golden_program, moved)
+    assert result.returncode == 1
+    assert re.search(
+        rf"^FAIL case {re.escape(case_name)}: {re.escape(what)} ", result.stdout, re.MULTILINE
+    ), result.stdout
+    assert SUMMARY.search(result.stdout).group(2) == "1"
 
 
 @needs_core
@@ -86,5 +130,5 @@ def test_a_row_moved_by_a_micrometre_per_second_squared_fails_naming_its_case(go
     assert SUMMARY.search(result.stdout).group(2) == "1"
 
 
-def test_the_committed_golden_file_is_what_the_oracle_generates_today(capsys):
+def test_the_committed_golden_file_is_what_the_oracle_and_the_core_generate_today(capsys):
     assert main(["--check"]) == 0, capsys.readouterr().out

@@ -1,6 +1,7 @@
 """The C shield core's public entry points on inputs outside their contract: a C99 program (no Python,
 tests/core/inputs_test.c) checks settings bounds, NULL pointers, corridor indices out of range, NaN and
-infinity (refused, or failing closed), NaN propagation in cs_violation, and sizes that overflow."""
+infinity (refused, or failing closed), NaN propagation in cs_violation, sizes that overflow, and the
+braking-path safe set's settings, cs_path_safe and cs_backup."""
 
 from __future__ import annotations
 
@@ -21,4 +22,4 @@ def test_every_entry_point_refuses_or_fails_closed_on_inputs_outside_its_contrac
     summary = SUMMARY.search(result.stdout)
     assert summary is not None, result.stdout + result.stderr
     assert result.returncode == 0 and summary.group(2) == "0", result.stdout
-    assert int(summary.group(1)) >= 60
+    assert int(summary.group(1)) >= 110
