@@ -125,6 +125,15 @@ class ShieldResult:
     state_safe: bool
     rows: int  # constraint rows after pruning
     solve_us: float  # time inside the QP solver(s) (closed form included) for this call, microseconds
+    # the step the dynamics fly for ``accel`` (braking path: a nominal beyond the a_max ball or v_max is
+    # clipped as corridor_safe.core.kinematics.integrate clips it): the command this UAV commits to, which
+    # the UAVs deciding after it pass as ``committed``; None where it is ``accel`` itself
+    flown: np.ndarray | None = None
+
+    @property
+    def committed(self) -> np.ndarray:
+        """The step this UAV commits to (m/s^2): ``flown``, else ``accel``."""
+        return self.accel if self.flown is None else self.flown
 
     @property
     def correction(self) -> float:
@@ -267,14 +276,24 @@ class CBFShield:
     def _filter_packed(
         self, pos, vel, a_nom, route, corridor, obj_pos, obj_vel, coop, mobile, committed=None
     ) -> ShieldResult:
-        outcome, ax, ay, az, sigma, rows, closed_form_us, problem = self._core.filter(
+        outcome, ax, ay, az, sigma, rows, closed_form_us, problem, flown = self._core.filter(
             route, corridor, pos, vel, a_nom, obj_pos, obj_vel, coop, mobile, self.closed_form, committed
         )
         if outcome in _BRAKING_PATH_OUTCOMES:
             status, safe = _BRAKING_PATH_OUTCOMES[outcome]
-            return ShieldResult(np.array((ax, ay, az)), a_nom, 0.0, status, safe, rows, 0.0)
+            return ShieldResult(np.array((ax, ay, az)), a_nom, 0.0, status, safe, rows, 0.0, np.array(flown))
         if outcome == _core.NOMINAL:
-            return ShieldResult(a_nom.copy(), a_nom, 0.0, "nominal", True, rows, 0.0)
+            braking_path = self.config.safe_set == "braking_path"
+            return ShieldResult(
+                a_nom.copy(),
+                a_nom,
+                0.0,
+                "nominal",
+                True,
+                rows,
+                0.0,
+                np.array(flown) if braking_path else None,
+            )
         if outcome == _core.CLOSED_FORM:
             accel = np.array((ax, ay, az))
             return ShieldResult(accel, a_nom, sigma, "solved_closed_form", True, rows, closed_form_us)

@@ -165,9 +165,11 @@ class RecordingShield:
         self.config = self.inner.config
         self.calls = []
 
-    def filter(self, pos, vel, accel, route, corridor, obj_pos, obj_vel, cooperative, mobile):
+    def filter(self, pos, vel, accel, route, corridor, obj_pos, obj_vel, cooperative, mobile, committed=None):
         self.calls.append((np.array(obj_pos), np.array(cooperative), np.array(mobile)))
-        return self.inner.filter(pos, vel, accel, route, corridor, obj_pos, obj_vel, cooperative, mobile)
+        return self.inner.filter(
+            pos, vel, accel, route, corridor, obj_pos, obj_vel, cooperative, mobile, committed
+        )
 
 
 def test_capacity_rule_model_gets_the_nearest_shield_gets_every_sensed_object():

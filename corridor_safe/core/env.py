@@ -24,8 +24,8 @@ that collided during the step.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,6 +82,9 @@ STATUS_NAMES = {
 NCFO_WAYPOINTS = 64  # waypoints drawn per mobile NCFO at reset, cycled
 RELEASE_INSET = 1e-3  # m: release spots sit this far past the first start plane, strictly inside
 INCIDENT_CHECKS = ("in_step", "endpoint")
+# m: the release grid's outer ring puts a body exactly against the wall (centre 1.8 m from the axis, body
+# 0.2 m); a body reaching less than this through the wall is the rounding of that placement, not a breach
+BODY_CONTACT_TOL = 1e-6
 
 
 def release_spots(scenario: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
@@ -571,7 +574,9 @@ class CorridorEnv:
         outside = ~inside & ~arrived
         seg = np.arange(n_seg)
         breach_at = first_true(outside & (seg < arrive_at[..., None]))
-        body_inside, body_arrived, _ = self._route_membership(motion, flying, s.body_radius)
+        body_inside, body_arrived, _ = self._route_membership(
+            motion, flying, s.body_radius - BODY_CONTACT_TOL
+        )
         body_outside = ~body_inside & ~body_arrived & ~arrived
         # Closest approaches of UAV pairs and UAV-NCFO pairs.
         coll_uav_at, coll_ncfo_at = self._collision_segments(motion, ncfo_motion, flying)

@@ -163,25 +163,38 @@ class ShieldStats:
         }
 
 
-def flight_observation(env: CorridorEnv, e: int, m: int):
+def flight_observation(env: CorridorEnv, e: int, m: int, committed: np.ndarray | None = None):
     """What flight software would hand UAV m of environment e: its state, route and current corridor, and
-    every other body in the airspace (flying UAVs flagged cooperative, NCFOs not), unfiltered."""
+    every other body in the airspace (flying UAVs flagged cooperative, NCFOs not), unfiltered.
+    ``committed`` (M, 3): the steps the UAVs of environment e have committed to so far (NaN rows: not
+    decided), passed on for the other UAVs."""
     flying = env.flying[e].copy()
     flying[m] = False
     others = np.flatnonzero(flying)
     obj_pos = np.concatenate([env.pos[e, others], env.ncfo_pos[e]])
     obj_vel = np.concatenate([env.vel[e, others], env.ncfo_vel[e]])
     coop = np.concatenate([np.ones(len(others), bool), np.zeros(env.n_ncfos, bool)])
+    obj_committed = None
+    if committed is not None:
+        obj_committed = np.concatenate([committed[others], np.full((env.n_ncfos, 3), np.nan)])
     return FlightObservation(
-        env.pos[e, m], env.vel[e, m], env.routes[e], int(env.corridor[e, m]), obj_pos, obj_vel, coop
+        env.pos[e, m],
+        env.vel[e, m],
+        env.routes[e],
+        int(env.corridor[e, m]),
+        obj_pos,
+        obj_vel,
+        coop,
+        obj_committed,
     )
 
 
 class SafePolicyController:
     """Flies every UAV with its own :meth:`corridor_safe.runtime.policy.SafePolicy.act` call on the
-    flight-software view (:func:`flight_observation`), as on board.  With a shield, returns a
-    BatchShieldResult (the shield ran inside ``act``), so :func:`run_episodes` counts its interventions;
-    without, the accelerations.
+    flight-software view (:func:`flight_observation`), as on board: the UAVs of an environment decide in
+    index order, each told the steps committed before it (as ``CBFShield.filter_batch`` does).  With a
+    shield, returns a BatchShieldResult (the shield ran inside ``act``), so :func:`run_episodes` counts its
+    interventions; without, the accelerations.
     ``timings``: a list to which each call appends (objects sensed, encode_us, inference_us, shield_us)."""
 
     def __init__(self, policy, timings: list | None = None):
@@ -195,11 +208,12 @@ class SafePolicyController:
         slack, status = np.zeros(shape), np.full(shape, -1, np.int8)
         solve_us = 0.0
         recorder = getattr(self.policy, "recorder", None)  # a flight log: calls tagged with UAV and step
+        committed = np.full(env.flying.shape + (3,), np.nan)
         for e, m in zip(*np.nonzero(env.flying)):
             if recorder is not None:
                 recorder.tag(env=int(e), uav=int(m), step=int(env.t[e]))
-            action = self.policy.act(flight_observation(env, int(e), int(m)))
-            accel[e, m] = action.accel
+            action = self.policy.act(flight_observation(env, int(e), int(m), committed[e]))
+            accel[e, m], committed[e, m] = action.accel, action.committed
             if action.status in STATUSES:
                 status[e, m] = STATUSES.index(action.status)
                 backup[e, m] = action.status in BACKUP_STATUSES

@@ -20,6 +20,11 @@ Input contract (checked by :meth:`FlightObservation.validate`)
   False = a non-cooperative object).  K may be 0 (an empty list or a (0, 3) array) or large; all three
   must agree on K (a disagreement names the field out of step with the other two).  Objects need not be
   pre-filtered: those farther than the sensing radius (6 m) are ignored, exactly as in the simulator.
+* ``objects_committed_accel``: None, or (K, 3) real numbers (m/s^2): the step each cooperative object
+  has committed to for this control period (its ``SafeAction.committed``), a row holding a NaN where it
+  has not decided yet; finite values within +-1e3.  The braking-path shield's guarantee between
+  cooperative UAVs rests on this order (module :mod:`corridor_safe.shields`): UAVs decide one after the
+  other, each passing the steps committed before it; one not yet decided is assumed to fly its backup.
 
 Objects and the model's capacity
 --------------------------------
@@ -65,6 +70,7 @@ __all__ = [
 
 POSITION_LIMIT = 1.0e6  # m: |coordinate| beyond this is a sensor or data fault
 SPEED_LIMIT = 1.0e3  # m/s: speeds beyond this are a sensor fault
+COMMAND_LIMIT = 1e3  # m/s^2: a committed acceleration beyond it is a fault
 
 
 @dataclass
@@ -86,6 +92,7 @@ class FlightObservation:
     objects_position: Any = field(default_factory=lambda: np.zeros((0, 3)))
     objects_velocity: Any = field(default_factory=lambda: np.zeros((0, 3)))
     objects_cooperative: Any = field(default_factory=lambda: np.zeros(0, bool))
+    objects_committed_accel: Any = None
 
     def validate(self) -> FlightObservation:
         """Check the input contract; return a normalised copy (float64 / bool numpy arrays, ``route`` a
@@ -138,7 +145,27 @@ def validate_flight(obs: FlightObservation) -> tuple[FlightObservation, FlightRo
             )
         raise ObservationError("objects_velocity", f"has {len(obj_vel)} rows but objects_position has {k}")
     coop = _flags("objects_cooperative", obs.objects_cooperative, k)
-    return FlightObservation(position, velocity, info.route, index, obj_pos, obj_vel, coop), info
+    committed = _committed("objects_committed_accel", obs.objects_committed_accel, k)
+    return FlightObservation(position, velocity, info.route, index, obj_pos, obj_vel, coop, committed), info
+
+
+def _committed(name: str, value, k: int) -> np.ndarray | None:
+    """None, or (K, 3) float64 rows: finite within +-COMMAND_LIMIT, or holding a NaN (not decided)."""
+    if value is None:
+        return None
+    arr = _numeric(name, value)
+    if arr.size == 0 and arr.shape in ((0,), (0, 3)):
+        arr = arr.reshape(0, 3)
+    if arr.shape != (k, 3):
+        raise ObservationError(name, f"must have shape ({k}, 3) like objects_position, got {arr.shape}")
+    decided = ~np.isnan(arr).any(axis=1)
+    wild = decided & ~(np.abs(arr) <= COMMAND_LIMIT).all(axis=1)
+    if wild.any():
+        i = int(np.flatnonzero(wild)[0])
+        raise ObservationError(
+            f"{name}[{i}]", f"must be finite within +-{COMMAND_LIMIT:.0e} m/s^2 or hold a NaN"
+        )
+    return arr
 
 
 def _length(value) -> int | None:

@@ -505,6 +505,7 @@ class FlightRecorder:
                 "objects_position": _json_array(obs.objects_position),
                 "objects_velocity": _json_array(obs.objects_velocity),
                 "objects_cooperative": _json_array(obs.objects_cooperative),
+                "objects_committed_accel": _json_array(obs.objects_committed_accel),
             }
             encoding = encode_validated(obs, route, policy.object_capacity, policy.scenario)
             message["encoded"] = _encoded_record(encoding.encoded)
@@ -578,6 +579,9 @@ class FlightLog:
                 _floats(obs["objects_position"]).reshape(-1, 3),
                 _floats(obs["objects_velocity"]).reshape(-1, 3),
                 np.asarray(obs["objects_cooperative"], dtype=bool),
+                None
+                if obs.get("objects_committed_accel") is None
+                else _floats(obs["objects_committed_accel"]).reshape(-1, 3),
             )
         raw = call["observation_raw"]
         values = {name: _raw_value(raw[name]) for name in raw if name != "route"}

@@ -95,6 +95,9 @@ class SafeAction:
                   no QP answer was accepted; see ShieldResult); None without a shield.
     objects_sensed / objects_to_model: sensed objects (all go to the shield) / those given to the model.
     solve_us:     time inside the QP solver(s), part of shield_us.
+    committed:    the step this UAV commits to (m/s^2): ``accel`` as the dynamics fly it (the braking-path
+                  shield clips a nominal beyond the a_max ball or v_max as the simulator does).  Pass it to
+                  the UAVs deciding after this one (``FlightObservation.objects_committed_accel``).
     """
 
     accel: np.ndarray
@@ -109,6 +112,11 @@ class SafeAction:
     objects_sensed: int = 0
     objects_to_model: int = 0
     solve_us: float = 0.0
+    committed: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.committed is None:
+            self.committed = self.accel
 
     @property
     def fault(self) -> str | None:
@@ -268,6 +276,7 @@ class SafePolicy:
                 obj_vel,
                 coop,
                 mobile_flags(obj_vel, coop),
+                None if obs.objects_committed_accel is None else obs.objects_committed_accel[idx],
             )
             accel = np.asarray(result.accel, dtype=float).reshape(-1)
             if accel.shape != (3,) or not math.sqrt(accel @ accel) <= a_max * (
@@ -302,6 +311,7 @@ class SafePolicy:
             encode_us,
             **counts,
             solve_us=float(getattr(result, "solve_us", 0.0)),
+            committed=np.asarray(getattr(result, "committed", accel), dtype=float).reshape(3),
         )
 
     def _tracked(self, observation, tracker: RouteTracker) -> FlightObservation | SafeAction:

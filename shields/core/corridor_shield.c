@@ -1425,22 +1425,28 @@ static int path_inside_route(const cs_shield *shield, const cs_route *route, int
 /* Smallest distance between two quadratic motions over one interval: q(t) = q0 + q1 t + q2 t^2 / 2 (the
    relative position), t in [0, h], tested on `chords` chords: a chord's points are within |q2| (h /
    chords)^2 / 8 of the curve, so chord distance >= d + that bound proves curve distance >= d. */
-static int quadratic_clear(const double *q0, const double *q1, const double *q2, double h, double d,
-                           int chords) {
-    double reach = sqrt(dot(q1, q1)) * h + 0.5 * sqrt(dot(q2, q2)) * h * h;
-    if (dot(q0, q0) > (d + reach) * (d + reach) * (1.0 + 1e-9)) return 1;
-    double piece = h / chords, sag = sqrt(dot(q2, q2)) * piece * piece / 8.0, need = d + sag, prev[3];
+/* A lower bound of min |q(t)| over the interval: the chords' smallest distance minus their sag. */
+static double quadratic_distance(const double *q0, const double *q1, const double *q2, double h, int chords) {
+    double piece = h / chords, sag = sqrt(dot(q2, q2)) * piece * piece / 8.0, prev[3], least = INFINITY;
     for (int i = 0; i <= chords; i++) {
         double t = i == chords ? h : i * piece, q[3];
         for (int j = 0; j < 3; j++) q[j] = q0[j] + q1[j] * t + 0.5 * q2[j] * t * t;
         if (i > 0) {
             double chord[3] = {q[0] - prev[0], q[1] - prev[1], q[2] - prev[2]}, c[3];
             closest_to_origin(prev, chord, c);
-            if (dot(c, c) < need * need) return 0;
+            double squared = dot(c, c);
+            if (squared < least) least = squared;
         }
         memcpy(prev, q, sizeof(prev));
     }
-    return 1;
+    return sqrt(least) - sag;
+}
+
+static int quadratic_clear(const double *q0, const double *q1, const double *q2, double h, double d,
+                           int chords) {
+    double reach = sqrt(dot(q1, q1)) * h + 0.5 * sqrt(dot(q2, q2)) * h * h;
+    if (dot(q0, q0) > (d + reach) * (d + reach) * (1.0 + 1e-9)) return 1;
+    return quadratic_distance(q0, q1, q2, h, chords) >= d;
 }
 
 /* The path at least d from an object moving at constant velocity ov from op (ov = 0: a static object) at
@@ -1543,7 +1549,7 @@ int cs_path_safe(const cs_shield *shield, const cs_route *route, int corridor, c
 static int first_safe_blend(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
                             const double *vel, const double *a_nom, const double *target,
                             const cs_objects *objects, const wall_rule *rule, int found_outcome,
-                            cs_result *result) {
+                            int target_outcome, cs_result *result) {
     const cs_settings *st = &shield->settings;
     if (!all_finite(a_nom, 3)) return 0;
     int has_mobile = 0;
@@ -1590,7 +1596,7 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
             memcpy(result->accel, target, 3 * sizeof(double));
             memcpy(result->flown, target, 3 * sizeof(double));
             result->blend = 1.0;
-            result->outcome = found_outcome == CS_BLENDED ? CS_BRAKING : found_outcome;
+            result->outcome = target_outcome;
             return 1; /* the target keeps clear of the moving objects too: prefer it to ignoring them */
         }
     }
@@ -1601,6 +1607,113 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
    ball) when its path is safe, else the blend a_nom + lambda (b - a_nom) toward the braking command b with
    the smallest lambda bisection finds whose path is safe, else b.  First with moving non-cooperative
    objects kept clear at constant velocity, then (when there are any) without them. */
+/* How a candidate's path fares, for a state outside the safe set where no path passes: the smallest
+   distance to a sensed object minus D (moving non-cooperative ones over two steps at constant velocity,
+   cooperative UAVs along their committed step and backup), and the smallest wall_clearance minus the
+   rule's clearance along the path from the next position on (8 samples a step; -INFINITY beyond every
+   span of the window).  Both -INFINITY for a path whose backup does not come to rest. */
+static void harm_of(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                    const double *vel, const double *a, const cs_objects *objects, double *object_margin,
+                    double *wall_margin) {
+    const cs_settings *st = &shield->settings;
+    double dt = st->dt, d = shield->row_distance;
+    backup_path mine;
+    *object_margin = *wall_margin = -INFINITY;
+    if (!path_of(shield, route, pos, vel, a, &mine)) return;
+    double least = INFINITY;
+    for (int o = 0; objects && o < objects->count; o++) {
+        const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        backup_path theirs;
+        int coop = objects->cooperative[o], mobile = objects->mobile[o] && !coop;
+        if (coop) {
+            const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
+            double first[3];
+            if (committed && all_finite(committed, 3))
+                memcpy(first, committed, sizeof(first));
+            else
+                cs_backup(shield, route, op, ov, first);
+            if (!path_of(shield, route, op, ov, first, &theirs)) return;
+        }
+        int steps = coop && theirs.steps > mine.steps ? theirs.steps : mine.steps;
+        if (mobile && steps > 2) steps = 2;
+        for (int k = 0; k <= steps; k++) {
+            double p0[3], v0[3], a0[3], p1[3], v1[3], a1[3], q0[3], q1[3], q2[3];
+            step_start(&mine, k, p0, v0, a0);
+            if (coop) {
+                step_start(&theirs, k, p1, v1, a1);
+            } else {
+                for (int j = 0; j < 3; j++) {
+                    p1[j] = op[j] + (mobile ? ov[j] * (k * dt) : 0.0);
+                    v1[j] = mobile ? ov[j] : 0.0;
+                    a1[j] = 0.0;
+                }
+            }
+            for (int j = 0; j < 3; j++) {
+                q0[j] = p0[j] - p1[j];
+                q1[j] = v0[j] - v1[j];
+                q2[j] = a0[j] - a1[j];
+            }
+            double gap = quadratic_distance(q0, q1, q2, dt, PATH_CHORDS);
+            if (gap < least) least = gap;
+        }
+    }
+    *object_margin = least - d;
+    double clearance = st->body_radius + st->wall_margin, worst = INFINITY;
+    for (int k = 0; k < mine.steps; k++) {
+        for (int i = k == 0 ? 8 : 1; i <= 8; i++) { /* from the next position on: where it goes */
+            double t = i * dt / 8.0, x[3];
+            for (int j = 0; j < 3; j++) x[j] = mine.p[k][j] + mine.v[k][j] * t + 0.5 * mine.a[k][j] * t * t;
+            double wall = wall_clearance(route, corridor, x);
+            if (wall < worst) worst = wall;
+        }
+    }
+    *wall_margin = worst - clearance;
+}
+
+/* Outside the safe set with no path that passes: of the flown nominal, cs_recovery's command, the backup
+   and the a_max ball's polytope directions (each as the dynamics fly it; cs_recovery's first with
+   recovery_first), the one whose path keeps sensed objects clear best (up to D), then the wall (up to the
+   clearance); ties go to the earlier candidate.
+   Sets accel, flown and outcome (CS_BRAKING_UNSAFE when it is the backup, else CS_RECOVERING). */
+static void least_harm(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                       const double *vel, const double *a_nom, const cs_objects *objects, int recovery_first,
+                       cs_result *result) {
+    const cs_settings *st = &shield->settings;
+    double candidates[29][3];
+    int n = 0, backup_index;
+    if (recovery_first && cs_recovery(shield, route, corridor, pos, vel, candidates[n]) == CS_OK) n++;
+    if (all_finite(a_nom, 3)) memcpy(candidates[n++], a_nom, 3 * sizeof(double));
+    if (!recovery_first && cs_recovery(shield, route, corridor, pos, vel, candidates[n]) == CS_OK) n++;
+    backup_index = n;
+    cs_backup(shield, route, pos, vel, candidates[n++]);
+    for (int i = 0; i < shield->n_accel; i++, n++)
+        for (int j = 0; j < 3; j++) candidates[n][j] = st->a_max * shield->accel_normals[i][j];
+    int best = backup_index;
+    double best_object = -INFINITY, best_wall = -INFINITY;
+    for (int i = 0; i < n; i++) {
+        double a[3], next_v[3], norm = sqrt(dot(candidates[i], candidates[i]));
+        double scale = norm > st->a_max ? st->a_max / norm : 1.0;
+        for (int j = 0; j < 3; j++) next_v[j] = vel[j] + candidates[i][j] * scale * st->dt;
+        double speed = sqrt(dot(next_v, next_v)), shrink = speed > st->v_max ? st->v_max / speed : 1.0;
+        for (int j = 0; j < 3; j++) a[j] = (next_v[j] * shrink - vel[j]) / st->dt;
+        memcpy(candidates[i], a, sizeof(a));
+        double object_margin, wall_margin;
+        harm_of(shield, route, corridor, pos, vel, a, objects, &object_margin, &wall_margin);
+        object_margin = object_margin < 0.0 ? object_margin : 0.0;
+        wall_margin = wall_margin < 0.0 ? wall_margin : 0.0;
+        if (object_margin > best_object + 1e-9 ||
+            (object_margin >= best_object - 1e-9 && wall_margin > best_wall + 1e-9)) {
+            best = i;
+            best_object = object_margin;
+            best_wall = wall_margin;
+        }
+    }
+    memcpy(result->accel, candidates[best], 3 * sizeof(double));
+    memcpy(result->flown, candidates[best], 3 * sizeof(double));
+    result->blend = best == backup_index ? 1.0 : 0.0;
+    result->outcome = best == backup_index ? CS_BRAKING_UNSAFE : CS_RECOVERING;
+}
+
 static void braking_path_filter(const cs_shield *shield, const cs_route *route, int corridor,
                                 const double *pos, const double *vel, const double *a_nom,
                                 const cs_objects *objects, cs_result *result) {
@@ -1608,14 +1721,15 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
     cs_backup(shield, route, pos, vel, brake);
     wall_rule rule = safe_set_rule(shield);
     memcpy(result->flown, brake, sizeof(brake)); /* the backup's, unless a search below finds better */
-    if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, objects, &rule, CS_BLENDED, result))
+    if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, objects, &rule, CS_BLENDED, CS_BRAKING,
+                         result))
         return;
     /* A nominal that no braking makes safe pushes toward the wall: blend it toward the centre line instead
        (cs_recovery's command), which keeps a UAV at rest from waiting there for ever. */
     double toward[3];
     int steer = cs_recovery(shield, route, corridor, pos, vel, toward) == CS_OK;
-    if (steer &&
-        first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &rule, CS_BLENDED, result))
+    if (steer && first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &rule, CS_BLENDED,
+                                  CS_BLENDED, result))
         return;
     memcpy(result->accel, brake, sizeof(brake));
     memcpy(result->flown, brake, sizeof(brake));
@@ -1633,13 +1747,10 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
         wall_rule relaxed = {now - 0.1 * rule.spacing, 0.1 * rule.spacing, now};
         if (steer &&
             first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &relaxed, CS_RECOVERING,
-                             result))
+                             CS_RECOVERING, result))
             return;
     }
-    memcpy(result->accel, brake, sizeof(brake));
-    memcpy(result->flown, brake, sizeof(brake));
-    result->blend = 1.0;
-    result->outcome = CS_BRAKING_UNSAFE;
+    least_harm(shield, route, corridor, pos, vel, a_nom, objects, 0, result);
 }
 
 /* ------------------------------------------------------------------ the common path */
@@ -1651,6 +1762,11 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
     if (!ws || !result || !accel_nominal) return CS_ERR_ARGUMENT;
     memset(result, 0, sizeof(*result));
     if (!cs_inside_route(shield, route, corridor, pos)) {
+        if (shield->settings.safe_set == CS_BRAKING_PATH) { /* back, keeping sensed objects clear */
+            least_harm(shield, route, corridor, pos, vel, accel_nominal, objects, 1, result);
+            result->outcome = CS_RECOVERY;
+            return CS_OK;
+        }
         result->outcome = CS_RECOVERY;
         err = cs_recovery(shield, route, corridor, pos, vel, result->accel);
         memcpy(result->flown, result->accel, sizeof(result->flown));

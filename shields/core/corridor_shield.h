@@ -25,7 +25,29 @@
    7. else the rows again with every object row soft (cs_closed_form, then the solver), re-checked without
       objects ("relaxed"); else the bounded brake -v/|v| min(accel_offset, |v|/dt) ("backup_emergency").
    cs_filter runs steps 1-4 in one call.  Steps 5-7 need a QP solver and are the caller's (the Python
-   package uses OSQP and corridor_safe.core.kinematics for the two brakes).  A NaN or infinity in the
+   package uses OSQP and corridor_safe.core.kinematics for the two brakes).  Those are the steps of the
+   linear-braking safe set (safe_set CS_LINEAR_BRAKING).
+
+   The braking-path safe set (safe_set CS_BRAKING_PATH, corridor_safe's default) decides every UAV in
+   cs_filter, without a QP: the safe set is the states whose backup path (cs_backup flown to rest) passes
+   cs_path_safe, checked on the true geometry; a command is flown only when its path - the step at it,
+   then the backup to rest - passes.  Flying the backup keeps a state in the set (its next backup path
+   is the tail of this one), so the backup is always available where the set was entered.
+   1. outside the route: of cs_recovery's command, the nominal, the backup and the a_max polytope's
+      directions, the one whose path keeps sensed objects clearest, then nears the wall least
+      (CS_RECOVERY);
+   2. the nominal's flown step (clipped onto the a_max ball and to v_max as the dynamics clip it) passes:
+      the nominal (CS_NOMINAL); a NaN or infinity in the nominal is no command: steps 4-6;
+   3. else the smallest blend found (bisection) of that step toward the backup, then toward cs_recovery's
+      command, whose path passes (CS_BLENDED; moving non-cooperative objects kept clear until rest, then
+      over two steps, one, or not at all);
+   4. else the backup when its own path passes (CS_BRAKING: the state is in the safe set);
+   5. else, nearer the wall than the rule keeps: the same searches with the wall kept no nearer than now
+      (CS_RECOVERING);
+   6. else the least harmful of the candidates of step 1 (CS_RECOVERING, or CS_BRAKING_UNSAFE when it is
+      the backup).
+   Every UAV commits to result.flown; cooperative UAVs decide in a fixed order, each passing the steps
+   committed before it (cs_objects.committed), the later ones assumed to fly their backup.  A NaN or infinity in the
    state (position, velocity, sensed objects) is the caller's error, never a command: CS_ERR_ARGUMENT. */
 
 #ifndef CORRIDOR_SHIELD_H
@@ -56,21 +78,21 @@ enum cs_error {
 enum cs_outcome {
     CS_NOMINAL = 0,              /* accel = the nominal command (braking path: its flown step passed) */
     CS_CLOSED_FORM = 1,          /* accel (and sigma) = the closed-form optimum, re-checked */
-    CS_RECOVERY = 2,             /* outside the route: accel = cs_recovery's command */
+    CS_RECOVERY = 2,             /* outside the route: accel = cs_recovery's command (braking path: step 1) */
     CS_NEEDS_SOLVER = 3,         /* the closed form declined: result.problem holds the rows for a solver */
     CS_CLOSED_FORM_REJECTED = 4, /* the closed-form optimum failed cs_recheck: go to step 6 (no solver) */
     CS_NOMINAL_NOT_FINITE = 5,   /* inside the route, but the nominal command holds a NaN or infinity:
                                     nothing to filter, no rows built; go to step 6, and outside the safe
                                     set to the bounded brake of step 7 (there is no command to relax) */
     /* The braking-path safe set (safe_set CS_BRAKING_PATH) decides every UAV in cs_filter: */
-    CS_BLENDED = 6,              /* accel = a_nom + blend (b - a_nom), the first blend found whose path
-                                    passes cs_path_safe (b = cs_backup) */
+    CS_BLENDED = 6,              /* accel = f + blend (b - f), f the nominal's flown step, b cs_backup or
+                                    cs_recovery's command: the first blend found whose path passes */
     CS_BRAKING = 7,              /* accel = cs_backup; the backup path of the current state passes
                                     cs_path_safe (the state is in the safe set) */
     CS_BRAKING_UNSAFE = 8,       /* accel = cs_backup; the current state is outside the safe set */
-    CS_RECOVERING = 9            /* outside the safe set, nearer the wall than it keeps: accel = the nominal
-                                    or its blend toward cs_recovery, whose path keeps the wall no nearer
-                                    than now and every sensed object clear */
+    CS_RECOVERING = 9            /* outside the safe set: accel = the nominal or its blend toward
+                                    cs_recovery, whose path keeps the wall no nearer than now and every
+                                    sensed object clear, else the least harmful candidate (step 6) */
 };
 
 /* The safe sets (cs_settings.safe_set). */
@@ -308,18 +330,19 @@ typedef struct cs_result {
     double sigma;       /* slack of the closed form (>= 0) */
     int rows;           /* rows of the problem (0 for RECOVERY) */
     double closed_form_us; /* time in cs_closed_form when ws->clock_us is set, else 0 */
-    double blend;       /* BLENDED, BRAKING, BRAKING_UNSAFE: the blend lambda toward braking (1: braking) */
+    double blend;       /* BLENDED: lambda of the blend; BRAKING, BRAKING_UNSAFE: 1 */
     double flown[3];    /* braking path: the step the dynamics fly for accel - the nominal clipped onto the
                            a_max ball and then to |v + a dt| <= v_max (corridor_safe.core.kinematics.
                            integrate), else accel; what the UAV commits to (cs_objects.committed) */
     cs_problem problem; /* the rows (not for RECOVERY), in the workspace */
 } cs_result;
 
-/* Steps 1-4 for one UAV.  use_closed_form 0 skips step 4 (CS_NEEDS_SOLVER whenever the nominal fails).
+/* Steps 1-4 for one UAV (braking path: every step).  use_closed_form 0 skips step 4 (CS_NEEDS_SOLVER
+   whenever the nominal fails; unused by the braking path).
    Returns CS_OK with *result filled, or an error code: CS_ERR_ARGUMENT for NULL pointers, a NaN or
    infinity in pos, vel or the objects' pos and vel, or rows that overflow; CS_ERR_ROUTE for a malformed
    route or corridor index.  A nominal command with a NaN or infinity is no error: CS_NOMINAL_NOT_FINITE
-   (or CS_RECOVERY outside the route). */
+   (or CS_RECOVERY outside the route); braking path: steps 4-6 above. */
 int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
               const double vel[3], const double accel_nominal[3], const cs_objects *objects,
               int use_closed_form, cs_workspace *ws, cs_result *result);

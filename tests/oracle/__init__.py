@@ -4,10 +4,11 @@ is checked against (golden vectors in tests/core, random states in tests/safety)
 
 from .qp import QPProblem, QPSolution, solve_closed_form, solve_spec
 from .rows import CorridorShape, corridor_rows, object_rows, route_shapes, speed_row
-from .shield import OracleCase, OracleProblem, OracleResult, OracleShield
+from .shield import LINEAR_BRAKING, OracleCase, OracleProblem, OracleResult, OracleShield
 
 __all__ = [
     "CorridorShape",
+    "LINEAR_BRAKING",
     "OracleCase",
     "OracleProblem",
     "OracleResult",

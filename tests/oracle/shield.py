@@ -107,12 +107,20 @@ class OracleCase:
         )
 
 
+LINEAR_BRAKING = ShieldConfig(safe_set="linear_braking")  # the settings the oracle specifies, by default
+
+
 class OracleShield:
-    """The readable reference of the shield.  ``backend``: "osqp" (production's solver set-up) or "cvxpy"
-    (the specification; the closed form is then not tried)."""
+    """The readable reference of the shield's linear-braking safe set (``ShieldConfig(safe_set=
+    "linear_braking")``, :data:`LINEAR_BRAKING`).  ``backend``: "osqp" (production's solver set-up) or
+    "cvxpy" (the specification; the closed form is then not tried)."""
 
     def __init__(self, config: ShieldConfig | None = None, backend: str = "osqp"):
-        self.config = config or ShieldConfig()
+        self.config = config or LINEAR_BRAKING
+        if self.config.safe_set != "linear_braking":
+            raise ValueError(
+                f"the oracle specifies the linear-braking safe set, got {self.config.safe_set!r}"
+            )
         self.backend = backend
         t = np.linspace(0.0, 1.0, IN_STEP_SAMPLES) * self.config.scenario.dt
         self.step_powers = np.stack(

@@ -68,12 +68,6 @@ def fly_recovery_reproducer(steps=20):
     return nearest, bool(inside(route, pos)[0]), outside_steps, statuses
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding: recovery steers straight back to the axis through the object: nearest in-step "
-    "distance 0.0086 m (collision); centre outside for 13 of 20 steps, back inside at the end "
-    "(statuses backup_emergency, recovery x12, backup_emergency, nominal x6)",
-)
 def test_recovery_from_a_breach_at_v_max_misses_the_object_behind_it():
     """A UAV 1 mm inside the wall of a straight tube flies outward at v_max (1.5 m/s), a static object
     0.8 m behind it toward the axis.  It cannot avoid leaving the tube; expected: flown through
@@ -124,21 +118,24 @@ def fly_handover(major: float, lane: str, steps=40):
 
 OUTER_BREACH = pytest.mark.xfail(
     strict=True,
-    reason="finding: the outer 1.5 m lane breaches with the centre (R = 5: 5 steps outside, body 6; "
-    "R = 10: 3 steps, body 4; statuses backup_emergency, relaxed, recovery)",
+    reason="finding: on the outer 1.5 m lane of an R = 5 m torus the straight braking backup cannot keep "
+    "a UAV handed over at v_max inside: centre outside in 4 steps, body in 6 (statuses backup_emergency, "
+    "blended, nominal, recovery, relaxed); a steering backup would be needed",
 )
 
 
-@pytest.mark.parametrize(
-    "lane", [pytest.param(lane, marks=OUTER_BREACH) if lane == "outer_1.5" else lane for lane in LANES]
-)
+@pytest.mark.parametrize("lane", list(LANES))
 @pytest.mark.parametrize("major", [5.0, 10.0], ids=["R5", "R10"])
-def test_handover_onto_a_torus_at_v_max_keeps_the_centre_inside(major, lane):
+def test_handover_onto_a_torus_at_v_max_keeps_the_body_inside(major, lane, request):
     """A UAV handed over from a cylinder onto an R = 5 m or R = 10 m quarter torus at v_max along the
     tangent, on each lane (0, +-0.75, +-1.5 m in the ring plane and out of it), under a full-thrust
-    nominal.  Expected: the centre never leaves the route (body breaches are recorded in the message)."""
+    nominal.  Expected: neither the centre nor the body ever leaves the route."""
+    if (major, lane) == (5.0, "outer_1.5"):
+        request.applymarker(OUTER_BREACH)
     centre_out, body_out, statuses = fly_handover(major, lane)
-    assert centre_out == 0, dict(centre_out_steps=centre_out, body_out_steps=body_out, statuses=statuses)
+    assert (centre_out, body_out) == (0, 0), dict(
+        centre_out_steps=centre_out, body_out_steps=body_out, statuses=statuses
+    )
 
 
 # --------------------------------------------------------------------------- c. head-on
@@ -154,11 +151,6 @@ def along_velocity(vel):
     return np.where(speed > 1e-9, vel / np.maximum(speed, 1e-9) * A_MAX, 0.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding: both UAVs get backup_emergency (straight braking, no evasion) and collide in step 2: "
-    "nearest in-step distance 0.0047 m on the axis, 0.050 m at 5 cm offset",
-)
 @pytest.mark.parametrize("offset", [0.0, 0.05], ids=["on_axis", "offset_5cm"])
 def test_head_on_from_sensing_range_in_one_batch(offset):
     """Two UAVs in one tube fly at each other at 1.5 m/s each, first sensed at 5.99 m, both pressing on
@@ -176,11 +168,6 @@ def test_head_on_from_sensing_range_in_one_batch(offset):
     assert nearest > 0.4, nearest
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding: both UAVs get backup_emergency (straight braking, no evasion) and collide in step 2: "
-    "nearest in-step distance 0.050 m",
-)
 def test_head_on_with_the_first_uavs_committed_step_passed_to_the_second():
     """The same encounter as two filter calls: the first UAV decides seeing the second's backup, the second
     sees the first's committed (flown) step.  Expected: no approach to 0.4 m."""
