@@ -11,7 +11,7 @@ from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import CorridorEnv
 from corridor_safe.runtime.bench import record_views
 from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
-from tests.oracle import OracleCase, OracleShield
+from tests.oracle import LINEAR_BRAKING, OracleCase, OracleShield
 from tests.safety.helpers import NOMINALS, filter_one_uav, nominal, random_safe_state
 
 ITERATIVE_TOL = 1e-9  # m/s^2: the same OSQP set-up on rows equal to rounding
@@ -52,14 +52,14 @@ def view_case(v: dict) -> OracleCase:
 
 @pytest.mark.parametrize("objects", [0, 6, 20])
 def test_the_core_agrees_with_the_specification_on_simulated_views(objects):
-    shield, oracle = CBFShield(), OracleShield()
+    shield, oracle = CBFShield(LINEAR_BRAKING), OracleShield()
     statuses = [agree(shield, oracle, view_case(v)) for v in record_views(objects, 400, seed=1)]
     assert statuses.count("solved_closed_form") >= 200
 
 
 def test_the_core_agrees_with_the_specification_on_random_safe_states_and_adversarial_nominals():
     """Cylinders and tori of every allowed size, neighbours and static objects, mobile objects too."""
-    shield, oracle = CBFShield(), OracleShield()
+    shield, oracle = CBFShield(LINEAR_BRAKING), OracleShield()
     rng = np.random.default_rng(7)
     statuses = []
     for i in range(1500):
@@ -84,7 +84,7 @@ def test_the_core_agrees_with_the_specification_on_random_safe_states_and_advers
 @pytest.mark.parametrize("settings", [dict(tube_facets=129), dict(tube_facets=5, accel_faces=26)])
 def test_settings_with_many_facets_or_faces_work_and_agree(settings):
     """No fixed cap: 129 tube facets (more than 64) and the 26-face polytope agree with the specification."""
-    config = ShieldConfig(**settings)
+    config = ShieldConfig(safe_set="linear_braking", **settings)
     shield, oracle = CBFShield(config), OracleShield(config)
     for v in record_views(6, 150, seed=2):
         agree(shield, oracle, view_case(v))
@@ -93,7 +93,7 @@ def test_settings_with_many_facets_or_faces_work_and_agree(settings):
 def test_the_batched_entry_gives_what_the_per_uav_entry_gives():
     env = CorridorEnv(num_envs=3, num_uavs=12, patterns=("cttcttc",))
     env.reset(seed=11)
-    shield, controller = CBFShield(), ScriptedController()
+    shield, controller = CBFShield(LINEAR_BRAKING), ScriptedController()
     seen = set()
     for _ in range(40):
         a_nom = controller(env)
@@ -117,7 +117,7 @@ def test_the_batched_entry_gives_what_the_per_uav_entry_gives():
 
 
 def test_non_contiguous_inputs_are_copied_not_refused():
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     state = random_safe_state(shield, np.random.default_rng(3), max_objects=3)
     wide = np.zeros((len(state["obj_pos"]), 6))
     wide[:, ::2] = state["obj_pos"]

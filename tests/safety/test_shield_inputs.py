@@ -15,7 +15,7 @@ from corridor_safe.core.geometry import TORUS, RouteArrays
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig, _core
 from corridor_safe.shields.cbf import pack_routes
-from tests.oracle import OracleCase, OracleShield
+from tests.oracle import LINEAR_BRAKING, OracleCase, OracleShield
 from tests.safety.helpers import filter_one_uav, random_safe_state
 
 NOT_FINITE = [np.nan, np.inf, -np.inf]
@@ -59,7 +59,7 @@ def shield_answer(shield: CBFShield, case: OracleCase):
 def test_a_non_finite_nominal_is_never_flown_it_brakes_as_the_specification_does(bad):
     """In the safe set: linear braking (backup_braking); faster than v_cap: the bounded brake
     (backup_emergency); outside the route: recovery.  The oracle decides the same, command for command."""
-    shield, oracle = CBFShield(), OracleShield()
+    shield, oracle = CBFShield(LINEAR_BRAKING), OracleShield()
     seen = set()
     for i, state in enumerate(safe_states(shield, 30, seed=21)):
         nominal = np.zeros(3)
@@ -76,7 +76,7 @@ def test_a_non_finite_nominal_is_never_flown_it_brakes_as_the_specification_does
 
 
 def test_a_nan_nominal_outside_the_route_gets_the_recovery_command():
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     state = safe_states(shield, 1, seed=4)[0]
     far = state["pos"] + np.array([0.0, 0.0, 50.0])
     got = shield.filter(far, state["vel"], [np.nan, 0.0, 0.0], state["route"], state["corridor"])
@@ -86,7 +86,7 @@ def test_a_nan_nominal_outside_the_route_gets_the_recovery_command():
 def test_filter_batch_brakes_the_uav_whose_nominal_is_nan_and_shields_the_others_as_filter_does():
     env = CorridorEnv(num_envs=2, num_uavs=6, patterns=("ctc",))
     env.reset(seed=3)
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     traffic = env.traffic()
     a_nom = np.zeros((2, 6, 3))
     e, m = (int(x[0]) for x in np.nonzero(env.flying))
@@ -103,7 +103,7 @@ def test_filter_batch_brakes_the_uav_whose_nominal_is_nan_and_shields_the_others
 @pytest.mark.parametrize("bad", NOT_FINITE)
 @pytest.mark.parametrize("argument", ["pos", "vel", "obj_pos[1]", "obj_vel[0]"])
 def test_a_non_finite_state_raises_shield_input_error_naming_the_argument(argument, bad):
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     state = safe_states(shield, 1, seed=8)[0]
     inputs = dict(
         pos=state["pos"].copy(),
@@ -132,7 +132,7 @@ def test_a_non_finite_state_raises_shield_input_error_naming_the_argument(argume
 
 def test_build_problem_refuses_a_non_finite_nominal_naming_it():
     """The rows would not depend on it, but a problem whose objective is NaN has no answer to give."""
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     state = safe_states(shield, 1, seed=8)[0]
     with pytest.raises(ShieldInputError, match=r"^shield input accel_nominal: contains NaN or infinity$"):
         shield.build_problem(
@@ -143,7 +143,7 @@ def test_build_problem_refuses_a_non_finite_nominal_naming_it():
 def test_filter_batch_names_the_uav_or_the_sensed_body_with_a_nan():
     env = CorridorEnv(num_envs=2, num_uavs=6, patterns=("ctc",))
     env.reset(seed=5)
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     traffic = env.traffic()
     e, m = (int(x[-1]) for x in np.nonzero(env.flying))
     vel = traffic.vel.copy()
@@ -162,7 +162,7 @@ def test_filter_batch_names_the_uav_or_the_sensed_body_with_a_nan():
 def test_rows_that_overflow_are_kept_and_the_shield_refuses_to_answer_from_them():
     """A finite velocity of 1e308 m/s makes rows NaN (inf - inf): build_problem keeps them (a NaN row is
     never pruned as "cannot be violated"), their violation is NaN, and filter raises instead of flying."""
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     state = safe_states(shield, 1, seed=8)[0]
     vel = np.array([1e308, 1e308, 0.0])
     problem, _ = shield.build_problem(state["pos"], vel, np.zeros(3), state["route"], state["corridor"])
@@ -187,12 +187,14 @@ def test_facet_counts_the_core_cannot_hold_are_refused_naming_the_field(field, v
     with pytest.raises(ValueError, match=f"^{field} must be"):
         ShieldConfig(**{field: value})
     with pytest.raises(ValueError, match=f"{field} is out of range"):  # the core's own bound
-        _core.Shield(**{**ShieldConfig().core_settings(), field: min(value, 2**31 - 1)})
+        _core.Shield(**{**LINEAR_BRAKING.core_settings(), field: min(value, 2**31 - 1)})
 
 
 def test_the_finest_allowed_facets_build_every_wall_row_of_a_full_torus():
-    config = ShieldConfig(ring_facet_deg=_core.MIN_RING_FACET_DEG, tube_facets=_core.MAX_TUBE_FACETS)
-    shield, coarse = CBFShield(config), CBFShield()
+    config = ShieldConfig(
+        safe_set="linear_braking", ring_facet_deg=_core.MIN_RING_FACET_DEG, tube_facets=_core.MAX_TUBE_FACETS
+    )
+    shield, coarse = CBFShield(config), CBFShield(LINEAR_BRAKING)
     state = next(s for s in safe_states(coarse, 40, seed=2) if s["route"][s["corridor"]].kind == TORUS)
     fine_rows = shield.filter(state["pos"], state["vel"], np.zeros(3), state["route"], state["corridor"]).rows
     coarse_rows = coarse.filter(
@@ -211,7 +213,7 @@ def test_the_finest_allowed_facets_build_every_wall_row_of_a_full_torus():
 def test_a_safe_set_speed_not_above_a_max_dt_is_refused_naming_the_field(settings, field):
     """v_cap <= a_max dt made the speed row's bound sqrt(v_cap^2 - a_max^2) NaN (and 0/0 at rest)."""
     with pytest.raises(ValueError, match=f"{field} is out of range: the speed of the safe set"):
-        ShieldConfig(**settings)
+        ShieldConfig(safe_set="linear_braking", **settings)
 
 
 def test_a_safe_set_speed_just_above_a_max_is_accepted():
@@ -221,7 +223,7 @@ def test_a_safe_set_speed_just_above_a_max_is_accepted():
 
 # ------------------------------------------------------------------ the binding
 def core_settings() -> dict:
-    return ShieldConfig().core_settings()
+    return LINEAR_BRAKING.core_settings()
 
 
 def test_an_uninitialised_core_shield_refuses_every_call():
@@ -242,7 +244,7 @@ def test_a_failed_re_initialisation_leaves_no_settings_to_fly_with():
     with pytest.raises(RuntimeError, match="not initialised"):
         core.derived  # noqa: B018
     core.__init__(**core_settings())
-    assert core.derived["v_cap"] == ShieldConfig().v_cap
+    assert core.derived["v_cap"] == LINEAR_BRAKING.v_cap
 
 
 def batch_arguments(env: CorridorEnv, shield: CBFShield, **override) -> list:
@@ -277,7 +279,7 @@ def test_the_batched_binding_checks_corridor_indices_before_narrowing_them():
     """corridor = 2**32 used to be cast to int 0, a valid corridor."""
     env = CorridorEnv(num_envs=1, num_uavs=4, patterns=("ctc",))
     env.reset(seed=1)
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     corridor = env.corridor.astype(np.int64)
     e, m = (int(x[0]) for x in np.nonzero(env.flying))
     corridor[e, m] = 2**32
@@ -288,14 +290,14 @@ def test_the_batched_binding_checks_corridor_indices_before_narrowing_them():
 def test_the_batched_binding_takes_the_uav_count_from_the_shape_of_pos():
     env = CorridorEnv(num_envs=1, num_uavs=4, patterns=("ctc",))
     env.reset(seed=1)
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     pos = np.concatenate([env.traffic().pos.reshape(-1), [0.0]])  # 4 UAVs and a stray number (was taken)
     with pytest.raises(ValueError, match=r"pos: expected \(E, M, 3\)"):
         shield._core.filter_batch(*batch_arguments(env, shield, pos=pos))
 
 
 def test_the_route_membership_binding_refuses_ragged_routes_and_points():
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     state = safe_states(shield, 1, seed=8)[0]
     route = np.ascontiguousarray(pack_routes(RouteArrays.stack([state["route"]]))[0]).reshape(-1)
     points = np.zeros(6)
@@ -307,7 +309,7 @@ def test_the_route_membership_binding_refuses_ragged_routes_and_points():
 
 
 def test_a_route_of_too_many_corridors_says_so():
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     huge = np.zeros(((1 << 20) + 1, 20))  # never written: calloc'd pages
     with pytest.raises(ValueError, match=r"a route of 1048577 corridors: at most 1048576"):
         shield._core.inside_route(huge, 0, np.zeros(3), np.zeros(1, bool))

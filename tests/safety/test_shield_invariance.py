@@ -6,10 +6,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from corridor_safe.shields import CBFShield
-from corridor_safe.shields.constraints import ShieldConfig
+from tests.oracle import LINEAR_BRAKING
 from tests.safety.helpers import NOMINALS, nominal, random_safe_state, step_checks
 
-SHIELD = CBFShield(ShieldConfig())
+SHIELD = CBFShield(LINEAR_BRAKING)
 
 
 def shielded_step(state, kind, rng):

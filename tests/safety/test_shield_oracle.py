@@ -16,7 +16,7 @@ import pytest
 from corridor_safe.core.geometry import Route
 from corridor_safe.shields import STATUSES, CBFShield, ShieldConfig
 from tests.core.make_golden import CROWDED, PATTERNS, SPECIAL_KINDS, Draw
-from tests.oracle import OracleCase, OracleShield
+from tests.oracle import LINEAR_BRAKING, OracleCase, OracleShield
 
 STATES = 600
 SOLVER_TOL = 1e-5  # m/s^2, for commands an iterative solver computed
@@ -74,13 +74,17 @@ def assert_agree(ours, theirs, tol: float) -> dict[str, int]:
     return counts
 
 
-@pytest.mark.parametrize("config", [ShieldConfig(), ShieldConfig(tube_facets=129)], ids=["default", "129"])
+@pytest.mark.parametrize(
+    "config",
+    [LINEAR_BRAKING, ShieldConfig(safe_set="linear_braking", tube_facets=129)],
+    ids=["default", "129"],
+)
 def test_production_shield_gives_the_specifications_status_and_command(config):
     counts = assert_agree(*shield_both(config, draw_cases(config, seed=15)), tol=1e-9)
     assert set(counts) >= REACHED, counts
 
 
 def test_a_route_far_from_the_origin_gets_the_same_statuses_and_commands_to_1e_7():
-    config = ShieldConfig()
+    config = LINEAR_BRAKING
     counts = assert_agree(*shield_both(config, draw_cases(config, seed=16, start=FAR_AWAY)), tol=1e-7)
     assert set(counts) >= REACHED - {"solved"}, counts

@@ -6,11 +6,11 @@ import pytest
 
 from corridor_safe.shields import CBFShield
 from corridor_safe.shields.qp import QPProblem, solve_qpsolvers
-from tests.oracle import solve_spec
+from tests.oracle import LINEAR_BRAKING, solve_spec
 from tests.safety.helpers import random_safe_state
 
-SHIELD = CBFShield()
-OSQP_ONLY = CBFShield(closed_form=False)
+SHIELD = CBFShield(LINEAR_BRAKING)
+OSQP_ONLY = CBFShield(LINEAR_BRAKING, closed_form=False)
 
 
 def random_problems(n, seed=0):
@@ -111,7 +111,7 @@ def test_an_infeasible_problem_costs_one_osqp_solve_and_is_declined(monkeypatch)
     p = QPProblem(
         np.zeros(3), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), np.array([-1.0, -1.0]), np.zeros(2, bool), 10.0
     )
-    shield = CBFShield()
+    shield = CBFShield(LINEAR_BRAKING)
     calls = []
     solve = shield.solve
     monkeypatch.setattr(
@@ -128,7 +128,7 @@ def test_an_osqp_answer_depends_on_its_problem_alone():
     problems = PROBLEMS[:200]
     forward = [OSQP_ONLY.solve(p) for p in problems]
     backward = [OSQP_ONLY.solve(p) for p in problems[::-1]][::-1]
-    fresh = [CBFShield(closed_form=False).solve(p) for p in problems]
+    fresh = [CBFShield(LINEAR_BRAKING, closed_form=False).solve(p) for p in problems]
     for f, b, n in zip(forward, backward, fresh):
         assert f.status == b.status == n.status
         assert np.abs(f.a - b.a).max() <= 1e-12 and np.abs(f.a - n.a).max() <= 1e-12
@@ -146,12 +146,14 @@ def test_qpsolvers_backends_agree_with_the_specification(solver):
 
 def test_a_backend_that_is_not_a_solver_is_refused():
     with pytest.raises(ValueError, match="backend"):
-        CBFShield(backend="cvxpy")  # the specification lives in tests/oracle, not in the shield
+        CBFShield(
+            LINEAR_BRAKING, backend="cvxpy"
+        )  # the specification lives in tests/oracle, not in the shield
 
 
 @pytest.mark.parametrize("backend", ["daqp", "clarabel"])
 def test_shield_backends_give_the_same_accelerations(backend):
-    shield = CBFShield(backend=backend)
+    shield = CBFShield(LINEAR_BRAKING, backend=backend)
     rng = np.random.default_rng(5)
     for _ in range(60):
         s = random_safe_state(SHIELD, rng, max_objects=2)
@@ -204,7 +206,7 @@ def test_osqp_is_set_up_at_construction_not_at_the_first_problem_that_needs_it()
     # control loop at the first problem the closed form declines.
     from corridor_safe.shields.cbf import OSQP_ROWS_AT_CONSTRUCTION
 
-    shield = CBFShield(closed_form=False)
+    shield = CBFShield(LINEAR_BRAKING, closed_form=False)
     ready = shield.osqp_capacities
     assert ready == tuple(sorted(OSQP_ROWS_AT_CONSTRUCTION))
     for m in (1, 31, 40, 100):
@@ -214,4 +216,4 @@ def test_osqp_is_set_up_at_construction_not_at_the_first_problem_that_needs_it()
         sol = shield.solve(p)
         assert sol.ok and abs(sol.a[0] + 0.1) <= 1e-5
     assert shield.osqp_capacities == ready  # the same instances served every size up to 128 rows
-    assert CBFShield(backend="daqp").osqp_capacities == ()
+    assert CBFShield(LINEAR_BRAKING, backend="daqp").osqp_capacities == ()
