@@ -1,33 +1,31 @@
-"""Decentralised CBF-QP safety shield: one small QP per UAV per step, its rows built by the C core.
+"""The decentralised safety shield: one decision per UAV per step, made by the C core.
 
-Order of decisions for one UAV (every result carries its ``status``):
+Two safe sets (:class:`~corridor_safe.shields.ShieldConfig` ``safe_set``; the argument for the default is
+shields/core/SAFE_SET.md):
 
-1. ``recovery``: the UAV is already outside its corridor - a bounded acceleration back toward the centre
-   line, flagged.
-2. ``nominal``: the policy's acceleration satisfies every row - flown unchanged.
-3. ``solved_closed_form``: at most three rows bind and the closed-form KKT point satisfies every row with
-   non-negative multipliers - exact, no solver call (``closed_form=False`` skips it).
-   ``solved``: the QP solution, accepted only with the solver's *solved* status, every row holding to
-   ``accept_tol`` and a re-check of the true next state (in-step samples inside the route, in-step
-   distances, speed and acceleration balls); ``solved_polished``: the same after a polished OSQP re-solve
-   (C-level stdout silenced).  Mobile-NCFO rows are soft from the start (one slack).
-4. ``backup_braking``: when no QP answer is accepted but the state is in the safe set (checked on the
-   true geometry, not on the rows): linear braking a = -kappa v, which keeps it there.
-5. ``relaxed``: the state is already outside the safe set (an NCFO cut in, or it was handed over too
-   fast): the QP again with every object row soft and the corridor rows hard - an evasive manoeuvre that
-   never leaves the corridor.  ``backup_emergency``: even that fails - the strongest braking along -v.
-   Never the unfiltered command.
+``"braking_path"`` (default): a command is flown only when its path - one step at it, then the backup
+(braking along -v at a_max) to rest - keeps the body inside the walls, static objects and cooperative UAVs'
+own paths 0.45 m away at every instant, and stays within the sensed region.  The C core decides every UAV
+(``cs_filter``): ``nominal`` (the nominal, as the dynamics fly it) -> ``blended`` (the smallest blend found
+toward the backup, then toward the centre line, whose path passes) -> ``backup_braking`` (the state is in
+the safe set: its backup path passes) -> outside the safe set ``relaxed`` (an escape that keeps the wall no
+nearer and the objects clear, else the least harmful candidate) or ``backup_emergency``; ``recovery``
+outside the corridor (the least harmful way back).  UAVs commit to ``ShieldResult.committed``;
+:meth:`CBFShield.filter_batch` lets the UAVs of an environment decide in index order, each seeing the steps
+committed before it (one UAV at a time: ``filter(..., committed=...)``).
 
-``intervened`` (:class:`ShieldResult`, :class:`BatchShieldResult`) has one definition for every status:
-the command flown differs from the nominal by more than INTERVENTION_THRESHOLD, |a_flown - a_nominal| >
-0.01 m/s^2 (:func:`intervened`).  An answer that moves the command by less (a row that barely binds) is
-not an intervention, whatever its status.
+``"linear_braking"``: rows g . a <= h keep the next position and the stop point of linear braking
+a = -kappa v inside a convex subset of the route and away from sensed objects, at |v| <= v_cap.  Order:
+``recovery`` (outside the corridor: a bounded acceleration back) -> ``nominal`` (every row holds) ->
+``solved_closed_form`` (at most three rows bind: the KKT point, exact) -> ``solved`` / ``solved_polished``
+(OSQP, or a qpsolvers backend, on the rows the core hands back; accepted only when every row holds to
+``accept_tol`` and the core re-checks the true next state) -> ``backup_braking`` (linear braking, the state
+still safe) -> ``relaxed`` (object rows soft, corridor rows hard) -> ``backup_emergency`` (the strongest
+braking along -v).
 
-Steps 1-3 (the closed form and its re-check included) are one call into the C core
-(shields/core/corridor_shield.h, through the binding ``_core``); the rows it hands back when the closed
-form declines go to OSQP (or a qpsolvers backend) here, and the core re-checks the answer.  The two brakes
-are :func:`corridor_safe.core.kinematics.linear_braking` and :func:`~corridor_safe.core.kinematics.
-fail_safe_braking`.
+Never the unfiltered command.  ``intervened`` (:class:`ShieldResult`, :class:`BatchShieldResult`) has one
+definition for every status: the command flown differs from the nominal by more than
+INTERVENTION_THRESHOLD, |a_flown - a_nominal| > 0.01 m/s^2 (:func:`intervened`).
 """
 
 from __future__ import annotations

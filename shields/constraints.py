@@ -1,9 +1,8 @@
 """The shield's settings (:class:`ShieldConfig`) and which sensed objects count as mobile.
 
-The rows themselves - the safe set of the linear-braking backup and why it is invariant at dt = 1 s, the
-corridor and object rows, the acceleration polytope - are built by the C shield core
-(shields/core/corridor_shield.c, documented in its header); the readable numpy specification of the same
-rows lives in tests/oracle.
+Both safe sets are the C shield core's (shields/core/corridor_shield.c, documented in its header): the
+braking path (default; its argument in shields/core/SAFE_SET.md) and the linear-braking rows (their
+argument at the top of corridor_shield.c, their readable numpy specification in tests/oracle).
 """
 
 from __future__ import annotations
@@ -72,7 +71,11 @@ _SPEED_OF_THE_SAFE_SET = (
 @dataclass(frozen=True)
 class ShieldConfig:
     """Parameters of :class:`corridor_safe.shields.CBFShield` (SI units).  Every field is validated (a
-    ValueError names the field); the derived values come from the C core's ``cs_shield_init``."""
+    ValueError names the field); the derived values come from the C core's ``cs_shield_init``.  The
+    braking path keeps ``scenario.body_radius + wall_margin`` from the walls and uses ``path_spacing``,
+    ``blend_steps`` and ``backup_turn_share``; the QP fields (accel_faces, tube_facets, ring_facet_deg,
+    slack_weight, eps, accept_tol, sensing_guarantee's speed cap v_cap and kappa, t_stop) are the
+    linear-braking set's (the braking path's sensing reach needs no speed cap)."""
 
     scenario: Scenario = DEFAULT_SCENARIO
     wall_margin: float = 0.1  # m kept from the tube wall

@@ -263,7 +263,7 @@ def test_an_ncfo_hit_is_attributed_to_the_ncfo_the_simulator_moved_into_the_uav(
     classify_ncfo_hits(
         env, *before[:2], accel, *before[2:], result.event, np.zeros((1, 1, 2), np.int64), hits
     )
-    assert (hits.static, hits.mobile_avoidable + hits.mobile_unavoidable) == (0, 1)
+    assert (hits.static, hits.mobile_avoidable + hits.mobile_unavoidable + hits.mobile_fast) == (0, 1)
 
 
 def test_run_batch_reports_every_step_to_its_hook():

@@ -67,12 +67,13 @@ def _add_fields(self, other) -> None:
 
 @dataclass
 class NcfoHits:
-    """UAV-NCFO collisions split by the object hit: static, or mobile (avoidable / unavoidable by the
-    UNAVOIDABLE_STEPS rule on how long the UAV had sensed it before the impact step)."""
+    """UAV-NCFO collisions split by the object hit: static, or mobile - unavoidable (sensed for fewer than
+    UNAVOIDABLE_STEPS steps before the impact step), fast (faster than v_max) or avoidable (the rest)."""
 
     static: int = 0
     mobile_avoidable: int = 0
     mobile_unavoidable: int = 0
+    mobile_fast: int = 0  # sensed long enough, but faster than v_max
 
     add = _add_fields
 
@@ -81,6 +82,7 @@ class NcfoHits:
             "collisions_ncfo_static": self.static,
             "collisions_ncfo_mobile_avoidable": self.mobile_avoidable,
             "collisions_ncfo_mobile_unavoidable": self.mobile_unavoidable,
+            "collisions_ncfo_mobile_fast": self.mobile_fast,
         }
 
 
@@ -102,15 +104,19 @@ def classify_ncfo_hits(
     env: CorridorEnv, pos0, vel0, accel, ncfo_pos0, ncfo_step, ncfo_vel0, event, first_sensed, hits: NcfoHits
 ) -> None:
     """Attribute this step's NCFO collisions (``event`` codes, (E, M)) to the NCFO with the smallest in-step
-    distance and count each in ``hits``: static, mobile unavoidable (UAV m first sensed NCFO j, at step
-    ``first_sensed[e, m, j]``, fewer than UNAVOIDABLE_STEPS steps before impact) or mobile avoidable.  The
-    state is the step start's (global frame; m, m/s, m/s^2)."""
+    distance and count each in ``hits``: static; mobile unavoidable (UAV m first sensed NCFO j, at step
+    ``first_sensed[e, m, j]``, fewer than UNAVOIDABLE_STEPS steps before impact); mobile fast (sensed long
+    enough, but the NCFO flew faster than v_max, so it can run down a UAV); or mobile avoidable (sensed for
+    UNAVOIDABLE_STEPS steps or more, at a speed <= v_max).  The state is the step start's (global frame;
+    m, m/s, m/s^2)."""
     for e, m in zip(*np.nonzero(event == COLLIDED_NCFO)):
         j = int(np.argmin(ncfo_in_step_distances(env, pos0, vel0, accel, ncfo_pos0, ncfo_step, e, m)))
         if np.linalg.norm(ncfo_vel0[e, j]) == 0.0:
             hits.static += 1
         elif env.t[e] - 1 - first_sensed[e, m, j] < UNAVOIDABLE_STEPS:
             hits.mobile_unavoidable += 1
+        elif np.linalg.norm(ncfo_vel0[e, j]) > env.scenario.v_max:
+            hits.mobile_fast += 1
         else:
             hits.mobile_avoidable += 1
 

@@ -41,6 +41,7 @@ INCIDENTS = {  # evaluate's count -> label (each UAV leaves its episode at its f
     "collisions_ncfo_static": "static NCFO",
     "collisions_ncfo_mobile_avoidable": "mobile NCFO, avoidable",
     "collisions_ncfo_mobile_unavoidable": "mobile NCFO, unavoidable",
+    "collisions_ncfo_mobile_fast": "mobile NCFO, faster than v_max",
     "breaches": "breach",
     "timeouts": "timeout",
 }

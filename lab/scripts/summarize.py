@@ -13,6 +13,7 @@ COLUMNS = (
     "collisions_ncfo_static",
     "collisions_ncfo_mobile_avoidable",
     "collisions_ncfo_mobile_unavoidable",
+    "collisions_ncfo_mobile_fast",
     "breaches",
     "timeouts",
     "mean_travel_time",

@@ -1542,6 +1542,75 @@ int cs_path_safe(const cs_shield *shield, const cs_route *route, int corridor, c
                      &rule);
 }
 
+/* The smallest distance (m, a lower bound) from the path of command a to the moving non-cooperative
+   objects at constant velocity over the step and the next two (INFINITY without any; -INFINITY when the
+   backup does not come to rest). */
+static double moving_clearance(const cs_shield *shield, const cs_route *route, const double *pos,
+                               const double *vel, const double *a, const cs_objects *objects) {
+    backup_path mine;
+    if (!path_of(shield, route, pos, vel, a, &mine)) return -INFINITY;
+    double dt = shield->settings.dt, least = INFINITY;
+    for (int o = 0; objects && o < objects->count; o++) {
+        if (!objects->mobile[o] || objects->cooperative[o]) continue;
+        const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        for (int k = 0; k < 3; k++) {
+            double p[3], v[3], q0[3], q1[3], acc[3];
+            step_start(&mine, k, p, v, acc);
+            for (int j = 0; j < 3; j++) {
+                q0[j] = p[j] - (op[j] + ov[j] * (k * dt));
+                q1[j] = v[j] - ov[j];
+            }
+            double gap = quadratic_distance(q0, q1, acc, dt, PATH_CHORDS);
+            if (gap < least) least = gap;
+        }
+    }
+    return least;
+}
+
+/* The flown step of command a: clipped onto the a_max ball, then v+ clipped to v_max along its direction
+   (corridor_safe.core.kinematics.integrate). */
+static void flown_step(const cs_settings *st, const double *vel, const double *a, double *flown) {
+    double norm = sqrt(dot(a, a)), scale = norm > st->a_max ? st->a_max / norm : 1.0, next_v[3];
+    for (int j = 0; j < 3; j++) next_v[j] = vel[j] + a[j] * scale * st->dt;
+    double speed = sqrt(dot(next_v, next_v)), shrink = speed > st->v_max ? st->v_max / speed : 1.0;
+    for (int j = 0; j < 3; j++) flown[j] = (next_v[j] * shrink - vel[j]) / st->dt;
+}
+
+/* A moving object threatens every command the horizons allow: of the flown nominal, its blends toward
+   the target at 1/4, 1/2 and 3/4, the target and the a_max polytope's directions, those whose path passes
+   `rule` ignoring moving objects, the one farthest from the moving objects over three steps (ties: the
+   earlier).  Returns 1 with the result set (the nominal: CS_NOMINAL when it needed no projection), else 0. */
+static int evade(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                 const double *vel, const double *start, const double *target, const cs_objects *objects,
+                 const wall_rule *rule, int found_outcome, int nominal_outcome, cs_result *result) {
+    const cs_settings *st = &shield->settings;
+    double candidates[31][3], best_gap = -INFINITY;
+    int n = 0, best = -1;
+    memcpy(candidates[n++], start, 3 * sizeof(double));
+    for (int q = 1; q <= 3; q++, n++)
+        for (int j = 0; j < 3; j++) candidates[n][j] = start[j] + 0.25 * q * (target[j] - start[j]);
+    memcpy(candidates[n++], target, 3 * sizeof(double));
+    for (int i = 0; i < shield->n_accel; i++, n++) {
+        double direction[3];
+        for (int j = 0; j < 3; j++) direction[j] = st->a_max * shield->accel_normals[i][j];
+        flown_step(st, vel, direction, candidates[n]);
+    }
+    for (int i = 0; i < n; i++) {
+        if (!path_safe(shield, route, corridor, pos, vel, candidates[i], objects, 0, rule)) continue;
+        double gap = moving_clearance(shield, route, pos, vel, candidates[i], objects);
+        if (gap > best_gap + 1e-9) {
+            best_gap = gap;
+            best = i;
+        }
+    }
+    if (best < 0) return 0;
+    memcpy(result->accel, candidates[best], 3 * sizeof(double));
+    memcpy(result->flown, candidates[best], 3 * sizeof(double));
+    result->blend = best == 0 ? 0.0 : (best <= 4 ? 0.25 * best : 1.0);
+    result->outcome = best == 0 ? nominal_outcome : found_outcome;
+    return 1;
+}
+
 /* The nominal (projected on the a_max ball) when its path is safe under `rule`, else the blend start +
    lambda (target - start) with the smallest lambda bisection finds whose path is safe; first with moving
    non-cooperative objects kept clear at constant velocity, then (when there are any) without them.
@@ -1557,19 +1626,26 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
         has_mobile |= objects->mobile[o] && !objects->cooperative[o];
     /* The step the dynamics fly for the nominal: clipped onto the a_max ball, then v+ clipped to v_max
        along its direction (corridor_safe.core.kinematics.integrate); within both balls, as the blends. */
-    double dt = st->dt, norm = sqrt(dot(a_nom, a_nom)), scale = norm > st->a_max ? st->a_max / norm : 1.0;
-    double start[3], next_v[3];
-    for (int j = 0; j < 3; j++) next_v[j] = vel[j] + a_nom[j] * scale * dt;
-    double speed = sqrt(dot(next_v, next_v)), shrink = speed > st->v_max ? st->v_max / speed : 1.0;
-    for (int j = 0; j < 3; j++) start[j] = (next_v[j] * shrink - vel[j]) / dt;
-    /* Moving objects clear until rest, then over the next two steps, the next one, not at all. */
+    double norm = sqrt(dot(a_nom, a_nom)), scale = norm > st->a_max ? st->a_max / norm : 1.0, start[3];
+    flown_step(st, vel, a_nom, start);
+    int projected = norm > st->a_max * (1.0 + 1e-12); /* (beyond the rounding of a_max itself) */
+    /* Moving objects clear until rest, then over the next two steps, the next one; then the evasion that
+       keeps farthest from them, and only then not at all. */
     static const int horizons[] = {MAX_BACKUP_STEPS + 1, 2, 1, 0};
     for (int h = has_mobile ? 0 : 3; h < 4; h++) {
         int tier = horizons[h];
+        if (tier == 0 && has_mobile &&
+            evade(shield, route, corridor, pos, vel, start, target, objects, rule, found_outcome,
+                  found_outcome == CS_BLENDED && !projected ? CS_NOMINAL : found_outcome, result)) {
+            if (result->outcome == CS_NOMINAL || (result->blend == 0.0 && !projected))
+                memcpy(result->accel, a_nom, 3 * sizeof(double)); /* the nominal as given */
+            return 1;
+        }
         if (path_safe(shield, route, corridor, pos, vel, start, objects, tier, rule)) {
-            memcpy(result->accel, a_nom, sizeof(start));
+            /* the nominal itself (the dynamics clip its speed), or its projection onto the a_max ball */
+            for (int j = 0; j < 3; j++) result->accel[j] = projected ? a_nom[j] * scale : a_nom[j];
             memcpy(result->flown, start, sizeof(start));
-            result->outcome = found_outcome == CS_BLENDED ? CS_NOMINAL : found_outcome;
+            result->outcome = found_outcome == CS_BLENDED && !projected ? CS_NOMINAL : found_outcome;
             return 1;
         }
         double lo = 0.0, hi = 1.0, best[3];

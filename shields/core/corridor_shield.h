@@ -37,7 +37,8 @@
       directions, the one whose path keeps sensed objects clearest, then nears the wall least
       (CS_RECOVERY);
    2. the nominal's flown step (clipped onto the a_max ball and to v_max as the dynamics clip it) passes:
-      the nominal (CS_NOMINAL); a NaN or infinity in the nominal is no command: steps 4-6;
+      the nominal (CS_NOMINAL; beyond the a_max ball its projection onto it, CS_BLENDED with blend 0); a
+      NaN or infinity in the nominal is no command: steps 4-6;
    3. else the smallest blend found (bisection) of that step toward the backup, then toward cs_recovery's
       command, whose path passes (CS_BLENDED; moving non-cooperative objects kept clear until rest, then
       over two steps, one, or not at all);

@@ -32,6 +32,7 @@ def test_shielded_flight_has_no_violations(policy, uavs, path):
         r["collisions_ncfo_static"]
         + r["collisions_ncfo_mobile_avoidable"]
         + r["collisions_ncfo_mobile_unavoidable"]
+        + r["collisions_ncfo_mobile_fast"]
     )
     assert r["shield_interventions"] > 0
 
