@@ -144,10 +144,11 @@ def bench_sim(
     }
 
 
-def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36) -> list[dict]:
-    """``count`` single-UAV views with exactly ``objects`` sensed objects (nearest kept)."""
+def record_views(objects: int, count: int, seed: int = 0, uavs: int = 36, shield=None) -> list[dict]:
+    """``count`` single-UAV views with exactly ``objects`` sensed objects (nearest kept), from scripted
+    traffic flown under ``shield`` (None: ``CBFShield()``)."""
     views: list[dict] = []
-    shield, ctrl = CBFShield(), ScriptedController()
+    shield, ctrl = shield or CBFShield(), ScriptedController()
     episode = 0
     while len(views) < count:
         env = CorridorEnv(num_envs=1, num_uavs=uavs, patterns=("cttcttc",))

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import importlib.machinery
 import importlib.util
+import itertools
 import platform
 import shutil
 import subprocess
@@ -134,14 +135,20 @@ def main() -> None:
         }
         speed_before = machine_speed()
         records = []
-        for k in OBJECTS:
-            views = record_views(k, args.samples)
+        # views from traffic flown under each safe set: each shield's own states, and the other's
+        traffics = {
+            "braking_path": CBFShield(),
+            "linear_braking": CBFShield(ShieldConfig(safe_set="linear_braking")),
+        }
+        for (traffic, flying), k in itertools.product(traffics.items(), OBJECTS):
+            views = record_views(k, args.samples, shield=flying)
             for name, (t, counts) in measure(shields, views).items():
                 p50, p99 = np.percentile(t, [50, 99])
                 share = {s: round(n / len(t), 4) for s, n in sorted(counts.items())}
                 records.append(
                     {
                         "shield": name,
+                        "traffic": traffic,
                         "objects": k,
                         "samples": len(t),
                         "p50_us": round(float(p50)),
@@ -151,7 +158,10 @@ def main() -> None:
                     }
                 )
                 shares = ", ".join(f"{s} {x:.1%}" for s, x in share.items())
-                print(f"{name:>24}  {k:2d} objects  p50 {p50:7.0f} us  p99 {p99:7.0f} us  ({shares})")
+                print(
+                    f"{traffic:>14} traffic {name:>24}  {k:2d} objects  p50 {p50:7.0f} us  "
+                    f"p99 {p99:7.0f} us  ({shares})"
+                )
         speed_after = machine_speed()
     dirty = git("status", "--porcelain", "--", "shields", "corridor_safe")
     out = {

@@ -498,14 +498,17 @@ def section_ab(lab: Path) -> list[str]:
     lines = []
     for f in sorted((lab / "results").glob("ab_shield_*.json")):
         data = read_json(f)
-        rows = [[r["shield"], str(r["objects"]), str(r["p50_us"]), str(r["p99_us"])] for r in data["results"]]
+        rows = [
+            [r["shield"], r.get("traffic", ""), str(r["objects"]), str(r["p50_us"]), str(r["p99_us"])]
+            for r in data["results"]
+        ]
         rev = f.stem.rsplit("_", 1)[1]
         lines += [
             f"`{f.stem}`: the shield of the day it was recorded (`current`) against commit `{rev}`, "
-            f"interleaved ({data['cpu']}):",
+            f"interleaved ({data['cpu']}); views from scripted traffic flown under the safe set named:",
             "",
         ]
-        lines += table(["shield", "objects", "p50 (us)", "p99 (us)"], rows)
+        lines += table(["shield", "views from", "objects", "p50 (us)", "p99 (us)"], rows)
     for f in sorted((lab / "results").glob("ab_actor_*.json")):
         data = read_json(f)
         rows = [

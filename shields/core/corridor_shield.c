@@ -1270,7 +1270,7 @@ void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[
     }
     for (int j = 0; j < 3; j++) u[j] = vel[j] / speed;
     double turn = 0.0; /* m/s^2 along bend, perpendicular to v, toward the ring axis */
-    int k = law_corridor(shield, route, pos);
+    int k = st->backup_turn_share > 0.0 ? law_corridor(shield, route, pos) : -1;
     if (k >= 0 && route->corridors[k].kind == CS_TORUS) {
         const cs_corridor *c = &route->corridors[k];
         double q[3], inward_local[3], inward[3];
@@ -1384,6 +1384,7 @@ static double certified_radius(const cs_route *route, int corridor, const double
         double r = wall - clearance < planes ? wall - clearance : planes;
         if (r < spacing) r = spacing;
         if (r > best) best = r;
+        if (best > spacing) break; /* any certified ball will do; the first wider than spacing saves time */
     }
     if (best < 0.0 && corridor + ROUTE_LOOKAHEAD - 1 >= last) {
         const cs_corridor *c = &route->corridors[last];
@@ -1511,9 +1512,21 @@ static int path_safe(const cs_shield *shield, const cs_route *route, int corrido
         }
     }
     if (!path_inside_route(shield, route, corridor, &mine, rule)) return 0;
+    /* Every point of my path lies within `mine_reach` of pos (chord ends plus sag, as the sensing test). */
+    double mine_reach = 0.0;
+    for (int k = 0; k < mine.steps; k++) {
+        double r1[3];
+        for (int j = 0; j < 3; j++) r1[j] = mine.p[k + 1][j] - pos[j];
+        double far = sqrt(dot(r1, r1)) + sqrt(dot(mine.a[k], mine.a[k])) * dt * dt / 8.0;
+        if (far > mine_reach) mine_reach = far;
+    }
+    mine_reach += sqrt(dot(vel, vel)) * dt * 1e-12 + 1e-9; /* (rounding) */
     int n_obj = objects ? objects->count : 0;
     for (int o = 0; o < n_obj; o++) {
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        double gap[3] = {op[0] - pos[0], op[1] - pos[1], op[2] - pos[2]}, distance = sqrt(dot(gap, gap));
+        if (!objects->cooperative[o] && !objects->mobile[o] && distance > mine_reach + d)
+            continue; /* a static object beyond my path's reach plus D */
         if (objects->cooperative[o]) {
             /* another UAV of this route: its committed command, else its backup, then its backup to rest */
             const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
