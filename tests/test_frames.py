@@ -79,8 +79,8 @@ def test_route_round_trip_and_the_policy_is_the_same_in_ned():
     for s in np.linspace(0.5, route.total_length - 1.0, 25):
         point, tangent = route.point_at(s)
         k = int(np.searchsorted(route.starts, s, side="right") - 1)
-        velocity = 1.0 * tangent + rng.normal(scale=0.2, size=3)
-        objects = point + rng.normal(scale=2.0, size=(3, 3))
+        velocity = 1.4 * tangent + rng.normal(scale=0.2, size=3)
+        objects = point + rng.normal(scale=1.0, size=(3, 3))
         objects_velocity = rng.normal(scale=0.5, size=(3, 3))
         coop = np.array([True, False, False])
         enu = policy.act(FlightObservation(point, velocity, route, k, objects, objects_velocity, coop))
@@ -98,4 +98,4 @@ def test_route_round_trip_and_the_policy_is_the_same_in_ned():
         assert ned.status == enu.status
         np.testing.assert_allclose(ned.accel, enu_to_ned(enu.accel), atol=1e-9)
         checked += enu.status != "nominal"
-    assert checked > 0  # some calls went through the shield's rows, not only the nominal path
+    assert checked > 0  # some calls the shield changed, not only nominal ones

@@ -11,7 +11,7 @@ import numpy as np
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.runtime.bench import filter_view, record_views
 from corridor_safe.runtime.evaluation import episode_seeds, evaluate_setting, run_batch
-from corridor_safe.shields import INTERVENTION_THRESHOLD, STATUSES, CBFShield
+from corridor_safe.shields import INTERVENTION_THRESHOLD, STATUSES, CBFShield, ShieldConfig
 
 
 def test_the_threshold_is_a_hundredth_of_a_metre_per_second_squared():
@@ -19,18 +19,21 @@ def test_the_threshold_is_a_hundredth_of_a_metre_per_second_squared():
 
 
 def test_a_shield_result_is_an_intervention_exactly_when_it_moves_the_command_past_the_threshold():
-    """Recorded flight views with 6 and 20 sensed objects; some answers of the closed form move the
-    command by less than the threshold (a row that barely binds) and are not interventions."""
-    shield = CBFShield()
-    results = [filter_view(shield, v) for k in (6, 20) for v in record_views(k, 300)]
-    for r in results:
-        change = np.linalg.norm(r.accel - r.nominal)
-        assert r.intervened == (change > INTERVENTION_THRESHOLD)
-        assert math.isclose(r.correction, change, rel_tol=1e-14)
-        if r.status == "nominal":
-            assert not r.intervened
-    assert any(r.status != "nominal" and not r.intervened for r in results)
+    """Flight views with 6 and 20 sensed objects (recorded under the linear-braking shield), filtered under
+    both safe sets; some answers of the linear-braking closed form move the command by less than the
+    threshold (a row that barely binds) and are not interventions."""
+    linear = ShieldConfig(safe_set="linear_braking")
+    views = [v for k in (6, 20) for v in record_views(k, 300, shield=CBFShield(linear))]
+    for config in (ShieldConfig(), linear):
+        results = [filter_view(CBFShield(config), v) for v in views]
+        for r in results:
+            change = np.linalg.norm(r.accel - r.nominal)
+            assert r.intervened == (change > INTERVENTION_THRESHOLD)
+            assert math.isclose(r.correction, change, rel_tol=1e-14)
+            if r.status == "nominal":
+                assert not r.intervened
     assert any(r.intervened for r in results)
+    assert any(r.status == "solved_closed_form" and not r.intervened for r in results)
 
 
 class RecordingScripted(ScriptedController):

@@ -82,6 +82,12 @@ def rate(x: float) -> str:
     return f"{x:.3f}"
 
 
+def _count(record: dict, key: str) -> str:
+    """A count of the record, or "-" where the record predates it (records before the fast-NCFO split
+    count a faster-than-v_max NCFO hit as avoidable)."""
+    return str(record[key]) if key in record else "-"
+
+
 def table(header: list[str], rows: list[list[str]]) -> list[str]:
     return [
         "| " + " | ".join(header) + " |",
@@ -137,7 +143,7 @@ def incidents_spec(tables) -> dict:
                 "path": path,
                 "uavs": uavs,
                 "bars": [
-                    {"label": s.label, "counts": [r[k] for k in INCIDENTS]}
+                    {"label": s.label, "counts": [r.get(k, 0) for k in INCIDENTS]}
                     for s, r in tables.items()
                     if (s.path, s.uavs) == (path, uavs) and s.controller not in STRESS_TESTS
                 ],
@@ -307,7 +313,7 @@ def section_incidents(tables) -> list[str]:
     ]
     lines += figure("incidents", "incidents by type")
     rows = [
-        [s.path, str(s.uavs), s.label] + [str(r[k]) for k in INCIDENTS]
+        [s.path, str(s.uavs), s.label] + [_count(r, k) for k in INCIDENTS]
         for sc in SCENARIOS
         for s, r in tables.items()
         if (s.path, s.uavs) == sc
@@ -343,7 +349,7 @@ def section_shield(tables) -> list[str]:
             off, on = tables.get(Setting(c, False, path, uavs)), tables.get(Setting(c, True, path, uavs))
             if on is None:
                 continue
-            lost_off = sum(off[k] for k in INCIDENTS) if off else None
+            lost_off = sum(off.get(k, 0) for k in INCIDENTS) if off else None
             rows.append(
                 [
                     path,
@@ -352,7 +358,7 @@ def section_shield(tables) -> list[str]:
                     rate(off["arrival_rate"]) if off else "",
                     rate(on["arrival_rate"]),
                     "" if lost_off is None else str(lost_off),
-                    str(sum(on[k] for k in INCIDENTS)),
+                    str(sum(on.get(k, 0) for k in INCIDENTS)),
                     rate(on["shield_intervention_rate"]),
                     f"{on['shield_backup_rate']:.4f}",
                     str(on["shield_relaxed"]),
@@ -431,7 +437,7 @@ def section_ablations(lab: Path) -> list[str]:
         rows = []
         for f in validations:
             (r,) = read_json(f)["results"]
-            lost = sum(r[k] for k in INCIDENTS)
+            lost = sum(r.get(k, 0) for k in INCIDENTS)
             rows.append(
                 [f"`{f.stem}`", rate(r["arrival_rate"]), str(lost), rate(r["shield_intervention_rate"])]
                 + [f"{r['mean_travel_time']:.1f}"]

@@ -1778,16 +1778,15 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
     for (int i = 0; i < shield->n_accel; i++, n++)
         for (int j = 0; j < 3; j++) candidates[n][j] = st->a_max * shield->accel_normals[i][j];
     int best = backup_index;
-    double best_object = -INFINITY, best_wall = -INFINITY;
+    double best_object = -INFINITY, best_wall = -INFINITY, flown[29][3];
     for (int i = 0; i < n; i++) {
-        double a[3], next_v[3], norm = sqrt(dot(candidates[i], candidates[i]));
-        double scale = norm > st->a_max ? st->a_max / norm : 1.0;
-        for (int j = 0; j < 3; j++) next_v[j] = vel[j] + candidates[i][j] * scale * st->dt;
-        double speed = sqrt(dot(next_v, next_v)), shrink = speed > st->v_max ? st->v_max / speed : 1.0;
-        for (int j = 0; j < 3; j++) a[j] = (next_v[j] * shrink - vel[j]) / st->dt;
-        memcpy(candidates[i], a, sizeof(a));
+        /* the command within the a_max ball, and the step the dynamics fly for it (that step can exceed
+           a_max only when the UAV is already beyond v_max: the speed clip then brakes it harder) */
+        double norm = sqrt(dot(candidates[i], candidates[i])), scale = norm > st->a_max ? st->a_max / norm : 1.0;
+        for (int j = 0; j < 3; j++) candidates[i][j] *= scale;
+        flown_step(st, vel, candidates[i], flown[i]);
         double object_margin, wall_margin;
-        harm_of(shield, route, corridor, pos, vel, a, objects, &object_margin, &wall_margin);
+        harm_of(shield, route, corridor, pos, vel, flown[i], objects, &object_margin, &wall_margin);
         object_margin = object_margin < 0.0 ? object_margin : 0.0;
         wall_margin = wall_margin < 0.0 ? wall_margin : 0.0;
         if (object_margin > best_object + 1e-9 ||
@@ -1798,7 +1797,7 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
         }
     }
     memcpy(result->accel, candidates[best], 3 * sizeof(double));
-    memcpy(result->flown, candidates[best], 3 * sizeof(double));
+    memcpy(result->flown, flown[best], 3 * sizeof(double));
     result->blend = best == backup_index ? 1.0 : 0.0;
     result->outcome = best == backup_index ? CS_BRAKING_UNSAFE : CS_RECOVERING;
 }

@@ -99,6 +99,9 @@ def test_ncfo_crossing_the_corridor():
     assert (status == ARRIVED).sum() == 3
 
 
+RELEASE_STEPS = 5  # steps a UAV released with its body against the wall (the 1.8 m ring) takes to leave it
+
+
 def test_junctions_after_a_torus_rarely_force_the_braking_backup():
     # Where the stop segment reaches past a torus into the next corridor, the UAV is still on the torus's
     # curve: the next corridor's walls bound the stop point only, so braking stays row-feasible and the QP
@@ -108,12 +111,13 @@ def test_junctions_after_a_torus_rarely_force_the_braking_backup():
     env = CorridorEnv(num_envs=4, num_uavs=12, patterns=("cttcttc",), static_ncfos=0, mobile_ncfos=0)
     env.reset(seed=11)
     counts = {}
-    for _ in range(400):
+    for step in range(400):
         if not env.flying.any():
             break
         result = shield.filter_batch(env.traffic(), controller(env))
-        for status, n in result.counts.items():
-            counts[status] = counts.get(status, 0) + n
+        if step >= RELEASE_STEPS:  # (UAVs released on the grid's outer ring start against the wall)
+            for status, n in result.counts.items():
+                counts[status] = counts.get(status, 0) + n
         env.step(result.accel)
     assert not env.flying.any()
     assert violations(env.status) == {"breaches": 0, "uav": 0, "ncfo": 0}

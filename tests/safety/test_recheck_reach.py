@@ -12,7 +12,7 @@ from corridor_safe.shields import ShieldConfig, _core, mobile_flags
 from corridor_safe.shields.cbf import pack_routes
 from tests.oracle import OracleCase, OracleShield
 
-CONFIG = ShieldConfig()
+CONFIG = ShieldConfig(safe_set="linear_braking")  # the re-check is the linear-braking set's
 RELATIVE_OFFSETS = (-1e-3, -1e-6, -1e-9, -1e-10, 1e-11, 1e-10, 3e-10, 6e-10, 1e-9, 1e-6, 1e-3)
 
 

@@ -22,7 +22,7 @@ STATES = 600
 SOLVER_TOL = 1e-5  # m/s^2, for commands an iterative solver computed
 FAR_AWAY = np.array([1e5, -7e4, 3e4])  # m: where the distant route starts
 # Statuses random states must reach (solved_polished needs an OSQP answer that misses a row: rare).
-REACHED = set(STATUSES) - {"solved_polished"}
+REACHED = set(STATUSES) - {"solved_polished", "blended"}  # (blended: the braking path's)
 
 
 def draw_cases(config: ShieldConfig, seed: int, start: np.ndarray | None = None) -> list[OracleCase]:
