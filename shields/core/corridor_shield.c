@@ -1443,11 +1443,55 @@ static double quadratic_distance(const double *q0, const double *q1, const doubl
     return sqrt(least) - sag;
 }
 
+/* |q(t)| at t for q(t) = q0 + q1 t + q2 t^2 / 2. */
+static double quadratic_norm(const double *q0, const double *q1, const double *q2, double t) {
+    double q[3];
+    for (int j = 0; j < 3; j++) q[j] = q0[j] + q1[j] * t + 0.5 * q2[j] * t * t;
+    return sqrt(dot(q, q));
+}
+
+/* min |q(t)| over [0, h], exactly: at an end or where d|q|^2/dt = 2 q . q' vanishes.  q . q' is the cubic
+   c3 t^3 + c2 t^2 + c1 t + c0; its derivative's roots cut [0, h] into pieces where it is monotone, and a
+   sign change on a piece is its one root, found by bisection to the last bits of t. */
+static double quadratic_min_exact(const double *q0, const double *q1, const double *q2, double h) {
+    double c3 = 0.5 * dot(q2, q2), c2 = 1.5 * dot(q1, q2), c1 = dot(q1, q1) + dot(q0, q2), c0 = dot(q0, q1);
+    double cuts[4] = {0.0, h, h, h};
+    int n = 1;
+    double qa = 3.0 * c3, qb = 2.0 * c2, disc = qb * qb - 4.0 * qa * c1; /* roots of 3 c3 t^2 + 2 c2 t + c1 */
+    if (qa != 0.0 && disc >= 0.0) {
+        double s = sqrt(disc), r1 = (-qb - s) / (2.0 * qa), r2 = (-qb + s) / (2.0 * qa);
+        if (r1 > r2) { double t = r1; r1 = r2; r2 = t; }
+        if (r1 > 0.0 && r1 < h) cuts[n++] = r1;
+        if (r2 > 0.0 && r2 < h && r2 > cuts[n - 1]) cuts[n++] = r2;
+    } else if (qa == 0.0 && qb != 0.0) {
+        double r = -c1 / qb;
+        if (r > 0.0 && r < h) cuts[n++] = r;
+    }
+    cuts[n++] = h;
+    double least = quadratic_norm(q0, q1, q2, 0.0), at_h = quadratic_norm(q0, q1, q2, h);
+    if (at_h < least) least = at_h;
+    for (int i = 0; i + 1 < n; i++) {
+        double lo = cuts[i], hi = cuts[i + 1];
+        double f_lo = ((c3 * lo + c2) * lo + c1) * lo + c0, f_hi = ((c3 * hi + c2) * hi + c1) * hi + c0;
+        if (!(f_lo <= 0.0 && f_hi >= 0.0)) continue; /* a minimum of |q| needs q . q' to rise through 0 */
+        for (int k = 0; k < 80 && hi - lo > 1e-15 * h; k++) {
+            double mid = 0.5 * (lo + hi), f_mid = ((c3 * mid + c2) * mid + c1) * mid + c0;
+            if (f_mid < 0.0) lo = mid; else hi = mid;
+        }
+        double at = quadratic_norm(q0, q1, q2, 0.5 * (lo + hi));
+        if (at < least) least = at;
+    }
+    return least;
+}
+
+/* min |q(t)| >= d over [0, h]: the reach shortcut, then the chord bound, then the exact minimum (to 1e-9 m:
+   the rounding of the minimum's value, far below the collision margin kept in d). */
 static int quadratic_clear(const double *q0, const double *q1, const double *q2, double h, double d,
                            int chords) {
     double reach = sqrt(dot(q1, q1)) * h + 0.5 * sqrt(dot(q2, q2)) * h * h;
     if (dot(q0, q0) > (d + reach) * (d + reach) * (1.0 + 1e-9)) return 1;
-    return quadratic_distance(q0, q1, q2, h, chords) >= d;
+    if (quadratic_distance(q0, q1, q2, h, chords) >= d) return 1;
+    return quadratic_min_exact(q0, q1, q2, h) >= d - 1e-9;
 }
 
 /* The path at least d from an object moving at constant velocity ov from op (ov = 0: a static object) at
@@ -1802,6 +1846,48 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
     result->outcome = best == backup_index ? CS_BRAKING_UNSAFE : CS_RECOVERING;
 }
 
+/* Around an obstacle: the blends of the flown nominal toward each a_max polytope direction at 1/4, 1/2 and
+   1, the one nearest the nominal whose path passes - keeping moving objects clear over two steps when any
+   does, else ignoring them - when it changes the nominal's step by less than `within` (m/s^2).  Returns 1
+   with the result set (CS_BLENDED), else 0. */
+static int steer_around(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
+                        const double *vel, const double *a_nom, const cs_objects *objects,
+                        const wall_rule *rule, double within, cs_result *result) {
+    const cs_settings *st = &shield->settings;
+    if (!all_finite(a_nom, 3)) return 0;
+    double start[3], best[2][3], best_change[2] = {within, within}; /* [0]: moving objects clear too */
+    int found[2] = {0, 0};
+    flown_step(st, vel, a_nom, start);
+    for (int i = 0; i < shield->n_accel; i++) {
+        for (int q = 0; q < 3; q++) { /* nearest the nominal first: the first that passes is this direction's */
+            double share = 0.25 * (1 << q), a[3], change[3];
+            for (int j = 0; j < 3; j++) {
+                a[j] = start[j] + share * (st->a_max * shield->accel_normals[i][j] - start[j]);
+                change[j] = a[j] - start[j];
+            }
+            double size = sqrt(dot(change, change));
+            if (size >= best_change[0]) break; /* (best_change[1] <= best_change[0]) */
+            if (!path_safe(shield, route, corridor, pos, vel, a, objects, 0, rule)) continue;
+            int clear = path_safe(shield, route, corridor, pos, vel, a, objects, 2, rule);
+            for (int k = clear ? 0 : 1; k < 2; k++) {
+                if (size < best_change[k]) {
+                    memcpy(best[k], a, sizeof(a));
+                    best_change[k] = size;
+                    found[k] = 1;
+                }
+            }
+            break;
+        }
+    }
+    int k = found[0] ? 0 : 1;
+    if (!found[k]) return 0;
+    memcpy(result->accel, best[k], sizeof(best[k]));
+    memcpy(result->flown, best[k], sizeof(best[k]));
+    result->blend = 1.0;
+    result->outcome = CS_BLENDED;
+    return 1;
+}
+
 static void braking_path_filter(const cs_shield *shield, const cs_route *route, int corridor,
                                 const double *pos, const double *vel, const double *a_nom,
                                 const cs_objects *objects, cs_result *result) {
@@ -1810,8 +1896,21 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
     wall_rule rule = safe_set_rule(shield);
     memcpy(result->flown, brake, sizeof(brake)); /* the backup's, unless a search below finds better */
     if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, objects, &rule, CS_BLENDED, CS_BRAKING,
-                         result))
+                         result)) {
+        const cs_settings *st = &shield->settings;
+        if (result->outcome != CS_BLENDED || result->blend < 0.75 || sqrt(dot(vel, vel)) > st->a_max * st->dt)
+            return;
+        /* Nearly stopped and mostly braking: a nominal that presses into an obstacle may pass it by steering
+           instead, rather than wait behind it. */
+        double flown_nominal[3], change[3];
+        flown_step(st, vel, a_nom, flown_nominal);
+        for (int j = 0; j < 3; j++) change[j] = result->flown[j] - flown_nominal[j];
+        cs_result around = *result;
+        if (steer_around(shield, route, corridor, pos, vel, a_nom, objects, &rule, sqrt(dot(change, change)),
+                         &around))
+            *result = around;
         return;
+    }
     /* A nominal that no braking makes safe pushes toward the wall: blend it toward the centre line instead
        (cs_recovery's command), which keeps a UAV at rest from waiting there for ever. */
     double toward[3];
@@ -1819,6 +1918,7 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
     if (steer && first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &rule, CS_BLENDED,
                                   CS_BLENDED, result))
         return;
+    if (steer_around(shield, route, corridor, pos, vel, a_nom, objects, &rule, INFINITY, result)) return;
     memcpy(result->accel, brake, sizeof(brake));
     memcpy(result->flown, brake, sizeof(brake));
     result->blend = 1.0;
