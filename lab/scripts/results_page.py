@@ -337,9 +337,11 @@ def section_speed_time(tables) -> list[str]:
 def section_shield(tables) -> list[str]:
     lines = ["## The shield on and off", ""]
     lines += [
-        "Arrival with and without the CBF-QP shield on the same seeded episodes; with the shield, the share",
-        "of UAV steps whose command it changed, the share that fell back to braking, and the steps it had to",
-        "relax (already unsafe).  Full thrust and random fly only under the shield.",
+        "Arrival with and without the CBF-QP shield on the same seeded episodes; with the shield, the",
+        "share of UAV steps whose command it changed, the share that fell back to braking, and the steps",
+        "it had to relax (already unsafe).  Full thrust and random fly only under the shield.  These",
+        "tables were flown with the linear-braking safe set (the default when they were recorded); the",
+        "braking path, the default now, is compared with it in the next section.",
         "",
     ]
     lines += figure("shield", "arrival with the shield on and off")
@@ -366,6 +368,69 @@ def section_shield(tables) -> list[str]:
             )
     header = ["path", "UAVs", "controller", "arrival off", "arrival on", "lost off", "lost on"]
     return lines + table(header + ["intervention rate", "backup rate", "relaxed"], rows)
+
+
+def section_safe_sets(lab: Path) -> list[str]:
+    """The shield's safe sets side by side (``lab/scripts/compare_safe_sets.py``): the same seeded episodes
+    with no shield, the linear-braking rows and the braking path."""
+    records = [read_json(f) for f in sorted((lab / "results" / "safe_sets").glob("*.json"))]
+    if not records:
+        return []
+    lines = ["## Safe sets side by side", ""]
+    lines += [
+        "The same seeded episodes (seed 0, 4 static and 3 mobile NCFOs, incidents inside each step)",
+        'flown with no shield, with the linear-braking rows (`ShieldConfig(safe_set="linear_braking")`,',
+        "the default before) and with the braking path (the default; its argument in",
+        "`shields/core/SAFE_SET.md`).  Travel ratio: mean travel time over the unshielded run's on the",
+        "same episodes.  Breaches by the centre (the paper's rule) and by the body (radius 0.2 m).",
+        "Mobile-NCFO hits a/u/f: avoidable (sensed for 3 steps or more, no faster than v_max),",
+        "unavoidable (sensed later), fast (faster than v_max).",
+        "",
+    ]
+    order = {"no-shield": 0, "linear_braking": 1, "braking_path": 2}
+    groups: dict[tuple, dict] = {}
+    for r in records:
+        groups.setdefault((r["controller"], r["path"], r["uavs"]), {})[r["variant"]] = r
+    rows = []
+    for (controller, path, uavs), by_variant in sorted(groups.items()):
+        free = by_variant.get("no-shield")
+        for variant, r in sorted(by_variant.items(), key=lambda kv: order[kv[0]]):
+            travel = r["mean_travel_time"]
+            ratio = (
+                f"{travel / free['mean_travel_time']:.3f}"
+                if free and travel is not None and free["mean_travel_time"]
+                else ""
+            )
+            shielded = variant != "no-shield"
+            rows.append(
+                [
+                    controller,
+                    path,
+                    str(uavs),
+                    variant,
+                    str(r["episodes"]),
+                    rate(r["arrival_rate"]),
+                    "" if travel is None else f"{travel:.1f}",
+                    ratio,
+                    rate(r["shield_intervention_rate"]) if shielded else "",
+                    f"{r['breaches']}/{r['breaches_body']}",
+                    str(r["collisions_uav"]),
+                    str(r["collisions_ncfo_static"]),
+                    "/".join(
+                        str(r[k])
+                        for k in (
+                            "collisions_ncfo_mobile_avoidable",
+                            "collisions_ncfo_mobile_unavoidable",
+                            "collisions_ncfo_mobile_fast",
+                        )
+                    ),
+                    str(r["timeouts"]),
+                    str(r["deadlocks"]) if shielded else "",
+                ]
+            )
+    header = ["controller", "path", "UAVs", "shield", "episodes", "arrival", "travel (s)", "travel ratio"]
+    header += ["intervened", "breaches centre/body", "UAV-UAV", "static", "mobile a/u/f", "timeouts"]
+    return lines + table(header + ["deadlocks"], rows)
 
 
 def section_selection(lab: Path) -> list[str]:
@@ -585,6 +650,7 @@ def build(lab: Path) -> tuple[str, dict[str, dict]]:
     lines += section_incidents(tables)
     lines += section_speed_time(tables)
     lines += section_shield(tables)
+    lines += section_safe_sets(lab)
     lines += section_selection(lab)
     lines += section_ablations(lab)
     lines += section_latency(lab)

@@ -40,8 +40,9 @@
       the nominal (CS_NOMINAL; beyond the a_max ball its projection onto it, CS_BLENDED with blend 0); a
       NaN or infinity in the nominal is no command: steps 4-6;
    3. else the smallest blend found (bisection) of that step toward the backup, then toward cs_recovery's
-      command, whose path passes (CS_BLENDED; moving non-cooperative objects kept clear until rest, then
-      over two steps, one, or not at all);
+      command, then toward the a_max polytope's directions (the one nearest the nominal), whose path passes
+      (CS_BLENDED; moving non-cooperative objects kept clear until rest, then over two steps, one, then the
+      evasion farthest from them; a nearly stopped UAV that would mostly brake also tries the directions);
    4. else the backup when its own path passes (CS_BRAKING: the state is in the safe set);
    5. else, nearer the wall than the rule keeps: the same searches with the wall kept no nearer than now
       (CS_RECOVERING);
