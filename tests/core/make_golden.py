@@ -436,7 +436,7 @@ BRAKING_DRAWS = {
     "not-finite": 2,
 }
 OUTCOME_MINIMUM = 6
-SOUGHT_BRAKING_ATTEMPTS = 1500
+SOUGHT_BRAKING_ATTEMPTS = 6000
 PERTURBATIONS = 1e-9 * np.vstack([np.eye(3), -np.eye(3)])  # pos moved by 1e-9 m (the tie test)
 
 
