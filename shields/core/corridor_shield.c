@@ -1686,10 +1686,10 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
     double norm = sqrt(dot(a_nom, a_nom)), scale = norm > st->a_max ? st->a_max / norm : 1.0, start[3];
     flown_step(st, vel, a_nom, start);
     int projected = norm > st->a_max * (1.0 + 1e-12); /* (beyond the rounding of a_max itself) */
-    /* Moving objects clear until rest, then over the next two steps, the next one; then the evasion that
-       keeps farthest from them, and only then not at all. */
-    static const int horizons[] = {MAX_BACKUP_STEPS + 1, 2, 1, 0};
-    for (int h = has_mobile ? 0 : 3; h < 4; h++) {
+    /* Moving objects clear until rest; else the evasion that keeps farthest from them over three steps
+       (shorter horizons chose braking in front of an oncoming object); only then not at all. */
+    static const int horizons[] = {MAX_BACKUP_STEPS + 1, 0};
+    for (int h = has_mobile ? 0 : 1; h < 2; h++) {
         int tier = horizons[h];
         if (tier == 0 && has_mobile &&
             evade(shield, route, corridor, pos, vel, start, target, objects, rule, found_outcome,
