@@ -16,6 +16,8 @@
 #define PI 3.14159265358979323846
 #define SEGMENT_PROBES 9     /* points of the stop segment at which a torus's inner cones are probed */
 #define ROUTE_LOOKAHEAD 4    /* corridors of the inside-route test: the current one and three after it */
+#define HANDOVER_LOOKAHEAD 3 /* the simulator's corridors: the current one and two after it, for its breach test
+                                and its hand-over (end planes passed in a step); the braking path's window */
 
 static inline double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
@@ -1355,7 +1357,7 @@ static wall_rule safe_set_rule(const cs_shield *shield) {
    -INFINITY when none does). */
 static double wall_clearance(const cs_route *route, int corridor, const double *x) {
     int last = route->n_corridors - 1;
-    int stop = corridor + ROUTE_LOOKAHEAD - 1 < last ? corridor + ROUTE_LOOKAHEAD - 1 : last;
+    int stop = corridor + HANDOVER_LOOKAHEAD - 1 < last ? corridor + HANDOVER_LOOKAHEAD - 1 : last;
     double best = -INFINITY;
     for (int k = corridor; k <= stop; k++) {
         double progress, span, wall;
@@ -1368,7 +1370,7 @@ static double wall_clearance(const cs_route *route, int corridor, const double *
 static double certified_radius(const cs_route *route, int corridor, const double *x, const wall_rule *rule) {
     double spacing = rule->spacing, clearance = rule->clearance, best = -1.0;
     int last = route->n_corridors - 1;
-    int stop = corridor + ROUTE_LOOKAHEAD - 1 < last ? corridor + ROUTE_LOOKAHEAD - 1 : last;
+    int stop = corridor + HANDOVER_LOOKAHEAD - 1 < last ? corridor + HANDOVER_LOOKAHEAD - 1 : last;
     for (int k = corridor; k <= stop; k++) {
         const cs_corridor *c = &route->corridors[k];
         double progress, span, wall, q[3], planes;
@@ -1386,7 +1388,7 @@ static double certified_radius(const cs_route *route, int corridor, const double
         if (r > best) best = r;
         if (best > spacing) break; /* any certified ball will do; the first wider than spacing saves time */
     }
-    if (best < 0.0 && corridor + ROUTE_LOOKAHEAD - 1 >= last) {
+    if (best < 0.0 && corridor + HANDOVER_LOOKAHEAD - 1 >= last) {
         const cs_corridor *c = &route->corridors[last];
         double end_t[3], rel[3] = {x[0] - c->end_center[0], x[1] - c->end_center[1], x[2] - c->end_center[2]};
         if (c->kind == CS_TORUS) {
@@ -1401,24 +1403,50 @@ static double certified_radius(const cs_route *route, int corridor, const double
     return best;
 }
 
-/* Every point of the path inside the route under `rule`: each step walked in time (a step's speed is
-   convex in t, so at most the larger of its end speeds: a time step of r / that speed covers at most r of
-   path, and certified_radius certifies the ball of radius r). */
+/* The corridor index after a step that ends at p: the simulator's hand-over (corridor_safe.core.geometry.
+   route_membership), the current index plus the end planes, at most HANDOVER_LOOKAHEAD in a row from the
+   current one, that p is past; n_corridors or more once the route is complete. */
+static int next_corridor(const cs_route *route, int corridor, const double *p) {
+    int k = corridor;
+    for (int i = 0; i < HANDOVER_LOOKAHEAD && k < route->n_corridors; i++) {
+        double progress, span, wall;
+        cs_span_and_wall(&route->corridors[k], p, &progress, &span, &wall);
+        if (!(progress > span)) break;
+        k++;
+    }
+    return k;
+}
+
+/* Every point of the path inside the route under `rule`, each step against the inside-route window of
+   the corridor index the UAV will have during it (the hand-over after each step, as the next calls will
+   see it; a path whose UAV has arrived is not followed further).  Each step is walked in time: a step's
+   speed is convex in t, so at most the larger of its end speeds, and a time step of r / that speed covers
+   at most r of path, the radius certified_radius certifies. */
 static int path_inside_route(const cs_shield *shield, const cs_route *route, int corridor,
                              const backup_path *path, const wall_rule *rule) {
     double dt = shield->settings.dt;
-    if (rule->next > -INFINITY && !(wall_clearance(route, corridor, path->p[1]) >= rule->next)) return 0;
+    int index = corridor;
     for (int k = 0; k < path->steps; k++) {
+        if (k > 0) {
+            index = next_corridor(route, index, path->p[k]);
+            if (index >= route->n_corridors) return 1; /* arrived: the UAV leaves the route here */
+            if (k == 1 && rule->next > -INFINITY && !(wall_clearance(route, index, path->p[1]) >= rule->next))
+                return 0;
+        }
         double fastest = sqrt(larger(dot(path->v[k], path->v[k]), dot(path->v[k + 1], path->v[k + 1])));
         for (double t = 0.0;;) {
             double x[3];
             for (int j = 0; j < 3; j++) x[j] = path->p[k][j] + path->v[k][j] * t + 0.5 * path->a[k][j] * t * t;
-            double r = certified_radius(route, corridor, x, rule);
+            double r = certified_radius(route, index, x, rule);
             if (r < 0.0) return 0;
             if (t >= dt) break;
             t = fastest > 0.0 ? t + r / fastest : dt;
             if (t > dt) t = dt;
         }
+    }
+    if (path->steps == 1 && rule->next > -INFINITY) { /* (a path that is at rest after its one step) */
+        int after = next_corridor(route, corridor, path->p[1]);
+        if (after < route->n_corridors && !(wall_clearance(route, after, path->p[1]) >= rule->next)) return 0;
     }
     return 1;
 }

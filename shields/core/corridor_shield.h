@@ -315,8 +315,10 @@ void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[
 /* 1 when acceleration a (m/s^2), held for one step from (pos, vel), then cs_backup to rest, is safe:
    |a| <= a_max and |v + a dt| <= v_max (each + 1e-9); with sensing_guarantee, the whole path within
    sensing_radius - sensing_margin - D of pos (D = collision_distance + collision_margin); every point of
-   the path inside the route (cs_inside_route's corridors) at least body_radius + wall_margin from the tube
-   wall, certified on samples spaced by their wall clearance (at least path_spacing); the path at least D
+   the path inside the route at least body_radius + wall_margin from the tube wall - each step in the
+   simulator's corridors (the one it will be handed over to after the step before, and the two after it,
+   or past the final end plane in the last tube's straight extension; not followed past arrival) -
+   certified on samples spaced by their wall clearance (at least path_spacing); the path at least D
    from every static object, and at every time from every cooperative UAV's own path on this route (its
    committed command, else cs_backup, then cs_backup to rest); with with_mobile, also from every moving
    non-cooperative object at constant velocity until rest.  Distances within a step are tested on chords

@@ -5,7 +5,9 @@ until rest" keeps, at every time: the centre inside the route with the body and 
 the wall, D = 0.45 m from every static object (and at rest), D from every cooperative UAV's own path (its
 committed step or its backup, then its backup to rest), and within R_s - sensing_margin - D of p.  Here
 the paths are integrated with ``core.kinematics.integrate`` and sampled 50 times per step, and the route
-test is ``core.geometry.span_and_wall`` on the corridors the core's inside-route test looks at.
+test is the simulator's own rule (``core.geometry.route_membership``, the tube walls moved in by the
+clearance): each step's samples inside the current corridor or the two after it, the corridor index
+handed over after each step as the simulator hands it over, until the UAV arrives.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import pytest
 from corridor_safe import CorridorEnv
 from corridor_safe.core.controllers import FullThrustController, RandomController, ScriptedController
 from corridor_safe.core.env import BREACHED, COLLIDED_NCFO, COLLIDED_UAV
-from corridor_safe.core.geometry import Route, RouteArrays, inside_corridor, route_membership, span_and_wall
+from corridor_safe.core.geometry import Route, RouteArrays, route_membership
 from corridor_safe.core.kinematics import clip_norm, integrate, motion_rows, positions_in_step, time_powers
 from corridor_safe.runtime.evaluation import evaluate_setting
 from corridor_safe.shields import CBFShield
@@ -30,7 +32,6 @@ CLEARANCE = S.body_radius + CFG.wall_margin  # 0.3 m
 REACH = S.sensing_radius - CFG.sensing_margin - D  # 5.45 m
 SUB = 50  # samples per step
 TAUS = np.linspace(0.0, 1.0, SUB + 1)
-LOOKAHEAD = 4  # the current corridor and three after it
 PATTERNS = ("cttcttc", "ttctt", "ttttcttttc")
 TOL = 1e-9
 NO_OBJECTS = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0, bool))
@@ -41,35 +42,11 @@ def packed(route: Route) -> np.ndarray:
     return _route_of(RouteArrays.stack([route]), 0)
 
 
-def wall_ok(route: Route, corridor: int, points: np.ndarray, clearance: float = CLEARANCE) -> np.ndarray:
-    """(n,) bool: each point in the span of one of corridors corridor..corridor+3 with wall distance >=
-    clearance, or (when that window reaches the last corridor) past the final end plane in the straight
-    extension of the last tube, at least clearance from its wall."""
-    points = np.asarray(points, float).reshape(-1, 3)
-    ok = np.zeros(len(points), bool)
-    last = len(route) - 1
-    for k in range(corridor, min(corridor + LOOKAHEAD - 1, last) + 1):
-        c = route[k]
-        x, y, z = c.to_local(points).T
-        major, angle = getattr(c, "major_radius", 0.0), getattr(c, "angle", 0.0)
-        progress, span, wall = span_and_wall(
-            x, y, z, c.kind, getattr(c, "length", 0.0), major, angle, c.tube_radius
-        )
-        ok |= inside_corridor(progress, span, wall - clearance, TOL)
-    if corridor + LOOKAHEAD - 1 >= last:
-        c = route[last]
-        rel = points - c.end_center
-        along = rel @ c.end_tangent
-        lateral = np.linalg.norm(rel - along[:, None] * c.end_tangent, axis=1)
-        ok |= (along >= -TOL) & (lateral <= c.tube_radius - clearance + TOL)
-    return ok
-
-
-def simulate(rp, pos, vel, first):
+def simulate(rp, pos, vel, first, motions=None):
     """The path from (pos, vel): one step at ``first``, then ``backup`` each step until rest.
 
     Returns (samples (steps * SUB + 1, 3) at times k + j / SUB, steps), or None when not at rest after 64
-    steps."""
+    steps; appends each step's motion rows (3, 3) to ``motions`` when given."""
     p, v, a = np.asarray(pos, float), np.asarray(vel, float), np.asarray(first, float)
     pieces = []
     for k in range(64):
@@ -77,10 +54,31 @@ def simulate(rp, pos, vel, first):
             a = np.array(SHIELD._core.backup(rp, tuple(p), tuple(v)))
         p1, v1, a_eff = integrate(p, v, a, S)
         pieces.append(positions_in_step(p, v, a_eff, TAUS, S.dt)[:-1])
+        if motions is not None:
+            motions.append(motion_rows(p, v, a_eff))
         p, v = p1, v1
         if v @ v <= 1e-24:
             return np.vstack(pieces + [p[None]]), k + 1
     return None
+
+
+def simulator_breaches(route: Route, corridor: int, motions: list, clearance: float = CLEARANCE) -> int:
+    """In-step samples (50 a step) the simulator would count as breaches of a body kept ``clearance`` from
+    the walls: route_membership on the walls moved in by it, step by step from ``corridor``, the index
+    handed over after each step as the simulator does, until the UAV arrives."""
+    arrays = RouteArrays.stack([route])
+    arrays.tube_radius = arrays.tube_radius - clearance
+    k, bad = corridor, 0
+    for rows in motions:
+        inside, arrived, passed = route_membership(
+            arrays, np.zeros(1, np.int64), np.array([k]), rows[None], time_powers(TAUS[1:], S.dt)
+        )
+        arrive_at = int(np.argmax(arrived[0])) if arrived[0].any() else len(TAUS) - 1
+        bad += int((~inside[0] & ~arrived[0])[:arrive_at].sum())
+        k += int(passed[0])
+        if arrived[0].any() or k >= len(route):
+            break
+    return bad
 
 
 def padded(samples, n):
@@ -94,16 +92,17 @@ def path_violations(route, corridor, pos, vel, a, obj_pos, obj_vel, coop, mobile
     problems = []
     if np.linalg.norm(a) > S.a_max + TOL or np.linalg.norm(vel + a * S.dt) > S.v_max + TOL:
         problems.append("outside the acceleration or speed ball")
-    mine = simulate(rp, pos, vel, a)
+    motions = []
+    mine = simulate(rp, pos, vel, a, motions)
     if mine is None:
         return problems + ["not at rest after 64 steps"]
     samples, steps = mine
     far = np.linalg.norm(samples - pos, axis=1).max()
     if far > REACH + TOL:
         problems.append(f"path reaches {far:.4f} m from the start > {REACH} m")
-    bad = ~wall_ok(route, corridor, samples)
-    if bad.any():
-        problems.append(f"{bad.sum()} samples outside the route or nearer the wall than {CLEARANCE} m")
+    bad = simulator_breaches(route, corridor, motions)
+    if bad:
+        problems.append(f"{bad} samples outside the route or nearer the wall than {CLEARANCE} m")
     times = np.arange(len(samples)) / SUB
     for o in range(len(obj_pos)):
         if coop[o]:
