@@ -439,9 +439,11 @@ class CBFShield:
     def state_is_safe(
         self, pos, vel, ra: RouteArrays, env: int, corridor: int, obj_pos, obj_vel, cooperative, mobile
     ) -> bool:
-        """The safe set on the true geometry (``cs_state_safe``): |v| <= v_cap, the stop segment inside
-        the route, and the relative stop segment to every static object and cooperative UAV at least D
-        from it.  Route ``env`` of ``ra``; objects as in :meth:`filter`."""
+        """Whether the state is in the safe set, on the true geometry (``cs_state_safe``).  Braking path:
+        the backup's own path passes ``cs_path_safe`` (moving non-cooperative objects aside).  Linear
+        braking: |v| <= v_cap, the stop segment inside the route, and the relative stop segment to every
+        static object and cooperative UAV at least D from it.  Route ``env`` of ``ra``; objects as in
+        :meth:`filter`."""
         k = len(obj_pos)
         return self._core.state_safe(
             _route_of(ra, env),
