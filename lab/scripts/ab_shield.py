@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from corridor_safe.core.io import write_json_atomic
-from corridor_safe.runtime.bench import cpu_name, machine_speed, record_views
+from corridor_safe.runtime.bench import cpu_name, filter_view, machine_speed, record_views
 from corridor_safe.shields import CBFShield, ShieldConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -84,21 +84,6 @@ def load_rev(package: Path):
     return module
 
 
-def call(shield, v: dict):
-    """The public per-UAV call, as ``corridor-safe bench shield`` times it."""
-    return shield.filter(
-        v["pos"],
-        v["vel"],
-        v["a_nom"],
-        v["route"],
-        v["corridor"],
-        v["obj_pos"],
-        v["obj_vel"],
-        v["coop"],
-        v["mobile"],
-    )
-
-
 def measure(shields: dict, views: list[dict]) -> dict:
     """Per shield: the timed pass's per-call times (us) and status counts, after one warm-up pass."""
     names = list(shields)
@@ -109,7 +94,7 @@ def measure(shields: dict, views: list[dict]) -> dict:
             for name in names[i % 3 :] + names[: i % 3]:
                 shield = shields[name]
                 t0 = time.perf_counter()
-                r = call(shield, v)
+                r = filter_view(shield, v)  # the public per-UAV call, as bench shield times it
                 dt = (time.perf_counter() - t0) * 1e6
                 if timed:
                     times[name].append(dt)
