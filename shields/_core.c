@@ -239,16 +239,22 @@ static int raise_uav(int code, const one_uav *u) {
     return input_error("pos, vel and objects", "so large that a row of the shield's QP overflows");
 }
 
-static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corridor, PyObject *pos_o,
-                     PyObject *vel_o, PyObject *op_o, PyObject *ov_o, PyObject *coop_o, PyObject *mob_o,
-                     one_uav *u) {
+/* A packed route (pack_routes: rows of PACKED_CORRIDOR numbers) into *route; 0 with an error set. */
+static int parse_route(ShieldObject *self, buffers *b, PyObject *route_o, cs_route *route) {
     const double *packed = get(b, route_o, "d", -1, "route", 0);
     if (!packed) return 0;
-    if (b->views[b->held - 1].len % (8 * PACKED_CORRIDOR)) {
+    Py_ssize_t bytes = b->views[b->held - 1].len;
+    if (bytes % (8 * PACKED_CORRIDOR)) {
         PyErr_SetString(PyExc_ValueError, "route: expected rows of 20 numbers (pack_routes)");
         return 0;
     }
-    if (!unpack_route(self, packed, b->views[b->held - 1].len / (8 * PACKED_CORRIDOR), &u->route)) return 0;
+    return unpack_route(self, packed, bytes / (8 * PACKED_CORRIDOR), route);
+}
+
+static int parse_uav(ShieldObject *self, buffers *b, PyObject *route_o, int corridor, PyObject *pos_o,
+                     PyObject *vel_o, PyObject *op_o, PyObject *ov_o, PyObject *coop_o, PyObject *mob_o,
+                     one_uav *u) {
+    if (!parse_route(self, b, route_o, &u->route)) return 0;
     if (corridor < 0 || corridor >= u->route.n_corridors) {
         PyErr_SetString(PyExc_ValueError, "corridor index out of range");
         return 0;
@@ -434,13 +440,7 @@ static PyObject *shield_backup(ShieldObject *self, PyObject *args) {
     buffers b = {.held = 0};
     PyObject *out = NULL;
     cs_route route;
-    const double *packed = get(&b, route_o, "d", -1, "route", 0);
-    if (!packed) goto done;
-    if (b.views[b.held - 1].len % (8 * PACKED_CORRIDOR)) {
-        PyErr_SetString(PyExc_ValueError, "route: expected rows of 20 numbers (pack_routes)");
-        goto done;
-    }
-    if (!unpack_route(self, packed, b.views[b.held - 1].len / (8 * PACKED_CORRIDOR), &route)) goto done;
+    if (!parse_route(self, &b, route_o, &route)) goto done;
     if (!finite3(p) || !finite3(v)) {
         input_error(finite3(p) ? "vel" : "pos", NOT_FINITE);
         goto done;
@@ -474,14 +474,9 @@ static PyObject *shield_inside_route(ShieldObject *self, PyObject *args) {
     buffers b = {.held = 0};
     PyObject *out = NULL;
     cs_route route;
-    const double *packed = get(&b, route_o, "d", -1, "route", 0), *points;
+    const double *points;
     unsigned char *inside;
-    if (!packed) goto done;
-    if (b.views[0].len % (8 * PACKED_CORRIDOR)) {
-        PyErr_SetString(PyExc_ValueError, "route: expected rows of 20 numbers (pack_routes)");
-        goto done;
-    }
-    if (!unpack_route(self, packed, b.views[0].len / (8 * PACKED_CORRIDOR), &route)) goto done;
+    if (!parse_route(self, &b, route_o, &route)) goto done;
     if (corridor < 0 || corridor >= route.n_corridors) {
         PyErr_SetString(PyExc_ValueError, "corridor index out of range");
         goto done;
