@@ -218,6 +218,21 @@ int cs_span_and_wall(const cs_corridor *c, const double point[3], double *progre
     return CS_OK;
 }
 
+/* Point x against the route's final end plane: `along` the last corridor's end tangent from its end centre
+   (m, > 0 past the plane) and the distance from the straight extension of its tube's axis (m). */
+static void beyond_final_plane(const cs_route *route, const double *x, double *along, double *lateral) {
+    const cs_corridor *c = &route->corridors[route->n_corridors - 1];
+    double end_t[3], rel[3] = {x[0] - c->end_center[0], x[1] - c->end_center[1], x[2] - c->end_center[2]};
+    if (c->kind == CS_TORUS) {
+        end_t[0] = -c->rotation[0]; end_t[1] = -c->rotation[3]; end_t[2] = -c->rotation[6];
+    } else {
+        end_t[0] = c->rotation[2]; end_t[1] = c->rotation[5]; end_t[2] = c->rotation[8];
+    }
+    *along = dot(rel, end_t);
+    double lat[3] = {rel[0] - *along * end_t[0], rel[1] - *along * end_t[1], rel[2] - *along * end_t[2]};
+    *lateral = sqrt(dot(lat, lat));
+}
+
 int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor, const double p[3]) {
     if (!shield || !route || !route->corridors || !p || corridor < 0 || corridor >= route->n_corridors)
         return 0;
@@ -232,16 +247,9 @@ int cs_inside_route(const cs_shield *shield, const cs_route *route, int corridor
     }
     /* arrived: past the final end plane, in the tube's extension */
     if (corridor + ROUTE_LOOKAHEAD - 1 >= last) {
-        const cs_corridor *c = &route->corridors[last];
-        double end_t[3], rel[3] = {p[0] - c->end_center[0], p[1] - c->end_center[1], p[2] - c->end_center[2]};
-        if (c->kind == CS_TORUS) {
-            end_t[0] = -c->rotation[0]; end_t[1] = -c->rotation[3]; end_t[2] = -c->rotation[6];
-        } else {
-            end_t[0] = c->rotation[2]; end_t[1] = c->rotation[5]; end_t[2] = c->rotation[8];
-        }
-        double along = dot(rel, end_t);
-        double lat[3] = {rel[0] - along * end_t[0], rel[1] - along * end_t[1], rel[2] - along * end_t[2]};
-        if (along > 0.0 && sqrt(dot(lat, lat)) <= c->tube_radius) return 1;
+        double along, lateral;
+        beyond_final_plane(route, p, &along, &lateral);
+        if (along > 0.0 && lateral <= route->corridors[last].tube_radius) return 1;
     }
     return 0;
 }
@@ -1389,16 +1397,9 @@ static double certified_radius(const cs_route *route, int corridor, const double
         if (best > spacing) break; /* any certified ball will do; the first wider than spacing saves time */
     }
     if (best < 0.0 && corridor + HANDOVER_LOOKAHEAD - 1 >= last) {
-        const cs_corridor *c = &route->corridors[last];
-        double end_t[3], rel[3] = {x[0] - c->end_center[0], x[1] - c->end_center[1], x[2] - c->end_center[2]};
-        if (c->kind == CS_TORUS) {
-            end_t[0] = -c->rotation[0]; end_t[1] = -c->rotation[3]; end_t[2] = -c->rotation[6];
-        } else {
-            end_t[0] = c->rotation[2]; end_t[1] = c->rotation[5]; end_t[2] = c->rotation[8];
-        }
-        double along = dot(rel, end_t);
-        double lat[3] = {rel[0] - along * end_t[0], rel[1] - along * end_t[1], rel[2] - along * end_t[2]};
-        if (along >= 0.0 && sqrt(dot(lat, lat)) <= c->tube_radius - clearance - spacing) best = spacing;
+        double along, lateral;
+        beyond_final_plane(route, x, &along, &lateral);
+        if (along >= 0.0 && lateral <= route->corridors[last].tube_radius - clearance - spacing) best = spacing;
     }
     return best;
 }
