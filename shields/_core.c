@@ -320,11 +320,11 @@ static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     if (r.outcome == CS_NEEDS_SOLVER || r.outcome == CS_CLOSED_FORM_REJECTED) {
         PyObject *problem = problem_tuple(&r.problem);
         if (problem)
-            out = Py_BuildValue("iddddidN(ddd)", r.outcome, r.accel[0], r.accel[1], r.accel[2], r.sigma, r.rows,
-                                r.closed_form_us, problem, r.flown[0], r.flown[1], r.flown[2]);
+            out = Py_BuildValue("iddddidN(ddd)d", r.outcome, r.accel[0], r.accel[1], r.accel[2], r.sigma, r.rows,
+                                r.closed_form_us, problem, r.flown[0], r.flown[1], r.flown[2], r.blend);
     } else {
-        out = Py_BuildValue("iddddidO(ddd)", r.outcome, r.accel[0], r.accel[1], r.accel[2], r.sigma, r.rows,
-                            r.closed_form_us, Py_None, r.flown[0], r.flown[1], r.flown[2]);
+        out = Py_BuildValue("iddddidO(ddd)d", r.outcome, r.accel[0], r.accel[1], r.accel[2], r.sigma, r.rows,
+                            r.closed_form_us, Py_None, r.flown[0], r.flown[1], r.flown[2], r.blend);
     }
 done:
     release(&b);
@@ -666,9 +666,9 @@ done:
 static PyMethodDef shield_methods[] = {
     {"filter", (PyCFunction)shield_filter, METH_VARARGS,
      "filter(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile, closed_form) "
-     "-> (outcome, ax, ay, az, sigma, rows, closed_form_us, problem, flown): cs_filter; problem (g, h, soft, "
+     "-> (outcome, ax, ay, az, sigma, rows, closed_form_us, problem, flown, blend): cs_filter; problem (g, h, soft, "
      "is_object as bytes) for the outcomes needs_solver and closed_form_rejected, else None; flown (fx, fy, fz) "
-     "the step the dynamics fly (braking path; else accel).  An optional "
+     "the step the dynamics fly (braking path; else accel), blend cs_result.blend.  An optional "
      "last argument: the objects' committed commands (K, 3) (braking path)."},
     {"build_problem", (PyCFunction)shield_build_problem, METH_VARARGS,
      "build_problem(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile) -> "

@@ -274,7 +274,7 @@ class CBFShield:
     def _filter_packed(
         self, pos, vel, a_nom, route, corridor, obj_pos, obj_vel, coop, mobile, committed=None
     ) -> ShieldResult:
-        outcome, ax, ay, az, sigma, rows, closed_form_us, problem, flown = self._core.filter(
+        outcome, ax, ay, az, sigma, rows, closed_form_us, problem, flown, _ = self._core.filter(
             route, corridor, pos, vel, a_nom, obj_pos, obj_vel, coop, mobile, self.closed_form, committed
         )
         if outcome in _BRAKING_PATH_OUTCOMES:

@@ -52,21 +52,20 @@ Braking path (the last block: ShieldConfig(), safe_set 1).  These cases are NOT 
 regression vectors recorded from the current core through its Python binding, so that a C-only build
 (golden_test.c, no Python) proves it computes what the core computed here.  OUTCOME: nominal, blended,
 braking, braking_unsafe, recovering or recovery; the command (ax ay az sigma) is checked for every outcome;
-ROWS is 0.  flown is cs_result.flown (derived as design.md defines it: the nominal's step clipped as the
-dynamics clip it for nominal, and for recovering when its command is the nominal; else the command; checked
-against filter_batch, whose UAVs commit it in index order); BLEND is cs_result.blend for blended, braking
-and braking_unsafe (the bisection's lambda, read off the command), NaN for the outcomes the header defines
-none for; PATH_SAFE_NOMINAL(_STATIC) is cs_path_safe of the nominal with_mobile 1 (0), PATH_SAFE_FLOWN
-cs_path_safe of flown with_mobile 0; backup is cs_backup(pos, vel); STATE_SAFE is cs_state_safe (the
-braking path's: cs_path_safe of cs_backup without moving objects, the committed commands included).
+ROWS is 0.  flown is cs_result.flown (the step the dynamics fly, what the UAV commits to); BLEND is
+cs_result.blend for blended, braking and braking_unsafe, NaN for the outcomes the header defines none for
+(both as the binding returns them); PATH_SAFE_NOMINAL(_STATIC) is cs_path_safe of the nominal with_mobile
+1 (0), PATH_SAFE_FLOWN cs_path_safe of flown with_mobile 0; backup is cs_backup(pos, vel); STATE_SAFE is
+cs_state_safe (the braking path's: cs_path_safe of cs_backup without moving objects, the committed commands
+included).
 Cases: UAVs of simulated traffic (CorridorEnv with static and mobile NCFOs, the scripted and the random
 controller, flown through the shield; cooperative objects carry the committed steps of the UAVs before them,
 NaN for the later ones), and drawn states on the golden routes: random with 0, 6 and 20 objects, near the
 wall, in tori, about the start plane, toward and past the final end plane, at rest, at v_max, objects on the
 braking path, a nominal with a NaN or infinity; committed commands none (NULL), not decided, the object's
 backup, inside and beyond the a_max ball; then states sought until each outcome has OUTCOME_MINIMUM cases.
-A state whose decisions change when pos moves by 1e-9 m (a rounding tie), whose blend cannot be told, or
-whose braking command is not cs_backup (against the header) is skipped.
+A state whose decisions change when pos moves by 1e-9 m (a rounding tie), or whose braking command is not
+cs_backup (against the header), is skipped.
 """
 
 from __future__ import annotations
@@ -457,19 +456,6 @@ class BrakingCase:
     committed: np.ndarray | None
 
 
-def flown_step(config: ShieldConfig, vel, a) -> np.ndarray:
-    """The step the dynamics fly for command a (corridor_safe.core.kinematics.integrate): a clipped onto
-    the a_max ball, then v + a dt clipped to v_max along its direction; the constant acceleration of the
-    step.  Operation for operation as the core computes it."""
-    s = config.scenario
-    norm = math.sqrt(sum(x * x for x in a))
-    scale = s.a_max / norm if norm > s.a_max else 1.0
-    next_v = [vel[j] + a[j] * scale * s.dt for j in range(3)]
-    speed = math.sqrt(sum(x * x for x in next_v))
-    shrink = s.v_max / speed if speed > s.v_max else 1.0
-    return np.array([(next_v[j] * shrink - vel[j]) / s.dt for j in range(3)])
-
-
 class BrakingRecorder:
     """What the current core (through its Python binding) answers for braking-path cases."""
 
@@ -513,7 +499,7 @@ class BrakingRecorder:
             sigma=sigma,
             rows=rows,
             flown=flown,
-            blend=self.blend(case, pos, name, accel, backup),
+            blend=float(answer[9]) if name in BLEND_DEFINED else math.nan,  # cs_result.blend
             inside=bool(inside[0]),
             state_safe=state_safe,
             nominal_safe=path_safe(a_nom, True),
@@ -522,31 +508,9 @@ class BrakingRecorder:
             backup=backup,
         )
 
-    def blend(self, case: BrakingCase, pos, name: str, accel, backup) -> float:
-        """The blend lambda of the command: the bisection's lambda j / 2^blend_steps toward the backup or
-        cs_recovery's command from the flown nominal (1 for braking); NaN where the header defines none,
-        or where no lambda reproduces the command (the case is then not recorded)."""
-        if name not in BLEND_DEFINED:
-            return math.nan
-        if name != "blended":
-            return 1.0
-        start = flown_step(BRAKING_PATH, case.vel, case.accel_nominal)
-        toward = centre_line_command(self.routes[case.route], case.corridor, pos, case.vel)
-        n = 2**BRAKING_PATH.blend_steps
-        found = {
-            j / n
-            for target in (backup, toward)
-            for j in range(1, n + 1)
-            if np.all(np.abs(start + (j / n) * (target - start) - accel) <= 1e-12)
-        }
-        return found.pop() if len(found) == 1 else math.nan
-
     def expected(self, case: BrakingCase) -> dict | None:
-        """The recorded answer, or None when moving pos by 1e-9 m changes a decision (a rounding tie) or
-        a blend cannot be told."""
+        """The recorded answer, or None when moving pos by 1e-9 m changes a decision (a rounding tie)."""
         result = self.answer(case)
-        if result["outcome"] == "blended" and math.isnan(result["blend"]):
-            return None
         braking = result["outcome"] in ("braking", "braking_unsafe")
         if braking and not np.array_equal(result["accel"], result["backup"]):
             return None  # against the header (braking: accel = cs_backup), not golden material
@@ -563,15 +527,6 @@ class BrakingRecorder:
                 return None
         result["status"] = STATUS_OF_OUTCOME[result["outcome"]]
         return result
-
-
-_RECOVERY_ORACLE = OracleShield(ShieldConfig(safe_set=LINEAR))  # cs_recovery's law (the same accel_offset)
-
-
-def centre_line_command(route: Route, corridor: int, pos, vel) -> np.ndarray:
-    """cs_recovery's command (the oracle's recovery: toward the closest centre-line point of the corridor,
-    damping velocity, clipped to accel_offset), the second target of the blend."""
-    return _RECOVERY_ORACLE.recovery(OracleCase.of(route, corridor, pos, vel, np.zeros(3)))
 
 
 def braking_case_text(name: str, block: int, case: BrakingCase, result: dict) -> list[str]:
