@@ -6,6 +6,7 @@ import argparse
 import functools
 import hashlib
 import importlib.metadata
+import json
 import sys
 import time
 from collections.abc import Callable
@@ -48,6 +49,7 @@ from corridor_safe.runtime.flightlog import (
     cmd_render_log,
     record_file,
 )
+from corridor_safe.runtime.grid import GridSetting, load_grid
 from corridor_safe.runtime.onnx_actor import OnnxActor
 from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
@@ -150,93 +152,120 @@ class _Progress:
             bar.close()
 
 
+def _controller_name(setting: GridSetting) -> str:
+    """What make_controller_factory takes for a setting: the shipped fp32 file for ``default`` in fp32."""
+    if setting.precision == "fp32":
+        return str(shipped_models()["fp32"][0])
+    return setting.controller
+
+
 def _evaluate_records(
-    controller: str,
-    paths: list[str],
-    uavs: list[int],
+    settings: list[GridSetting],
     episodes: int,
     seed: int,
     static: int,
     mobile: int,
     incident_check: str,
     batch: int,
-    shield: bool,
-    batch_dir: str | None = None,
+    batch_dir: str | Path | None = None,
     pool: RayPool | None = None,
     record_to: str | None = None,
+    on_record: Callable[[int, dict], None] | None = None,
 ) -> tuple[list[dict], list]:
-    """One record per (path, UAV count); with ``batch_dir`` every finished batch is kept there and reused
-    by a rerun of the same command (returns the stores, to be cleared once the results are written);
-    ``record_to``: the flight logs (``evaluate --record``, see runtime.flightlog.record_file)."""
+    """One record per setting, in order; ``on_record(i, record)`` is called as setting i completes.  With
+    ``batch_dir`` every finished batch is kept there and reused by a rerun of the same command (returns the
+    stores, to be cleared once the results are written); on a pool the batches of every setting are in
+    flight together; ``record_to``: the flight logs (``evaluate --record``, see
+    runtime.flightlog.record_file)."""
     if record_to and pool is not None:
         raise CliError("--record logs the calls made in this process: evaluate without Ray workers")
+    factories: dict[str, Callable[[], Callable]] = {}
+    stores: list[BatchStore | None] = []
+    common = dict(batch=batch, static_ncfos=static, mobile_ncfos=mobile, incident_check=incident_check)
+    for s in settings:
+        name = _controller_name(s)
+        model = Path(name)
+        store = None
+        if batch_dir:
+            store = BatchStore(
+                batch_dir,
+                dict(
+                    version=VERSION,
+                    controller=name,
+                    model_sha256=hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None,
+                    path=s.path,
+                    uavs=s.uavs,
+                    episodes=episodes,
+                    seed=seed,
+                    batch=batch,
+                    static=static,
+                    mobile=mobile,
+                    incident_check=incident_check,
+                    shield=s.shield,
+                ),
+            )
+        stores.append(store)
+    t0 = time.perf_counter()
+    records: dict[int, dict] = {}
 
-    factory = make_controller_factory(controller, seed)
-    model = Path(controller)
-    model_sha = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
-    records, stores = [], []
-    for path in paths:
-        for n in uavs:
-            label = f"{controller}{' + shield' if shield else ''} {path} {n} UAVs"
-            store = None
-            if batch_dir:
-                store = BatchStore(
-                    batch_dir,
-                    dict(
-                        version=VERSION,
-                        controller=controller,
-                        model_sha256=model_sha,
-                        path=path,
-                        uavs=n,
-                        episodes=episodes,
-                        seed=seed,
-                        batch=batch,
-                        static=static,
-                        mobile=mobile,
-                        incident_check=incident_check,
-                        shield=shield,
-                    ),
-                )
-                stores.append(store)
-            bar = _Progress(episodes, label)
+    def finish(i: int, record: dict) -> None:
+        record.update(
+            controller=_controller_name(settings[i]),
+            static_ncfos=static,
+            mobile_ncfos=mobile,
+            incident_check=incident_check,
+            shield_safe_set=CBFShield().config.safe_set if settings[i].shield else None,
+            wall_s=round(time.perf_counter() - t0, 2),
+            batches_resumed=stores[i].loaded if stores[i] else 0,
+        )
+        records[i] = record
+        if on_record is not None:
+            on_record(i, record)
+
+    if pool is None:
+        for i, s in enumerate(settings):
+            name = _controller_name(s)
+            if name not in factories:
+                factories[name] = make_controller_factory(name, seed)
+            make = factories[name]
+            bar = _Progress(episodes, f"{s.label}{' + shield' if s.shield else ''} {s.path} {s.uavs} UAVs")
             t0 = time.perf_counter()
-            setting = dict(
-                batch=batch,
-                progress=bar,
-                store=store,
-                static_ncfos=static,
-                mobile_ncfos=mobile,
-                incident_check=incident_check,
+            if record_to:  # every UAV through its own SafePolicy.act() call, each call logged
+                log = record_file(record_to, name, s.path, s.uavs, len(settings))
+                make = RecordedEvaluation(name, s.shield, log)
+            shield = CBFShield() if s.shield else None
+            record = evaluate_setting(
+                make, s.path, s.uavs, episodes, seed, shield=shield, store=stores[i], progress=bar, **common
             )
-            if pool is None:
-                shielder = CBFShield() if shield else None
-                make = factory
-                if record_to:  # every UAV through its own SafePolicy.act() call, each call logged
-                    log = record_file(record_to, controller, path, n, len(paths) * len(uavs))
-                    make = RecordedEvaluation(controller, shield, log)
-                record = evaluate_setting(make, path, n, episodes, seed, shield=shielder, **setting)
-                if record_to:
-                    make.close()
-            else:  # each Ray task builds the controller factory and the shield itself
-                build = functools.partial(make_controller_factory, controller, seed)
-                shield_maker = CBFShield if shield else None
-                record = pool.evaluate_setting(
-                    build, path, n, episodes, seed, make_shield=shield_maker, **setting
-                )
+            if record_to:
+                make.close()
             bar.close()
-            record.update(
-                controller=controller,
-                static_ncfos=static,
-                mobile_ncfos=mobile,
-                incident_check=incident_check,
-                wall_s=round(time.perf_counter() - t0, 2),
-                batches_resumed=store.loaded if store else 0,
+            finish(i, record)
+    else:  # each Ray task builds the controller factory and the shield itself
+        for s in settings:  # a controller that cannot be built is refused before any task starts
+            factories.setdefault(_controller_name(s), make_controller_factory(_controller_name(s), seed))
+        label = settings[0].label if len(settings) == 1 else f"{len(settings)} settings"
+        bar = _Progress(episodes * len(settings), label)
+        jobs = [
+            dict(
+                build_controllers=functools.partial(make_controller_factory, _controller_name(s), seed),
+                path=s.path,
+                uavs=s.uavs,
+                episodes=episodes,
+                seed=seed,
+                progress=bar,
+                make_shield=CBFShield if s.shield else None,
+                store=stores[i],
+                **common,
             )
-            records.append(record)
-    return records, stores
+            for i, s in enumerate(settings)
+        ]
+        pool.evaluate_settings(jobs, finish)
+        bar.close()
+    return [records[i] for i in range(len(settings))], [st for st in stores if st is not None]
 
 
-def _write_json(path: str | None, command: str, records: list[dict], **meta) -> None:
+def _write_json(path: str | Path | None, command: str, records: list[dict], **meta) -> None:
     if path:
         write_json_atomic(
             path, {"command": command, "version": VERSION, "cpu": cpu_name(), **meta, "results": records}
@@ -244,26 +273,113 @@ def _write_json(path: str | None, command: str, records: list[dict], **meta) -> 
         print(f"wrote {path}")
 
 
+GRID_FIXED = (
+    "controller",
+    "path",
+    "uavs",
+    "episodes",
+    "batch",
+    "incident_check",
+    "shield",
+    "json",
+    "record",
+    "seed",
+    "static_ncfos",
+    "mobile_ncfos",
+)
+
+
 def cmd_evaluate(args) -> None:
+    if args.grid is not None:
+        return _evaluate_grid(args)
+    if args.out is not None:
+        raise CliError("argument --out: only with --grid (use --json FILE for one table)")
     batch_dir = f"{args.json}.batches" if args.json and not args.record else None
+    settings = [
+        GridSetting(args.controller, args.controller, None, args.shield, path, n)
+        for path in args.path
+        for n in args.uavs
+    ]
     with pool_from_args(args) as pool:
         records, stores = _evaluate_records(
-            args.controller,
-            args.path,
-            args.uavs,
+            settings,
             args.episodes,
             args.seed,
             args.static_ncfos,
             args.mobile_ncfos,
             args.incident_check,
             args.batch,
-            args.shield,
             batch_dir,
             pool,
             args.record,
         )
     print(format_table(records))
     _write_json(args.json, "evaluate", records)
+    for store in stores:
+        store.clear()
+
+
+def _evaluate_grid(args) -> None:
+    """``evaluate --grid FILE --out DIR``: every setting of the grid file into its own JSON in DIR."""
+    defaults = build_parser().parse_args(["evaluate"])  # (string defaults pass through their types)
+    given = [k for k in GRID_FIXED if getattr(args, k) != getattr(defaults, k)]
+    if given:
+        flag = "--" + given[0].replace("_", "-")
+        raise CliError(f"argument {flag}: set in the grid file, not with --grid")
+    if args.out is None:
+        raise CliError("argument --out: required with --grid (the folder the settings' tables go to)")
+    grid = load_grid(args.grid)
+    out = Path(args.out)
+
+    def wanted_of(s: GridSetting) -> dict:
+        """The fields of a setting's table that must match the grid's for the table to be kept."""
+        return dict(
+            episodes=grid.episodes,
+            seed=grid.seed,
+            shield=s.shield,
+            path=s.path,
+            uavs=s.uavs,
+            static_ncfos=grid.static_ncfos,
+            mobile_ncfos=grid.mobile_ncfos,
+            incident_check=grid.incident_check,
+            shield_safe_set=CBFShield().config.safe_set if s.shield else None,
+        )
+
+    todo = []
+    for s in grid.settings:
+        f = out / s.file_name
+        if not f.exists():
+            todo.append(s)
+            continue
+        try:
+            [row] = json.loads(f.read_text())["results"]
+            differ = [f"{k} {row.get(k)!r}, not {v!r}" for k, v in wanted_of(s).items() if row.get(k) != v]
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise CliError(f"{f}: not a table evaluate wrote ({one_line(exc)}); delete it") from None
+        if differ:
+            raise CliError(f"{f}: flown with {'; '.join(differ)}; delete it or choose another --out")
+    print(f"{args.grid}: {len(grid.settings)} settings, {len(grid.settings) - len(todo)} already in {out}")
+    if not todo:
+        return
+    out.mkdir(parents=True, exist_ok=True)
+
+    def write(i: int, record: dict) -> None:
+        _write_json(out / todo[i].file_name, "evaluate", [record], grid=str(args.grid))
+
+    with pool_from_args(args) as pool:
+        records, stores = _evaluate_records(
+            todo,
+            grid.episodes,
+            grid.seed,
+            grid.static_ncfos,
+            grid.mobile_ncfos,
+            grid.incident_check,
+            grid.batch,
+            out / "batches",
+            pool,
+            on_record=write,
+        )
+    print(format_table(records))
     for store in stores:
         store.clear()
 
@@ -630,6 +746,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     add_distributed_args(p)
     add_record_argument(p)
+    p.add_argument(
+        "--grid",
+        metavar="FILE",
+        help="evaluate every setting of a grid file (TOML: controllers x shield x paths x UAV counts x "
+        "precision, see corridor_safe.runtime.grid) instead of the options above; needs --out",
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="with --grid: one JSON per setting here; settings already there are kept, so a rerun resumes",
+    )
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="animate one episode (GIF, or PNG of the last frame)")

@@ -4,6 +4,7 @@ serial run, whatever the pool does to the batches."""
 from __future__ import annotations
 
 import functools
+import json
 import os
 import subprocess
 import sys
@@ -124,3 +125,39 @@ def test_pool_keeps_stdout_clean_and_restores_signal_handlers(pool, tmp_path):
     )
     assert run.returncode == 0, run.stderr
     assert run.stdout == ""
+
+
+def test_settings_in_flight_together_give_each_setting_its_serial_record(pool, serial_shielded):
+    unshielded = evaluate_setting(random_controllers(), "ctc", 3, 4, 1, batch=4)
+    settings = [
+        dict(build_controllers=scripted_controllers, path="cttcttc", uavs=6, episodes=6, seed=0, batch=2)
+        | dict(make_shield=CBFShield, **SCENARIO),
+        dict(build_controllers=random_controllers, path="ctc", uavs=3, episodes=4, seed=1, batch=1),
+    ]
+    completed = []
+    records = pool.evaluate_settings(settings, lambda i, record: completed.append((i, results(record))))
+    assert [results(r) for r in records] == [results(serial_shielded), results(unshielded)]
+    assert sorted(completed) == [(0, results(serial_shielded)), (1, results(unshielded))]
+
+
+def test_cli_grid_on_a_ray_cluster_writes_the_serial_grids_tables(pool, tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        "episodes = 3\nbatch = 1\n[[cells]]\ncontroller = ['scripted', 'random']\nshield = [false, true]\n"
+        "path = 'ctc'\nuavs = 3\n"
+    )
+    command = [sys.executable, "-m", "corridor_safe.cli", "evaluate", "--grid", str(grid)]
+    address = ray.get_runtime_context().gcs_address
+    subprocess.run(command + ["--out", "serial"], capture_output=True, check=True, cwd=tmp_path)
+    subprocess.run(
+        command + ["--out", "ray", "--ray", address], capture_output=True, check=True, cwd=tmp_path
+    )
+    names = sorted(p.name for p in (tmp_path / "serial").glob("*.json"))
+    assert len(names) == 4 and names == sorted(p.name for p in (tmp_path / "ray").glob("*.json"))
+    for name in names:
+        serial, distributed = (
+            json.loads((tmp_path / d / name).read_text())["results"] for d in ("serial", "ray")
+        )
+        assert [results(r) | {"wall_s": 0} for r in distributed] == [
+            results(r) | {"wall_s": 0} for r in serial
+        ]

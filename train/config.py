@@ -8,13 +8,13 @@ Units: metres, seconds; rewards in the paper's units before ``reward_scale``.  T
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 
+from corridor_safe.core.arguments import did_you_mean
 from corridor_safe.core.env import release_spots
 from corridor_safe.core.geometry import PATTERNS_TRAINING, Route
 
@@ -132,13 +132,8 @@ class TrainConfig:
         known = [f.name for f in dataclasses.fields(cls)]
         unknown = [key for key in data if key not in known]
         if unknown:
-            raise ValueError("; ".join(f"unknown key {key!r}{_did_you_mean(key, known)}" for key in unknown))
+            raise ValueError("; ".join(f"unknown key {key!r}{did_you_mean(key, known)}" for key in unknown))
         return cls(**data)
-
-
-def _did_you_mean(word: str, choices) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 @dataclass(frozen=True)
@@ -272,7 +267,7 @@ def config_path(name_or_path: str | Path) -> Path:
     names = named_configs()
     raise ValueError(
         f"training config {str(name_or_path)!r} does not exist: it is neither a file nor a shipped config "
-        f"({', '.join(names)}){_did_you_mean(path.with_suffix('').as_posix(), names)}"
+        f"({', '.join(names)}){did_you_mean(path.with_suffix('').as_posix(), names)}"
     )
 
 

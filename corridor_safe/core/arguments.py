@@ -7,12 +7,13 @@
   :func:`int_at_least`, :func:`number_in`, :func:`route_type(s) <route_types>`,
   :func:`uav_count(s) <uav_counts>`.
 * :func:`require_extra`: a clear error naming the ``pip install`` that provides a missing optional module.
-* :func:`one_line`: an error message folded onto one line.
+* :func:`one_line`: an error message folded onto one line; :func:`did_you_mean`: the nearest valid name.
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import math
 from collections.abc import Callable
@@ -23,6 +24,7 @@ from .geometry import Route
 __all__ = [
     "CommandParser",
     "DefaultsHelpFormatter",
+    "did_you_mean",
     "int_at_least",
     "number_in",
     "route_type",
@@ -47,6 +49,12 @@ EXTRA_OF_MODULE = {
     "PIL": "plot",
     "mcap": "log",
 }
+
+
+def did_you_mean(word: str, choices) -> str:
+    """`` (did you mean 'x'?)`` naming the choice nearest to ``word``, or "" when none is near."""
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def one_line(message) -> str:

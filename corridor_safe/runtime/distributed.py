@@ -29,6 +29,7 @@ __all__ = [
     "BATCH_RETRIES",
     "BatchRecipe",
     "RayPool",
+    "SettingRun",
     "add_distributed_args",
     "pool_from_args",
 ]
@@ -48,6 +49,30 @@ class BatchRecipe:
     build_controllers: Callable[[], Callable[[], Callable]]
     make_shield: Callable[[], object] | None = None
     env_kwargs: dict = field(default_factory=dict)
+
+
+@dataclass
+class SettingRun:
+    """One setting for :meth:`RayPool.run_settings`: its recipe, episodes and seed, its batch size, a
+    progress callback (called with each finished batch's episode count) and its batch store."""
+
+    recipe: BatchRecipe
+    episodes: int
+    seed: int
+    batch: int = 50
+    progress: Callable[[int], None] | None = None
+    store: BatchStore | None = None
+
+
+def _merged(batches: dict[int, tuple]) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
+    """Batches keyed by their first episode, merged in episode order."""
+    outcomes: list[EpisodeOutcome] = []
+    stats, hits = ShieldStats(), NcfoHits()
+    for start in sorted(batches):
+        outcomes.extend(batches[start][0])
+        stats.add(batches[start][1])
+        hits.add(batches[start][2])
+    return outcomes, stats, hits
 
 
 def fly_batch(recipe: BatchRecipe, seeds: list[int]) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
@@ -114,40 +139,59 @@ class RayPool:
         batches read back, the others flown as Ray tasks and saved to ``store`` as each finishes;
         ``progress`` is called with each finished batch's episode count.  On an exception (Ctrl-C
         included) the batches still in flight are cancelled."""
+        return self.run_settings([SettingRun(recipe, episodes, seed, batch, progress, store)])[0]
+
+    def run_settings(
+        self,
+        runs: list[SettingRun],
+        on_done: Callable[[int, tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]], None] | None = None,
+    ) -> list[tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]]:
+        """:meth:`run_episodes` for several settings at once: the batches of every setting are in flight
+        together, so a grid of small settings keeps every worker busy.  ``on_done(i, result)`` is called as
+        soon as setting ``i`` has all its batches (stored ones included); results come back in ``runs``
+        order, each merged in episode order."""
         if self._ray is None:
-            raise RuntimeError("RayPool.run_episodes outside its 'with' block")
-        seeds = episode_seeds(seed, episodes)
-        finished: dict[int, tuple] = {}
+            raise RuntimeError("RayPool.run_settings outside its 'with' block")
+        finished: list[dict[int, tuple]] = [{} for _ in runs]
+        waiting = [0] * len(runs)
         in_flight: dict = {}
+
+        def record(i: int, start: int, done: tuple) -> None:
+            finished[i][start] = done
+            if runs[i].progress is not None:
+                runs[i].progress(len(done[0]))
+
+        def complete(i: int) -> None:
+            if on_done is not None:
+                on_done(i, _merged(finished[i]))
+
         try:
-            for start in range(0, episodes, batch):
-                chunk = seeds[start : start + batch]
-                done = store.load(start, len(chunk)) if store is not None else None
-                if done is None:
-                    in_flight[self._fly.remote(recipe, chunk)] = start
-                    continue
-                finished[start] = done
-                if progress is not None:
-                    progress(len(chunk))
+            for i, run in enumerate(runs):
+                seeds = episode_seeds(run.seed, run.episodes)
+                for start in range(0, run.episodes, run.batch):
+                    chunk = seeds[start : start + run.batch]
+                    done = run.store.load(start, len(chunk)) if run.store is not None else None
+                    if done is None:
+                        in_flight[self._fly.remote(run.recipe, chunk)] = (i, start)
+                        waiting[i] += 1
+                    else:
+                        record(i, start, done)
+                if waiting[i] == 0:
+                    complete(i)
             while in_flight:
                 [ref], _ = self._ray.wait(list(in_flight), num_returns=1)
-                start = in_flight.pop(ref)
+                i, start = in_flight.pop(ref)
                 done = self._ray.get(ref)
-                if store is not None:
-                    store.save(start, *done)
-                finished[start] = done
-                if progress is not None:
-                    progress(len(done[0]))
+                if runs[i].store is not None:
+                    runs[i].store.save(start, *done)
+                record(i, start, done)
+                waiting[i] -= 1
+                if waiting[i] == 0:
+                    complete(i)
         finally:
             for ref in in_flight:
                 self._ray.cancel(ref, force=True)
-        outcomes: list[EpisodeOutcome] = []
-        stats, hits = ShieldStats(), NcfoHits()
-        for start in sorted(finished):
-            outcomes.extend(finished[start][0])
-            stats.add(finished[start][1])
-            hits.add(finished[start][2])
-        return outcomes, stats, hits
+        return [_merged(f) for f in finished]
 
     def evaluate_setting(
         self,
@@ -164,11 +208,44 @@ class RayPool:
     ) -> dict:
         """:func:`.evaluation.evaluate_setting` on the pool: the same record, the controller factory and
         the shield built in each task (see :class:`BatchRecipe`)."""
-        recipe = BatchRecipe(
-            build_controllers, make_shield, dict(env_kwargs, patterns=(path,), num_uavs=uavs)
+        setting = dict(
+            build_controllers=build_controllers,
+            path=path,
+            uavs=uavs,
+            episodes=episodes,
+            seed=seed,
+            batch=batch,
+            progress=progress,
+            make_shield=make_shield,
+            store=store,
+            **env_kwargs,
         )
-        outcomes, stats, hits = self.run_episodes(recipe, episodes, seed, batch, progress, store)
-        return setting_record(outcomes, stats, hits, path, uavs, seed, make_shield is not None)
+        return self.evaluate_settings([setting])[0]
+
+    def evaluate_settings(
+        self, settings: list[dict], on_record: Callable[[int, dict], None] | None = None
+    ) -> list[dict]:
+        """:meth:`evaluate_setting` for several settings (each a dict of its keyword arguments), all their
+        batches in flight together; ``on_record(i, record)`` is called as setting ``i`` completes."""
+        runs, records = [], []
+        for s in settings:
+            s = dict(s)
+            build, make_shield = s.pop("build_controllers"), s.pop("make_shield", None)
+            path, uavs, episodes, seed = s.pop("path"), s.pop("uavs"), s.pop("episodes"), s.pop("seed")
+            batch, progress, store = s.pop("batch", 50), s.pop("progress", None), s.pop("store", None)
+            recipe = BatchRecipe(build, make_shield, dict(s, patterns=(path,), num_uavs=uavs))
+            runs.append(SettingRun(recipe, episodes, seed, batch, progress, store))
+            records.append((path, uavs, seed, make_shield is not None))
+
+        out: dict[int, dict] = {}
+
+        def done(i: int, result: tuple) -> None:
+            out[i] = setting_record(*result, *records[i])
+            if on_record is not None:
+                on_record(i, out[i])
+
+        self.run_settings(runs, done)
+        return [out[i] for i in range(len(runs))]
 
 
 def add_distributed_args(parser: argparse.ArgumentParser) -> None:

@@ -640,7 +640,8 @@ def build(lab: Path) -> tuple[str, dict[str, dict]]:
         "stale page).",
         f"Evaluation tables: `corridor-safe evaluate`, seed {', '.join(map(str, seeds))}, "
         f"{', '.join(map(str, episodes))} episodes a setting, 4 static and 3 mobile NCFOs, incidents found",
-        "inside each step (`lab/scripts/run_tables.sh`).  Rates are fractions of UAV flights.",
+        "inside each step (`corridor-safe evaluate --grid lab/tables.toml --out lab/results/tables`).  Rates",
+        "are fractions of UAV flights.",
         "",
         "Figure data hashes: "
         + ", ".join(f"{name} `{data_sha256(spec)[:12]}`" for name, spec in specs.items()),
