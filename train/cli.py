@@ -3,6 +3,7 @@
     corridor-safe train --config default [--out DIR] [--init-from CHECKPOINT]
     corridor-safe train --resume DIR [--config default] [--keep-training] [--snapshot-every N]
     corridor-safe train --resume DIR --total-iterations N | --max-seconds S
+    corridor-safe train ... --rollout-workers N [--ray [ADDRESS]]
 
 ``--config`` takes a TOML file or a shipped config by name (``default``, ``smoke``, ``ablations/no-bc``).
 A fresh run refuses a directory that already holds a checkpoint; ``--init-from CHECKPOINT`` starts it from
@@ -10,12 +11,15 @@ the model weights of another run's checkpoint (or snapshot), and the run's store
 path.  ``--resume DIR`` continues the run in DIR with the config stored in its checkpoint, warm start
 included (``--config``, if also given, must match it apart from that warm start); ``--total-iterations``
 and ``--max-seconds`` raise the stored budget to extend a finished run, and a run with nothing left to do
-says so in one line.
+says so in one line.  ``--rollout-workers N`` collects the rollouts on N Ray actors (a local Ray, or the
+cluster ``--ray`` names; see :mod:`.rollout_workers` for what stays bit-identical); resuming works with or
+without them.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -98,6 +102,21 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
         help="also keep the training state after every N-th iteration as DIR/snapshots/iter_<i>.pt "
         "(checkpoints to pick the shipped one from on validation episodes; not a hyperparameter; 0 = none)",
     )
+    p.add_argument(
+        "--rollout-workers",
+        type=int_at_least(1),
+        metavar="N",
+        help="collect each iteration's rollout on N Ray actors, each with its share of the environments "
+        "(a local Ray with N CPUs unless --ray is given; needs the scale extra)",
+    )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="auto",
+        metavar="ADDRESS",
+        help="with --rollout-workers: run them on the Ray cluster at ADDRESS (without it, the one this "
+        "machine belongs to)",
+    )
     p.set_defaults(func=cmd_train)
     return p
 
@@ -159,17 +178,27 @@ def cmd_train(args: argparse.Namespace) -> None:
             )
     if config.tensorboard:
         require_extra("train with tensorboard = true", "train", "tensorboard")
+    rollouts = contextlib.nullcontext(None)
+    if args.ray is not None and args.rollout_workers is None:
+        raise ValueError("argument --ray: give --rollout-workers N too")
+    if args.rollout_workers is not None:
+        require_extra("--rollout-workers", "scale", "ray")
+        from .rollout_workers import RolloutPool
+
+        rollouts = RolloutPool(config, args.rollout_workers, args.ray)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"argument --out: cannot create {out} ({exc.strerror})") from None
-    summary = run_training(
-        config,
-        out,
-        resume=args.resume is not None,
-        stop_at_curriculum_end=False if args.keep_training else None,
-        snapshot_every=args.snapshot_every,
-    )
+    with rollouts as pool:
+        summary = run_training(
+            config,
+            out,
+            resume=args.resume is not None,
+            stop_at_curriculum_end=False if args.keep_training else None,
+            snapshot_every=args.snapshot_every,
+            rollouts=pool,
+        )
     if args.resume is not None and summary["iterations_run"] == 0:
         reason, hint = (
             text.format(**config.to_dict(), **summary) for text in _STOPPED[summary["stopped_by"]]

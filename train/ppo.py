@@ -52,6 +52,7 @@ __all__ = [
     "make_env",
     "Curriculum",
     "Rollout",
+    "concat_rollouts",
     "collect_rollout",
     "ppo_update",
     "make_optimizer",
@@ -154,6 +155,22 @@ class Rollout:
     uav_returns: list[float] = field(default_factory=list)  # per-UAV paper-unit return (no shaping)
     env_steps: int = 0
     seconds: float = 0.0
+
+
+def concat_rollouts(parts: list[Rollout]) -> Rollout:
+    """Rollouts collected apart (each with its own GAE) as one, in the given order."""
+    return Rollout(
+        obs=concat_observations([p.obs for p in parts]),
+        actions=np.concatenate([p.actions for p in parts]),
+        log_probs=np.concatenate([p.log_probs for p in parts]),
+        values=np.concatenate([p.values for p in parts]),
+        advantages=np.concatenate([p.advantages for p in parts]),
+        returns=np.concatenate([p.returns for p in parts]),
+        outcomes=[o for p in parts for o in p.outcomes],
+        uav_returns=[r for p in parts for r in p.uav_returns],
+        env_steps=sum(p.env_steps for p in parts),
+        seconds=max(p.seconds for p in parts),
+    )
 
 
 def generalized_advantages(steps: list[dict], n_slots: int, gamma: float, lam: float) -> np.ndarray:

@@ -224,18 +224,20 @@ def run_training(
     max_iterations: int | None = None,
     stop_at_curriculum_end: bool | None = None,
     snapshot_every: int = 0,
+    rollouts=None,
 ) -> dict:
     """Train ``config.model`` into ``out_dir``; with ``resume``, continue from ``out_dir/checkpoint.pt``.
 
     ``max_iterations`` bounds the iterations run by this call (the run can be resumed later);
     ``stop_at_curriculum_end`` (None: the config's) False keeps training at zeta_max after the last
     milestone (``--keep-training``; the config, and so the checkpoint, are unchanged); ``snapshot_every``
-    > 0 keeps a copy of the state after every N-th iteration under ``snapshots/``.  A resumed run may
-    raise the fields in :data:`EXTENDABLE` above those it was stopped by (the learning rate's linear anneal
-    then runs over the new ``total_iterations``); a resumed run with nothing left to do returns at once,
-    having written nothing.  Returns a summary: iteration, agent_steps, seconds, zeta, arrival_rate,
-    curriculum_finished, interrupted, iterations_run (by this call) and stopped_by (:func:`stop_reason`,
-    ``"max_iterations"``, ``"interrupted"``).
+    > 0 keeps a copy of the state after every N-th iteration under ``snapshots/``; ``rollouts`` (an open
+    :class:`.rollout_workers.RolloutPool`) collects each iteration's rollout on Ray workers instead of in
+    this process.  A resumed run may raise the fields in :data:`EXTENDABLE` above those it was stopped by
+    (the learning rate's linear anneal then runs over the new ``total_iterations``); a resumed run with
+    nothing left to do returns at once, having written nothing.  Returns a summary: iteration,
+    agent_steps, seconds, zeta, arrival_rate, curriculum_finished, interrupted, iterations_run (by this
+    call) and stopped_by (:func:`stop_reason`, ``"max_iterations"``, ``"interrupted"``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -289,9 +291,9 @@ def run_training(
         writer = SummaryWriter(str(out / "tb"), purge_step=counters["agent_steps"] + 1 if resume else None)
         writer.add_text("config", json.dumps(config.to_dict(), indent=1), counters["agent_steps"])
         writer.add_scalar("model/parameters", parameter_count(model), 0)
-    env = make_env(config, curriculum.zeta)
+    env = make_env(config, curriculum.zeta) if rollouts is None else None
     shield = None
-    if config.shield:
+    if config.shield and rollouts is None:
         from corridor_safe.shields import CBFShield
 
         shield = CBFShield()
@@ -308,11 +310,14 @@ def run_training(
                 it = counters["iteration"]
                 t0 = time.perf_counter()
                 lr_frac = set_learning_rate(optimizer, config, it, curriculum.finished_at)
-                env.zeta = curriculum.zeta  # applies to the episodes generated from now on
-                rollout = collect_rollout(model, env, config, iteration_seed(config, it), shield)
+                zeta_used = curriculum.zeta  # applies to the episodes generated from now on
+                if rollouts is None:
+                    env.zeta = zeta_used
+                    rollout = collect_rollout(model, env, config, iteration_seed(config, it), shield)
+                else:
+                    rollout = rollouts.collect(model, zeta_used, it)
                 losses = ppo_update(model, optimizer, rollout, config, rng)
                 curriculum.record(rollout.outcomes)
-                zeta_used = env.zeta
                 curriculum.advance(it + 1)
                 dt = time.perf_counter() - t0
                 n = len(rollout.actions)

@@ -29,6 +29,7 @@ __all__ = [
     "BATCH_RETRIES",
     "BatchRecipe",
     "RayPool",
+    "RaySession",
     "SettingRun",
     "add_distributed_args",
     "pool_from_args",
@@ -81,30 +82,29 @@ def fly_batch(recipe: BatchRecipe, seeds: list[int]) -> tuple[list[EpisodeOutcom
     return run_batch(recipe.build_controllers(), seeds, shield, **recipe.env_kwargs)
 
 
-class RayPool:
-    """A Ray session for evaluation, used as a context manager: ``workers`` starts a local Ray with that
-    many CPUs (one batch per CPU at a time); otherwise ``address`` joins a running cluster ("auto": the
-    one this machine belongs to or RAY_ADDRESS).  Ray's log lines stay off stdout (workers' output is not
-    forwarded, the driver logs warnings and worse to stderr), and the process's SIGINT/SIGTERM handlers
-    are restored after shutdown.  ``startup_s``: seconds ``ray.init`` took."""
+class RaySession:
+    """A Ray session used as a context manager: ``workers`` starts a local Ray with that many CPUs;
+    otherwise ``address`` joins a running cluster ("auto": the one this machine belongs to or
+    RAY_ADDRESS).  Ray's log lines stay off stdout (workers' output is not forwarded, the driver logs
+    warnings and worse to stderr), and the process's SIGINT/SIGTERM handlers are restored after shutdown.
+    ``ray``: the ray module while the session is open; ``startup_s``: seconds ``ray.init`` took."""
 
     def __init__(self, workers: int | None = None, address: str | None = None):
         if (workers is None) == (address is None):
-            raise ValueError("RayPool takes either a local worker count or a cluster address")
+            raise ValueError(f"{type(self).__name__} takes either a local worker count or a cluster address")
         if workers is not None and workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers, self.address = workers, address
         self.startup_s: float | None = None
-        self._ray = None
-        self._fly = None
+        self.ray = None
         self._handlers: dict = {}
 
-    def __enter__(self) -> RayPool:
+    def __enter__(self):
         try:
             import ray
         except ImportError as exc:
             raise ImportError(
-                f"Ray evaluation needs the scale extra: pip install 'corridor-safe[scale]' ({exc})"
+                f"Ray needs the scale extra: pip install 'corridor-safe[scale]' ({exc})"
             ) from None
         self._handlers = {s: signal.getsignal(s) for s in _HANDLED_SIGNALS}
         t0 = time.perf_counter()
@@ -116,15 +116,23 @@ class RayPool:
             logging_level=logging.WARNING,
         )
         self.startup_s = time.perf_counter() - t0
-        self._ray = ray
-        self._fly = ray.remote(max_retries=BATCH_RETRIES)(fly_batch)
+        self.ray = ray
         return self
 
     def __exit__(self, *exc_info) -> None:
-        self._ray.shutdown()
+        self.ray.shutdown()
         for s, handler in self._handlers.items():
             signal.signal(s, handler)
-        self._ray = self._fly = None
+        self.ray = None
+
+
+class RayPool(RaySession):
+    """A :class:`RaySession` that flies evaluation batches, one batch per CPU at a time."""
+
+    def __enter__(self) -> RayPool:
+        super().__enter__()
+        self._fly = self.ray.remote(max_retries=BATCH_RETRIES)(fly_batch)
+        return self
 
     def run_episodes(
         self,
@@ -150,7 +158,7 @@ class RayPool:
         together, so a grid of small settings keeps every worker busy.  ``on_done(i, result)`` is called as
         soon as setting ``i`` has all its batches (stored ones included); results come back in ``runs``
         order, each merged in episode order."""
-        if self._ray is None:
+        if self.ray is None:
             raise RuntimeError("RayPool.run_settings outside its 'with' block")
         finished: list[dict[int, tuple]] = [{} for _ in runs]
         waiting = [0] * len(runs)
@@ -179,9 +187,9 @@ class RayPool:
                 if waiting[i] == 0:
                     complete(i)
             while in_flight:
-                [ref], _ = self._ray.wait(list(in_flight), num_returns=1)
+                [ref], _ = self.ray.wait(list(in_flight), num_returns=1)
                 i, start = in_flight.pop(ref)
-                done = self._ray.get(ref)
+                done = self.ray.get(ref)
                 if runs[i].store is not None:
                     runs[i].store.save(start, *done)
                 record(i, start, done)
@@ -190,7 +198,7 @@ class RayPool:
                     complete(i)
         finally:
             for ref in in_flight:
-                self._ray.cancel(ref, force=True)
+                self.ray.cancel(ref, force=True)
         return [_merged(f) for f in finished]
 
     def evaluate_setting(
