@@ -12,10 +12,11 @@ import pytest
 import ray
 import torch
 
+import corridor_safe.train.trainer
 from corridor_safe.cli import main
 from corridor_safe.train.config import load_config
 from corridor_safe.train.rollout_workers import share_config
-from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint
+from corridor_safe.train.trainer import CHECKPOINT, load_checkpoint, run_training
 
 UNMEASURED = ("seconds", "agent_steps_per_s", "rollout_seconds")
 
@@ -85,3 +86,53 @@ def test_bad_worker_options_are_one_line_before_anything_is_written(tmp_path, ca
     assert "argument --ray: give --rollout-workers N too" in capsys.readouterr().err
     assert main(["train", "--config", "smoke", "--out", str(run), "--rollout-workers", "0"]) == 2
     assert not run.exists()
+
+
+KILL_A_WORKER = """
+import sys
+import numpy as np
+import ray
+import torch
+from corridor_safe.train.config import load_config
+from corridor_safe.train.models import make_model
+from corridor_safe.train.rollout_workers import RolloutPool
+
+config = load_config("smoke")
+model = make_model(config.model, config)
+with RolloutPool(config, 2, address=sys.argv[1]) as pool:
+    state = torch.get_rng_state()
+    before = pool.collect(model, 0.5, 7)
+    ray.kill(pool.actors[0], no_restart=False)  # its process dies; Ray rebuilds it
+    torch.set_rng_state(state)
+    after = pool.collect(model, 0.5, 7)
+assert np.array_equal(after.actions, before.actions) and np.array_equal(after.advantages, before.advantages)
+assert [o.status.tolist() for o in after.outcomes] == [o.status.tolist() for o in before.outcomes]
+print("same rollout after the restart")
+"""
+
+
+def test_a_killed_rollout_worker_is_rebuilt_and_its_share_is_the_same(cluster, tmp_path):
+    run = subprocess.run(
+        [sys.executable, "-c", KILL_A_WORKER, cluster], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "same rollout after the restart"
+
+
+def test_an_iteration_that_fails_leaves_the_last_finished_iteration_to_resume(tmp_path, monkeypatch):
+    config = dataclasses.replace(load_config("smoke"), total_iterations=3, checkpoint_every=10, bc_steps=0)
+    real = corridor_safe.train.trainer.collect_rollout
+    calls = []
+
+    def fail_in_the_third_iteration(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("lost the rollout")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(corridor_safe.train.trainer, "collect_rollout", fail_in_the_third_iteration)
+    with pytest.raises(RuntimeError, match="lost the rollout"):
+        run_training(config, tmp_path)
+    assert load_checkpoint(tmp_path / CHECKPOINT)["iteration"] == 2
+    monkeypatch.setattr(corridor_safe.train.trainer, "collect_rollout", real)
+    assert run_training(config, tmp_path, resume=True)["iteration"] == 3

@@ -5,8 +5,10 @@ copy of the policy, and the shield when the config trains with it.  Every iterat
 weights into Ray's object store once; each worker loads them and collects its share of
 ``batch_transitions`` with :func:`.ppo.collect_rollout` (whole episodes, per-UAV trajectories and GAE
 exactly as in one process); the driver joins the shares in worker order (:func:`.ppo.concat_rollouts`)
-and runs the PPO update and the curriculum on all of them.  Resuming works with or without Ray: the
-checkpoint is the driver's state.
+and runs the PPO update and the curriculum on all of them.  A worker whose process dies is rebuilt and its
+share collected again (``WORKER_RESTARTS``); that is exact, since a share is a function of the weights,
+zeta, iteration and RNG state it is given.  Resuming works with or without Ray: the checkpoint is the
+driver's state.
 
 What is bit-identical to a single-process run:
 
@@ -34,7 +36,9 @@ from .config import TrainConfig
 from .models import make_model
 from .ppo import Rollout, collect_rollout, concat_rollouts, iteration_seed, make_env
 
-__all__ = ["RolloutPool", "share_config"]
+__all__ = ["WORKER_RESTARTS", "RolloutPool", "share_config"]
+
+WORKER_RESTARTS = 3  # times a rollout worker whose process died is rebuilt (its share collected again)
 
 
 def share_config(config: TrainConfig, workers: int, index: int) -> TrainConfig:
@@ -99,20 +103,22 @@ class RolloutPool:
         self.config, self.workers = config, workers
         self.session = RaySession(workers=workers if address is None else None, address=address)
         self.startup_s: float | None = None
-        self._actors: list = []
+        self.actors: list = []  # the workers' Ray actor handles, in worker order, while open
 
     def __enter__(self) -> RolloutPool:
         t0 = time.perf_counter()
         ray = self.session.__enter__().ray
-        actor = ray.remote(num_cpus=1)(RolloutWorker)
+        actor = ray.remote(num_cpus=1, max_restarts=WORKER_RESTARTS, max_task_retries=WORKER_RESTARTS)(
+            RolloutWorker
+        )
         fields = self.config.to_dict()
-        self._actors = [actor.remote(fields, self.workers, i) for i in range(self.workers)]
-        ray.get([a.ready.remote() for a in self._actors])
+        self.actors = [actor.remote(fields, self.workers, i) for i in range(self.workers)]
+        ray.get([a.ready.remote() for a in self.actors])
         self.startup_s = time.perf_counter() - t0
         return self
 
     def __exit__(self, *exc_info) -> None:
-        self._actors = []
+        self.actors = []
         self.session.__exit__(*exc_info)
 
     def collect(self, model: torch.nn.Module, zeta: float, iteration: int) -> Rollout:
@@ -122,7 +128,7 @@ class RolloutPool:
         t0 = time.perf_counter()
         weights = ray.put({k: v.detach().cpu() for k, v in model.state_dict().items()})
         rng = torch.get_rng_state() if self.workers == 1 else None
-        parts = ray.get([a.collect.remote(weights, zeta, iteration, rng) for a in self._actors])
+        parts = ray.get([a.collect.remote(weights, zeta, iteration, rng) for a in self.actors])
         if rng is not None:
             torch.set_rng_state(parts[0][1])
         rollout = concat_rollouts([p[0] for p in parts])

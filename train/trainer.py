@@ -342,6 +342,10 @@ def run_training(
             f"{exc}: saving the state after iteration {snapshot['iteration']} to {out / CHECKPOINT}",
             file=sys.stderr,
         )
+    except Exception:
+        if written != snapshot["iteration"]:
+            _write(out, snapshot, config)  # the last finished iteration, to resume from
+        raise
     finally:
         bar.close()
         if writer is not None:
