@@ -43,10 +43,11 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from corridor_safe.core.errors import ObservationError
 from corridor_safe.core.geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
@@ -85,14 +86,14 @@ class FlightObservation:
     ignored).  See the module docstring for the contract.
     """
 
-    position: Any
-    velocity: Any
-    route: Any
-    corridor_index: Any
-    objects_position: Any = field(default_factory=lambda: np.zeros((0, 3)))
-    objects_velocity: Any = field(default_factory=lambda: np.zeros((0, 3)))
-    objects_cooperative: Any = field(default_factory=lambda: np.zeros(0, bool))
-    objects_committed_accel: Any = None
+    position: npt.ArrayLike
+    velocity: npt.ArrayLike
+    route: Route | Sequence[Cylinder | Torus] | None
+    corridor_index: int | np.integer | None
+    objects_position: npt.ArrayLike = field(default_factory=lambda: np.zeros((0, 3)))
+    objects_velocity: npt.ArrayLike = field(default_factory=lambda: np.zeros((0, 3)))
+    objects_cooperative: npt.ArrayLike = field(default_factory=lambda: np.zeros(0, bool))
+    objects_committed_accel: npt.ArrayLike | None = None
 
     def validate(self) -> FlightObservation:
         """Check the input contract; return a normalised copy (float64 / bool numpy arrays, ``route`` a
@@ -317,9 +318,9 @@ def _route_fingerprint(corridors) -> tuple | None:
 
 def _validate_route(route) -> FlightRoute:
     if isinstance(route, Route):
-        corridors, given = route.corridors, route
+        corridors = route.corridors
     elif isinstance(route, (list, tuple)):
-        corridors, given = route, None
+        corridors = route
     else:
         raise ObservationError(
             "route", f"expected a Route or a list of Cylinder/Torus corridors, got {type(route).__name__}"
@@ -329,9 +330,9 @@ def _validate_route(route) -> FlightRoute:
     prints = _route_fingerprint(corridors)
     key = None
     if prints is not None:
-        key = (id(given) if given is not None else None, tuple(map(id, corridors)), prints)
+        key = (tuple(map(id, corridors)), prints)
         hit = _ROUTE_MEMO.get(key)
-        if hit is not None and (given is None or hit.route is given):
+        if hit is not None:
             return hit
     for k, c in enumerate(corridors):
         _validate_corridor(k, c)
@@ -341,7 +342,7 @@ def _validate_route(route) -> FlightRoute:
         m = re.search(r"corridors (\d+) and (\d+)", str(exc))
         name = f"route[{m.group(2)}]" if m else "route"
         raise ObservationError(name, f"does not continue the corridor before it ({exc})") from None
-    info = FlightRoute(given if given is not None else joined)
+    info = FlightRoute(joined)
     if key is not None:
         if len(_ROUTE_MEMO) >= _ROUTE_MEMO_SIZE:
             _ROUTE_MEMO.clear()

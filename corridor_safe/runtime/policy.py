@@ -35,11 +35,32 @@ Fail-safe braking (``mode="fail_safe"``, and for faults of the actor or the shie
 ``h_a = shield.config.accel_offset`` (the inradius of the acceleration polytope, inside the a_max ball),
 using the reported velocity; ``a = 0`` when the velocity is not a finite 3-vector or is zero.  Always
 finite with |a| <= h_a <= a_max; it stops without reversing.  ``status`` is ``"fault:<field>"`` (e.g.
-``"fault:velocity"``, ``"fault:route[2].radius"``), or ``"fault:actor"`` (the actor raised or returned no
-finite (3,) command) or ``"fault:shield"`` (the shield raised or returned a command that is not finite or
-leaves the a_max ball).  In strict mode those raise: :class:`~corridor_safe.core.errors.ActorError` /
-:class:`~corridor_safe.core.errors.ShieldError` (exceptions raised inside the actor or the shield
-propagate unchanged).
+``"fault:velocity"``, ``"fault:route[2].radius"``), or ``"fault:actor"`` (the actor raised, an onnxruntime
+error included, or returned no finite (3,) command) or ``"fault:shield"`` (the shield raised or returned a
+command that is not finite or leaves the a_max ball).  In strict mode those raise
+:class:`~corridor_safe.core.errors.ActorError` / :class:`~corridor_safe.core.errors.ShieldError`; an
+exception raised inside the actor or the shield (an onnxruntime error such as a failed allocation
+included) is raised as one of them, naming its type and message, with the original as ``__cause__``.
+
+Faults in flight (tests/safety/test_faults.py)
+----------------------------------------------
+* The shield's guarantee rests on complete, current objects.  A step with an object missing (a sensor
+  dropout) is shielded against the walls only, and a cooperative neighbour's state one step old is taken
+  as current: either can cost the separation (a centre distance under 0.4 m was measured for each against
+  an actor thrusting at the object).  Through a dropout pass the last objects seen, moved on at their last
+  velocities; advance a late neighbour's state by its last committed step
+  (:func:`corridor_safe.core.kinematics.integrate`).
+* A QP solve that fails (OSQP not solved, or an answer that misses a row; the linear-braking safe set,
+  as the braking-path default decides in its C core without a solver) takes the shield's fallback order
+  (:mod:`corridor_safe.shields`): ``backup_braking`` from a safe state, else ``relaxed``, else
+  ``backup_emergency``.  A solver that raises is a shield fault (``fault:shield``; strict: ShieldError).
+* A missing, truncated or corrupt model file: :meth:`SafePolicy.load` raises
+  :class:`~corridor_safe.core.errors.PolicyFileError`, one line naming the file and what is wrong.
+
+Logging: the logger ``corridor_safe.runtime.policy`` (no handler added) gets a WARNING for each fault of
+fail_safe mode (``"SafePolicy fault:<field>: <reason>; fail-safe braking (occurrence n)"``; strict mode
+raises instead) and for each ``backup_emergency`` of the shield, rate-limited per status: at its 1st, 10th
+and 100th occurrence, then every :data:`LOG_EVERY`-th (``SafePolicy.event_counts`` counts every one).
 
 Nothing here imports torch.  A SafePolicy (its shield holds OSQP workspaces) is not thread-safe: use one
 per thread or per UAV.
@@ -47,6 +68,7 @@ per thread or per UAV.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass, replace
@@ -55,7 +77,7 @@ from typing import Any
 
 import numpy as np
 
-from corridor_safe.core.errors import ObservationError, ShieldError
+from corridor_safe.core.errors import ActorError, ObservationError, ShieldError
 from corridor_safe.core.geometry import Route
 from corridor_safe.core.kinematics import clip_norm, fail_safe_braking
 from corridor_safe.core.scenario import Scenario
@@ -72,6 +94,9 @@ __all__ = ["MODES", "SafeAction", "SafePolicy"]
 
 MODES = ("strict", "fail_safe")
 _NOMINAL_TOL = 1e-9  # relative slack on the a_max ball when checking the shield's output
+LOG_EVERY = 1000  # a status logged at its 1st, 10th and 100th occurrence, then every LOG_EVERY-th
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -135,7 +160,7 @@ class SafePolicy:
     ``SafePolicy(actor, shield=None, mode="strict", object_capacity=None)``: ``shield=None`` flies the
     actor unshielded (status ``"no_shield"``); ``mode`` "strict" raises on malformed input, "fail_safe"
     brakes; ``object_capacity`` the model's object tokens (None: the actor's ``object_capacity``, else all
-    sensed).
+    sensed).  ``event_counts``: how often each logged status ("fault:<field>", "backup_emergency") occurred.
     """
 
     def __init__(
@@ -169,6 +194,7 @@ class SafePolicy:
         self.braking_accel = float(config.accel_offset)  # h_a, inside the a_max ball
         # A runtime.flightlog.FlightRecorder logging every act() call (it attaches itself), or None.
         self.recorder = None
+        self.event_counts: dict[str, int] = {}
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -231,7 +257,7 @@ class SafePolicy:
         except ObservationError as err:
             if strict:
                 raise
-            return self._fault(observation, err.field, t0)
+            return self._fault(observation, err.field, t0, str(err))
         prepared = encode_validated(obs, route, self.object_capacity, self.scenario, self.object_limit)
         context = ActorContext(
             obs, route.arrays, prepared.frame_origin, prepared.frame_rotation, prepared.sensed, self.scenario
@@ -241,10 +267,12 @@ class SafePolicy:
         counts = dict(objects_sensed=len(prepared.sensed), objects_to_model=prepared.to_model)
         try:
             nominal = actor_output(self.actor.act(prepared.encoded, context))
-        except Exception:
+        except Exception as exc:
             if strict:
-                raise
-            return self._fault(observation, "actor", t0, encode_us=encode_us, **counts)
+                if isinstance(exc, ActorError):
+                    raise
+                raise ActorError(f"actor raised {_one_line(exc)}") from exc
+            return self._fault(observation, "actor", t0, _one_line(exc), encode_us=encode_us, **counts)
         t2 = time.perf_counter()
         inference_us = (t2 - t1) * 1e6
         a_max = self.scenario.a_max
@@ -286,19 +314,24 @@ class SafePolicy:
                     f"shield returned {accel.tolist()} (status {result.status!r}): not a finite "
                     f"acceleration within |a| <= a_max = {a_max}"
                 )
-        except Exception:
+        except Exception as exc:
             if strict:
-                raise
+                if isinstance(exc, ShieldError):
+                    raise
+                raise ShieldError(f"shield raised {_one_line(exc)}") from exc
             return self._fault(
                 observation,
                 "shield",
                 t0,
+                _one_line(exc),
                 nominal=nominal,
                 encode_us=encode_us,
                 inference_us=inference_us,
                 **counts,
             )
         shield_us = (time.perf_counter() - t2) * 1e6
+        if result.status == "backup_emergency":
+            self._log_event("backup_emergency", "outside the shield's safe set, emergency braking")
         return SafeAction(
             accel,
             nominal,
@@ -341,7 +374,7 @@ class SafePolicy:
         except ObservationError as err:
             if self.mode == "strict":
                 raise
-            return self._fault(observation, err.field, t0)
+            return self._fault(observation, err.field, t0, str(err))
         if tracker.route_complete:
             accel = fail_safe_braking(observation.velocity, self.braking_accel, self.scenario.dt)
             elapsed_us = (time.perf_counter() - t0) * 1e6
@@ -353,12 +386,14 @@ class SafePolicy:
         observation,
         name: str,
         t0: float,
+        reason: str,
         nominal=None,
         encode_us: float | None = None,
         inference_us: float = 0.0,
         objects_sensed: int = 0,
         objects_to_model: int = 0,
     ) -> SafeAction:
+        self._log_event(f"fault:{name}", f"{reason}; fail-safe braking")
         velocity = getattr(observation, "velocity", None)
         accel = fail_safe_braking(velocity, self.braking_accel, self.scenario.dt)
         if encode_us is None:
@@ -377,3 +412,16 @@ class SafePolicy:
             objects_sensed,
             objects_to_model,
         )
+
+    def _log_event(self, status: str, detail: str) -> None:
+        """Count ``status``; log a WARNING at its 1st, 10th and 100th occurrence, then every LOG_EVERY-th."""
+        count = self.event_counts.get(status, 0) + 1
+        self.event_counts[status] = count
+        if count in (1, 10, 100) or count % LOG_EVERY == 0:
+            logger.warning("SafePolicy %s: %s (occurrence %d)", status, detail, count)
+
+
+def _one_line(exc: Exception) -> str:
+    """``exc`` as one line: its type and the first line of its message, at most 200 characters."""
+    lines = str(exc).splitlines()
+    return f"{type(exc).__name__}: {lines[0][:200] if lines else ''}"

@@ -457,7 +457,7 @@ def test_actor_faults(output):
     assert action.status == "fault:actor" and within_ball(action.accel, H_A)
     np.testing.assert_allclose(action.accel, fail_safe_braking(obs.velocity, H_A))
     crash = BadActor(exc=RuntimeError("model crashed"))
-    with pytest.raises(RuntimeError, match="model crashed"):
+    with pytest.raises(ActorError, match="actor raised RuntimeError: model crashed"):
         SafePolicy(crash, CBFShield()).act(obs)
     assert SafePolicy(crash, CBFShield(), mode="fail_safe").act(obs).status == "fault:actor"
 
