@@ -1,4 +1,4 @@
-"""``corridor-safe`` command line: demo, evaluate, render, train, export, quantize, report, bench."""
+"""``corridor-safe`` command line: demo, evaluate, render, train, export, quantize, report, bench, soak."""
 
 from __future__ import annotations
 
@@ -54,6 +54,8 @@ from corridor_safe.runtime.onnx_actor import OnnxActor
 from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
 from corridor_safe.runtime.shipped import shipped_models
+from corridor_safe.runtime.soak import soak as run_soak
+from corridor_safe.runtime.verify import DEFAULT_EPISODES, verify_model
 from corridor_safe.shields import CBFShield
 from corridor_safe.train.cli import add_train_parser
 
@@ -538,7 +540,33 @@ def cmd_render(args) -> None:
     )
 
 
+def _bench_train(args) -> None:
+    require_extra("bench train", "train", "torch", "safetensors", "tqdm")
+    from corridor_safe.train.bench import bench_train
+    from corridor_safe.train.config import load_config
+
+    config = load_config(args.config)
+    r = bench_train(config, args.iterations)
+    flops = r["mflop_per_agent_step"]
+    print(
+        f"bench train: {args.config} ({r['model']}, {r['parameters']:,} parameters, "
+        f"{r['num_threads']} torch thread(s)) on {cpu_name()}, {r['timed_iterations']} iteration(s) after "
+        f"warm-up\n"
+        f"  {r['agent_steps_per_s']:,.0f} agent-steps/s; rollout {100 * r['rollout_share']:.0f} % of the "
+        f"time, update {100 * r['update_share']:.0f} %\n"
+        f"  {flops['rollout']:.2f} + {flops['update']:.2f} MFLOP per agent-step (rollout + update): "
+        f"{r['achieved_gflop_per_s']:.2f} GFLOP/s, {100 * r['ceiling_fraction']:.1f} % of the fp32 GEMM "
+        f"ceiling ({r['gemm_gflop_per_s']:.1f} GFLOP/s)"
+    )
+    if args.json:
+        extra = {"config": args.config, "cpu": cpu_name(), "machine_speed": machine_speed()}
+        write_json_atomic(args.json, {**r, **extra})
+        print(f"wrote {args.json}")
+
+
 def cmd_bench(args) -> None:
+    if args.target == "train":
+        return _bench_train(args)
     if args.target == "sim":
         result = bench_sim(
             envs=args.envs,
@@ -687,6 +715,63 @@ def cmd_quantize(args) -> None:
     _write_json(args.json, "quantize", [summary])
 
 
+SOAK_JSON_EVERY_S = 60.0  # soak --json: the figures so far are rewritten this often (seconds)
+
+
+def cmd_soak(args) -> int:
+    """Random shielded flights until --minutes pass or the first violation (exit 1, replay file written)."""
+    bar = _Progress(max(1, round(60 * args.minutes)), "soak (seconds)")
+    written = [time.perf_counter()]
+
+    def write(report) -> None:
+        record = {"command": "soak", "version": VERSION, "cpu": cpu_name(), **report.as_record()}
+        write_json_atomic(args.json, record)
+        written[0] = time.perf_counter()
+
+    def progress(report) -> None:
+        bar(max(0, min(int(report.wall_s), bar.total) - bar.done))
+        if args.json and time.perf_counter() - written[0] >= SOAK_JSON_EVERY_S:
+            write(report)
+
+    report = run_soak(args.minutes, args.seed, replay_dir=args.replay_dir, progress=progress)
+    bar.close()
+    print(report.summary())
+    if args.json:
+        write(report)
+        print(f"wrote {args.json}")
+    return 1 if report.violation is not None else 0
+
+
+VERIFY_STATUS = {"passed": "PASS", "failed": "FAIL", "skipped": "SKIP", "not_run": "NOT RUN"}
+
+
+def cmd_verify(args) -> int:
+    """One line per check on stdout as it completes, then ``verify: PASS`` or ``verify: FAIL (n checks)``;
+    exit 1 when a check failed (a file that cannot be read as an actor is an error, exit 2)."""
+    if args.reference is not None:
+        load_onnx_actor(args.reference, "--reference")  # missing, truncated or not an actor: before any work
+
+    def line(check) -> None:
+        print(f"{check.name:<13} {VERIFY_STATUS[check.status]:<7} {check.summary}", flush=True)
+
+    report = verify_model(args.model, args.reference, args.episodes, args.seed, on_check=line)
+    if report.latency is not None:
+        rows = ", ".join(
+            f"{r['objects']} objects p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} us"
+            for r in report.latency["act"]
+        )
+        print(
+            f"{'latency':<13} {'INFO':<7} act(): {rows} ({report.latency['calls']} calls each, 1 thread, "
+            f"{report.cpu}; informative)"
+        )
+    if args.json:
+        write_json_atomic(args.json, {"command": "verify", "version": VERSION, **report.as_record()})
+        print(f"wrote {args.json}")
+    failed = len(report.failed)
+    print("verify: PASS" if report.passed else f"verify: FAIL ({failed} check{'s' * (failed != 1)})")
+    return 0 if report.passed else 1
+
+
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int_at_least(0), default=0, help="base seed (episode i uses a seed derived from it)"
@@ -807,7 +892,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="throughput and latency benchmarks")
-    p.add_argument("target", choices=["sim", "shield", "act"], help="what to time")
+    p.add_argument("target", choices=["sim", "shield", "act", "train"], help="what to time")
     p.add_argument("--envs", type=positive, default=64, help="bench sim: environments stepped together")
     p.add_argument("--uavs", type=uav_count, default=12, help="bench sim: UAVs per environment")
     p.add_argument("--steps", type=positive, default=300, help="bench sim: timed batched steps")
@@ -827,8 +912,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--views", type=positive, default=1000, help="bench act: distinct recorded views per object count"
     )
+    p.add_argument(
+        "--config", default="default", help="bench train: a TOML config or a shipped config's name"
+    )
+    p.add_argument(
+        "--iterations", type=positive, default=3, help="bench train: iterations (the first is warm-up)"
+    )
     p.add_argument("--json", metavar="FILE", help="also write the results here (JSON)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("soak", help="random shielded flights until a time budget ends or the first violation")
+    p.add_argument("--minutes", type=number_in(0, low_open=True), required=True, help="wall-clock budget")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="flight i is drawn from (seed, i) alone")
+    p.add_argument("--json", metavar="FILE", help="write the figures here (rewritten every minute meanwhile)")
+    p.add_argument("--replay-dir", default=".", metavar="DIR", help="where a violating flight's replay goes")
+    p.set_defaults(func=cmd_soak)
+
+    p = sub.add_parser("verify", help="is this policy file safe to fly with this shield on this CPU")
+    p.add_argument("model", metavar="MODEL.onnx", help="the ONNX actor to verify")
+    p.add_argument(
+        "--reference",
+        metavar="REF.onnx",
+        help="action-error reference (default: the shipped fp32 for the shipped int8, else skipped)",
+    )
+    p.add_argument(
+        "--episodes", type=positive, default=DEFAULT_EPISODES, help="seeded closed-loop episodes per path"
+    )
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the closed-loop episodes")
+    p.add_argument("--json", metavar="FILE", help="also write the whole report here (JSON)")
+    p.set_defaults(func=cmd_verify)
     return parser
 
 

@@ -1,6 +1,6 @@
 """Parity of an exported ONNX actor with its torch model on encoded simulator observations
-(:func:`.observations.simulator_observations`), each run alone (batch 1) and inside mixed batches
-(padded to the batch's largest object count)."""
+(:func:`corridor_safe.runtime.observation_sets.simulator_observations`), each run alone (batch 1) and
+inside mixed batches (padded to the batch's largest object count)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,9 @@ import numpy as np
 import torch
 
 from corridor_safe.core.observation import trim_objects
+from corridor_safe.runtime.observation_sets import CLASSES, simulator_observations
 from corridor_safe.runtime.onnx_actor import OnnxActor
 from corridor_safe.train.models import PolicyNet, to_tensors
-
-from .observations import CLASSES, simulator_observations
 
 __all__ = ["parity_report"]
 

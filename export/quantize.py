@@ -29,10 +29,10 @@ from corridor_safe.core.controllers import LearnedController
 from corridor_safe.core.env import CorridorEnv
 from corridor_safe.core.observation import EncodedObservation, trim_objects
 from corridor_safe.runtime.evaluation import episode_seeds
+from corridor_safe.runtime.observation_sets import action_error
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor
 
 from .exporter import save_model, set_metadata
-from .observations import simulator_observations
 
 __all__ = [
     "METHODS",
@@ -124,24 +124,6 @@ def calibration_observations(
             env.step(controller(env))
             step += 1
     return batches
-
-
-def action_error(
-    reference: str | Path, candidate: str | Path, observations: int = 1000, seed: int = 2
-) -> dict:
-    """|difference| of the deterministic action (Beta domain, [0, 1]) between two ONNX actors on simulator
-    observations, one call per observation (batch 1, as on board): p50 / p99 / max over observations of
-    the largest component difference."""
-    obs = simulator_observations(observations, seed)
-    a, b = OnnxActor(reference, warmup=1), OnnxActor(candidate, warmup=1)
-    singles = [trim_objects(obs[i : i + 1]) for i in range(len(obs.self_state))]
-    diffs = np.array([np.abs(a.action_mean_batch(x) - b.action_mean_batch(x)).max() for x in singles])
-    return {
-        "observations": len(diffs),
-        "p50": float(np.percentile(diffs, 50)),
-        "p99": float(np.percentile(diffs, 99)),
-        "max": float(diffs.max()),
-    }
 
 
 class _Reader:

@@ -30,6 +30,7 @@ INTERVENTION_THRESHOLD, |a_flown - a_nominal| > 0.01 m/s^2 (:func:`intervened`).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -77,7 +78,11 @@ INTERVENTION_THRESHOLD = 0.01  # m/s^2 (3 % of a_max): a command changed by more
 def correction(accel, nominal) -> np.ndarray:
     """|a_flown - a_nominal| in m/s^2: the Euclidean norm, over the last axis, of the difference of two
     global-frame accelerations (any leading shape; NaN where the nominal is not finite)."""
-    return np.linalg.norm(np.asarray(accel, dtype=float) - np.asarray(nominal, dtype=float), axis=-1)
+    difference = np.asarray(accel, dtype=float) - np.asarray(nominal, dtype=float)
+    if difference.shape == (3,):  # one UAV: the norm's sum of squares, in its order, in Python floats
+        x, y, z = difference.tolist()
+        return np.float64(math.sqrt(x * x + y * y + z * z))
+    return np.linalg.norm(difference, axis=-1)
 
 
 def intervened(accel, nominal) -> np.ndarray:

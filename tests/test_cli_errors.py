@@ -197,7 +197,7 @@ def test_errors_are_one_line_without_a_usage_block(capsys):
     assert main(["bench", "everything"]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "corridor-safe bench: error: argument target: invalid choice: 'everything' "
-        "(choose from 'sim', 'shield', 'act')"
+        "(choose from 'sim', 'shield', 'act', 'train')"
     ]
 
 

@@ -26,10 +26,10 @@ from corridor_safe.export.exporter import (
     save_model,
     set_metadata,
 )
-from corridor_safe.export.observations import simulator_observations
 from corridor_safe.export.parity import parity_report
 from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
 from corridor_safe.runtime.evaluation import SafePolicyController
+from corridor_safe.runtime.observation_sets import simulator_observations
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
 from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.shipped import ASSETS_DIR, MANIFEST

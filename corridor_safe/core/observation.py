@@ -39,8 +39,10 @@ __all__ = [
     "encode_corridors",
     "corridor_token_slots",
     "route_corridor_tokens",
+    "object_weights",
     "object_features",
     "select_sensed",
+    "sensed_order",
     "nearest_first",
     "trim_objects",
     "concat_observations",
@@ -119,6 +121,7 @@ def encode(
     object_velocity_rows,
     object_distances,
     object_valid,
+    object_weights=None,
 ) -> EncodedObservation:
     """The model input from global-frame quantities: the one encoder of the simulator
     (:meth:`~corridor_safe.core.env.CorridorEnv.observe`) and the onboard runtime
@@ -134,22 +137,27 @@ def encode(
     * the sensed objects in their model slots, nearest first, every array zero in padding slots:
       object_offsets (..., K, 3) m, the object's global position minus the UAV's; object_velocity_rows
       (..., K, 4), rows [global velocity (m/s), 1]; object_distances (..., K) m, the norms of the offsets;
-      object_valid (..., K) bool.
+      object_valid (..., K) bool;
+    * object_weights: None, or :func:`object_weights` of ``frame_rotation`` (callers may cache it per
+      corridor, as the tokens).
     """
     return EncodedObservation(
         encode_self(self_pos, self_vel, frame_origin, frame_rotation),
         corridor_tokens,
         corridor_valid,
-        object_features(object_offsets, object_velocity_rows, object_distances, self_vel, frame_rotation),
+        object_features(
+            object_offsets, object_velocity_rows, object_distances, self_vel, frame_rotation, object_weights
+        ),
         object_valid,
     )
 
 
 def encode_self(self_pos, self_vel, frame_origin, frame_rotation) -> np.ndarray:
     """The ``self_state`` field (..., 6) float32."""
-    rows = np.stack(
-        [np.asarray(self_pos, dtype=float) - frame_origin, np.asarray(self_vel, dtype=float)], axis=-2
-    )
+    vel = np.asarray(self_vel, dtype=float)
+    rows = np.empty(vel.shape[:-1] + (2, 3))  # [position - origin, velocity] rows
+    np.subtract(np.asarray(self_pos, dtype=float), frame_origin, out=rows[..., 0, :])
+    rows[..., 1, :] = vel
     local = np.matmul(rows, np.asarray(frame_rotation, dtype=float)).reshape(rows.shape[:-2] + (SELF_DIM,))
     return (local * _SELF_SCALE).astype(np.float32)
 
@@ -192,26 +200,38 @@ def route_corridor_tokens(route_arrays: RouteArrays, e: int) -> tuple[np.ndarray
     return encode_corridors(ra.origin[e], ra.rotation[e], ra.params[e, index], valid)
 
 
-def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation) -> np.ndarray:
+def object_weights(frame_rotation) -> tuple[np.ndarray, np.ndarray]:
+    """The parts of :func:`object_features`' matrices that depend on the frame alone: the position weights
+    (..., 3, 3) float32 (the rotation over the sensing scale) and the velocity weights (..., 4, 6) float32
+    ([velocity, 1] rows -> [velocity, relative velocity], rotated and scaled) with their last row, the
+    UAV's own velocity, zero."""
+    rot = np.asarray(frame_rotation, dtype=float)
+    w_vel = np.zeros(rot.shape[:-2] + (4, 6), np.float32)
+    w_vel[..., :3, :3] = w_vel[..., :3, 3:] = rot * (1.0 / SPEED_SCALE)
+    return (rot * (1.0 / SENSING_SCALE)).astype(np.float32), w_vel
+
+
+def object_features(rel_pos, velocity_rows, distance, self_vel, frame_rotation, weights=None) -> np.ndarray:
     """The ``objects`` field (..., K, 10) float32 from the objects' global positions relative to the UAV
     (..., K, 3), their rows [global velocity, 1] (..., K, 4) and their distances (..., K) to the UAV; all
-    zero for padding slots, which then encode as zeros.
+    zero for padding slots, which then encode as zeros.  ``weights``: None or :func:`object_weights` of
+    ``frame_rotation`` (read only).
 
     The features are linear in those rows: batched matmuls with per-UAV matrices (the frame rotation with
     the scales, and the UAV's own velocity) write them straight into the output (no large temporaries).
     """
     f32 = np.float32
     rot = np.asarray(frame_rotation, dtype=float)
-    rel_pos = np.asarray(rel_pos, dtype=f32)
-    # [velocity, 1] -> [velocity, relative velocity], rotated and scaled.
-    w_vel = np.empty(rot.shape[:-2] + (4, 6), f32)
-    w_vel[..., :3, :3] = w_vel[..., :3, 3:] = rot * (1.0 / SPEED_SCALE)
-    w_vel[..., 3, :3] = 0.0
+    if weights is None:
+        w_pos, w_vel = object_weights(rot)
+    else:
+        w_pos, w_vel = weights[0], weights[1].copy()
     w_vel[..., 3, 3:] = np.matmul(np.asarray(self_vel, dtype=float)[..., None, :], rot)[..., 0, :] * (
         -1.0 / SPEED_SCALE
     )
+    rel_pos = np.asarray(rel_pos, dtype=f32)
     objects = np.empty(rel_pos.shape[:-1] + (OBJECT_DIM,), f32)
-    np.matmul(rel_pos, (rot * (1.0 / SENSING_SCALE)).astype(f32), out=objects[..., 0:3])
+    np.matmul(rel_pos, w_pos, out=objects[..., 0:3])
     np.matmul(np.asarray(velocity_rows, dtype=f32), w_vel, out=objects[..., 3:9])
     objects[..., 9] = distance * (1.0 / SENSING_SCALE)
     return objects
@@ -272,6 +292,25 @@ def nearest_first(
     # Sensed bodies sort before the others, so the first ``count`` slots are the valid ones.
     valid = np.arange(k) < count[..., None]
     return order, valid, np.where(valid, ranked, 0.0)
+
+
+def sensed_order(d2, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius) -> np.ndarray:
+    """Indices (S,) of one UAV's sensed bodies, nearest first, from its squared distances ``d2`` (B,) m^2
+    to bodies that are all valid: :func:`nearest_first`'s order (ties in index order) without its slots.
+    Only the sensed bodies are sorted; beyond :data:`STABLE_SORT_BODIES` of them by the faster unstable
+    sort, sorted again stably when two distances tie."""
+    d2 = np.asarray(d2, dtype=float)
+    near = (d2 <= sensing_radius**2).nonzero()[0]
+    every = len(near) == len(d2)  # (then near is arange(B))
+    key = d2 if every else d2[near]
+    if len(key) <= STABLE_SORT_BODIES:
+        order = np.argsort(key, kind="stable")
+    else:
+        order = np.argsort(key)
+        ranked = key[order]
+        if (ranked[1:] == ranked[:-1]).any():
+            order = np.argsort(key, kind="stable")
+    return order if every else near[order]
 
 
 def trim_objects(obs: EncodedObservation) -> EncodedObservation:

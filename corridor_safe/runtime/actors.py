@@ -23,6 +23,7 @@ SafePolicy is not given one.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -106,9 +107,13 @@ class BetaActor(ABC):
 
     def act(self, encoded: EncodedObservation, context: ActorContext) -> np.ndarray:
         u = _three_finite(self.beta_action(encoded), "beta_action", "3 finite numbers in [0, 1]")
-        if not (u.min() >= -_BETA_TOL and u.max() <= 1.0 + _BETA_TOL):
-            raise ActorError(f"beta_action must lie in [0, 1]^3, got {u.tolist()}")
-        local = policy_action_to_local_accel(np.clip(u, 0.0, 1.0), context.scenario)
+        values = u.tolist()
+        low, high = min(values), max(values)
+        if not (low >= -_BETA_TOL and high <= 1.0 + _BETA_TOL):
+            raise ActorError(f"beta_action must lie in [0, 1]^3, got {values}")
+        if not (low >= 0.0 and high <= 1.0):  # (np.clip leaves values in [0, 1] as they are, -0.0 included)
+            u = np.clip(u, 0.0, 1.0)
+        local = policy_action_to_local_accel(u, context.scenario)
         return context.frame_rotation @ local
 
 
@@ -163,6 +168,10 @@ def load_actor(path) -> Any:
 
 def _three_finite(raw, source: str, expected: str) -> np.ndarray:
     """``raw`` as 3 finite floats, or ActorError saying what ``source`` returned instead of ``expected``."""
+    if type(raw) is np.ndarray and raw.shape == (3,) and raw.dtype.kind == "f":  # (the usual case: fast)
+        a = raw.astype(float, copy=False)
+        if all(map(math.isfinite, a.tolist())):
+            return a
     try:
         a = np.asarray(raw, dtype=float).reshape(-1)
     except (TypeError, ValueError) as exc:

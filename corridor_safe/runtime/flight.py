@@ -51,8 +51,13 @@ import numpy.typing as npt
 
 from corridor_safe.core.errors import ObservationError
 from corridor_safe.core.geometry import Cylinder, Route, RouteArrays, Torus, corridor_params
-from corridor_safe.core.kinematics import dot3
-from corridor_safe.core.observation import EncodedObservation, encode, nearest_first, route_corridor_tokens
+from corridor_safe.core.observation import (
+    EncodedObservation,
+    encode,
+    object_weights,
+    route_corridor_tokens,
+    sensed_order,
+)
 from corridor_safe.core.scenario import DEFAULT_SCENARIO, Scenario
 
 __all__ = [
@@ -72,6 +77,7 @@ __all__ = [
 POSITION_LIMIT = 1.0e6  # m: |coordinate| beyond this is a sensor or data fault
 SPEED_LIMIT = 1.0e3  # m/s: speeds beyond this are a sensor fault
 COMMAND_LIMIT = 1e3  # m/s^2: a committed acceleration beyond it is a fault
+_F64, _BOOL = np.dtype(np.float64), np.dtype(bool)  # (native dtypes are singletons: compared with ``is``)
 
 
 @dataclass
@@ -105,19 +111,24 @@ class FlightRoute:
     """A validated route with what the encoder and the scripted controller need: the route as one row of
     :class:`~corridor_safe.core.geometry.RouteArrays` and its corridor tokens seen from each corridor
     (:func:`~corridor_safe.core.observation.route_corridor_tokens`), all read-only and shared by every
-    call on this route."""
+    call on this route; and each corridor's object-feature weights
+    (:func:`~corridor_safe.core.observation.object_weights`)."""
 
-    __slots__ = ("route", "arrays", "tokens", "token_valid")
+    __slots__ = ("route", "arrays", "tokens", "token_valid", "object_weights")
 
     def __init__(self, route: Route):
         self.route = route
         self.arrays = RouteArrays.stack([route])
         self.tokens, self.token_valid = route_corridor_tokens(self.arrays, 0)  # (n, 4, 15), (n, 4)
+        w_pos, w_vel = object_weights(self.arrays.rotation[0])  # (n, 3, 3), (n, 4, 6)
         for a in [getattr(self.arrays, name) for name in self.arrays.__dataclass_fields__] + [
             self.tokens,
             self.token_valid,
+            w_pos,
+            w_vel,
         ]:
             a.setflags(write=False)
+        self.object_weights = list(zip(w_pos, w_vel))
 
 
 _ROUTE_MEMO: dict = {}
@@ -219,6 +230,12 @@ def _check_finite(name: str, arr: np.ndarray, rows: bool) -> None:
 
 
 def _vector3(name: str, value, limit: float, unit: str, speed: bool = False) -> np.ndarray:
+    if type(value) is np.ndarray and value.dtype is _F64 and value.shape == (3,):
+        # Fast path (a float64 3-vector, what flight software passes): three comparisons in Python.
+        x, y, z = value.tolist()
+        if -limit <= x <= limit and -limit <= y <= limit and -limit <= z <= limit:  # (NaN fails)
+            if not speed or math.sqrt(value @ value) <= limit:
+                return value
     arr = _numeric(name, value)
     if arr.shape != (3,):
         raise ObservationError(name, f"must have shape (3,), got {arr.shape}")
@@ -236,11 +253,14 @@ def _vector3(name: str, value, limit: float, unit: str, speed: bool = False) -> 
 
 def _rows3(name: str, value, limit: float, speed: bool = False) -> np.ndarray:
     """(K, 3) finite rows, each coordinate (or, with ``speed``, each row's norm) within ``limit``."""
-    arr = _numeric(name, value)
-    if arr.size == 0 and arr.shape in ((0,), (0, 3)):
-        arr = arr.reshape(0, 3)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ObservationError(name, f"must have shape (K, 3), got {arr.shape}")
+    if type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 2 and value.shape[1] == 3:
+        arr = value
+    else:
+        arr = _numeric(name, value)
+        if arr.size == 0 and arr.shape in ((0,), (0, 3)):
+            arr = arr.reshape(0, 3)
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ObservationError(name, f"must have shape (K, 3), got {arr.shape}")
     # Fast path: every coordinate within limit / sqrt(3) bounds every norm by the limit.
     if not float(np.abs(arr).max(initial=0.0)) <= (limit / math.sqrt(3.0) if speed else limit):
         _check_finite(name, arr, rows=True)
@@ -260,6 +280,8 @@ def _rows3(name: str, value, limit: float, speed: bool = False) -> np.ndarray:
 
 
 def _flags(name: str, value, k: int) -> np.ndarray:
+    if type(value) is np.ndarray and value.dtype is _BOOL and value.shape == (k,):
+        return value
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:
@@ -294,24 +316,27 @@ def _corridor_index(value, n: int) -> int:
 
 def _route_fingerprint(corridors) -> tuple | None:
     """Everything the encoder and the shield read from the corridors, as one hashable value (None: not
-    fingerprintable).  Scalars as floats, arrays as the bytes of one concatenation."""
+    fingerprintable).  Scalars as floats, arrays (float64 ndarrays only) as the bytes of each in turn."""
     try:
         kinds, scalars, arrays = [], [], []
         for c in corridors:
             t = type(c)
             kinds.append(t)
+            frame = c.frame
             if t is Cylinder:
                 scalars += (float(c.length), float(c.radius), float(c.tube_radius))
-                arrays += (c.anchor, c.orientation, c.frame.origin, c.frame.rotation)
+                arrays += (c.anchor, c.orientation, frame.origin, frame.rotation)
             elif t is Torus:
                 scalars += (float(c.radius), float(c.tube_radius), float(c.angle), float(c.major_radius))
-                arrays += (c.anchor, c.orientation, c.end_center_, c.frame.origin, c.frame.rotation)
+                arrays += (c.anchor, c.orientation, c.end_center_, frame.origin, frame.rotation)
             else:
                 return None
+        chunks = []
         for a in arrays:
-            if type(a) is not np.ndarray or a.dtype != float:
+            if type(a) is not np.ndarray or a.dtype is not _F64:
                 return None
-        return tuple(kinds), tuple(scalars), b"".join([a.tobytes() for a in arrays])
+            chunks.append(a.tobytes())
+        return tuple(kinds), tuple(scalars), b"".join(chunks)
     except Exception:  # attributes replaced by something odd: validate the slow way
         return None
 
@@ -330,10 +355,10 @@ def _validate_route(route) -> FlightRoute:
     prints = _route_fingerprint(corridors)
     key = None
     if prints is not None:
-        key = (tuple(map(id, corridors)), prints)
+        key = tuple(map(id, corridors))
         hit = _ROUTE_MEMO.get(key)
-        if hit is not None:
-            return hit
+        if hit is not None and hit[0] == prints:
+            return hit[1]
     for k, c in enumerate(corridors):
         _validate_corridor(k, c)
     try:
@@ -346,7 +371,7 @@ def _validate_route(route) -> FlightRoute:
     if key is not None:
         if len(_ROUTE_MEMO) >= _ROUTE_MEMO_SIZE:
             _ROUTE_MEMO.clear()
-        _ROUTE_MEMO[key] = info  # holds the corridors, so their ids stay theirs while memoised
+        _ROUTE_MEMO[key] = (prints, info)  # info holds the corridors: their ids stay theirs while memoised
     return info
 
 
@@ -439,22 +464,24 @@ def encode_validated(
     k = obs.corridor_index
     origin, rot = route.arrays.origin[0, k], route.arrays.rotation[0, k]
     # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
-    n_obj = len(obs.objects_position)
     offsets, d2, sensed = _sense(obs, scenario.sensing_radius)
     # The model's slots: the nearest ``capacity`` (select_sensed's rule; its order is the same for any
-    # capacity), padding slots pointing at an extra all-zero row (there may be no object at all).
+    # capacity), padding slots all zero (there may be no object at all).
     slots = capacity if capacity is not None else len(sensed) if limit is None else min(len(sensed), limit)
     to_model = min(slots, len(sensed))
-    rows = np.full(slots, n_obj)
-    rows[:to_model] = sensed[:to_model]
-    # Each slot's offset from the UAV, [velocity, 1] row (global frame) and squared distance, gathered from
-    # a table whose extra last row is all zero.
-    table = np.zeros((n_obj + 1, 8))
-    table[:n_obj, :3] = offsets
-    table[:n_obj, 3:6] = obs.objects_velocity
-    table[:n_obj, 6] = 1.0
-    table[:n_obj, 7] = d2
-    picked = table[rows]
+    near = sensed[:to_model]
+    # Each slot's offset from the UAV, [velocity, 1] row (global frame) and distance; padding slots zero.
+    velocity_rows = np.ones((slots, 4))
+    velocity_rows[:to_model, :3] = obs.objects_velocity[near]
+    if to_model == slots:
+        slot_offsets, distances, valid = offsets[near], np.sqrt(d2[near]), np.ones(slots, bool)
+    else:
+        velocity_rows[to_model:] = 0.0
+        slot_offsets = np.zeros((slots, 3))
+        slot_offsets[:to_model] = offsets[near]
+        distances = np.zeros(slots)
+        np.sqrt(d2[near], out=distances[:to_model])
+        valid = np.arange(slots) < to_model
     encoded = encode(
         obs.position,
         obs.velocity,
@@ -462,10 +489,11 @@ def encode_validated(
         rot,
         route.tokens[k].copy(),  # (copies: an actor may write to its input, never to the cache)
         route.token_valid[k].copy(),
-        picked[:, :3],
-        picked[:, 3:7],
-        np.sqrt(picked[:, 7]),
-        np.arange(slots) < to_model,
+        slot_offsets,
+        velocity_rows,
+        distances,
+        valid,
+        route.object_weights[k],
     )
     return FlightEncoding(encoded, origin, rot, sensed, to_model)
 
@@ -488,8 +516,9 @@ def sensed_objects(obs: FlightObservation, scenario: Scenario = DEFAULT_SCENARIO
 
 def _sense(obs: FlightObservation, sensing_radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Offsets (K, 3) m of a validated observation's objects from the UAV (global frame), their squared
-    distances (K,) m^2, and the indices of the sensed ones, nearest first (select_sensed's rule)."""
+    distances (K,) m^2, and the indices of the sensed ones, nearest first (select_sensed's rule:
+    :func:`~corridor_safe.core.observation.sensed_order`)."""
     offsets = obs.objects_position - obs.position
-    d2 = dot3(offsets, offsets)
-    order, ok, _ = nearest_first(d2, np.ones(len(d2), bool), sensing_radius)
-    return offsets, d2, order[ok]
+    squares = offsets * offsets
+    d2 = squares[:, 0] + squares[:, 1] + squares[:, 2]  # (dot3's products and order, in fewer calls)
+    return offsets, d2, sensed_order(d2, sensing_radius)

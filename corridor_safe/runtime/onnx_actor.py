@@ -157,7 +157,9 @@ def file_sha256(path: str | Path) -> str:
 
 
 def session_options(threads: int = 1):
-    """onnxruntime session options for low-latency single-UAV inference."""
+    """onnxruntime session options for low-latency single-UAV inference (timed A/B in ``act()``: the CPU
+    arena off, the memory pattern off, no intra-op spinning or ``ORT_ENABLE_EXTENDED`` were no faster;
+    ``lab/results/ab_act_latency.json``)."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1

@@ -1774,13 +1774,21 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
    cooperative UAVs along their committed step and backup), and the smallest wall_clearance minus the
    rule's clearance along the path from the next position on (8 samples a step; -INFINITY beyond every
    span of the window).  Both -INFINITY for a path whose backup does not come to rest. */
+/* wall_clearance, and past the final end plane the final extension's (m; -INFINITY outside both). */
+static double wall_or_final(const cs_route *route, int corridor, const double *x) {
+    double wall = wall_clearance(route, corridor, x), along, lateral;
+    int last = route->n_corridors - 1;
+    if (isfinite(wall) || corridor + HANDOVER_LOOKAHEAD - 1 < last) return wall;
+    beyond_final_plane(route, x, &along, &lateral);
+    return along >= 0.0 ? route->corridors[last].tube_radius - lateral : wall;
+}
+
 static void harm_of(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                    const double *vel, const double *a, const cs_objects *objects, double *object_margin,
-                    double *wall_margin) {
+                    const double *vel, const double *a, const cs_objects *objects, double harm[4]) {
     const cs_settings *st = &shield->settings;
     double dt = st->dt, d = shield->row_distance;
     backup_path mine;
-    *object_margin = *wall_margin = -INFINITY;
+    harm[0] = harm[1] = harm[2] = harm[3] = -INFINITY;
     if (!path_of(shield, route, pos, vel, a, &mine)) return;
     double least = INFINITY;
     for (int o = 0; objects && o < objects->count; o++) {
@@ -1819,23 +1827,33 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
             if (gap < least) least = gap;
         }
     }
-    *object_margin = least - d;
-    double clearance = st->body_radius + st->wall_margin, worst = INFINITY;
+    double clearance = st->body_radius + st->wall_margin, worst = INFINITY, in_step = INFINITY;
     for (int k = 0; k < mine.steps; k++) {
-        for (int i = k == 0 ? 8 : 1; i <= 8; i++) { /* from the next position on: where it goes */
+        for (int i = 1; i <= 8; i++) {
             double t = i * dt / 8.0, x[3];
             for (int j = 0; j < 3; j++) x[j] = mine.p[k][j] + mine.v[k][j] * t + 0.5 * mine.a[k][j] * t * t;
-            double wall = wall_clearance(route, corridor, x);
-            if (wall < worst) worst = wall;
+            double wall = wall_or_final(route, corridor, x);
+            if (wall < in_step) in_step = wall;
+            if ((k > 0 || i == 8) && wall < worst) worst = wall; /* from the next position on: where it goes */
         }
     }
-    *wall_margin = worst - clearance;
+    /* How much deeper than now the body goes through the wall or out of the route, in-step positions
+       included (0 where the wall distance is not defined now: outside every corridor span of the window). */
+    double now = wall_or_final(route, corridor, pos), limit = now < st->body_radius ? now : st->body_radius;
+    harm[0] = least - 2.0 * st->body_radius; /* a collision: centres nearer than two body radii */
+    harm[1] = isfinite(now) ? in_step - limit : 0.0;
+    harm[2] = least - d;
+    harm[3] = worst - clearance;
+    for (int q = 0; q < 4; q++)
+        if (harm[q] > 0.0) harm[q] = 0.0;
 }
 
 /* Outside the safe set with no path that passes: of the flown nominal, cs_recovery's command, the backup
    and the a_max ball's polytope directions (each as the dynamics fly it; cs_recovery's first with
-   recovery_first), the one whose path keeps sensed objects clear best (up to D), then the wall (up to the
-   clearance); ties go to the earlier candidate.
+   recovery_first), the one whose path (harm_of, each measure clipped at 0, compared in this order) comes
+   least deep into a collision (centres nearer than two body radii), then takes the body least deeper
+   through the wall than it is now (in-step), then keeps sensed objects clear best (up to D), then the wall
+   (up to the clearance); ties go to the earlier candidate.
    Sets accel, flown and outcome (CS_BRAKING_UNSAFE when it is the backup, else CS_RECOVERING). */
 static void least_harm(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
                        const double *vel, const double *a_nom, const cs_objects *objects, int recovery_first,
@@ -1851,22 +1869,20 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
     for (int i = 0; i < shield->n_accel; i++, n++)
         for (int j = 0; j < 3; j++) candidates[n][j] = st->a_max * shield->accel_normals[i][j];
     int best = backup_index;
-    double best_object = -INFINITY, best_wall = -INFINITY, flown[29][3];
+    double least[4] = {-INFINITY, -INFINITY, -INFINITY, -INFINITY}, flown[29][3];
     for (int i = 0; i < n; i++) {
         /* the command within the a_max ball, and the step the dynamics fly for it (that step can exceed
            a_max only when the UAV is already beyond v_max: the speed clip then brakes it harder) */
         double norm = sqrt(dot(candidates[i], candidates[i])), scale = norm > st->a_max ? st->a_max / norm : 1.0;
         for (int j = 0; j < 3; j++) candidates[i][j] *= scale;
         flown_step(st, vel, candidates[i], flown[i]);
-        double object_margin, wall_margin;
-        harm_of(shield, route, corridor, pos, vel, flown[i], objects, &object_margin, &wall_margin);
-        object_margin = object_margin < 0.0 ? object_margin : 0.0;
-        wall_margin = wall_margin < 0.0 ? wall_margin : 0.0;
-        if (object_margin > best_object + 1e-9 ||
-            (object_margin >= best_object - 1e-9 && wall_margin > best_wall + 1e-9)) {
+        double harm[4];
+        harm_of(shield, route, corridor, pos, vel, flown[i], objects, harm);
+        int q = 0;
+        while (q < 3 && fabs(harm[q] - least[q]) <= 1e-9) q++; /* the first measure that differs */
+        if (harm[q] > least[q] + 1e-9) {
             best = i;
-            best_object = object_margin;
-            best_wall = wall_margin;
+            memcpy(least, harm, sizeof(least));
         }
     }
     memcpy(result->accel, candidates[best], 3 * sizeof(double));

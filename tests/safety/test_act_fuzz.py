@@ -324,13 +324,18 @@ def observations(draw):
     else:
         kw["corridor_index"] = valid_index(draw, k)
     recount = False
+    recounted = []
     for name, arr in (("objects_position", obj_pos), ("objects_velocity", obj_vel)):
         if name in bad:
             kw[name], expected, changed = bad_rows(draw, name, arr, speed=name == "objects_velocity")
             names.add(expected)
             recount |= changed
+            recounted += [len(kw[name])] if changed else []
         else:
             kw[name] = valid_form(draw, arr) if n or draw(st.booleans()) else []
+    if len(recounted) == 2 and recounted[0] == recounted[1]:
+        # Positions and velocities agree on a new row count: objects_cooperative is the one out of step.
+        names.add("objects_cooperative")
     if "objects_cooperative" in bad:
         kw["objects_cooperative"], changed = bad_flags(draw, n)
         names.add("objects_cooperative")

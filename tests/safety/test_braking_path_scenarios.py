@@ -1,5 +1,9 @@
 """Named scenarios for the braking-path shield, flown step by step and checked with independent geometry
-(core.geometry.span_and_wall on every corridor of the route, distances at 50 samples a step)."""
+(core.geometry.span_and_wall on every corridor of the route, distances at 50 samples a step).
+
+b-d fly the shipped scenarios of :mod:`corridor_safe.runtime.scenarios` (and must also meet their own
+criteria); a. stays here: it flies on outside the tube, past the breach at which the simulator ends a
+UAV, so it is no simulator scenario."""
 
 from __future__ import annotations
 
@@ -8,10 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from corridor_safe import CorridorEnv, FlightObservation, SafePolicy, ScriptedActor
-from corridor_safe.core.geometry import Cylinder, Route, Torus, inside_corridor, span_and_wall
+from corridor_safe import FlightObservation, SafePolicy, ScriptedActor
+from corridor_safe.core.controllers import FullThrustController
+from corridor_safe.core.geometry import Cylinder, Route, inside_corridor, span_and_wall
 from corridor_safe.core.kinematics import clip_norm, integrate, positions_in_step
-from corridor_safe.shields import CBFShield
+from corridor_safe.runtime.scenarios import HANDOVER_LANES, SCENARIOS, fly_scenario, named_scenario
+from corridor_safe.shields import STATUSES, CBFShield
 
 Z = np.array([0.0, 0.0, 1.0])
 TAUS = np.linspace(0.0, 1.0, 51)
@@ -43,13 +49,6 @@ def step_samples(pos, vel, accel):
     return p1, v1, positions_in_step(pos, vel, a_eff, TAUS)
 
 
-def corridor_of(route: Route, k: int, pos) -> int:
-    """The hand-over rule: advance while the position is past the current corridor's end plane."""
-    while k < len(route) - 1 and route[k].metrics(pos).passed_end():
-        k += 1
-    return k
-
-
 # --------------------------------------------------------------------------- a. the recovery reproducer
 def fly_recovery_reproducer(steps=20):
     route = Route([Cylinder([0, 0, 20], Z, 40.0)])
@@ -78,102 +77,81 @@ def test_recovery_from_a_breach_at_v_max_misses_the_object_behind_it():
 
 
 # --------------------------------------------------------------------------- b. hand-over at v_max
-def torus_route(major: float) -> Route:
-    cyl = Cylinder([0, 0, 10], Z, 20.0, roll=[1, 0, 0])
-    tor = Torus([major, 0, 20], [0, 1, 0], 2.0, [major, 0, 20 + major], math.pi / 2)  # bending toward +x
-    return Route([cyl, tor, Cylinder(tor.end_center + 5.0 * tor.end_tangent, tor.end_tangent, 10.0)])
+def fly_handover(major: float, lane: str):
+    """The shipped scenario ``handover_R{major}_{lane}`` (1 cm before the cylinder's end plane at 1.5 m/s
+    along the tangent) under full thrust along the centre-line tangent (the adversarial nominal), each step
+    checked with the independent geometry: (steps with the centre outside, steps with the body outside,
+    shield statuses, the scenario's result)."""
+    out = {"centre": 0, "body": 0}
+    statuses = set()
+
+    def check(env, step):
+        route = env.routes[0]
+        for m in np.flatnonzero(step.flying):
+            *_, samples = step_samples(step.pos[m], step.vel[m], step.accel[m])
+            out["centre"] += int(not inside(route, samples).all())
+            out["body"] += int(not inside(route, samples, BODY).all())
+            statuses.add(STATUSES[step.shielded.status[0, m]])
+
+    scenario = named_scenario(f"handover_R{major:g}_{lane}")
+    result = fly_scenario(scenario, FullThrustController(), on_step=check)
+    return out["centre"], out["body"], sorted(statuses), result
 
 
-LANES = {  # lateral offset at the hand-over: +x toward the ring centre (in the ring plane), y out of it
-    "centre": (0.0, 0.0),
-    "inner_0.75": (0.75, 0.0),
-    "inner_1.5": (1.5, 0.0),
-    "outer_0.75": (-0.75, 0.0),
-    "outer_1.5": (-1.5, 0.0),
-    "up_0.75": (0.0, 0.75),
-    "up_1.5": (0.0, 1.5),
-    "down_0.75": (0.0, -0.75),
-    "down_1.5": (0.0, -1.5),
-}
-
-
-def fly_handover(major: float, lane: str, steps=40):
-    """Full thrust along the centre-line tangent (the adversarial nominal) through CBFShield.filter, from
-    1 cm before the cylinder's end plane at 1.5 m/s along the tangent."""
-    route, shield = torus_route(major), CBFShield()
-    dx, dy = LANES[lane]
-    pos, vel, k = np.array([dx, dy, 19.99]), np.array([0.0, 0.0, V_MAX]), 0
-    centre_out = body_out = 0
-    statuses = []
-    for _ in range(steps):
-        nominal = A_MAX * route[k].centerline_tangent(pos)
-        res = shield.filter(pos, vel, nominal, route, k)
-        statuses.append(res.status)
-        pos, vel, samples = step_samples(pos, vel, res.accel)
-        centre_out += int(not inside(route, samples).all())
-        body_out += int(not inside(route, samples, BODY).all())
-        k = corridor_of(route, k, pos)
-    return centre_out, body_out, sorted(set(statuses))
-
-
-OUTER_BREACH = pytest.mark.xfail(
-    strict=True,
-    reason="finding: on the outer 1.5 m lane of an R = 5 m torus the straight braking backup cannot keep "
-    "a UAV handed over at v_max inside: centre outside in 4 steps, body in 6 (statuses backup_emergency, "
-    "blended, nominal, recovery, relaxed); a steering backup would be needed",
-)
-
-
-@pytest.mark.parametrize("lane", list(LANES))
+@pytest.mark.parametrize("lane", list(HANDOVER_LANES))
 @pytest.mark.parametrize("major", [5.0, 10.0], ids=["R5", "R10"])
 def test_handover_onto_a_torus_at_v_max_keeps_the_body_inside(major, lane, request):
     """A UAV handed over from a cylinder onto an R = 5 m or R = 10 m quarter torus at v_max along the
     tangent, on each lane (0, +-0.75, +-1.5 m in the ring plane and out of it), under a full-thrust
-    nominal.  Expected: neither the centre nor the body ever leaves the route."""
-    if (major, lane) == (5.0, "outer_1.5"):
-        request.applymarker(OUTER_BREACH)
-    centre_out, body_out, statuses = fly_handover(major, lane)
-    assert (centre_out, body_out) == (0, 0), dict(
-        centre_out_steps=centre_out, body_out_steps=body_out, statuses=statuses
+    nominal.  Expected: neither the centre nor the body ever leaves the route.  The R = 5 m outer 1.5 m
+    lane is the shipped set's known failure (strict xfail: it must keep failing until fixed)."""
+    known = named_scenario(f"handover_R{major:g}_{lane}").known_failure
+    if known is not None:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=known))
+    centre_out, body_out, statuses, result = fly_handover(major, lane)
+    assert (centre_out, body_out) == (0, 0) and result.passed, dict(
+        centre_out_steps=centre_out, body_out_steps=body_out, statuses=statuses, result=result
     )
 
 
+def test_only_the_outer_lane_of_the_tightest_torus_is_a_known_failure():
+    assert [s.name for s in SCENARIOS if s.known_failure] == ["handover_R5_outer_1.5"]
+
+
 # --------------------------------------------------------------------------- c. head-on
-def head_on_env(offset: float):
-    route = Route([Cylinder([0, 0, 30], Z, 60.0)])
-    env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("c",), static_ncfos=0, mobile_ncfos=0)
-    env.load_episode(0, route, [[offset, 0, 20.0], [0.0, 0, 25.99]], [[0, 0, V_MAX], [0, 0, -V_MAX]])
-    return env
-
-
 def along_velocity(vel):
     speed = np.linalg.norm(vel, axis=-1, keepdims=True)
     return np.where(speed > 1e-9, vel / np.maximum(speed, 1e-9) * A_MAX, 0.0)
 
 
-@pytest.mark.parametrize("offset", [0.0, 0.05], ids=["on_axis", "offset_5cm"])
-def test_head_on_from_sensing_range_in_one_batch(offset):
+def nearest_pair_distance(name: str, controller):
+    """(closest in-step distance of the two UAVs of scenario ``name``, 50 samples a step, while both fly;
+    the scenario's result)."""
+    nearest = [math.inf]
+
+    def check(env, step):
+        if step.flying[:2].all():
+            (_, _, s0), (_, _, s1) = (step_samples(step.pos[m], step.vel[m], step.accel[m]) for m in (0, 1))
+            nearest[0] = min(nearest[0], float(np.linalg.norm(s0 - s1, axis=1).min()))
+
+    result = fly_scenario(named_scenario(name), controller, on_step=check)
+    return nearest[0], result
+
+
+@pytest.mark.parametrize("name", ["head_on_5.99m_on_axis", "head_on_5.99m_offset_5cm"])
+def test_head_on_from_sensing_range_in_one_batch(name):
     """Two UAVs in one tube fly at each other at 1.5 m/s each, first sensed at 5.99 m, both pressing on
     (nominal a_max along their velocity), shielded in one filter_batch.  Expected: their in-step distance
     (50 samples a step) stays above 0.4 m."""
-    env, shield = head_on_env(offset), CBFShield()
-    nearest = math.inf
-    for _ in range(30):
-        res = shield.filter_batch(env.traffic(), along_velocity(env.vel))
-        (p0, v0, s0), (p1, v1, s1) = (
-            step_samples(env.pos[0, m], env.vel[0, m], res.accel[0, m]) for m in (0, 1)
-        )
-        nearest = min(nearest, float(np.linalg.norm(s0 - s1, axis=1).min()))
-        env.step(res.accel)
-    assert nearest > 0.4, nearest
+    nearest, result = nearest_pair_distance(name, lambda env: along_velocity(env.vel))
+    assert nearest > 0.4 and result.passed, (nearest, result)
 
 
 def test_head_on_with_the_first_uavs_committed_step_passed_to_the_second():
     """The same encounter as two filter calls: the first UAV decides seeing the second's backup, the second
     sees the first's committed (flown) step.  Expected: no approach to 0.4 m."""
-    route, shield = Route([Cylinder([0, 0, 30], Z, 60.0)]), CBFShield()
-    pos = np.array([[0.05, 0, 20.0], [0.0, 0, 25.99]])
-    vel = np.array([[0, 0, V_MAX], [0, 0, -V_MAX]])
+    env, shield = named_scenario("head_on_5.99m_offset_5cm").build(), CBFShield()
+    route, pos, vel = env.routes[0], env.pos[0].copy(), env.vel[0].copy()
     nearest = math.inf
     for _ in range(30):
         coop = np.ones(1, bool)
@@ -199,19 +177,14 @@ def test_a_follower_1m_behind_a_hard_braking_leader_keeps_clear(leader_first):
     """A UAV follows another 1 m behind in the same lane at the same speed (1.5 m/s); the leader brakes
     hard (nominal -a_max along v), the follower's nominal keeps full thrust.  Both shielded in one
     filter_batch, in either decision order.  Expected: in-step distance above 0.4 m."""
-    route = Route([Cylinder([0, 0, 30], Z, 60.0)])
-    env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("c",), static_ncfos=0, mobile_ncfos=0)
     leader, follower = (0, 1) if leader_first else (1, 0)
-    start = np.zeros((2, 3))
-    start[leader], start[follower] = [0.5, 0, 12.0], [0.5, 0, 11.0]
-    env.load_episode(0, route, start, [[0, 0, V_MAX]] * 2)
-    shield, nearest = CBFShield(), math.inf
-    for _ in range(20):
-        nominal = np.zeros((1, 2, 3))
+
+    def brake_and_push(env):
+        nominal = np.zeros_like(env.pos)
         nominal[0, leader] = -along_velocity(env.vel[0, leader])
         nominal[0, follower] = [0, 0, A_MAX]
-        res = shield.filter_batch(env.traffic(), nominal)
-        (_, _, s0), (_, _, s1) = (step_samples(env.pos[0, m], env.vel[0, m], res.accel[0, m]) for m in (0, 1))
-        nearest = min(nearest, float(np.linalg.norm(s0 - s1, axis=1).min()))
-        env.step(res.accel)
-    assert nearest > 0.4, nearest
+        return nominal
+
+    name = f"follower_1m_{'leader' if leader_first else 'follower'}_decides_first"
+    nearest, result = nearest_pair_distance(name, brake_and_push)
+    assert nearest > 0.4 and result.passed, (nearest, result)

@@ -1,27 +1,15 @@
-"""Named situations that must stay at zero violations under the shield (incidents counted in-step)."""
-
-import math
+"""Named situations that must stay at zero violations under the shield (incidents counted in-step): the
+shipped scenarios of :mod:`corridor_safe.runtime.scenarios` (no breach of the centre or the body, no
+UAV-UAV or NCFO collision, each scenario's minimum of arrivals), flown with scripted and adversarial
+controllers."""
 
 import numpy as np
 
 from corridor_safe import CorridorEnv
 from corridor_safe.core.controllers import FullThrustController, ScriptedController
-from corridor_safe.core.env import ARRIVED, BREACHED, COLLIDED_NCFO, COLLIDED_UAV
-from corridor_safe.core.geometry import Cylinder, Route, Torus
+from corridor_safe.core.env import BREACHED, COLLIDED_NCFO, COLLIDED_UAV
+from corridor_safe.runtime.scenarios import fly_scenario, named_scenario
 from corridor_safe.shields import CBFShield
-
-Z = np.array([0.0, 0.0, 1.0])
-
-
-def fly(env, controller, steps=500):
-    shield = CBFShield()
-    events = []
-    for _ in range(steps):
-        if not env.flying.any():
-            break
-        r = env.step(shield.filter_batch(env.traffic(), controller(env)).accel)
-        events.append(r.event.copy())
-    return np.array(events), env.status.copy()
 
 
 def violations(status):
@@ -40,63 +28,30 @@ def head_on_controller(env):
 
 
 def test_two_uavs_flying_at_each_other_from_sensing_range():
-    route = Route([Cylinder([0, 0, 30], Z, 60.0)])
-    env = CorridorEnv(num_envs=1, num_uavs=2, patterns=("c",), static_ncfos=0, mobile_ncfos=0)
-    env.load_episode(
-        0, route, [[0.05, 0, 20.0], [0.0, 0, 25.95]], [[0, 0, 1.5], [0, 0, -1.5]]
-    )  # 5.95 m apart
-    events, status = fly(env, head_on_controller, steps=40)
-    assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}, status
+    result = fly_scenario(named_scenario("head_on_from_sensing_range"), head_on_controller)  # 5.95 m apart
+    assert result.passed, result
 
 
 def test_37_uavs_released_at_once():
-    env = CorridorEnv(num_envs=1, num_uavs=37, patterns=("cttcttc",), static_ncfos=0, mobile_ncfos=0)
-    env.reset(seed=37)
-    _, status = fly(env, ScriptedController())
-    assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}
-    assert (status == ARRIVED).sum() >= 30
-
-
-def tight_torus_route():
-    cyl = Cylinder([0, 0, 10], Z, 20.0, roll=[1, 0, 0])
-    tor = Torus([5, 0, 20], [0, 1, 0], 2.0, [5, 0, 25], math.pi / 2)  # R = 5 m, bending toward +x
-    out = Cylinder(tor.end_center + 5.0 * tor.end_tangent, tor.end_tangent, 10.0)
-    return Route([cyl, tor, out])
+    result = fly_scenario(named_scenario("released_37"), ScriptedController())
+    assert result.passed and result.min_arrivals == 30, result
 
 
 def test_tightest_torus_approached_at_v_max():
-    route = tight_torus_route()
-    env = CorridorEnv(num_envs=1, num_uavs=3, patterns=("ctc",), static_ncfos=0, mobile_ncfos=0)
-    # Outer, centre and inner lanes, already at v_max toward the R = 5 m torus.
-    env.load_episode(0, route, [[-1.5, 0, 6.0], [0, 0, 8.0], [1.5, 0, 7.0]], [[0, 0, 1.5]] * 3)
-    _, status = fly(env, FullThrustController())
-    assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}
-    assert (status == ARRIVED).sum() == 3
+    # Outer, centre and inner lanes, already at v_max toward the R = 5 m torus; all three must arrive.
+    result = fly_scenario(named_scenario("tight_torus_v_max_lanes"), FullThrustController())
+    assert result.passed and result.arrivals == result.uavs == 3, result
 
 
 def test_static_object_on_the_centre_line_at_a_junction():
-    route = tight_torus_route()
-    env = CorridorEnv(num_envs=1, num_uavs=4, patterns=("ctc",), static_ncfos=1, mobile_ncfos=0)
-    spots = [[0.6, 0, 0.5], [-0.6, 0, 0.5], [0, 0.6, 0.5], [0, -0.6, 0.5]]
-    env.load_episode(0, route, spots, ncfo_pos=[route[0].end_center])
-    _, status = fly(env, FullThrustController())
-    assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}
+    result = fly_scenario(named_scenario("static_object_at_junction"), FullThrustController())
+    assert result.passed, result
 
 
 def test_ncfo_crossing_the_corridor():
-    route = Route([Cylinder([0, 0, 20], Z, 40.0)])
-    env = CorridorEnv(num_envs=1, num_uavs=3, patterns=("c",), static_ncfos=0, mobile_ncfos=1)
     # Crosses the tube at z = 14 m, perpendicular to it at 0.8 m/s, reaching the axis after ~12.5 s.
-    env.load_episode(
-        0,
-        route,
-        [[0, 0, 0.5], [0.6, 0, 0.5], [-0.6, 0, 0.5]],
-        ncfo_pos=[[-10.0, 0.0, 14.0]],
-        ncfo_vel=[[0.8, 0.0, 0.0]],
-    )
-    _, status = fly(env, ScriptedController())
-    assert violations(status) == {"breaches": 0, "uav": 0, "ncfo": 0}
-    assert (status == ARRIVED).sum() == 3
+    result = fly_scenario(named_scenario("ncfo_crossing"), ScriptedController())
+    assert result.passed and result.arrivals == result.uavs == 3, result
 
 
 RELEASE_STEPS = 5  # steps a UAV released with its body against the wall (the 1.8 m ring) takes to leave it

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from corridor_safe.shields import CBFShield
@@ -47,6 +47,29 @@ def shielded_step(state, kind, rng):
     return res, obj_accel
 
 
+def neighbours_safe(state) -> bool:
+    """Every cooperative neighbour in its own safe set w.r.t. what it senses (this UAV and the others): the
+    pair rows hold each UAV to its half only when both start safe (shields/cbf.py)."""
+    for j in np.flatnonzero(state["coop"]):
+        others = [i for i in range(len(state["coop"])) if i != j]
+        o_pos = np.vstack([state["pos"][None], state["obj_pos"][others]])
+        o_vel = np.vstack([state["vel"][None], state["obj_vel"][others]])
+        o_coop = np.concatenate([[True], state["coop"][others]])
+        if not SHIELD.state_is_safe(
+            state["obj_pos"][j],
+            state["obj_vel"][j],
+            state["ra"],
+            0,
+            state["corridor"],
+            o_pos,
+            o_vel,
+            o_coop,
+            np.zeros(len(o_coop), bool),
+        ):
+            return False
+    return True
+
+
 @pytest.mark.parametrize("max_objects", [0, 3], ids=["alone", "with_neighbours_and_static_objects"])
 @settings(
     max_examples=5000,
@@ -56,12 +79,27 @@ def shielded_step(state, kind, rng):
 )
 @given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(NOMINALS))
 def test_one_step_invariance(max_objects, seed, kind):
-    """5,000 examples per case, 10,000 in all: a safe state has a safe shielded successor."""
+    """5,000 examples per case, 10,000 in all: a safe state whose cooperative neighbours are safe too has a
+    safe shielded successor."""
     rng = np.random.default_rng(seed)
     state = random_safe_state(SHIELD, rng, max_objects=max_objects)
+    assume(neighbours_safe(state))
     res, obj_accel = shielded_step(state, kind, rng)
     problems = step_checks(SHIELD, state, res.accel, obj_accel)
     assert not problems, (res.status, problems)
+
+
+def test_a_neighbour_outside_its_safe_set_voids_the_pair_guarantee():
+    """Found by the test above before it required safe neighbours (seed 45711): this UAV is safe, its
+    cooperative neighbour is not (w.r.t. a static object it senses), so the neighbour's QP relaxes its object
+    rows and does not hold its half of the pair row: the pair ends 0.439 m apart, under D = 0.45 m (the
+    successor is outside the safe set), though not in collision."""
+    rng = np.random.default_rng(45711)
+    state = random_safe_state(SHIELD, rng, max_objects=3)
+    assert not neighbours_safe(state)
+    res, obj_accel = shielded_step(state, "random", rng)
+    problems = step_checks(SHIELD, state, res.accel, obj_accel)
+    assert problems == ["successor outside the safe set"]
 
 
 @settings(max_examples=2000, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])

@@ -1,4 +1,5 @@
-"""Encoded simulator observations for export checks (parity, quantization error); no torch needed.
+"""Encoded simulator observations for checks of a policy file (export parity, quantization error,
+``corridor-safe verify``), and the action error between two ONNX actors on them; no torch needed.
 
 Observations come from seeded scripted flights (1 and 36 UAVs, 4 static + 3 mobile NCFOs, both evaluation
 paths) and are drawn in equal shares from four object-count classes: 0, 1, 2-8 ("typical") and >= 9
@@ -7,13 +8,17 @@ paths) and are drawn in equal shares from four object-count classes: 0, 1, 2-8 (
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from corridor_safe.core.controllers import ScriptedController
 from corridor_safe.core.env import CorridorEnv
 from corridor_safe.core.observation import EncodedObservation, concat_observations, trim_objects
 
-__all__ = ["CLASSES", "simulator_observations"]
+from .onnx_actor import OnnxActor
+
+__all__ = ["CLASSES", "simulator_observations", "action_error"]
 
 CLASSES = ((0, 0), (1, 1), (2, 8), (9, 10_000))
 
@@ -45,3 +50,21 @@ def simulator_observations(count: int, seed: int = 0) -> EncodedObservation:
     chosen = [o for r in rows for o in r]
     order = rng.permutation(len(chosen))[:count]
     return concat_observations([chosen[i][None] for i in order])
+
+
+def action_error(
+    reference: str | Path, candidate: str | Path, observations: int = 1000, seed: int = 2
+) -> dict:
+    """|difference| of the deterministic action (Beta domain, [0, 1]) between two ONNX actors on simulator
+    observations, one call per observation (batch 1, as on board): p50 / p99 / max over observations of
+    the largest component difference."""
+    obs = simulator_observations(observations, seed)
+    a, b = OnnxActor(reference, warmup=1), OnnxActor(candidate, warmup=1)
+    singles = [trim_objects(obs[i : i + 1]) for i in range(len(obs.self_state))]
+    diffs = np.array([np.abs(a.action_mean_batch(x) - b.action_mean_batch(x)).max() for x in singles])
+    return {
+        "observations": len(diffs),
+        "p50": float(np.percentile(diffs, 50)),
+        "p99": float(np.percentile(diffs, 99)),
+        "max": float(diffs.max()),
+    }
