@@ -158,16 +158,17 @@ def test_a_command_that_is_not_finite_or_outside_the_ball_is_a_violation_at_its_
     assert result.steps == 3  # not flown
 
 
-def test_a_uav_released_against_the_wall_is_outside_the_safe_set_and_its_breach_no_violation():
+def test_a_uav_released_against_the_wall_escapes_without_breaching_and_the_flight_is_covered_later():
     """Flight 8 of seed 3: 31 UAVs released at rest under the random controller; UAV 25 starts on the
     release grid's outer ring (body against the wall: outside the safe set, where the shield's escape is
-    no guarantee, shields/core/SAFE_SET.md) and backs out through the start plane in step 1.  Expected:
-    counted in outside_safe_set, not a violation; the flight covered once every UAV is in the set."""
+    no guarantee, shields/core/SAFE_SET.md).  Its escape used to back out through the start plane in step 1
+    (a breach counted in outside_safe_set); since the least-harm escape puts real violations first it stays
+    in.  Expected: no violation, no incident outside the set, the flight covered once every UAV is in it."""
     flight = draw_flight(3, 8)
     assert (flight.kind, flight.controller, flight.uavs) == ("dense", "random", 31), "generator changed"
     result = fly(flight, CBFShield())
     assert result.violation is None
-    assert result.outside_safe_set == {"breach": 1, "body_breach": 1}
+    assert result.outside_safe_set == {}
     assert 1 < result.covered_from < result.steps and 0 < result.covered_agent_steps < result.agent_steps
 
 
