@@ -592,6 +592,126 @@ def section_ab(lab: Path) -> list[str]:
     return lines
 
 
+def section_soak(lab: Path) -> list[str]:
+    """``corridor-safe soak --json`` records (``lab/results/soak/*.json``)."""
+    records = [(f.stem, read_json(f)) for f in sorted((lab / "results" / "soak").glob("*.json"))]
+    if not records:
+        return []
+    lines = [
+        "## Soak",
+        "",
+        "`corridor-safe soak --minutes M --seed S --json F`: random shielded flights (every route",
+        "length and zeta, self-crossing routes, short-torus chains, dense releases, fast NCFOs,",
+        "hand-overs at v_max, every controller) until the time is up or the first violation.  A flight is",
+        "*covered* from the first step at which every flying UAV is in the safe set; from then on a",
+        "breach, body breach, UAV-UAV or static collision is a violation, and incidents before it are",
+        "counted as outside the safe set.  The bound is the exact one-sided 95 % Clopper-Pearson",
+        "bound on the per-flight violation rate over covered flights.",
+        "",
+    ]
+    rows = []
+    for name, r in records:
+        hits = r["ncfo_hits"]
+        outside = ", ".join(f"{k} {v}" for k, v in sorted(r["outside_safe_set"].items())) or "none"
+        rows.append(
+            [
+                name,
+                f"{r['minutes']:g}",
+                f"{r['flights']:,}",
+                f"{r['covered_flights']:,}",
+                f"{r['uav_hours']:,.0f}",
+                str(r["violations"]),
+                f"{r['bound']['per_flight']:.2e}",
+                outside,
+                f"{hits['collisions_ncfo_mobile_avoidable']}/{hits['collisions_ncfo_mobile_unavoidable']}/"
+                f"{hits['collisions_ncfo_mobile_fast']}",
+            ]
+        )
+    lines += table(
+        [
+            "record",
+            "minutes",
+            "flights",
+            "covered",
+            "UAV-hours",
+            "violations",
+            "95 % bound",
+            "outside the safe set",
+            "mobile NCFO a/u/f",
+        ],
+        rows,
+    )
+    return lines
+
+
+def section_scale_out(lab: Path) -> list[str]:
+    """Ray evaluation and training throughput (``lab/results/bench/ray_*.json``) and ``bench train``."""
+    lines = []
+    bench = lab / "results" / "bench"
+    if (bench / "ray_eval.json").is_file():
+        data = read_json(bench / "ray_eval.json")
+        st = data["setting"]
+        lines += [
+            "## Scale-out",
+            "",
+            f"`python lab/scripts/bench_ray_eval.py`: {st['controller']} under the shield, `{st['path']}`, "
+            f"{st['uavs']} UAVs, {st['episodes']} episodes in batches of {st['batch']} ({data['cpu']}):",
+            "",
+        ]
+        rows = [
+            [
+                r["run"],
+                str(r["workers"]),
+                f"{r['episodes_per_s']:.2f}",
+                "" if r.get("ray_init_s") is None else f"{r['ray_init_s']:.1f}",
+                "" if r.get("record_equals_serial") is None else str(r["record_equals_serial"]),
+            ]
+            for r in data["results"]
+        ]
+        lines += table(["run", "workers", "episodes/s", "ray.init (s)", "record equals serial"], rows)
+    if (bench / "ray_train.json").is_file():
+        data = read_json(bench / "ray_train.json")
+        lines += [
+            f"`python lab/scripts/bench_ray_train.py`: `{data['config']}`, {data['iterations']} iterations "
+            f"a run ({data['cpu']}, {data['cores']} cores):",
+            "",
+        ]
+        rows = [
+            [
+                r["run"],
+                str(r["workers"]),
+                f"{r['agent_steps_per_s']:,.0f}",
+                f"{100 * r['rollout_share']:.0f} %",
+                "" if r["startup_s"] is None else f"{r['startup_s']:.1f}",
+                "" if r.get("records_equal_serial") is None else str(r["records_equal_serial"]),
+            ]
+            for r in data["rows"]
+        ]
+        lines += table(
+            [
+                "run",
+                "rollout workers",
+                "agent-steps/s",
+                "rollout share",
+                "start-up (s)",
+                "records equal serial",
+            ],
+            rows,
+        )
+    if (bench / "train.json").is_file():
+        r = read_json(bench / "train.json")
+        flops = r["mflop_per_agent_step"]
+        lines += [
+            f"`corridor-safe bench train --config {r['config']}` ({r['cpu']}, {r['num_threads']} torch "
+            f"thread): {r['agent_steps_per_s']:,.0f} agent-steps/s, rollout {100 * r['rollout_share']:.0f} % "
+            f"of the time; {flops['rollout']:.1f} + {flops['update']:.1f} MFLOP per agent-step (rollout + "
+            f"update) = {r['achieved_gflop_per_s']:.1f} GFLOP/s, {100 * r['ceiling_fraction']:.0f} % of the "
+            f"fp32 GEMM ceiling ({r['gemm_gflop_per_s']:.0f} GFLOP/s).",
+            "",
+        ]
+    return lines
+
+
 def section_paper(paper: dict, tables) -> list[str]:
     lines = ["## The authors' published numbers", ""]
     lines += [paper["note"], ""]
@@ -655,6 +775,8 @@ def build(lab: Path) -> tuple[str, dict[str, dict]]:
     lines += section_selection(lab)
     lines += section_ablations(lab)
     lines += section_latency(lab)
+    lines += section_soak(lab)
+    lines += section_scale_out(lab)
     lines += section_paper(paper, tables)
     return "\n".join(lines).rstrip("\n") + "\n", specs
 
