@@ -56,14 +56,12 @@ from corridor_safe.runtime.render import record_episode, write_animation, write_
 from corridor_safe.runtime.shipped import shipped_models
 from corridor_safe.runtime.soak import soak as run_soak
 from corridor_safe.runtime.verify import DEFAULT_EPISODES, verify_model
-from corridor_safe.shields import CBFShield
+from corridor_safe.shields import CBFShield, ShieldConfig
 from corridor_safe.train.cli import add_train_parser
 
 __all__ = ["main"]
 
 VERSION = importlib.metadata.version("corridor-safe")
-
-CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 
 
 class CliError(Exception):
@@ -154,6 +152,11 @@ class _Progress:
             bar.close()
 
 
+def _shield_safe_set(shielded: bool) -> str | None:
+    """The safe set a table flown with (``True``) or without the default shield records."""
+    return ShieldConfig().safe_set if shielded else None
+
+
 def _controller_name(setting: GridSetting) -> str:
     """What make_controller_factory takes for a setting: the shipped fp32 file for ``default`` in fp32."""
     if setting.precision == "fp32":
@@ -181,12 +184,16 @@ def _evaluate_records(
     runtime.flightlog.record_file)."""
     if record_to and pool is not None:
         raise CliError("--record logs the calls made in this process: evaluate without Ray workers")
-    factories: dict[str, Callable[[], Callable]] = {}
+    names = [_controller_name(s) for s in settings]
+    # One factory per controller, built before any work starts (a controller that cannot be built is
+    # refused here); Ray tasks build their own from the name.
+    factories = {name: make_controller_factory(name, seed) for name in dict.fromkeys(names)}
+    digests = {
+        n: hashlib.sha256(Path(n).read_bytes()).hexdigest() if Path(n).is_file() else None for n in factories
+    }
     stores: list[BatchStore | None] = []
     common = dict(batch=batch, static_ncfos=static, mobile_ncfos=mobile, incident_check=incident_check)
-    for s in settings:
-        name = _controller_name(s)
-        model = Path(name)
+    for s, name in zip(settings, names):
         store = None
         if batch_dir:
             store = BatchStore(
@@ -194,7 +201,7 @@ def _evaluate_records(
                 dict(
                     version=VERSION,
                     controller=name,
-                    model_sha256=hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None,
+                    model_sha256=digests[name],
                     path=s.path,
                     uavs=s.uavs,
                     episodes=episodes,
@@ -207,17 +214,16 @@ def _evaluate_records(
                 ),
             )
         stores.append(store)
-    t0 = time.perf_counter()
     records: dict[int, dict] = {}
 
-    def finish(i: int, record: dict) -> None:
+    def finish(i: int, record: dict, started: float) -> None:
         record.update(
-            controller=_controller_name(settings[i]),
+            controller=names[i],
             static_ncfos=static,
             mobile_ncfos=mobile,
             incident_check=incident_check,
-            shield_safe_set=CBFShield().config.safe_set if settings[i].shield else None,
-            wall_s=round(time.perf_counter() - t0, 2),
+            shield_safe_set=_shield_safe_set(settings[i].shield),
+            wall_s=round(time.perf_counter() - started, 2),
             batches_resumed=stores[i].loaded if stores[i] else 0,
         )
         records[i] = record
@@ -225,13 +231,10 @@ def _evaluate_records(
             on_record(i, record)
 
     if pool is None:
-        for i, s in enumerate(settings):
-            name = _controller_name(s)
-            if name not in factories:
-                factories[name] = make_controller_factory(name, seed)
+        for i, (s, name) in enumerate(zip(settings, names)):
             make = factories[name]
             bar = _Progress(episodes, f"{s.label}{' + shield' if s.shield else ''} {s.path} {s.uavs} UAVs")
-            t0 = time.perf_counter()
+            started = time.perf_counter()
             if record_to:  # every UAV through its own SafePolicy.act() call, each call logged
                 log = record_file(record_to, name, s.path, s.uavs, len(settings))
                 make = RecordedEvaluation(name, s.shield, log)
@@ -242,15 +245,14 @@ def _evaluate_records(
             if record_to:
                 make.close()
             bar.close()
-            finish(i, record)
+            finish(i, record, started)
     else:  # each Ray task builds the controller factory and the shield itself
-        for s in settings:  # a controller that cannot be built is refused before any task starts
-            factories.setdefault(_controller_name(s), make_controller_factory(_controller_name(s), seed))
         label = settings[0].label if len(settings) == 1 else f"{len(settings)} settings"
         bar = _Progress(episodes * len(settings), label)
+        started = time.perf_counter()
         jobs = [
             dict(
-                build_controllers=functools.partial(make_controller_factory, _controller_name(s), seed),
+                build_controllers=functools.partial(make_controller_factory, name, seed),
                 path=s.path,
                 uavs=s.uavs,
                 episodes=episodes,
@@ -260,9 +262,9 @@ def _evaluate_records(
                 store=stores[i],
                 **common,
             )
-            for i, s in enumerate(settings)
+            for i, (s, name) in enumerate(zip(settings, names))
         ]
-        pool.evaluate_settings(jobs, finish)
+        pool.evaluate_settings(jobs, lambda i, record: finish(i, record, started))
         bar.close()
     return [records[i] for i in range(len(settings))], [st for st in stores if st is not None]
 
@@ -344,7 +346,7 @@ def _evaluate_grid(args) -> None:
             static_ncfos=grid.static_ncfos,
             mobile_ncfos=grid.mobile_ncfos,
             incident_check=grid.incident_check,
-            shield_safe_set=CBFShield().config.safe_set if s.shield else None,
+            shield_safe_set=_shield_safe_set(s.shield),
         )
 
     todo = []

@@ -48,8 +48,9 @@ def _seconds(fn) -> float:
     return time.perf_counter() - t0
 
 
-def _flops_per_agent_step(config: TrainConfig) -> dict[str, float]:
-    """Counted FLOPs per stored transition of one rollout and of one PPO update (all its epochs)."""
+def _flops_per_agent_step(config: TrainConfig) -> tuple[dict[str, float], int]:
+    """Counted FLOPs per stored transition of one rollout and of one PPO update (all its epochs), and the
+    model's parameter count."""
     torch.manual_seed(config.seed)
     model = make_model(config.model, config)
     env = make_env(config, config.zeta_start)
@@ -60,7 +61,7 @@ def _flops_per_agent_step(config: TrainConfig) -> dict[str, float]:
     with FlopCounterMode(display=False) as counter:
         ppo_update(model, optimizer, rollout, config, np.random.default_rng(config.seed))
     n = len(rollout.actions)
-    return {"rollout": rollout_flops / n, "update": counter.get_total_flops() / n}
+    return {"rollout": rollout_flops / n, "update": counter.get_total_flops() / n}, parameter_count(model)
 
 
 def bench_train(config: TrainConfig, iterations: int = 3) -> dict:
@@ -85,14 +86,14 @@ def bench_train(config: TrainConfig, iterations: int = 3) -> dict:
     total_s = records[-1]["seconds"] - first["seconds"]
     total_steps = records[-1]["agent_steps"] - first["agent_steps"]
     rollout_s = sum(r["rollout_seconds"] for r in timed)
-    flops = _flops_per_agent_step(config)
+    flops, parameters = _flops_per_agent_step(config)
     ceiling = gemm_flops_per_s(config.num_threads)
     rate = total_steps / total_s
     achieved = rate * (flops["rollout"] + flops["update"])
     return {
         "bench": "train",
         "model": config.model,
-        "parameters": parameter_count(make_model(config.model, config)),
+        "parameters": parameters,
         "num_threads": config.num_threads,
         "iterations": iterations,
         "timed_iterations": len(timed),

@@ -31,6 +31,7 @@ __all__ = [
     "RayPool",
     "RaySession",
     "SettingRun",
+    "setting_run",
     "add_distributed_args",
     "pool_from_args",
 ]
@@ -74,6 +75,30 @@ def _merged(batches: dict[int, tuple]) -> tuple[list[EpisodeOutcome], ShieldStat
         stats.add(batches[start][1])
         hits.add(batches[start][2])
     return outcomes, stats, hits
+
+
+def setting_run(
+    build_controllers: Callable[[], Callable[[], Callable]],
+    path: str,
+    uavs: int,
+    episodes: int,
+    seed: int,
+    batch: int = 50,
+    progress: Callable[[int], None] | None = None,
+    make_shield: Callable[[], object] | None = None,
+    store: BatchStore | None = None,
+    **env_kwargs,
+) -> tuple[SettingRun, tuple]:
+    """One setting for :meth:`RayPool.evaluate_settings`: the arguments of
+    :func:`.evaluation.evaluate_setting`, with the controller factory and the shield as recipes.  Returns
+    its :class:`SettingRun` and the (path, UAVs, seed, shield flag) its record names."""
+    recipe = BatchRecipe(build_controllers, make_shield, dict(env_kwargs, patterns=(path,), num_uavs=uavs))
+    return SettingRun(recipe, episodes, seed, batch, progress, store), (
+        path,
+        uavs,
+        seed,
+        make_shield is not None,
+    )
 
 
 def fly_batch(recipe: BatchRecipe, seeds: list[int]) -> tuple[list[EpisodeOutcome], ShieldStats, NcfoHits]:
@@ -201,59 +226,29 @@ class RayPool(RaySession):
                 self.ray.cancel(ref, force=True)
         return [_merged(f) for f in finished]
 
-    def evaluate_setting(
-        self,
-        build_controllers: Callable[[], Callable[[], Callable]],
-        path: str,
-        uavs: int,
-        episodes: int,
-        seed: int,
-        batch: int = 50,
-        progress: Callable[[int], None] | None = None,
-        make_shield: Callable[[], object] | None = None,
-        store: BatchStore | None = None,
-        **env_kwargs,
-    ) -> dict:
+    def evaluate_setting(self, *args, **kwargs) -> dict:
         """:func:`.evaluation.evaluate_setting` on the pool: the same record, the controller factory and
-        the shield built in each task (see :class:`BatchRecipe`)."""
-        setting = dict(
-            build_controllers=build_controllers,
-            path=path,
-            uavs=uavs,
-            episodes=episodes,
-            seed=seed,
-            batch=batch,
-            progress=progress,
-            make_shield=make_shield,
-            store=store,
-            **env_kwargs,
-        )
-        return self.evaluate_settings([setting])[0]
+        the shield built in each task (see :class:`BatchRecipe`); arguments as :func:`setting_run`."""
+        return self._evaluate([setting_run(*args, **kwargs)])[0]
 
     def evaluate_settings(
         self, settings: list[dict], on_record: Callable[[int, dict], None] | None = None
     ) -> list[dict]:
-        """:meth:`evaluate_setting` for several settings (each a dict of its keyword arguments), all their
-        batches in flight together; ``on_record(i, record)`` is called as setting ``i`` completes."""
-        runs, records = [], []
-        for s in settings:
-            s = dict(s)
-            build, make_shield = s.pop("build_controllers"), s.pop("make_shield", None)
-            path, uavs, episodes, seed = s.pop("path"), s.pop("uavs"), s.pop("episodes"), s.pop("seed")
-            batch, progress, store = s.pop("batch", 50), s.pop("progress", None), s.pop("store", None)
-            recipe = BatchRecipe(build, make_shield, dict(s, patterns=(path,), num_uavs=uavs))
-            runs.append(SettingRun(recipe, episodes, seed, batch, progress, store))
-            records.append((path, uavs, seed, make_shield is not None))
+        """:meth:`evaluate_setting` for several settings (each a dict of :func:`setting_run`'s keyword
+        arguments), all their batches in flight together; ``on_record(i, record)`` is called as setting
+        ``i`` completes."""
+        return self._evaluate([setting_run(**s) for s in settings], on_record)
 
+    def _evaluate(self, settings: list[tuple[SettingRun, tuple]], on_record=None) -> list[dict]:
         out: dict[int, dict] = {}
 
         def done(i: int, result: tuple) -> None:
-            out[i] = setting_record(*result, *records[i])
+            out[i] = setting_record(*result, *settings[i][1])
             if on_record is not None:
                 on_record(i, out[i])
 
-        self.run_settings(runs, done)
-        return [out[i] for i in range(len(runs))]
+        self.run_settings([run for run, _ in settings], done)
+        return [out[i] for i in range(len(settings))]
 
 
 def add_distributed_args(parser: argparse.ArgumentParser) -> None:

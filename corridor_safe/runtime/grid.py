@@ -32,13 +32,15 @@ from pathlib import Path
 
 from corridor_safe.core.arguments import did_you_mean, route_type, uav_count
 from corridor_safe.core.env import INCIDENT_CHECKS
+from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
 __all__ = ["Grid", "GridSetting", "load_grid"]
 
 BUILT_IN_CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 PRECISIONS = ("int8", "fp32")
-_TOP_KEYS = ("episodes", "seed", "batch", "static_ncfos", "mobile_ncfos", "incident_check", "cells")
 _CELL_KEYS = ("controller", "precision", "shield", "path", "uavs")
+_SHARED_INTEGERS = {"episodes": 1, "seed": 0, "batch": 1, "static_ncfos": 0, "mobile_ncfos": 0}  # key: least
+_TOP_KEYS = (*_SHARED_INTEGERS, "incident_check", "cells")
 
 
 @dataclass(frozen=True)
@@ -66,8 +68,8 @@ class Grid:
     episodes: int = 300
     seed: int = 0
     batch: int = 50
-    static_ncfos: int = 4
-    mobile_ncfos: int = 3
+    static_ncfos: int = DEFAULT_SCENARIO.static_ncfos
+    mobile_ncfos: int = DEFAULT_SCENARIO.mobile_ncfos
     incident_check: str = "in_step"
 
 
@@ -167,17 +169,15 @@ def load_grid(path: str | Path) -> Grid:
             raise GridError(
                 f"{path}: controllers {labels[s.label]!r} and {s.controller!r} share the label {s.label!r}"
             )
-    incident_check = data.get("incident_check", "in_step")
-    if incident_check not in INCIDENT_CHECKS:
-        raise GridError(
-            f"{path}: incident_check must be one of {', '.join(INCIDENT_CHECKS)}, got {incident_check!r}"
-        )
-    return Grid(
-        tuple(settings),
-        episodes=_integer(f"{path}: episodes", data.get("episodes", 300), 1),
-        seed=_integer(f"{path}: seed", data.get("seed", 0), 0),
-        batch=_integer(f"{path}: batch", data.get("batch", 50), 1),
-        static_ncfos=_integer(f"{path}: static_ncfos", data.get("static_ncfos", 4), 0),
-        mobile_ncfos=_integer(f"{path}: mobile_ncfos", data.get("mobile_ncfos", 3), 0),
-        incident_check=incident_check,
-    )
+    shared: dict = {}
+    for key, low in _SHARED_INTEGERS.items():  # (absent keys keep Grid's defaults)
+        if key in data:
+            shared[key] = _integer(f"{path}: {key}", data[key], low)
+    if "incident_check" in data:
+        if data["incident_check"] not in INCIDENT_CHECKS:
+            raise GridError(
+                f"{path}: incident_check must be one of {', '.join(INCIDENT_CHECKS)}, "
+                f"got {data['incident_check']!r}"
+            )
+        shared["incident_check"] = data["incident_check"]
+    return Grid(tuple(settings), **shared)

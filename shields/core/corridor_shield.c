@@ -1784,7 +1784,8 @@ static double wall_or_final(const cs_route *route, int corridor, const double *x
 }
 
 static void harm_of(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                    const double *vel, const double *a, const cs_objects *objects, double harm[4]) {
+                    const double *vel, const double *a, const cs_objects *objects, double wall_now,
+                    double harm[4]) {
     const cs_settings *st = &shield->settings;
     double dt = st->dt, d = shield->row_distance;
     backup_path mine;
@@ -1837,11 +1838,12 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
             if ((k > 0 || i == 8) && wall < worst) worst = wall; /* from the next position on: where it goes */
         }
     }
-    /* How much deeper than now the body goes through the wall or out of the route, in-step positions
-       included (0 where the wall distance is not defined now: outside every corridor span of the window). */
-    double now = wall_or_final(route, corridor, pos), limit = now < st->body_radius ? now : st->body_radius;
+    /* How much deeper than now (wall_now: wall_or_final of pos) the body goes through the wall or out of
+       the route, in-step positions included (0 where the wall distance is not defined now: outside every
+       corridor span of the window). */
+    double limit = wall_now < st->body_radius ? wall_now : st->body_radius;
     harm[0] = least - 2.0 * st->body_radius; /* a collision: centres nearer than two body radii */
-    harm[1] = isfinite(now) ? in_step - limit : 0.0;
+    harm[1] = isfinite(wall_now) ? in_step - limit : 0.0;
     harm[2] = least - d;
     harm[3] = worst - clearance;
     for (int q = 0; q < 4; q++)
@@ -1870,6 +1872,7 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
         for (int j = 0; j < 3; j++) candidates[n][j] = st->a_max * shield->accel_normals[i][j];
     int best = backup_index;
     double least[4] = {-INFINITY, -INFINITY, -INFINITY, -INFINITY}, flown[29][3];
+    double wall_now = wall_or_final(route, corridor, pos); /* (the same for every candidate) */
     for (int i = 0; i < n; i++) {
         /* the command within the a_max ball, and the step the dynamics fly for it (that step can exceed
            a_max only when the UAV is already beyond v_max: the speed clip then brakes it harder) */
@@ -1877,7 +1880,7 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
         for (int j = 0; j < 3; j++) candidates[i][j] *= scale;
         flown_step(st, vel, candidates[i], flown[i]);
         double harm[4];
-        harm_of(shield, route, corridor, pos, vel, flown[i], objects, harm);
+        harm_of(shield, route, corridor, pos, vel, flown[i], objects, wall_now, harm);
         int q = 0;
         while (q < 3 && fabs(harm[q] - least[q]) <= 1e-9) q++; /* the first measure that differs */
         if (harm[q] > least[q] + 1e-9) {

@@ -1,15 +1,35 @@
-"""Shared builders for the safety-violation regression suite: random states inside the shield's safe set."""
+"""Shared builders for the safety-violation regression suite: random states inside the shield's safe set,
+and an independent route-membership check with a clearance (core.geometry.span_and_wall per corridor)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from corridor_safe.core.geometry import Route, RouteArrays
+from corridor_safe.core.geometry import Route, RouteArrays, inside_corridor, span_and_wall
 from corridor_safe.core.kinematics import integrate, positions_in_step, segment_min_distance
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.shields import CBFShield
 
 PATTERNS = ("c", "t", "ct", "tc", "tt", "ctc", "ttc")
+
+
+def inside(route: Route, points, clearance: float = 0.0) -> np.ndarray:
+    """(n,) bool: in some corridor of the route with wall distance >= clearance, or past the final end plane
+    in the last tube's straight extension."""
+    points = np.asarray(points, float).reshape(-1, 3)
+    ok = np.zeros(len(points), bool)
+    for c in route.corridors:
+        x, y, z = c.to_local(points).T
+        args = (c.kind, getattr(c, "length", 0.0), getattr(c, "major_radius", 0.0), getattr(c, "angle", 0.0))
+        progress, span, wall = span_and_wall(x, y, z, *args, c.tube_radius)
+        ok |= inside_corridor(progress, span, wall - clearance, 1e-9)
+    c = route[-1]
+    rel = points - c.end_center
+    along = rel @ c.end_tangent
+    ok |= (along >= 0.0) & (
+        np.linalg.norm(rel - along[:, None] * c.end_tangent, axis=1) <= c.tube_radius - clearance
+    )
+    return ok
 
 
 def random_safe_state(shield: CBFShield, rng: np.random.Generator, max_objects: int = 3):

@@ -14,33 +14,15 @@ import pytest
 
 from corridor_safe import FlightObservation, SafePolicy, ScriptedActor
 from corridor_safe.core.controllers import FullThrustController
-from corridor_safe.core.geometry import Cylinder, Route, inside_corridor, span_and_wall
+from corridor_safe.core.geometry import Cylinder, Route
 from corridor_safe.core.kinematics import clip_norm, integrate, positions_in_step
 from corridor_safe.runtime.scenarios import HANDOVER_LANES, SCENARIOS, fly_scenario, named_scenario
 from corridor_safe.shields import STATUSES, CBFShield
+from tests.safety.helpers import inside
 
 Z = np.array([0.0, 0.0, 1.0])
 TAUS = np.linspace(0.0, 1.0, 51)
 A_MAX, V_MAX, BODY = 0.3, 1.5, 0.2
-
-
-def inside(route: Route, points, clearance: float = 0.0) -> np.ndarray:
-    """(n,) bool: in some corridor of the route with wall distance >= clearance, or past the final end plane
-    in the last tube's straight extension."""
-    points = np.asarray(points, float).reshape(-1, 3)
-    ok = np.zeros(len(points), bool)
-    for c in route.corridors:
-        x, y, z = c.to_local(points).T
-        args = (c.kind, getattr(c, "length", 0.0), getattr(c, "major_radius", 0.0), getattr(c, "angle", 0.0))
-        progress, span, wall = span_and_wall(x, y, z, *args, c.tube_radius)
-        ok |= inside_corridor(progress, span, wall - clearance, 1e-9)
-    c = route[-1]
-    rel = points - c.end_center
-    along = rel @ c.end_tangent
-    ok |= (along >= 0.0) & (
-        np.linalg.norm(rel - along[:, None] * c.end_tangent, axis=1) <= c.tube_radius - clearance
-    )
-    return ok
 
 
 def step_samples(pos, vel, accel):

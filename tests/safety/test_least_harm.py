@@ -8,6 +8,7 @@ import pytest
 from corridor_safe.core.geometry import Cylinder, Route
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.shields import CBFShield, mobile_flags
+from tests.safety.helpers import inside
 
 # Recorded by `corridor-safe verify` on a model with negated weights (released_37, UAV 13, step 348): a UAV
 # released at rest on the outer ring, its body against the wall at the start plane, with cooperative
@@ -39,16 +40,10 @@ NEIGHBOUR_VEL = np.array(
 COMMITTED = np.array([[np.nan] * 3, [0.0] * 3, [np.nan] * 3, [np.nan] * 3])  # neighbour 1 decided: stay
 
 
-def wall_clearance(p: np.ndarray) -> float:
-    c = ROUTE[0]
-    rel = p - c.anchor
-    radial = rel - (rel @ c.orientation) * c.orientation
-    return c.radius - float(np.linalg.norm(radial))
-
-
 @pytest.mark.parametrize("neighbours", [1, 2, 4])
 def test_the_escape_of_a_uav_released_against_the_wall_keeps_its_body_inside(neighbours):
-    assert wall_clearance(POS) == pytest.approx(DEFAULT_SCENARIO.body_radius, abs=1e-6)  # body at the wall
+    body = DEFAULT_SCENARIO.body_radius
+    assert inside(ROUTE, POS, body - 1e-6).all() and not inside(ROUTE, POS, body + 1e-6).any()  # at the wall
     pos, vel = NEIGHBOURS[:neighbours], NEIGHBOUR_VEL[:neighbours]
     coop = np.ones(neighbours, bool)
     result = CBFShield().filter(
@@ -57,6 +52,6 @@ def test_the_escape_of_a_uav_released_against_the_wall_keeps_its_body_inside(nei
     assert not result.state_safe  # outside the safe set: the escape, no guarantee
     for t in np.linspace(0.0, 1.0, 41):  # the step the dynamics fly, from rest
         x = POS + 0.5 * result.flown * t**2
-        assert wall_clearance(x) >= DEFAULT_SCENARIO.body_radius - 1e-9, (result.status, result.flown, t)
+        assert inside(ROUTE, x, body - 1e-9).all(), (result.status, result.flown, t)
         gaps = np.linalg.norm(pos + vel * t - x, axis=1)
         assert gaps.min() > DEFAULT_SCENARIO.collision_distance, (result.status, result.flown, t)
