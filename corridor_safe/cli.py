@@ -55,7 +55,12 @@ from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.render import record_episode, write_animation, write_snapshot
 from corridor_safe.runtime.shipped import shipped_models
 from corridor_safe.runtime.soak import soak as run_soak
-from corridor_safe.runtime.verify import DEFAULT_EPISODES, verify_model
+from corridor_safe.runtime.verify import (
+    ACTION_ERROR_OBSERVATIONS,
+    DEFAULT_EPISODES,
+    LATENCY_CALLS,
+    verify_model,
+)
 from corridor_safe.shields import CBFShield, ShieldConfig
 from corridor_safe.train.cli import add_train_parser
 
@@ -756,7 +761,15 @@ def cmd_verify(args) -> int:
     def line(check) -> None:
         print(f"{check.name:<13} {VERIFY_STATUS[check.status]:<7} {check.summary}", flush=True)
 
-    report = verify_model(args.model, args.reference, args.episodes, args.seed, on_check=line)
+    report = verify_model(
+        args.model,
+        args.reference,
+        args.episodes,
+        args.seed,
+        on_check=line,
+        observations=args.observations,
+        latency_calls=args.latency_calls,
+    )
     if report.latency is not None:
         rows = ", ".join(
             f"{r['objects']} objects p50 {r['p50_us']:.0f} / p99 {r['p99_us']:.0f} us"
@@ -941,6 +954,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--episodes", type=positive, default=DEFAULT_EPISODES, help="seeded closed-loop episodes per path"
     )
     p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the closed-loop episodes")
+    p.add_argument(
+        "--observations",
+        type=positive,
+        default=ACTION_ERROR_OBSERVATIONS,
+        help="simulator observations of the action-error check",
+    )
+    p.add_argument(
+        "--latency-calls", type=positive, default=LATENCY_CALLS, help="timed act() calls per object count"
+    )
     p.add_argument("--json", metavar="FILE", help="also write the whole report here (JSON)")
     p.set_defaults(func=cmd_verify)
     return parser

@@ -189,6 +189,7 @@ static int workspace_of(ShieldObject *self, size_t need, cs_workspace *ws) {
     ws->memory = self->memory;
     ws->bytes = self->bytes;
     ws->clock_us = monotonic_us;
+    ws->exhaustive = 0;
     return 1;
 }
 
@@ -297,9 +298,9 @@ static int parse_committed(buffers *b, PyObject *committed_o, one_uav *u) {
 
 static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     PyObject *route_o, *pos_o, *vel_o, *anom_o, *op_o, *ov_o, *coop_o, *mob_o, *committed_o = Py_None;
-    int corridor, closed_form;
-    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp|O", &route_o, &corridor, &pos_o, &vel_o, &anom_o,
-                                          &op_o, &ov_o, &coop_o, &mob_o, &closed_form, &committed_o))
+    int corridor, closed_form, exhaustive = 0;
+    if (!ready(self) || !PyArg_ParseTuple(args, "OiOOOOOOOp|Op", &route_o, &corridor, &pos_o, &vel_o, &anom_o,
+                                          &op_o, &ov_o, &coop_o, &mob_o, &closed_form, &committed_o, &exhaustive))
         return NULL;
     buffers b = {.held = 0};
     PyObject *out = NULL;
@@ -311,6 +312,7 @@ static PyObject *shield_filter(ShieldObject *self, PyObject *args) {
     if (!parse_committed(&b, committed_o, &u)) goto done;
     if (!(a_nom = get(&b, anom_o, "d", 3, "accel_nominal", 0))) goto done;
     if (!workspace(self, &u.route, u.objects.count, &ws)) goto done;
+    ws.exhaustive = exhaustive;
     int code =
         cs_filter(&self->shield, &u.route, u.corridor, u.pos, u.vel, a_nom, &u.objects, closed_form, &ws, &r);
     if (code != CS_OK) {
@@ -668,8 +670,9 @@ static PyMethodDef shield_methods[] = {
      "filter(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile, closed_form) "
      "-> (outcome, ax, ay, az, sigma, rows, closed_form_us, problem, flown, blend): cs_filter; problem (g, h, soft, "
      "is_object as bytes) for the outcomes needs_solver and closed_form_rejected, else None; flown (fx, fy, fz) "
-     "the step the dynamics fly (braking path; else accel), blend cs_result.blend.  An optional "
-     "last argument: the objects' committed commands (K, 3) (braking path)."},
+     "the step the dynamics fly (braking path; else accel), blend cs_result.blend.  Optional "
+     "arguments: the objects' committed commands (K, 3) or None (braking path), and exhaustive "
+     "(cs_workspace.exhaustive: every object visited in order, the same command)."},
     {"build_problem", (PyCFunction)shield_build_problem, METH_VARARGS,
      "build_problem(route, corridor, pos, vel, accel_nominal, obj_pos, obj_vel, cooperative, mobile) -> "
      "(g, h, soft, is_object) as bytes: cs_build_problem."},

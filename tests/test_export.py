@@ -27,7 +27,7 @@ from corridor_safe.export.exporter import (
     set_metadata,
 )
 from corridor_safe.export.parity import parity_report
-from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears, quantize_model
+from corridor_safe.export.quantize import FLOAT_SCOPES, count_ops, float_weight_linears
 from corridor_safe.runtime.evaluation import SafePolicyController
 from corridor_safe.runtime.observation_sets import simulator_observations
 from corridor_safe.runtime.onnx_actor import INPUT_NAMES, OnnxActor, file_sha256
@@ -40,19 +40,6 @@ from corridor_safe.train.models import make_model
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = load_config(REPO / "configs" / "smoke.toml")
-
-
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory):
-    """A smoke-trained model (one iteration), exported and dynamically quantized."""
-    run = tmp_path_factory.mktemp("run")
-    trainer.run_training(replace(SMOKE, total_iterations=1), run)
-    trained = load_trained(run)
-    fp32 = run / "actor.onnx"
-    metadata = export_onnx(trained, fp32)
-    int8 = run / "actor.int8.onnx"
-    summary = quantize_model(fp32, int8, "dynamic")
-    return trained, fp32, int8, metadata, summary
 
 
 def test_exported_graph_has_symbolic_dims_metadata_and_passes_the_checker(exported):

@@ -11,6 +11,7 @@ from corridor_safe.core.observation import (
     nearest_first,
     route_corridor_tokens,
     select_sensed,
+    sensed_order,
 )
 from corridor_safe.core.scenario import DEFAULT_SCENARIO as S
 from tests.builders import random_rotation
@@ -127,6 +128,24 @@ def test_nearest_first_for_one_uav_equals_its_row_of_a_batch_and_a_stable_sort()
         sensed = valid & (d2 <= r * r)
         stable = [i for i in np.argsort(np.where(sensed, d2, np.inf), kind="stable") if sensed[i]]
         assert list(one[0][one[1]]) == stable[: len(one[0])]
+
+
+def test_sensed_order_sorts_the_nearest_it_is_asked_for_and_leaves_the_rest_in_index_order():
+    """SafePolicy sorts only the objects its model sees: the nearest k first in the stable order by distance
+    (ties in index order, whichever way a partition splits them), then every other sensed object once, in
+    index order - for ties at the k-th distance, for both sort paths, and for k beyond the sensed count."""
+    rng = np.random.default_rng(12)
+    r = S.sensing_radius
+    for trial in range(600):
+        b = int(rng.integers(0, 12)) if trial % 3 else int(rng.integers(4090, 4200))
+        d2 = rng.choice([1.0, 4.0, 9.0, r * r, 50.0], size=b) if trial % 2 else rng.uniform(0.0, 60.0, b)
+        nearest = int(rng.integers(0, b + 3))
+        order = sensed_order(d2, r, nearest)
+        stable = [i for i in np.argsort(d2, kind="stable") if d2[i] <= r * r]
+        k = min(nearest, len(stable))
+        assert list(order[:k]) == stable[:k]
+        assert list(order[k:]) == sorted(set(stable) - set(stable[:k]))
+        assert list(sensed_order(d2, r)) == stable
 
 
 def test_the_simulators_observation_is_the_encoder_applied_to_the_global_state():

@@ -193,8 +193,10 @@ def test_capacity_rule_model_gets_the_nearest_shield_gets_every_sensed_object():
     n_sensed = int((dist <= 6.0).sum())
     assert action.objects_sensed == n_sensed == len(near) and action.objects_to_model == 3
     given, given_coop, given_mobile = shield.calls[-1]
-    order = np.argsort(dist, kind="stable")[:n_sensed]
-    np.testing.assert_array_equal(given, objects[order])  # all sensed, nearest first, none from afar
+    # Every sensed object once and none from afar: the model's three nearest first, the others in index order.
+    nearest = np.argsort(dist, kind="stable")[:3]
+    order = np.concatenate([nearest, [i for i in range(len(objects)) if dist[i] <= 6.0 and i not in nearest]])
+    np.testing.assert_array_equal(given, objects[order])
     np.testing.assert_array_equal(given_coop, coop[order])
     np.testing.assert_array_equal(given_mobile, ~coop[order] & (np.linalg.norm(vel[order], axis=1) > 0))
     enc = encode_flight(fo, 3)

@@ -16,28 +16,18 @@ import pytest
 from onnx import numpy_helper
 
 from corridor_safe.core.errors import PolicyFileError
-from corridor_safe.export.exporter import TrainedActor, export_onnx, set_metadata
-from corridor_safe.export.quantize import quantize_model
+from corridor_safe.export.exporter import set_metadata
 from corridor_safe.runtime.onnx_actor import CONTENT_DIGEST_KEY, OnnxActor, content_sha256
 from corridor_safe.runtime.policy import SafePolicy
 from corridor_safe.runtime.shipped import ASSETS_DIR, shipped_models
-from corridor_safe.train.config import load_config
-from corridor_safe.train.models import make_model
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    """An (untrained) smoke-sized actor exported to fp32 and quantized to int8."""
-    folder = tmp_path_factory.mktemp("files")
-    config = load_config(REPO / "configs" / "smoke.toml")
-    model = make_model(config.model, config).eval()
-    trained = TrainedActor(model, config, folder / "checkpoint.pt", 0, 0, 0.0, False)
-    fp32, int8 = folder / "actor.onnx", folder / "actor.int8.onnx"
-    export_onnx(trained, fp32)
-    quantize_model(fp32, int8, "dynamic")
-    return {"fp32": fp32, "int8": int8}
+def files(exported):
+    """The exported fp32 file and its int8 quantization (conftest's smoke export)."""
+    return {"fp32": exported[1], "int8": exported[2]}
 
 
 def largest_weight(path: Path) -> bytes:

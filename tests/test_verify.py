@@ -34,7 +34,8 @@ def stamped_copy(src: Path, dst: Path, edit=None) -> Path:
 
 def test_the_shipped_int8_file_passes_every_check(tmp_path, capsys):
     out = tmp_path / "verify.json"
-    assert main(["verify", str(INT8), "--episodes", "2", "--json", str(out)]) == 0
+    args = ["--episodes", "2", "--observations", "200", "--latency-calls", "200", "--json", str(out)]
+    assert main(["verify", str(INT8), *args]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1] == "verify: PASS"
     report = json.loads(out.read_text())
@@ -52,6 +53,7 @@ def test_the_shipped_int8_file_passes_every_check(tmp_path, capsys):
         ("cttcttcttc", 24),
     ]
     assert checks["action_error"]["max"] <= ACTION_ERROR_BOUND
+    assert checks["action_error"]["observations"] == 200 and report["latency"]["calls"] == 200
     assert [row["objects"] for row in report["latency"]["act"]] == [0, 6, 20]
     assert all(0 < row["p50_us"] <= row["p99_us"] for row in report["latency"]["act"])
 
@@ -85,7 +87,8 @@ def test_altered_weights_under_a_consistent_hash_fail_the_action_error_check(tmp
         tensor.CopyFrom(numpy_helper.from_array(-numpy_helper.to_array(tensor), tensor.name))
 
     altered = stamped_copy(FP32, tmp_path / "altered.onnx", negate_largest)
-    report = verify_model(altered, reference=FP32, checks=("integrity", "action_error"), latency=False)
+    checks = ("integrity", "action_error")
+    report = verify_model(altered, reference=FP32, checks=checks, latency=False, observations=200)
     integrity, error = report.checks
     assert integrity.status == "passed"  # it loads: only its outputs tell
     assert error.status == "failed" and error.details["max"] > ACTION_ERROR_BOUND

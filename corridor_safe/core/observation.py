@@ -294,23 +294,41 @@ def nearest_first(
     return order, valid, np.where(valid, ranked, 0.0)
 
 
-def sensed_order(d2, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius) -> np.ndarray:
-    """Indices (S,) of one UAV's sensed bodies, nearest first, from its squared distances ``d2`` (B,) m^2
-    to bodies that are all valid: :func:`nearest_first`'s order (ties in index order) without its slots.
-    Only the sensed bodies are sorted; beyond :data:`STABLE_SORT_BODIES` of them by the faster unstable
-    sort, sorted again stably when two distances tie."""
+def sensed_order(
+    d2, sensing_radius: float = DEFAULT_SCENARIO.sensing_radius, nearest: int | None = None
+) -> np.ndarray:
+    """Indices (S,) of one UAV's sensed bodies from its squared distances ``d2`` (B,) m^2 to bodies that
+    are all valid: the ``nearest`` nearest first in :func:`nearest_first`'s order (ties in index order),
+    then the others in index order (None: all of them nearest first).  Only what is needed is sorted:
+    beyond :data:`STABLE_SORT_BODIES` bodies by the faster unstable sort, sorted again stably when two
+    distances tie; for ``nearest`` fewer than S, the nearest are found by a partition first."""
     d2 = np.asarray(d2, dtype=float)
     near = (d2 <= sensing_radius**2).nonzero()[0]
     every = len(near) == len(d2)  # (then near is arange(B))
     key = d2 if every else d2[near]
-    if len(key) <= STABLE_SORT_BODIES:
-        order = np.argsort(key, kind="stable")
+    if nearest is not None and nearest < len(key):
+        # The nearest: every key below the nearest-th smallest, then those equal to it in index order.
+        kth = np.partition(key, nearest - 1)[nearest - 1] if nearest > 0 else -np.inf
+        chosen = np.flatnonzero(key < kth)
+        chosen = np.concatenate([chosen, np.flatnonzero(key == kth)[: nearest - len(chosen)]])
+        first = chosen[_stable_order(key[chosen])]
+        rest = np.ones(len(key), bool)
+        rest[first] = False
+        order = np.concatenate([first, np.flatnonzero(rest)])
     else:
-        order = np.argsort(key)
-        ranked = key[order]
-        if (ranked[1:] == ranked[:-1]).any():
-            order = np.argsort(key, kind="stable")
+        order = _stable_order(key)
     return order if every else near[order]
+
+
+def _stable_order(key: np.ndarray) -> np.ndarray:
+    """argsort(key, kind="stable"), by the unstable sort beyond STABLE_SORT_BODIES keys when none tie."""
+    if len(key) <= STABLE_SORT_BODIES:
+        return np.argsort(key, kind="stable")
+    order = np.argsort(key)
+    ranked = key[order]
+    if (ranked[1:] == ranked[:-1]).any():
+        order = np.argsort(key, kind="stable")
+    return order
 
 
 def trim_objects(obs: EncodedObservation) -> EncodedObservation:

@@ -441,7 +441,8 @@ class FlightEncoding:
 
     encoded: the unbatched model input; frame_origin (3,) m and frame_rotation (3, 3) (axes as columns):
     the current corridor's standard local frame; sensed (S,): indices into the observation's objects of
-    every sensed object, nearest first; to_model: how many of them the model sees.
+    every sensed object, the to_model the model sees first (nearest first), then the others in index
+    order; to_model: how many of them the model sees.
     """
 
     encoded: EncodedObservation
@@ -463,8 +464,9 @@ def encode_validated(
     given; fewer are not padded)."""
     k = obs.corridor_index
     origin, rot = route.arrays.origin[0, k], route.arrays.rotation[0, k]
-    # Sensed objects: all of them for the shield, the nearest ``capacity`` for the model.
-    offsets, d2, sensed = _sense(obs, scenario.sensing_radius)
+    # Sensed objects: all of them for the shield (in any order: the braking-path shield's command does
+    # not depend on it), the nearest ``capacity`` (or ``limit``) for the model, sorted only that far.
+    offsets, d2, sensed = _sense(obs, scenario.sensing_radius, capacity if capacity is not None else limit)
     # The model's slots: the nearest ``capacity`` (select_sensed's rule; its order is the same for any
     # capacity), padding slots all zero (there may be no object at all).
     slots = capacity if capacity is not None else len(sensed) if limit is None else min(len(sensed), limit)
@@ -514,11 +516,14 @@ def sensed_objects(obs: FlightObservation, scenario: Scenario = DEFAULT_SCENARIO
     return _sense(validate_flight(obs)[0], scenario.sensing_radius)[2]
 
 
-def _sense(obs: FlightObservation, sensing_radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _sense(
+    obs: FlightObservation, sensing_radius: float, nearest: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Offsets (K, 3) m of a validated observation's objects from the UAV (global frame), their squared
-    distances (K,) m^2, and the indices of the sensed ones, nearest first (select_sensed's rule:
+    distances (K,) m^2, and the indices of the sensed ones, the ``nearest`` nearest first (None: all of
+    them), then the others in index order (select_sensed's rule:
     :func:`~corridor_safe.core.observation.sensed_order`)."""
     offsets = obs.objects_position - obs.position
     squares = offsets * offsets
     d2 = squares[:, 0] + squares[:, 1] + squares[:, 2]  # (dot3's products and order, in fewer calls)
-    return offsets, d2, sensed_order(d2, sensing_radius)
+    return offsets, d2, sensed_order(d2, sensing_radius, nearest)

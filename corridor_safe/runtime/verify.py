@@ -72,6 +72,7 @@ CLOSED_LOOP_PATHS = ("cttcttc", "cttcttcttc")
 CLOSED_LOOP_UAVS = 12
 CLOSED_LOOP_NCFOS = {"static_ncfos": 4, "mobile_ncfos": 3}
 LATENCY_CALLS, LATENCY_VIEWS = 2000, 200  # bench_act: timed calls and distinct views per object count
+ACTION_ERROR_OBSERVATIONS = 1000  # simulator observations of the action-error check
 
 
 @dataclass
@@ -259,12 +260,12 @@ def _closed_loop(actor, episodes: int, seed: int) -> CheckResult:
     )
 
 
-def _action_error(path: Path, reference: Path | None) -> CheckResult:
+def _action_error(path: Path, reference: Path | None, observations: int) -> CheckResult:
     if reference is None:
         return CheckResult(
             "action_error", "skipped", "no reference model (give --reference; the shipped int8's is its fp32)"
         )
-    err = action_error(reference, path)
+    err = action_error(reference, path, observations)
     ok = err["max"] <= ACTION_ERROR_BOUND
     return CheckResult(
         "action_error",
@@ -276,10 +277,10 @@ def _action_error(path: Path, reference: Path | None) -> CheckResult:
     )
 
 
-def _latency(path: Path, seed: int) -> dict:
-    records = bench_act({"model": str(path)}, calls=LATENCY_CALLS, views=LATENCY_VIEWS, seed=seed)
+def _latency(path: Path, seed: int, calls: int) -> dict:
+    records = bench_act({"model": str(path)}, calls=calls, views=min(calls, LATENCY_VIEWS), seed=seed)
     return {
-        "calls": LATENCY_CALLS,
+        "calls": calls,
         "threads": 1,
         "act": [
             {k: r[k] for k in ("objects", "p50_us", "p99_us", "max_us")}
@@ -305,19 +306,25 @@ def verify_model(
     checks: Collection[str] = CHECKS,
     latency: bool = True,
     on_check: Callable[[CheckResult], None] | None = None,
+    observations: int = ACTION_ERROR_OBSERVATIONS,
+    latency_calls: int = LATENCY_CALLS,
 ) -> VerifyReport:
     """Run the checks (module docstring) on the ONNX file ``path``; ``reference`` the ONNX file of the
     action-error check (default: the shipped fp32 for the shipped int8, else the check is skipped);
     ``episodes`` per closed-loop path, seeded by ``seed``.  ``checks`` selects checks by name (the
     integrity check always runs: a file is loaded only after it passes); ``latency`` times ``act()``;
-    ``on_check`` is called with each check as it completes.  Raises PolicyFileError for a file that is
+    ``on_check`` is called with each check as it completes; ``observations`` for the action error and
+    ``latency_calls`` per object count trade thoroughness for time.  Raises PolicyFileError for a file that is
     missing or cannot be read as an actor, ValueError for bad arguments."""
     t0 = time.perf_counter()
     unknown = sorted(set(checks) - set(CHECKS))
     if unknown:
         raise ValueError(f"unknown checks {unknown}; choose from {', '.join(CHECKS)}")
-    if episodes < 1 or seed < 0:
-        raise ValueError(f"episodes must be >= 1 and seed >= 0, got episodes={episodes}, seed={seed}")
+    if episodes < 1 or seed < 0 or observations < 1 or latency_calls < 1:
+        raise ValueError(
+            "episodes, observations and latency_calls must be >= 1 and seed >= 0, got "
+            f"episodes={episodes}, observations={observations}, latency_calls={latency_calls}, seed={seed}"
+        )
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(path, "does not exist")
@@ -345,9 +352,9 @@ def verify_model(
         if "closed_loop" in checks:
             done(_closed_loop(actor, episodes, seed))
         if "action_error" in checks:
-            done(_action_error(path, reference))
+            done(_action_error(path, reference, observations))
         if latency:
-            timings = _latency(path, seed)
+            timings = _latency(path, seed, latency_calls)
     return VerifyReport(
         model=str(path),
         sha256=hashlib.sha256(data).hexdigest(),

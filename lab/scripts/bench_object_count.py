@@ -9,6 +9,8 @@ exception other than the documented ones (``ObservationError``, ``ActorError``, 
 ``PolicyFileError``) with its count.
 
     python lab/scripts/bench_object_count.py --counts 20 1000 10000 100000 --calls 200
+    python lab/scripts/bench_object_count.py ... --json lab/results/bench/object_count_<tree>.json
+        # the rows as JSON too (with the tree's commit and the machine_speed probes), for the results page
     python lab/scripts/bench_object_count.py --unbounded ...   # the shipped model given every sensed
         # object (the shield's working sets stay: time the code before them from a checkout of it)
 """
@@ -17,16 +19,20 @@ from __future__ import annotations
 
 import argparse
 import gc
+import subprocess
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
 from corridor_safe.core.errors import ActorError, ObservationError, PolicyFileError, ShieldError
+from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
-from corridor_safe.runtime.bench import cpu_name, record_views
+from corridor_safe.runtime.bench import cpu_name, machine_speed, record_views
 from corridor_safe.runtime.flight import FlightObservation
 from corridor_safe.runtime.policy import SafePolicy
+from corridor_safe.runtime.policy import __file__ as policy_module
 
 DOCUMENTED = (ObservationError, ActorError, ShieldError, PolicyFileError)
 
@@ -91,6 +97,7 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--unbounded", action="store_true", help="the model given every sensed object")
+    parser.add_argument("--json", type=Path, help="also write the rows here")
     args = parser.parse_args()
     base = record_views(6, args.views, args.seed)
     policies = {
@@ -102,6 +109,7 @@ def main() -> None:
             policy.object_limit = policy.actor.object_limit = None
     bounds = f"object limit {getattr(policies[args.policies[0]], 'object_limit', None)}"
     print(f"cpu: {cpu_name()}; one thread; {args.calls} calls over {args.views} views per case; {bounds}")
+    rows = []
     for count in args.counts:
         observations = crowded_views(count, base, args.seed + count)
         for name, policy in policies.items():
@@ -112,6 +120,18 @@ def main() -> None:
                 f"{name:8s} {count:7d} objects: p50 {p50:8.3f} ms  p99 {p99:8.3f} ms  "
                 f"max {max(times):8.3f} ms  [{seen}]"
             )
+            rows.append(
+                {"policy": name, "objects": count, "p50_ms": p50, "p99_ms": p99, "max_ms": max(times)}
+                | {"outcomes": dict(outcomes)}
+            )
+    if args.json:
+        tree = Path(policy_module).parent  # the tree whose corridor_safe was timed
+        git = ["git", "rev-parse", "--short", "HEAD"]
+        commit = subprocess.run(git, capture_output=True, text=True, cwd=tree)
+        record = {"cpu": cpu_name(), "threads": 1, "calls": args.calls, "views": args.views}
+        record |= {"seed": args.seed, "commit": commit.stdout.strip(), "object_limit": bounds}
+        record |= {"machine_speed": machine_speed(), "rows": rows}
+        write_json_atomic(args.json, record)
 
 
 if __name__ == "__main__":

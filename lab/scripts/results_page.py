@@ -554,6 +554,7 @@ def section_latency(lab: Path) -> list[str]:
     lines += ["`corridor-safe quantize`: |action - fp32 action| (Beta domain) on 1,000 observations:", ""]
     lines += table(["method", "bytes", "p50", "p99", "max"], rows)
     lines += section_ab(lab)
+    lines += section_object_count(lab)
     sim = read_json(lab / "results" / "bench_sim.json")
     lines += [
         f"`corridor-safe bench sim`: {sim['envs']} environments x {sim['uavs']} UAVs on `{sim['path']}`, "
@@ -589,6 +590,36 @@ def section_ab(lab: Path) -> list[str]:
         ]
         lines += [f"`{f.stem}` (two actor files interleaved, {data['calls']:,} calls; {data['cpu']}):", ""]
         lines += table(["model", "objects", "p50 (us)", "p99 (us)", "max action difference"], rows)
+    return lines
+
+
+def section_object_count(lab: Path) -> list[str]:
+    """``act()`` time by sensed-object count (``lab/results/bench/object_count_*.json``, one file per tree
+    timed by ``lab/scripts/bench_object_count.py``), side by side."""
+    records = [read_json(f) for f in sorted((lab / "results" / "bench").glob("object_count_*.json"))]
+    if not records:
+        return []
+    lines = [
+        "### act() by sensed-object count",
+        "",
+        "`python lab/scripts/bench_object_count.py --json F`: recorded views with objects added uniformly",
+        "inside the sensing ball (a third cooperative, half of the others moving at up to 2 m/s), one",
+        "thread; each tree timed in its own process, the trees alternated in one session:",
+        "",
+    ]
+    rows = []
+    for r in records:
+        speed = r["machine_speed"]["python_loop_1e6_ms"]
+        for row in r["rows"]:
+            rows.append(
+                [f"`{r['commit']}`", row["policy"], f"{row['objects']:,}"]
+                + [f"{row[k]:.2f}" for k in ("p50_ms", "p99_ms", "max_ms")]
+                + [f"{r['calls']:,}", f"{speed:g}"]
+            )
+    lines += table(
+        ["tree", "policy", "objects", "p50 (ms)", "p99 (ms)", "max (ms)", "calls", "1e6-step loop (ms)"],
+        rows,
+    )
     return lines
 
 

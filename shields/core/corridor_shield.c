@@ -18,6 +18,8 @@
 #define ROUTE_LOOKAHEAD 4    /* corridors of the inside-route test: the current one and three after it */
 #define HANDOVER_LOOKAHEAD 3 /* the simulator's corridors: the current one and two after it, for its breach test
                                 and its hand-over (end planes passed in a step); the braking path's window */
+#define SENSED_BUCKETS 128 /* bound_sensed's buckets of sensed objects by key, */
+#define SENSED_BUCKET 0.1  /* each this wide (m) */
 
 static inline double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
@@ -388,6 +390,11 @@ size_t cs_workspace_bytes(const cs_shield *shield, const cs_route *route, int ma
     size_t total = add_sizes(shapes, add_sizes(doubles(mul_sizes(4, raw)), mul_sizes(2, bytes_of(raw))));
     total = add_sizes(total, add_sizes(doubles(mul_sizes(4, rows)), mul_sizes(2, bytes_of(rows))));
     total = add_sizes(total, add_sizes(closed_form_call_bytes(shield, rows), 256));
+    if (shield->settings.safe_set == CS_BRAKING_PATH) { /* bound_sensed's arrays */
+        size_t n = (size_t)max_objects;
+        total = add_sizes(total, add_sizes(mul_sizes(3, doubles(n)), bytes_of(mul_sizes(n, sizeof(int)))));
+        total = add_sizes(total, bytes_of((SENSED_BUCKETS + 1) * sizeof(int)));
+    }
     return total == SIZE_MAX ? 0 : total;
 }
 
@@ -1085,7 +1092,7 @@ static int closed_form_working_set(const cs_shield *shield, const cs_problem *pr
                       problem->slack_weight};
     if (!in || !heap || !key || !sub.g || !sub.h || !sub.soft || !sub.is_object) return CS_ERR_WORKSPACE;
     memcpy(sub.a_nominal, problem->a_nominal, sizeof(sub.a_nominal));
-    cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL};
+    cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL, 0};
     for (int i = 0; i < n; i++) in[i] = !problem->is_object[i];
     add_most_violated(problem, in, problem->a_nominal, 0.0, 0.0, heap, key);
     for (int round = 0; round < CF_ROUNDS; round++) {
@@ -1348,6 +1355,47 @@ static void step_start(const backup_path *path, int k, double *p, double *v, dou
     memcpy(p, path->p[path->steps], 3 * sizeof(double));
     v[0] = v[1] = v[2] = a[0] = a[1] = a[2] = 0.0;
 }
+
+/* An upper bound of the distance from x of every point of a path, its rest point included (m): a step's arc
+   lies within its sag |a| dt^2 / 8 of its chord, whose farthest point from x is one of its ends. */
+static double path_reach(const backup_path *path, const double *x, double dt) {
+    double reach = 0.0;
+    for (int k = 0; k < path->steps; k++) {
+        double r0[3], r1[3];
+        for (int j = 0; j < 3; j++) {
+            r0[j] = path->p[k][j] - x[j];
+            r1[j] = path->p[k + 1][j] - x[j];
+        }
+        double far = sqrt(larger(dot(r0, r0), dot(r1, r1))) + sqrt(dot(path->a[k], path->a[k])) * dt * dt / 8.0;
+        if (far > reach) reach = far;
+    }
+    return reach;
+}
+
+/* The largest |a| of a path's steps (m/s^2). */
+static double path_accel(const backup_path *path) {
+    double most = 0.0;
+    for (int k = 0; k < path->steps; k++) most = larger(most, sqrt(dot(path->a[k], path->a[k])));
+    return most;
+}
+
+/* How far below |x - y| - other_reach every quadratic_distance between two motions may come, when the
+   first keeps within `reach` of x, the second within other_reach of y, and their accelerations sum to at
+   most `accel`: the points are at least |x - y| - reach - other_reach apart, and a chord test comes at most
+   twice its sag below the true distance (the margin 1e-9 m covers rounding). */
+static double chord_slack(double reach, double accel, double dt) {
+    double piece = dt / PATH_CHORDS;
+    return reach + 2.0 * accel * piece * piece / 8.0 + 1e-9;
+}
+
+/* A lower bound of every quadratic_distance between such motions (chord_slack): lets a distance loop skip an
+   object whose result cannot matter (the same result, less work). */
+static double chord_distance_floor(const double *x, double reach, double accel, const double *y,
+                                   double other_reach, double other_accel, double dt) {
+    double gap[3] = {y[0] - x[0], y[1] - x[1], y[2] - x[2]};
+    return sqrt(dot(gap, gap)) - other_reach - chord_slack(reach, accel + other_accel, dt);
+}
+
 typedef struct {
     double clearance; /* m every point of the path keeps from the tube wall */
     double spacing;   /* m, the certified spacing of the samples */
@@ -1472,6 +1520,20 @@ static double quadratic_distance(const double *q0, const double *q1, const doubl
     return sqrt(least) - sag;
 }
 
+/* quadratic_distance when it may come below `limit`, else INFINITY (it does not): the whole step's chord
+   lies within |q2| h^2 / 8 of the curve, and the curve within the chords' sag of the chords. */
+static double quadratic_distance_below(const double *q0, const double *q1, const double *q2, double h, int chords,
+                                       double limit) {
+    double end[3], chord[3], c[3], accel = sqrt(dot(q2, q2)), piece = h / chords;
+    for (int j = 0; j < 3; j++) {
+        end[j] = q0[j] + q1[j] * h + 0.5 * q2[j] * h * h;
+        chord[j] = end[j] - q0[j];
+    }
+    closest_to_origin(q0, chord, c);
+    if (sqrt(dot(c, c)) - accel * (h * h + 2.0 * piece * piece) / 8.0 - 1e-9 > limit) return INFINITY;
+    return quadratic_distance(q0, q1, q2, h, chords);
+}
+
 /* |q(t)| at t for q(t) = q0 + q1 t + q2 t^2 / 2. */
 static double quadratic_norm(const double *q0, const double *q1, const double *q2, double t) {
     double q[3];
@@ -1559,9 +1621,116 @@ static int paths_clear(const cs_shield *shield, const backup_path *mine, const b
     return 1;
 }
 
+/* The sensed objects of one call, with what every candidate's checks share, computed once (arrays NULL:
+   each check computes what it needs, in the objects' order):
+   * key[o], m: a lower bound of the distance from pos of every point where the checks follow object o
+     over three steps (a static object: |o - pos|; a moving one at constant velocity: its segment
+     o + [0, 3 dt] v) or along its path (a cooperative UAV: path_floor), so that a path within r of pos
+     keeps at least key[o] - r from it there; accel[o], m/s^2: path_accel of a cooperative UAV's path (else
+     0) and accel_max the largest; `stuck`: some cooperative UAV's backup does not come to rest;
+   * order[] lists the objects by key in buckets of SENSED_BUCKET m, edge[i] being the lower edge of
+     order[i]'s bucket (nondecreasing in i): a loop that needs only objects nearer than some distance to
+     a path within r of pos stops at the first i whose edge[i] - r exceeds it;
+   * `shortcuts` lets the checks skip objects by these bounds (and by chord_distance_floor without them)
+     and stop early where the answer is settled; without it they visit every object, as the tests that
+     prove the shortcuts change no command do. */
+typedef struct {
+    const cs_objects *objects; /* NULL: none */
+    double *key, *accel, *edge;
+    int *order;
+    double accel_max;
+    int stuck;
+    int shortcuts; /* 0: no check skips an object or stops early (cs_workspace.exhaustive) */
+} sensed_set;
+
+/* Cooperative UAV o's path: its committed command (else its backup), then its backup to rest; 0 when that
+   is not at rest after MAX_BACKUP_STEPS steps. */
+static int their_path(const cs_shield *shield, const cs_route *route, const cs_objects *objects, int o,
+                      backup_path *theirs) {
+    const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+    const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
+    double first[3];
+    if (committed && all_finite(committed, 3))
+        memcpy(first, committed, sizeof(first));
+    else
+        cs_backup(shield, route, op, ov, first);
+    return path_of(shield, route, op, ov, first, theirs);
+}
+
+/* A lower bound of the distance from x of every point of a path, its rest point included (m): each step's
+   chord distance minus its sag (the arc lies within |a| dt^2 / 8 of the chord). */
+static double path_floor(const backup_path *path, const double *x, double dt) {
+    double least = INFINITY;
+    for (int k = 0; k < path->steps; k++) {
+        double start[3], chord[3], c[3];
+        for (int j = 0; j < 3; j++) {
+            start[j] = path->p[k][j] - x[j];
+            chord[j] = path->p[k + 1][j] - path->p[k][j];
+        }
+        closest_to_origin(start, chord, c);
+        double floor_k = sqrt(dot(c, c)) - sqrt(dot(path->a[k], path->a[k])) * dt * dt / 8.0;
+        if (floor_k < least) least = floor_k;
+    }
+    return least;
+}
+
+/* The sensed_set of `objects` around pos in the arena (its arrays NULL when the arena is too small). */
+static sensed_set bound_sensed(const cs_shield *shield, const cs_route *route, const double *pos,
+                               const cs_objects *objects, arena *a) {
+    sensed_set set = {objects, NULL, NULL, NULL, NULL, 0.0, 0, 1};
+    int n = objects ? objects->count : 0;
+    if (n == 0) return set;
+    size_t bytes = (size_t)n * sizeof(double);
+    double *key = take(a, bytes), *accel = take(a, bytes), *edge = take(a, bytes);
+    int *order = take(a, (size_t)n * sizeof(int)), *start = take(a, (SENSED_BUCKETS + 1) * sizeof(int));
+    if (!key || !accel || !edge || !order || !start) return set;
+    double dt = shield->settings.dt;
+    memset(start, 0, (SENSED_BUCKETS + 1) * sizeof(int));
+    for (int o = 0; o < n; o++) {
+        const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        double gap[3] = {op[0] - pos[0], op[1] - pos[1], op[2] - pos[2]};
+        accel[o] = 0.0;
+        if (objects->cooperative[o]) {
+            backup_path theirs;
+            if (their_path(shield, route, objects, o, &theirs)) {
+                key[o] = path_floor(&theirs, pos, dt);
+                accel[o] = path_accel(&theirs);
+                set.accel_max = larger(set.accel_max, accel[o]);
+            } else {
+                set.stuck = 1;
+                key[o] = -INFINITY;
+            }
+        } else if (objects->mobile[o]) {
+            double sweep[3] = {3.0 * dt * ov[0], 3.0 * dt * ov[1], 3.0 * dt * ov[2]}, c[3];
+            closest_to_origin(gap, sweep, c);
+            key[o] = sqrt(dot(c, c));
+        } else {
+            key[o] = sqrt(dot(gap, gap));
+        }
+        double b = key[o] < 0.0 ? 0.0 : 1.0 + floor(key[o] / SENSED_BUCKET);
+        start[b < SENSED_BUCKETS - 1 ? (int)b + 1 : SENSED_BUCKETS]++; /* (counts, shifted by one) */
+    }
+    for (int b = 0; b < SENSED_BUCKETS; b++) start[b + 1] += start[b];
+    for (int o = 0; o < n; o++) { /* start[b]: the next free position of bucket b */
+        double b = key[o] < 0.0 ? 0.0 : 1.0 + floor(key[o] / SENSED_BUCKET);
+        int bucket = b < SENSED_BUCKETS - 1 ? (int)b : SENSED_BUCKETS - 1, at = start[bucket]++;
+        order[at] = o;
+        edge[at] = bucket == 0 ? -INFINITY : (bucket - 1) * SENSED_BUCKET;
+    }
+    set.key = key;
+    set.accel = accel;
+    set.edge = edge;
+    set.order = order;
+    return set;
+}
+
+/* The object at position i of the sensed set's order. */
+static inline int sensed_at(const sensed_set *sensed, int i) { return sensed->order ? sensed->order[i] : i; }
+
 static int path_safe(const cs_shield *shield, const cs_route *route, int corridor, const double pos[3],
-                     const double vel[3], const double a[3], const cs_objects *objects, int mobile_steps,
+                     const double vel[3], const double a[3], const sensed_set *sensed, int mobile_steps,
                      const wall_rule *rule) {
+    const cs_objects *objects = sensed->objects;
     if (!all_finite(a, 3)) return 0;
     const cs_settings *st = &shield->settings;
     double dt = st->dt, d = shield->row_distance, zero[3] = {0.0, 0.0, 0.0};
@@ -1569,52 +1738,39 @@ static int path_safe(const cs_shield *shield, const cs_route *route, int corrido
     if (sqrt(dot(a, a)) > st->a_max + 1e-9 || sqrt(dot(next_v, next_v)) > st->v_max + 1e-9) return 0;
     backup_path mine;
     if (!path_of(shield, route, pos, vel, a, &mine)) return 0;
-    if (st->sensing_guarantee) {
-        /* An object unsensed now is farther than R_s from pos: every point of the path within R_s - margin
-           - D of pos keeps the path at least D from it.  A step's arc lies within its sag |a| dt^2 / 8 of
-           its chord, whose farthest point from pos is one of its ends. */
-        double reach = st->sensing_radius - st->sensing_margin - d;
-        for (int k = 0; k < mine.steps; k++) {
-            double r0[3], r1[3];
-            for (int j = 0; j < 3; j++) {
-                r0[j] = mine.p[k][j] - pos[j];
-                r1[j] = mine.p[k + 1][j] - pos[j];
-            }
-            double far = sqrt(larger(dot(r0, r0), dot(r1, r1))) + sqrt(dot(mine.a[k], mine.a[k])) * dt * dt / 8.0;
-            if (far > reach) return 0;
-        }
-    }
+    /* Every point of my path lies within mine_reach of pos (path_reach). */
+    double mine_reach = path_reach(&mine, pos, dt), mine_accel = path_accel(&mine);
+    /* An object unsensed now is farther than R_s from pos: a path within R_s - margin - D of pos keeps at
+       least D from it. */
+    if (st->sensing_guarantee && mine_reach > st->sensing_radius - st->sensing_margin - d) return 0;
     if (!path_inside_route(shield, route, corridor, &mine, rule)) return 0;
-    /* Every point of my path lies within `mine_reach` of pos (chord ends plus sag, as the sensing test). */
-    double mine_reach = 0.0;
-    for (int k = 0; k < mine.steps; k++) {
-        double r1[3];
-        for (int j = 0; j < 3; j++) r1[j] = mine.p[k + 1][j] - pos[j];
-        double far = sqrt(dot(r1, r1)) + sqrt(dot(mine.a[k], mine.a[k])) * dt * dt / 8.0;
-        if (far > mine_reach) mine_reach = far;
-    }
+    if (sensed->stuck) return 0;
     mine_reach += sqrt(dot(vel, vel)) * dt * 1e-12 + 1e-9; /* (rounding) */
     int n_obj = objects ? objects->count : 0;
-    for (int o = 0; o < n_obj; o++) {
+    for (int i = 0; i < n_obj; i++) { /* nearest first: a conflict, where there is one, ends it soonest */
+        int o = sensed_at(sensed, i);
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
-        double gap[3] = {op[0] - pos[0], op[1] - pos[1], op[2] - pos[2]}, distance = sqrt(dot(gap, gap));
-        if (!objects->cooperative[o] && !objects->mobile[o] && distance > mine_reach + d)
-            continue; /* a static object beyond my path's reach plus D */
-        if (objects->cooperative[o]) {
-            /* another UAV of this route: its committed command, else its backup, then its backup to rest */
-            const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
-            double first[3];
-            if (committed && all_finite(committed, 3))
-                memcpy(first, committed, sizeof(first));
-            else
-                cs_backup(shield, route, op, ov, first);
+        if (objects->cooperative[o]) { /* another UAV of this route (their_path) */
+            if (sensed->key && sensed->key[o] - chord_slack(mine_reach, mine_accel + sensed->accel[o], dt) >= d)
+                continue; /* every step's chord test passes */
             backup_path theirs;
-            if (!path_of(shield, route, op, ov, first, &theirs) || !paths_clear(shield, &mine, &theirs, d))
-                return 0;
+            if (!their_path(shield, route, objects, o, &theirs)) return 0;
+            if (!sensed->key && sensed->shortcuts &&
+                chord_distance_floor(pos, mine_reach, mine_accel, op, path_reach(&theirs, op, dt),
+                                                     path_accel(&theirs), dt) >= d)
+                continue;
+            if (!paths_clear(shield, &mine, &theirs, d)) return 0;
         } else if (objects->mobile[o]) {
+            /* moving at most |ov| T over the T = min(steps, horizon) steps the test follows it */
+            int steps = mine.steps < mobile_steps ? mine.steps : mobile_steps;
+            if (sensed->shortcuts &&
+                chord_distance_floor(pos, mine_reach, mine_accel, op, sqrt(dot(ov, ov)) * steps * dt, 0.0, dt) >= d)
+                continue;
             if (!path_clear_of_moving(shield, &mine, op, ov, d, mobile_steps)) return 0;
-        } else if (!path_clear_of_moving(shield, &mine, op, zero, d, MAX_BACKUP_STEPS + 1)) {
-            return 0;
+        } else {
+            double gap[3] = {op[0] - pos[0], op[1] - pos[1], op[2] - pos[2]};
+            if (sqrt(dot(gap, gap)) > mine_reach + d) continue; /* a static object beyond my path's reach plus D */
+            if (!path_clear_of_moving(shield, &mine, op, zero, d, MAX_BACKUP_STEPS + 1)) return 0;
         }
     }
     return 1;
@@ -1624,21 +1780,34 @@ int cs_path_safe(const cs_shield *shield, const cs_route *route, int corridor, c
                  const double vel[3], const double a[3], const cs_objects *objects, int with_mobile) {
     if (check_call(shield, route, corridor, objects, pos, vel) != CS_OK || !a) return 0;
     wall_rule rule = safe_set_rule(shield);
-    return path_safe(shield, route, corridor, pos, vel, a, objects, with_mobile ? MAX_BACKUP_STEPS + 1 : 0,
+    sensed_set unbounded = {objects, NULL, NULL, NULL, NULL, 0.0, 0, 1};
+    return path_safe(shield, route, corridor, pos, vel, a, &unbounded, with_mobile ? MAX_BACKUP_STEPS + 1 : 0,
                      &rule);
 }
 
 /* The smallest distance (m, a lower bound) from the path of command a to the moving non-cooperative
    objects at constant velocity over the step and the next two (INFINITY without any; -INFINITY when the
-   backup does not come to rest). */
+   backup does not come to rest); once it is at most `give_up`, some value at most that (the caller
+   keeps only a clearance above give_up). */
 static double moving_clearance(const cs_shield *shield, const cs_route *route, const double *pos,
-                               const double *vel, const double *a, const cs_objects *objects) {
+                               const double *vel, const double *a, const sensed_set *sensed, double give_up) {
+    const cs_objects *objects = sensed->objects;
     backup_path mine;
     if (!path_of(shield, route, pos, vel, a, &mine)) return -INFINITY;
     double dt = shield->settings.dt, least = INFINITY;
-    for (int o = 0; objects && o < objects->count; o++) {
+    double mine_reach = path_reach(&mine, pos, dt), mine_accel = path_accel(&mine);
+    double slack = chord_slack(mine_reach, mine_accel, dt);
+    int n = objects ? objects->count : 0;
+    for (int i = 0; i < n && (least > give_up || !sensed->shortcuts); i++) {
+        if (sensed->edge && sensed->edge[i] - slack > least) break; /* the rest keep farther */
+        int o = sensed_at(sensed, i);
         if (!objects->mobile[o] || objects->cooperative[o]) continue;
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
+        /* followed over three steps: skip it when that cannot come below the least yet */
+        if (sensed->shortcuts && (sensed->key ? sensed->key[o] - slack
+                                              : chord_distance_floor(pos, mine_reach, mine_accel, op,
+                                                                     3.0 * sqrt(dot(ov, ov)) * dt, 0.0, dt)) > least)
+            continue;
         for (int k = 0; k < 3; k++) {
             double p[3], v[3], q0[3], q1[3], acc[3];
             step_start(&mine, k, p, v, acc);
@@ -1646,7 +1815,7 @@ static double moving_clearance(const cs_shield *shield, const cs_route *route, c
                 q0[j] = p[j] - (op[j] + ov[j] * (k * dt));
                 q1[j] = v[j] - ov[j];
             }
-            double gap = quadratic_distance(q0, q1, acc, dt, PATH_CHORDS);
+            double gap = quadratic_distance_below(q0, q1, acc, dt, PATH_CHORDS, sensed->shortcuts ? least : INFINITY);
             if (gap < least) least = gap;
         }
     }
@@ -1667,7 +1836,7 @@ static void flown_step(const cs_settings *st, const double *vel, const double *a
    `rule` ignoring moving objects, the one farthest from the moving objects over three steps (ties: the
    earlier).  Returns 1 with the result set (the nominal: CS_NOMINAL when it needed no projection), else 0. */
 static int evade(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                 const double *vel, const double *start, const double *target, const cs_objects *objects,
+                 const double *vel, const double *start, const double *target, const sensed_set *sensed,
                  const wall_rule *rule, int found_outcome, int nominal_outcome, cs_result *result) {
     const cs_settings *st = &shield->settings;
     double candidates[31][3], best_gap = -INFINITY;
@@ -1682,8 +1851,8 @@ static int evade(const cs_shield *shield, const cs_route *route, int corridor, c
         flown_step(st, vel, direction, candidates[n]);
     }
     for (int i = 0; i < n; i++) {
-        if (!path_safe(shield, route, corridor, pos, vel, candidates[i], objects, 0, rule)) continue;
-        double gap = moving_clearance(shield, route, pos, vel, candidates[i], objects);
+        if (!path_safe(shield, route, corridor, pos, vel, candidates[i], sensed, 0, rule)) continue;
+        double gap = moving_clearance(shield, route, pos, vel, candidates[i], sensed, best_gap + 1e-9);
         if (gap > best_gap + 1e-9) {
             best_gap = gap;
             best = i;
@@ -1703,8 +1872,9 @@ static int evade(const cs_shield *shield, const cs_route *route, int corridor, c
    Returns 1 with result->accel and outcome set, 0 when none passes (or the nominal is not finite). */
 static int first_safe_blend(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
                             const double *vel, const double *a_nom, const double *target,
-                            const cs_objects *objects, const wall_rule *rule, int found_outcome,
+                            const sensed_set *sensed, const wall_rule *rule, int found_outcome,
                             int target_outcome, cs_result *result) {
+    const cs_objects *objects = sensed->objects;
     const cs_settings *st = &shield->settings;
     if (!all_finite(a_nom, 3)) return 0;
     int has_mobile = 0;
@@ -1721,13 +1891,13 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
     for (int h = has_mobile ? 0 : 1; h < 2; h++) {
         int tier = horizons[h];
         if (tier == 0 && has_mobile &&
-            evade(shield, route, corridor, pos, vel, start, target, objects, rule, found_outcome,
+            evade(shield, route, corridor, pos, vel, start, target, sensed, rule, found_outcome,
                   found_outcome == CS_BLENDED && !projected ? CS_NOMINAL : found_outcome, result)) {
             if (result->outcome == CS_NOMINAL || (result->blend == 0.0 && !projected))
                 memcpy(result->accel, a_nom, 3 * sizeof(double)); /* the nominal as given */
             return 1;
         }
-        if (path_safe(shield, route, corridor, pos, vel, start, objects, tier, rule)) {
+        if (path_safe(shield, route, corridor, pos, vel, start, sensed, tier, rule)) {
             /* the nominal itself (the dynamics clip its speed), or its projection onto the a_max ball */
             for (int j = 0; j < 3; j++) result->accel[j] = projected ? a_nom[j] * scale : a_nom[j];
             memcpy(result->flown, start, sizeof(start));
@@ -1739,7 +1909,7 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
         for (int i = 0; i < st->blend_steps; i++) {
             double mid = 0.5 * (lo + hi), a[3];
             for (int j = 0; j < 3; j++) a[j] = start[j] + mid * (target[j] - start[j]);
-            if (path_safe(shield, route, corridor, pos, vel, a, objects, tier, rule)) {
+            if (path_safe(shield, route, corridor, pos, vel, a, sensed, tier, rule)) {
                 hi = mid;
                 memcpy(best, a, sizeof(best));
                 found = 1;
@@ -1754,7 +1924,7 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
             result->outcome = found_outcome;
             return 1;
         }
-        if (tier > 0 && path_safe(shield, route, corridor, pos, vel, target, objects, tier, rule)) {
+        if (tier > 0 && path_safe(shield, route, corridor, pos, vel, target, sensed, tier, rule)) {
             memcpy(result->accel, target, 3 * sizeof(double));
             memcpy(result->flown, target, 3 * sizeof(double));
             result->blend = 1.0;
@@ -1765,15 +1935,6 @@ static int first_safe_blend(const cs_shield *shield, const cs_route *route, int 
     return 0;
 }
 
-/* The braking-path filter (cs_filter with safe_set CS_BRAKING_PATH): the nominal (projected on the a_max
-   ball) when its path is safe, else the blend a_nom + lambda (b - a_nom) toward the braking command b with
-   the smallest lambda bisection finds whose path is safe, else b.  First with moving non-cooperative
-   objects kept clear at constant velocity, then (when there are any) without them. */
-/* How a candidate's path fares, for a state outside the safe set where no path passes: the smallest
-   distance to a sensed object minus D (moving non-cooperative ones over two steps at constant velocity,
-   cooperative UAVs along their committed step and backup), and the smallest wall_clearance minus the
-   rule's clearance along the path from the next position on (8 samples a step; -INFINITY beyond every
-   span of the window).  Both -INFINITY for a path whose backup does not come to rest. */
 /* wall_clearance, and past the final end plane the final extension's (m; -INFINITY outside both). */
 static double wall_or_final(const cs_route *route, int corridor, const double *x) {
     double wall = wall_clearance(route, corridor, x), along, lateral;
@@ -1783,30 +1944,50 @@ static double wall_or_final(const cs_route *route, int corridor, const double *x
     return along >= 0.0 ? route->corridors[last].tube_radius - lateral : wall;
 }
 
+/* How a candidate's path fares, for a state outside the safe set where no path passes (least_harm), each
+   measure clipped at 0: harm[0] the smallest distance to a sensed object minus two body radii (moving
+   non-cooperative ones over two steps at constant velocity, cooperative UAVs along their committed step
+   and backup), harm[1] how much deeper than now the body goes through the wall (in-step), harm[2] that
+   distance minus D, harm[3] the smallest wall_or_final minus the body radius and wall margin from the next
+   position on (8 samples a step).  All -INFINITY for a path whose backup (or a cooperative UAV's) does not
+   come to rest.  Once harm[0] is sure to fall more than 1e-9 below give_up, it returns with that harm[0]
+   and the rest -INFINITY: least_harm keeps only a candidate whose harm[0] is not below the best's. */
 static void harm_of(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                    const double *vel, const double *a, const cs_objects *objects, double wall_now,
+                    const double *vel, const double *a, const sensed_set *sensed, double wall_now, double give_up,
                     double harm[4]) {
+    const cs_objects *objects = sensed->objects;
     const cs_settings *st = &shield->settings;
     double dt = st->dt, d = shield->row_distance;
     backup_path mine;
     harm[0] = harm[1] = harm[2] = harm[3] = -INFINITY;
-    if (!path_of(shield, route, pos, vel, a, &mine)) return;
-    double least = INFINITY;
-    for (int o = 0; objects && o < objects->count; o++) {
+    if (!path_of(shield, route, pos, vel, a, &mine) || sensed->stuck) return;
+    /* Only distances below max(D, 2 body radii) matter (the measures are clipped at 0): an object whose
+       every chord test keeps at least the smaller of that and the least yet is skipped. */
+    double enough = larger(d, 2.0 * st->body_radius), least = INFINITY;
+    double mine_reach = path_reach(&mine, pos, dt), mine_accel = path_accel(&mine);
+    double slack = chord_slack(mine_reach, mine_accel + sensed->accel_max, dt);
+    int n = objects ? objects->count : 0;
+    for (int i = 0; i < n; i++) {
+        double limit = least < enough ? least : enough;
+        if (sensed->edge && sensed->edge[i] - slack > limit) break; /* the rest keep farther */
+        int o = sensed_at(sensed, i);
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
         backup_path theirs;
         int coop = objects->cooperative[o], mobile = objects->mobile[o] && !coop;
+        double their_reach = 0.0, their_accel = 0.0;
+        if (sensed->key && sensed->key[o] - chord_slack(mine_reach, mine_accel + sensed->accel[o], dt) > limit)
+            continue;
         if (coop) {
-            const double *committed = objects->committed ? objects->committed + 3 * o : NULL;
-            double first[3];
-            if (committed && all_finite(committed, 3))
-                memcpy(first, committed, sizeof(first));
-            else
-                cs_backup(shield, route, op, ov, first);
-            if (!path_of(shield, route, op, ov, first, &theirs)) return;
+            if (!their_path(shield, route, objects, o, &theirs)) return;
+            their_reach = path_reach(&theirs, op, dt);
+            their_accel = path_accel(&theirs);
         }
         int steps = coop && theirs.steps > mine.steps ? theirs.steps : mine.steps;
         if (mobile && steps > 2) steps = 2;
+        if (mobile) their_reach = sqrt(dot(ov, ov)) * (steps + 1) * dt; /* followed over steps 0..steps */
+        if (sensed->shortcuts &&
+            chord_distance_floor(pos, mine_reach, mine_accel, op, their_reach, their_accel, dt) > limit)
+            continue;
         for (int k = 0; k <= steps; k++) {
             double p0[3], v0[3], a0[3], p1[3], v1[3], a1[3], q0[3], q1[3], q2[3];
             step_start(&mine, k, p0, v0, a0);
@@ -1824,8 +2005,13 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
                 q1[j] = v0[j] - v1[j];
                 q2[j] = a0[j] - a1[j];
             }
-            double gap = quadratic_distance(q0, q1, q2, dt, PATH_CHORDS);
+            double gap = quadratic_distance_below(q0, q1, q2, dt, PATH_CHORDS, 
+                                                  sensed->shortcuts ? (least < enough ? least : enough) : INFINITY);
             if (gap < least) least = gap;
+        }
+        if (sensed->shortcuts && least - 2.0 * st->body_radius < give_up - 1e-9) { /* worse than the best: out */
+            harm[0] = least - 2.0 * st->body_radius;
+            return;
         }
     }
     double clearance = st->body_radius + st->wall_margin, worst = INFINITY, in_step = INFINITY;
@@ -1858,7 +2044,7 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
    (up to the clearance); ties go to the earlier candidate.
    Sets accel, flown and outcome (CS_BRAKING_UNSAFE when it is the backup, else CS_RECOVERING). */
 static void least_harm(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                       const double *vel, const double *a_nom, const cs_objects *objects, int recovery_first,
+                       const double *vel, const double *a_nom, const sensed_set *sensed, int recovery_first,
                        cs_result *result) {
     const cs_settings *st = &shield->settings;
     double candidates[29][3];
@@ -1880,7 +2066,7 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
         for (int j = 0; j < 3; j++) candidates[i][j] *= scale;
         flown_step(st, vel, candidates[i], flown[i]);
         double harm[4];
-        harm_of(shield, route, corridor, pos, vel, flown[i], objects, wall_now, harm);
+        harm_of(shield, route, corridor, pos, vel, flown[i], sensed, wall_now, least[0], harm);
         int q = 0;
         while (q < 3 && fabs(harm[q] - least[q]) <= 1e-9) q++; /* the first measure that differs */
         if (harm[q] > least[q] + 1e-9) {
@@ -1899,7 +2085,7 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
    does, else ignoring them - when it changes the nominal's step by less than `within` (m/s^2).  Returns 1
    with the result set (CS_BLENDED), else 0. */
 static int steer_around(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                        const double *vel, const double *a_nom, const cs_objects *objects,
+                        const double *vel, const double *a_nom, const sensed_set *sensed,
                         const wall_rule *rule, double within, cs_result *result) {
     const cs_settings *st = &shield->settings;
     if (!all_finite(a_nom, 3)) return 0;
@@ -1915,8 +2101,8 @@ static int steer_around(const cs_shield *shield, const cs_route *route, int corr
             }
             double size = sqrt(dot(change, change));
             if (size >= best_change[0]) break; /* (best_change[1] <= best_change[0]) */
-            if (!path_safe(shield, route, corridor, pos, vel, a, objects, 0, rule)) continue;
-            int clear = path_safe(shield, route, corridor, pos, vel, a, objects, 2, rule);
+            if (!path_safe(shield, route, corridor, pos, vel, a, sensed, 0, rule)) continue;
+            int clear = path_safe(shield, route, corridor, pos, vel, a, sensed, 2, rule);
             for (int k = clear ? 0 : 1; k < 2; k++) {
                 if (size < best_change[k]) {
                     memcpy(best[k], a, sizeof(a));
@@ -1936,14 +2122,18 @@ static int steer_around(const cs_shield *shield, const cs_route *route, int corr
     return 1;
 }
 
+/* The braking-path filter (cs_filter with safe_set CS_BRAKING_PATH): the nominal (projected on the a_max
+   ball) when its path is safe, else the blend a_nom + lambda (b - a_nom) toward the braking command b with
+   the smallest lambda bisection finds whose path is safe, else b.  First with moving non-cooperative
+   objects kept clear at constant velocity, then (when there are any) without them. */
 static void braking_path_filter(const cs_shield *shield, const cs_route *route, int corridor,
                                 const double *pos, const double *vel, const double *a_nom,
-                                const cs_objects *objects, cs_result *result) {
+                                const sensed_set *sensed, cs_result *result) {
     double brake[3];
     cs_backup(shield, route, pos, vel, brake);
     wall_rule rule = safe_set_rule(shield);
     memcpy(result->flown, brake, sizeof(brake)); /* the backup's, unless a search below finds better */
-    if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, objects, &rule, CS_BLENDED, CS_BRAKING,
+    if (first_safe_blend(shield, route, corridor, pos, vel, a_nom, brake, sensed, &rule, CS_BLENDED, CS_BRAKING,
                          result)) {
         const cs_settings *st = &shield->settings;
         if (result->outcome != CS_BLENDED || result->blend < 0.75 || sqrt(dot(vel, vel)) > st->a_max * st->dt)
@@ -1954,7 +2144,7 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
         flown_step(st, vel, a_nom, flown_nominal);
         for (int j = 0; j < 3; j++) change[j] = result->flown[j] - flown_nominal[j];
         cs_result around = *result;
-        if (steer_around(shield, route, corridor, pos, vel, a_nom, objects, &rule, sqrt(dot(change, change)),
+        if (steer_around(shield, route, corridor, pos, vel, a_nom, sensed, &rule, sqrt(dot(change, change)),
                          &around))
             *result = around;
         return;
@@ -1963,14 +2153,14 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
        (cs_recovery's command), which keeps a UAV at rest from waiting there for ever. */
     double toward[3];
     int steer = cs_recovery(shield, route, corridor, pos, vel, toward) == CS_OK;
-    if (steer && first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &rule, CS_BLENDED,
+    if (steer && first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, sensed, &rule, CS_BLENDED,
                                   CS_BLENDED, result))
         return;
-    if (steer_around(shield, route, corridor, pos, vel, a_nom, objects, &rule, INFINITY, result)) return;
+    if (steer_around(shield, route, corridor, pos, vel, a_nom, sensed, &rule, INFINITY, result)) return;
     memcpy(result->accel, brake, sizeof(brake));
     memcpy(result->flown, brake, sizeof(brake));
     result->blend = 1.0;
-    if (path_safe(shield, route, corridor, pos, vel, brake, objects, 0, &rule)) {
+    if (path_safe(shield, route, corridor, pos, vel, brake, sensed, 0, &rule)) {
         result->outcome = CS_BRAKING;
         return;
     }
@@ -1982,11 +2172,11 @@ static void braking_path_filter(const cs_shield *shield, const cs_route *route, 
     if (isfinite(now) && now < rule.clearance + rule.spacing) {
         wall_rule relaxed = {now - 0.1 * rule.spacing, 0.1 * rule.spacing, now};
         if (steer &&
-            first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, objects, &relaxed, CS_RECOVERING,
+            first_safe_blend(shield, route, corridor, pos, vel, a_nom, toward, sensed, &relaxed, CS_RECOVERING,
                              CS_RECOVERING, result))
             return;
     }
-    least_harm(shield, route, corridor, pos, vel, a_nom, objects, 0, result);
+    least_harm(shield, route, corridor, pos, vel, a_nom, sensed, 0, result);
 }
 
 /* ------------------------------------------------------------------ the common path */
@@ -1997,9 +2187,13 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
     if (err != CS_OK) return err;
     if (!ws || !result || !accel_nominal) return CS_ERR_ARGUMENT;
     memset(result, 0, sizeof(*result));
+    arena a = arena_of(ws);
+    sensed_set sensed = {objects, NULL, NULL, NULL, NULL, 0.0, 0, !ws->exhaustive};
+    if (shield->settings.safe_set == CS_BRAKING_PATH && !ws->exhaustive)
+        sensed = bound_sensed(shield, route, pos, objects, &a);
     if (!cs_inside_route(shield, route, corridor, pos)) {
         if (shield->settings.safe_set == CS_BRAKING_PATH) { /* back, keeping sensed objects clear */
-            least_harm(shield, route, corridor, pos, vel, accel_nominal, objects, 1, result);
+            least_harm(shield, route, corridor, pos, vel, accel_nominal, &sensed, 1, result);
             result->outcome = CS_RECOVERY;
             return CS_OK;
         }
@@ -2009,14 +2203,13 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
         return err;
     }
     if (shield->settings.safe_set == CS_BRAKING_PATH) {
-        braking_path_filter(shield, route, corridor, pos, vel, accel_nominal, objects, result);
+        braking_path_filter(shield, route, corridor, pos, vel, accel_nominal, &sensed, result);
         return CS_OK;
     }
     if (!all_finite(accel_nominal, 3)) { /* nothing to filter: the caller brakes (steps 6-7) */
         result->outcome = CS_NOMINAL_NOT_FINITE;
         return CS_OK;
     }
-    arena a = arena_of(ws);
     err = build_problem(shield, route, corridor, pos, vel, accel_nominal, objects, &a, &result->problem);
     if (err != CS_OK) return err;
     cs_problem *problem = &result->problem;
@@ -2032,7 +2225,7 @@ int cs_filter(const cs_shield *shield, const cs_route *route, int corridor, cons
         result->outcome = CS_NEEDS_SOLVER;
         return CS_OK;
     }
-    cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL};
+    cs_workspace rest = {a.next, (size_t)(a.end - a.next), NULL, 0};
     double t0 = ws->clock_us ? ws->clock_us() : 0.0, sigma = 0.0;
     int found = cs_closed_form(shield, problem, &rest, result->accel, &sigma);
     if (ws->clock_us) result->closed_form_us = ws->clock_us() - t0;

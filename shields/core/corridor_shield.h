@@ -210,6 +210,10 @@ typedef struct cs_workspace {
     size_t bytes;
     /* Optional clock, microseconds, any origin: when set, cs_filter reports the closed form's time. */
     double (*clock_us)(void);
+    /* 1: the braking-path checks visit every sensed object in the order given, without the index by
+       distance that lets them skip objects which cannot change the answer (the same command, slower: for
+       the tests that prove it).  0 (a zeroed or three-field initializer): the index. */
+    int exhaustive;
 } cs_workspace;
 
 /* Bytes of workspace any call with this shield, a route of this route's corridors (or any of them) and at

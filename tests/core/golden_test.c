@@ -317,7 +317,7 @@ static int run_case(const Block *blocks, int n_blocks, const Route *routes, int 
 
     const cs_route *route = &routes[r].route;
     cs_objects objects = {k, obj_pos, obj_vel, coop, mobile, with_committed ? committed : NULL};
-    cs_workspace ws = {NULL, cs_workspace_bytes(shield, route, k), NULL};
+    cs_workspace ws = {NULL, cs_workspace_bytes(shield, route, k), NULL, 0};
     ws.memory = allocate(ws.bytes);
     int ok = 1;
     int got_inside = cs_inside_route(shield, route, corridor, pos);

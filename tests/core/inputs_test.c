@@ -173,7 +173,7 @@ static void braking_path_checks(const cs_shield *shield) {
        CS_BRAKING, else CS_BRAKING_UNSAFE. */
     size_t need = cs_workspace_bytes(shield, &route, 1);
     void *memory = malloc(need);
-    cs_workspace ws = {memory, need, NULL};
+    cs_workspace ws = {memory, need, NULL, 0};
     cs_result r;
     double brake[3];
     cs_backup(shield, &route, pos, vel, brake);
@@ -215,7 +215,7 @@ static void workspace_checks(const cs_shield *shield) {
     size_t need = cs_workspace_bytes(&finest, &full_ring, 0);
     check(need > 0, "workspace: a full ring at the finest facets is sized");
     void *memory = malloc(need);
-    cs_workspace ws = {memory, need, NULL};
+    cs_workspace ws = {memory, need, NULL, 0};
     cs_problem problem;
     double pos[3] = {0.0, 6.0, 0.0}, vel[3] = {0.5, 0.0, 0.0}, zero[3] = {0.0, 0.0, 0.0};
     check(cs_build_problem(&finest, &full_ring, 0, pos, vel, zero, NULL, &ws, &problem) == CS_OK,
@@ -232,7 +232,7 @@ static void filter_checks(const cs_shield *shield) {
     cs_objects objects = {1, obj_pos, obj_vel, coop, mobile, NULL};
     size_t need = cs_workspace_bytes(shield, &route, 1);
     void *memory = malloc(need);
-    cs_workspace ws = {memory, need, NULL};
+    cs_workspace ws = {memory, need, NULL, 0};
     cs_result r;
     double pos[3] = {0.0, 0.0, 0.0}, vel[3] = {0.0, 0.0, 0.5}, a[3] = {0.0, 0.0, 0.1};
     double nan_a[3] = {NAN, 0.0, 0.0}, inf_a[3] = {0.0, INFINITY, 0.0}, outside[3] = {5.0, 0.0, 0.0};
@@ -294,7 +294,7 @@ static void filter_checks(const cs_shield *shield) {
           "violation: NULL arguments give NaN");
 
     double accel[3], sigma;
-    cs_workspace rest = {memory, need, NULL};
+    cs_workspace rest = {memory, need, NULL, 0};
     check(cs_closed_form(shield, &problem, &rest, accel, &sigma) == CS_ERR_ARGUMENT,
           "closed form: a NaN row refused");
     problem.h[0] = saved;

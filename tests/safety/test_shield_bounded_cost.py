@@ -1,5 +1,13 @@
 """The shield's cost with many sensed objects is bounded without dropping a row it needs.
 
+* Braking path (the default safe set): the C core indexes the sensed objects once per call by a lower
+  bound of their distance from the UAV over what its checks follow (``bound_sensed``), computes each
+  cooperative UAV's path once, and lets every check skip the objects that cannot change its answer: a
+  path test stops at its first conflict and passes over objects beyond the path's reach plus D, a
+  least-harm distance over those beyond the least distance found, and a candidate that is already worse
+  than the best is dropped.  The command is the one the exhaustive loops over every object give, bit for
+  bit, and it does not depend on the order in which the objects are given.
+
 * Ball pruning (``cs_build_problem``): a row g . a <= h with |g| a_max <= h holds for every acceleration
   the polytope admits (all inside the a_max ball), so dropping it leaves the feasible set, and the
   optimum, unchanged: the pruned and unpruned problems of crowded states have the same solution.
@@ -13,8 +21,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from corridor_safe.core.geometry import Route
+from corridor_safe.core.geometry import Route, RouteArrays
 from corridor_safe.shields import CBFShield, ShieldConfig, mobile_flags
+from corridor_safe.shields.cbf import _route_of
 from corridor_safe.shields.qp import QPProblem, QPSolution
 from corridor_safe.shields.working_set import WHOLE_OBJECT_ROWS, row_violations, solve_on_working_set
 from tests.oracle import OracleCase
@@ -189,3 +198,45 @@ def test_crowded_states_get_a_bounded_command(count):
         case.obj_pos, case.obj_vel, case.cooperative, case.mobile,
     )  # fmt: skip
     assert np.all(np.isfinite(r.accel)) and np.linalg.norm(r.accel) <= A_MAX * (1 + 1e-9)
+
+
+def braking_path_views(seed: int) -> list[OracleCase]:
+    """Crowded cases of 1 to 3,000 objects at every speed, with and without committed commands."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for count in (1, 4, 30, 300, 3000):
+        case = crowded_case(int(rng.integers(2**31)), count)
+        committed = np.full((count, 3), np.nan)
+        chosen = case.cooperative & (rng.random(count) < 0.5)
+        committed[chosen] = rng.normal(scale=0.2, size=(int(chosen.sum()), 3))
+        cases += [(case, None), (case, committed)]
+    return cases
+
+
+def core_filter(case: OracleCase, committed, order: np.ndarray, exhaustive: bool) -> tuple:
+    """The C core's braking-path filter (outcome, accel, flown) with the objects in ``order``."""
+    packed = _route_of(RouteArrays.stack([case.route]), 0)
+    out = SHIELD._core.filter(
+        packed, case.corridor, case.pos, case.vel, case.accel_nominal,
+        case.obj_pos[order], case.obj_vel[order], case.cooperative[order], case.mobile[order], True,
+        None if committed is None else committed[order], exhaustive,
+    )  # fmt: skip
+    return out[0], out[1:4], out[8]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_braking_path_index_changes_no_command(seed):
+    for case, committed in braking_path_views(seed):
+        given = np.arange(len(case.obj_pos))
+        assert core_filter(case, committed, given, False) == core_filter(case, committed, given, True)
+
+
+def test_the_braking_path_command_does_not_depend_on_the_order_of_the_objects():
+    rng = np.random.default_rng(7)
+    for case, committed in braking_path_views(11):
+        given = np.arange(len(case.obj_pos))
+        shuffled = rng.permutation(len(case.obj_pos))
+        for exhaustive in (False, True):
+            assert core_filter(case, committed, given, exhaustive) == core_filter(
+                case, committed, shuffled, exhaustive
+            )
