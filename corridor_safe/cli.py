@@ -27,10 +27,7 @@ from corridor_safe.core.arguments import (
     uav_counts,
 )
 from corridor_safe.core.controllers import (
-    FullThrustController,
     LearnedController,
-    RandomController,
-    ScriptedController,
 )
 from corridor_safe.core.env import INCIDENT_CHECKS, CorridorEnv
 from corridor_safe.core.errors import PolicyFileError, PolicyUnavailableError
@@ -39,6 +36,7 @@ from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.metrics import format_table
 from corridor_safe.export.ship import training_report
 from corridor_safe.runtime.bench import bench_act, bench_shield, bench_sim, cpu_name, machine_speed
+from corridor_safe.runtime.controllers import controller_factory, is_controller_name
 from corridor_safe.runtime.distributed import RayPool, add_distributed_args, pool_from_args
 from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, evaluate_setting
 from corridor_safe.runtime.flightlog import (
@@ -74,17 +72,14 @@ class CliError(Exception):
 
 
 def make_controller_factory(name: str, seed: int) -> Callable[[], Callable]:
-    """Zero-argument factory of a fresh controller per evaluation batch."""
-    if name == "scripted":
-        return ScriptedController
-    if name == "full-thrust":
-        return FullThrustController
-    if name == "random":
-        return lambda: RandomController(seed=seed)  # its streams are per episode (see RandomController)
-    if name == "default" or name.lower().endswith(".onnx"):
-        actor = load_onnx_actor(name)  # one call per UAV, as on board (see LearnedController.one_at_a_time)
-        return lambda: LearnedController(actor.action_mean_batch, one_at_a_time=True)
-    if Path(name).exists():  # a training run directory or its checkpoint.pt (needs the train extra)
+    """Zero-argument factory of a fresh controller per evaluation batch: a name runtime.controllers flies,
+    or a training run directory or its checkpoint.pt (the train extra)."""
+    if is_controller_name(name):
+        try:
+            return controller_factory(name, seed)
+        except PolicyUnavailableError as exc:
+            raise CliError(f"argument --controller: {exc}") from None
+    if Path(name).exists():
         try:
             from corridor_safe.export.exporter import load_trained, torch_action_mean
         except ImportError as exc:

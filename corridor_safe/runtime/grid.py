@@ -34,9 +34,10 @@ from corridor_safe.core.arguments import did_you_mean, route_type, uav_count
 from corridor_safe.core.env import INCIDENT_CHECKS
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 
+from .controllers import BUILT_IN_CONTROLLERS, is_controller_name
+
 __all__ = ["Grid", "GridSetting", "load_grid"]
 
-BUILT_IN_CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 PRECISIONS = ("int8", "fp32")
 _CELL_KEYS = ("controller", "precision", "shield", "path", "uavs")
 _SHARED_INTEGERS = {"episodes": 1, "seed": 0, "batch": 1, "static_ncfos": 0, "mobile_ncfos": 0}  # key: least
@@ -105,7 +106,7 @@ def _cell_settings(where: str, cell) -> list[GridSetting]:
             raise GridError(f"{where}: missing key {key!r}")
     controllers = _list(f"{where}.controller", cell["controller"])
     for c in controllers:
-        if not isinstance(c, str) or not (c in BUILT_IN_CONTROLLERS or c.lower().endswith(".onnx")):
+        if not isinstance(c, str) or not is_controller_name(c):
             raise GridError(
                 f"{where}.controller: {c!r} is not one of {', '.join(BUILT_IN_CONTROLLERS)} or an .onnx file"
                 f"{did_you_mean(str(c), BUILT_IN_CONTROLLERS)}"

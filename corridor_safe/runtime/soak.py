@@ -52,12 +52,6 @@ from typing import Any
 
 import numpy as np
 
-from corridor_safe.core.controllers import (
-    FullThrustController,
-    LearnedController,
-    RandomController,
-    ScriptedController,
-)
 from corridor_safe.core.env import (
     ABSENT,
     BREACHED,
@@ -73,8 +67,8 @@ from corridor_safe.core.route_json import route_from_dict, route_to_dict
 from corridor_safe.core.scenario import DEFAULT_SCENARIO
 from corridor_safe.shields import STATUSES, CBFShield
 
+from .controllers import BUILT_IN_CONTROLLERS, controller_factory
 from .evaluation import NcfoHits, classify_ncfo_hits, ncfo_in_step_distances
-from .shipped import load_shipped_actor
 
 __all__ = [
     "CONTROLLERS",
@@ -94,7 +88,7 @@ __all__ = [
     "soak",
 ]
 
-CONTROLLERS = ("scripted", "random", "full-thrust", "default")
+CONTROLLERS = BUILT_IN_CONTROLLERS
 KINDS = ("release", "dense", "handover", "self_crossing", "torus_chain")
 KIND_SHARES = (0.25, 0.2, 0.2, 0.2, 0.15)  # of the flights drawn
 VIOLATION_KINDS = (
@@ -388,23 +382,15 @@ def _environment(flight: SoakFlight) -> CorridorEnv:
 
 
 class _Controllers:
-    """The controllers a flight names, the shipped actor loaded once, at its first use."""
+    """One controller factory per name (runtime.controllers), so the shipped actor is loaded once."""
 
     def __init__(self):
-        self._actor = None
+        self._factories: dict[str, Callable] = {}
 
     def make(self, name: str, seed: int) -> Callable[[CorridorEnv], np.ndarray]:
-        if name == "scripted":
-            return ScriptedController()
-        if name == "random":
-            return RandomController(seed=seed % 2**32)
-        if name == "full-thrust":
-            return FullThrustController()
-        if name == "default":
-            if self._actor is None:
-                self._actor = load_shipped_actor()
-            return LearnedController(self._actor.action_mean_batch, one_at_a_time=True)
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+        if name not in self._factories:
+            self._factories[name] = controller_factory(name)
+        return self._factories[name](seed=seed % 2**32)
 
 
 def fly(
