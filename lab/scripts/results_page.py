@@ -607,15 +607,15 @@ def section_object_count(lab: Path) -> list[str]:
         "thread; each tree timed in its own process, the trees alternated in one session:",
         "",
     ]
-    rows = []
-    for r in records:
-        speed = r["machine_speed"]["python_loop_1e6_ms"]
-        for row in r["rows"]:
-            rows.append(
-                [f"`{r['commit']}`", row["policy"], f"{row['objects']:,}"]
-                + [f"{row[k]:.2f}" for k in ("p50_ms", "p99_ms", "max_ms")]
-                + [f"{r['calls']:,}", f"{speed:g}"]
-            )
+    timed = sorted(
+        ((row["objects"], row["policy"], i), r, row) for i, r in enumerate(records) for row in r["rows"]
+    )
+    rows = [
+        [f"`{r['commit']}`", row["policy"], f"{row['objects']:,}"]
+        + [f"{row[k]:.2f}" for k in ("p50_ms", "p99_ms", "max_ms")]
+        + [f"{r['calls']:,}", f"{r['machine_speed']['python_loop_1e6_ms']:g}"]
+        for _, r, row in timed
+    ]
     lines += table(
         ["tree", "policy", "objects", "p50 (ms)", "p99 (ms)", "max (ms)", "calls", "1e6-step loop (ms)"],
         rows,
