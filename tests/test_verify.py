@@ -46,8 +46,8 @@ def test_the_shipped_int8_file_passes_every_check(tmp_path, capsys):
     flown = {s["name"]: s for s in checks["scenarios"]["scenarios"]}
     assert list(flown) == [s.name for s in SCENARIOS]
     known = [s for s in flown.values() if s["known_failure"]]
-    assert [s["name"] for s in known] == ["handover_R5_outer_1.5"]  # reported, with its reason
-    assert all(s["breaches"] == s["body_breaches"] == 0 for s in flown.values() if not s["known_failure"])
+    assert known == []
+    assert all(s["breaches"] == s["body_breaches"] == 0 for s in flown.values())
     assert [(s["path"], s["uav_flights"]) for s in checks["closed_loop"]["settings"]] == [
         ("cttcttc", 24),
         ("cttcttcttc", 24),

@@ -226,13 +226,6 @@ HANDOVER_LANES = {
     "down_1.5": (0.0, -1.5),
 }
 
-OUTER_HANDOVER_BREACH = (
-    "finding: on the outer 1.5 m lane of an R = 5 m torus the straight braking backup cannot keep a UAV "
-    "handed over at v_max inside under a full-thrust nominal: the body leaves the route in step 2, the "
-    "centre breaches in step 3 (statuses relaxed, backup_emergency; the shipped int8 policy breaches "
-    "there too); a steering backup would be needed"
-)
-
 
 def _handover(major: float, lane: str) -> CorridorEnv:
     dx, dy = HANDOVER_LANES[lane]
@@ -246,7 +239,6 @@ def _handover_scenario(major: float, lane: str) -> NamedScenario:
         f"1 cm before the end plane, on the {lane} lane",
         lambda: _handover(major, lane),
         steps=40,
-        known_failure=OUTER_HANDOVER_BREACH if (major, lane) == (5.0, "outer_1.5") else None,
     )
 
 

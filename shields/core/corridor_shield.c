@@ -18,6 +18,7 @@
 #define ROUTE_LOOKAHEAD 4    /* corridors of the inside-route test: the current one and three after it */
 #define HANDOVER_LOOKAHEAD 3 /* the simulator's corridors: the current one and two after it, for its breach test
                                 and its hand-over (end planes passed in a step); the braking path's window */
+#define ESCAPE_TURN_SHARE 0.7 /* of a_max: the turning backup least_harm also judges escapes with */
 #define SENSED_BUCKETS 128 /* bound_sensed's buckets of sensed objects by key, */
 #define SENSED_BUCKET 0.1  /* each this wide (m) */
 
@@ -1277,8 +1278,9 @@ static int law_corridor(const cs_shield *shield, const cs_route *route, const do
     return -1;
 }
 
-void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[3], const double vel[3],
-               double accel[3]) {
+/* cs_backup turning at most `share` of a_max along a torus (cs_backup: the settings' backup_turn_share). */
+static void backup_turning(const cs_shield *shield, const cs_route *route, const double *pos, const double *vel,
+                           double share, double *accel) {
     const cs_settings *st = &shield->settings;
     double speed = sqrt(dot(vel, vel)), dt = st->dt, a_max = st->a_max, u[3], bend[3] = {0.0, 0.0, 0.0};
     if (!(speed > 0.0)) {
@@ -1287,7 +1289,7 @@ void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[
     }
     for (int j = 0; j < 3; j++) u[j] = vel[j] / speed;
     double turn = 0.0; /* m/s^2 along bend, perpendicular to v, toward the ring axis */
-    int k = st->backup_turn_share > 0.0 ? law_corridor(shield, route, pos) : -1;
+    int k = share > 0.0 ? law_corridor(shield, route, pos) : -1;
     if (k >= 0 && route->corridors[k].kind == CS_TORUS) {
         const cs_corridor *c = &route->corridors[k];
         double q[3], inward_local[3], inward[3];
@@ -1304,7 +1306,7 @@ void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[
             if (norm > 1e-6) {
                 for (int j = 0; j < 3; j++) bend[j] /= norm;
                 turn = speed * speed / rho;
-                if (turn > st->backup_turn_share * a_max) turn = st->backup_turn_share * a_max;
+                if (turn > share * a_max) turn = share * a_max;
             }
         }
     }
@@ -1316,6 +1318,11 @@ void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[
     for (int j = 0; j < 3; j++) accel[j] = -brake * u[j] + turn * bend[j];
 }
 
+void cs_backup(const cs_shield *shield, const cs_route *route, const double pos[3], const double vel[3],
+               double accel[3]) {
+    backup_turning(shield, route, pos, vel, shield->settings.backup_turn_share, accel);
+}
+
 /* One UAV's path: the commanded step, then cs_backup to rest (state k at the start of step k; after the
    last step the UAV rests at p[steps]). */
 typedef struct {
@@ -1323,15 +1330,16 @@ typedef struct {
     double p[MAX_BACKUP_STEPS + 1][3], v[MAX_BACKUP_STEPS + 1][3], a[MAX_BACKUP_STEPS][3];
 } backup_path;
 
-/* 1 with the path filled, 0 when the backup is not at rest after MAX_BACKUP_STEPS steps. */
-static int path_of(const cs_shield *shield, const cs_route *route, const double *pos, const double *vel,
-                   const double *first, backup_path *path) {
+/* The path with backups turning at most `share` of a_max (backup_turning): 1 with the path filled, 0 when
+   it is not at rest after MAX_BACKUP_STEPS steps. */
+static int path_turning(const cs_shield *shield, const cs_route *route, const double *pos, const double *vel,
+                        const double *first, double share, backup_path *path) {
     double dt = shield->settings.dt;
     memcpy(path->p[0], pos, 3 * sizeof(double));
     memcpy(path->v[0], vel, 3 * sizeof(double));
     memcpy(path->a[0], first, 3 * sizeof(double));
     for (int k = 0; k < MAX_BACKUP_STEPS; k++) {
-        if (k > 0) cs_backup(shield, route, path->p[k], path->v[k], path->a[k]);
+        if (k > 0) backup_turning(shield, route, path->p[k], path->v[k], share, path->a[k]);
         for (int j = 0; j < 3; j++) {
             path->p[k + 1][j] = path->p[k][j] + path->v[k][j] * dt + 0.5 * path->a[k][j] * dt * dt;
             path->v[k + 1][j] = path->v[k][j] + path->a[k][j] * dt;
@@ -1342,6 +1350,12 @@ static int path_of(const cs_shield *shield, const cs_route *route, const double 
         }
     }
     return 0;
+}
+
+/* path_turning with the settings' backup (cs_backup). */
+static int path_of(const cs_shield *shield, const cs_route *route, const double *pos, const double *vel,
+                   const double *first, backup_path *path) {
+    return path_turning(shield, route, pos, vel, first, shield->settings.backup_turn_share, path);
 }
 
 /* Start of step k of a path (beyond its last step: at rest at its end). */
@@ -1949,18 +1963,18 @@ static double wall_or_final(const cs_route *route, int corridor, const double *x
    non-cooperative ones over two steps at constant velocity, cooperative UAVs along their committed step
    and backup), harm[1] how much deeper than now the body goes through the wall (in-step), harm[2] that
    distance minus D, harm[3] the smallest wall_or_final minus the body radius and wall margin from the next
-   position on (8 samples a step).  All -INFINITY for a path whose backup (or a cooperative UAV's) does not
-   come to rest.  Once harm[0] is sure to fall more than 1e-9 below give_up, it returns with that harm[0]
+   position on (8 samples a step), the path's backups turning at most `share` of a_max (backup_turning).
+   All -INFINITY for a path whose backup (or a cooperative UAV's) does not come to rest.  Once harm[0] is sure to fall more than 1e-9 below give_up, it returns with that harm[0]
    and the rest -INFINITY: least_harm keeps only a candidate whose harm[0] is not below the best's. */
 static void harm_of(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
-                    const double *vel, const double *a, const sensed_set *sensed, double wall_now, double give_up,
-                    double harm[4]) {
+                    const double *vel, const double *a, double share, const sensed_set *sensed, double wall_now,
+                    double give_up, double harm[4]) {
     const cs_objects *objects = sensed->objects;
     const cs_settings *st = &shield->settings;
     double dt = st->dt, d = shield->row_distance;
     backup_path mine;
     harm[0] = harm[1] = harm[2] = harm[3] = -INFINITY;
-    if (!path_of(shield, route, pos, vel, a, &mine) || sensed->stuck) return;
+    if (!path_turning(shield, route, pos, vel, a, share, &mine) || sensed->stuck) return;
     /* Only distances below max(D, 2 body radii) matter (the measures are clipped at 0): an object whose
        every chord test keeps at least the smaller of that and the least yet is skipped. */
     double enough = larger(d, 2.0 * st->body_radius), least = INFINITY;
@@ -2036,28 +2050,34 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
         if (harm[q] > 0.0) harm[q] = 0.0;
 }
 
-/* Outside the safe set with no path that passes: of the flown nominal, cs_recovery's command, the backup
-   and the a_max ball's polytope directions (each as the dynamics fly it; cs_recovery's first with
+/* Outside the safe set with no path that passes: of the flown nominal, cs_recovery's command, the backup,
+   the backup turning up to ESCAPE_TURN_SHARE and the a_max ball's polytope directions (each as the dynamics fly it; cs_recovery's first with
    recovery_first), the one whose path (harm_of, each measure clipped at 0, compared in this order) comes
    least deep into a collision (centres nearer than two body radii), then takes the body least deeper
    through the wall than it is now (in-step), then keeps sensed objects clear best (up to D), then the wall
-   (up to the clearance); ties go to the earlier candidate.
+   (up to the clearance); ties go to the earlier candidate.  Each candidate's path is judged with the
+   settings' backup after its step and, when that turns less, with a backup turning up to ESCAPE_TURN_SHARE
+   of a_max along a torus, the better of the two counting: straight braking alone cannot keep a UAV
+   handed over at v_max onto the outer lane of a tight torus inside, a command toward the ring axis now
+   and then can, and each later call chooses again.
    Sets accel, flown and outcome (CS_BRAKING_UNSAFE when it is the backup, else CS_RECOVERING). */
 static void least_harm(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
                        const double *vel, const double *a_nom, const sensed_set *sensed, int recovery_first,
                        cs_result *result) {
     const cs_settings *st = &shield->settings;
-    double candidates[29][3];
+    double candidates[30][3];
     int n = 0, backup_index;
     if (recovery_first && cs_recovery(shield, route, corridor, pos, vel, candidates[n]) == CS_OK) n++;
     if (all_finite(a_nom, 3)) memcpy(candidates[n++], a_nom, 3 * sizeof(double));
     if (!recovery_first && cs_recovery(shield, route, corridor, pos, vel, candidates[n]) == CS_OK) n++;
     backup_index = n;
     cs_backup(shield, route, pos, vel, candidates[n++]);
+    if (st->backup_turn_share < ESCAPE_TURN_SHARE)
+        backup_turning(shield, route, pos, vel, ESCAPE_TURN_SHARE, candidates[n++]);
     for (int i = 0; i < shield->n_accel; i++, n++)
         for (int j = 0; j < 3; j++) candidates[n][j] = st->a_max * shield->accel_normals[i][j];
     int best = backup_index;
-    double least[4] = {-INFINITY, -INFINITY, -INFINITY, -INFINITY}, flown[29][3];
+    double least[4] = {-INFINITY, -INFINITY, -INFINITY, -INFINITY}, flown[30][3];
     double wall_now = wall_or_final(route, corridor, pos); /* (the same for every candidate) */
     for (int i = 0; i < n; i++) {
         /* the command within the a_max ball, and the step the dynamics fly for it (that step can exceed
@@ -2065,13 +2085,16 @@ static void least_harm(const cs_shield *shield, const cs_route *route, int corri
         double norm = sqrt(dot(candidates[i], candidates[i])), scale = norm > st->a_max ? st->a_max / norm : 1.0;
         for (int j = 0; j < 3; j++) candidates[i][j] *= scale;
         flown_step(st, vel, candidates[i], flown[i]);
-        double harm[4];
-        harm_of(shield, route, corridor, pos, vel, flown[i], sensed, wall_now, least[0], harm);
-        int q = 0;
-        while (q < 3 && fabs(harm[q] - least[q]) <= 1e-9) q++; /* the first measure that differs */
-        if (harm[q] > least[q] + 1e-9) {
-            best = i;
-            memcpy(least, harm, sizeof(least));
+        double shares[2] = {st->backup_turn_share, ESCAPE_TURN_SHARE};
+        for (int s = 0; s < (st->backup_turn_share < ESCAPE_TURN_SHARE ? 2 : 1); s++) {
+            double harm[4];
+            harm_of(shield, route, corridor, pos, vel, flown[i], shares[s], sensed, wall_now, least[0], harm);
+            int q = 0;
+            while (q < 3 && fabs(harm[q] - least[q]) <= 1e-9) q++; /* the first measure that differs */
+            if (harm[q] > least[q] + 1e-9) {
+                best = i;
+                memcpy(least, harm, sizeof(least));
+            }
         }
     }
     memcpy(result->accel, candidates[best], 3 * sizeof(double));

@@ -85,8 +85,8 @@ def fly_handover(major: float, lane: str):
 def test_handover_onto_a_torus_at_v_max_keeps_the_body_inside(major, lane, request):
     """A UAV handed over from a cylinder onto an R = 5 m or R = 10 m quarter torus at v_max along the
     tangent, on each lane (0, +-0.75, +-1.5 m in the ring plane and out of it), under a full-thrust
-    nominal.  Expected: neither the centre nor the body ever leaves the route.  The R = 5 m outer 1.5 m
-    lane is the shipped set's known failure (strict xfail: it must keep failing until fixed)."""
+    nominal.  Expected: neither the centre nor the body ever leaves the route (a scenario marked as a
+    known failure is a strict xfail: it must keep failing until fixed)."""
     known = named_scenario(f"handover_R{major:g}_{lane}").known_failure
     if known is not None:
         request.applymarker(pytest.mark.xfail(strict=True, reason=known))
@@ -96,8 +96,8 @@ def test_handover_onto_a_torus_at_v_max_keeps_the_body_inside(major, lane, reque
     )
 
 
-def test_only_the_outer_lane_of_the_tightest_torus_is_a_known_failure():
-    assert [s.name for s in SCENARIOS if s.known_failure] == ["handover_R5_outer_1.5"]
+def test_no_named_scenario_is_a_known_failure():
+    assert [s.name for s in SCENARIOS if s.known_failure] == []
 
 
 # --------------------------------------------------------------------------- c. head-on
