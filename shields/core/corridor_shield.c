@@ -2019,7 +2019,7 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
                 q1[j] = v0[j] - v1[j];
                 q2[j] = a0[j] - a1[j];
             }
-            double gap = quadratic_distance_below(q0, q1, q2, dt, PATH_CHORDS, 
+            double gap = quadratic_distance_below(q0, q1, q2, dt, PATH_CHORDS,
                                                   sensed->shortcuts ? (least < enough ? least : enough) : INFINITY);
             if (gap < least) least = gap;
         }
