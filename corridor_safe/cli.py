@@ -36,7 +36,7 @@ from corridor_safe.core.io import write_json_atomic
 from corridor_safe.core.metrics import format_table
 from corridor_safe.export.ship import training_report
 from corridor_safe.runtime.bench import bench_act, bench_shield, bench_sim, cpu_name, machine_speed
-from corridor_safe.runtime.controllers import controller_factory, is_controller_name
+from corridor_safe.runtime.controllers import controller_factory, is_controller_name, load_named_actor
 from corridor_safe.runtime.distributed import RayPool, add_distributed_args, pool_from_args
 from corridor_safe.runtime.evaluation import BatchStore, SafePolicyController, evaluate_setting
 from corridor_safe.runtime.flightlog import (
@@ -102,9 +102,7 @@ def load_onnx_actor(name: str, argument: str = "--controller") -> OnnxActor:
     """The shipped int8 actor (``default``) or an ONNX file; a file that cannot be used is a CLI error
     naming ``argument``."""
     try:
-        if name == "default":
-            return SafePolicy.default(shield=None).actor
-        return OnnxActor(name)
+        return load_named_actor(name)
     except PolicyUnavailableError as exc:
         raise CliError(f"argument {argument}: {exc}") from None
 

@@ -21,7 +21,7 @@ from corridor_safe.core.controllers import (
 from .onnx_actor import OnnxActor
 from .shipped import load_shipped_actor
 
-__all__ = ["BUILT_IN_CONTROLLERS", "is_controller_name", "controller_factory"]
+__all__ = ["BUILT_IN_CONTROLLERS", "is_controller_name", "load_named_actor", "controller_factory"]
 
 BUILT_IN_CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 
@@ -29,6 +29,12 @@ BUILT_IN_CONTROLLERS = ("scripted", "random", "full-thrust", "default")
 def is_controller_name(name: str) -> bool:
     """A built-in controller's name or an ONNX file's (by its suffix)."""
     return name in BUILT_IN_CONTROLLERS or name.lower().endswith(".onnx")
+
+
+def load_named_actor(name: str) -> OnnxActor:
+    """The shipped int8 actor for ``default``, else the ONNX file ``name`` (PolicyFileError or
+    PolicyUnavailableError for a file that cannot be flown)."""
+    return load_shipped_actor() if name == "default" else OnnxActor(name)
 
 
 def controller_factory(name: str, seed: int = 0) -> Callable[..., Callable]:
@@ -44,7 +50,7 @@ def controller_factory(name: str, seed: int = 0) -> Callable[..., Callable]:
     if name == "random":
         return lambda seed=seed: RandomController(seed=seed)
     if is_controller_name(name):
-        actor = load_shipped_actor() if name == "default" else OnnxActor(name)
+        actor = load_named_actor(name)
         return lambda seed=seed: LearnedController(actor.action_mean_batch, one_at_a_time=True)
     names = ", ".join(BUILT_IN_CONTROLLERS)
     raise ValueError(f"controller must be one of {names} or an .onnx file, got {name!r}")

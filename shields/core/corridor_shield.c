@@ -1688,6 +1688,12 @@ static double path_floor(const backup_path *path, const double *x, double dt) {
     return least;
 }
 
+/* The bucket of a key: 0 below 0 m, then SENSED_BUCKET m wide from 0, the last one open above. */
+static int bucket_of(double key) {
+    double b = key < 0.0 ? 0.0 : 1.0 + floor(key / SENSED_BUCKET);
+    return b < SENSED_BUCKETS - 1 ? (int)b : SENSED_BUCKETS - 1;
+}
+
 /* The sensed_set of `objects` around pos in the arena (its arrays NULL when the arena is too small). */
 static sensed_set bound_sensed(const cs_shield *shield, const cs_route *route, const double *pos,
                                const cs_objects *objects, arena *a) {
@@ -1721,13 +1727,11 @@ static sensed_set bound_sensed(const cs_shield *shield, const cs_route *route, c
         } else {
             key[o] = sqrt(dot(gap, gap));
         }
-        double b = key[o] < 0.0 ? 0.0 : 1.0 + floor(key[o] / SENSED_BUCKET);
-        start[b < SENSED_BUCKETS - 1 ? (int)b + 1 : SENSED_BUCKETS]++; /* (counts, shifted by one) */
+        start[bucket_of(key[o]) + 1]++; /* (counts, shifted by one) */
     }
     for (int b = 0; b < SENSED_BUCKETS; b++) start[b + 1] += start[b];
     for (int o = 0; o < n; o++) { /* start[b]: the next free position of bucket b */
-        double b = key[o] < 0.0 ? 0.0 : 1.0 + floor(key[o] / SENSED_BUCKET);
-        int bucket = b < SENSED_BUCKETS - 1 ? (int)b : SENSED_BUCKETS - 1, at = start[bucket]++;
+        int bucket = bucket_of(key[o]), at = start[bucket]++;
         order[at] = o;
         edge[at] = bucket == 0 ? -INFINITY : (bucket - 1) * SENSED_BUCKET;
     }
@@ -1964,8 +1968,9 @@ static double wall_or_final(const cs_route *route, int corridor, const double *x
    and backup), harm[1] how much deeper than now the body goes through the wall (in-step), harm[2] that
    distance minus D, harm[3] the smallest wall_or_final minus the body radius and wall margin from the next
    position on (8 samples a step), the path's backups turning at most `share` of a_max (backup_turning).
-   All -INFINITY for a path whose backup (or a cooperative UAV's) does not come to rest.  Once harm[0] is sure to fall more than 1e-9 below give_up, it returns with that harm[0]
-   and the rest -INFINITY: least_harm keeps only a candidate whose harm[0] is not below the best's. */
+   All -INFINITY for a path whose backup (or a cooperative UAV's) does not come to rest.  Once harm[0] is
+   sure to fall more than 1e-9 below give_up, it returns with that harm[0] and the rest -INFINITY:
+   least_harm keeps only a candidate whose harm[0] is not below the best's. */
 static void harm_of(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
                     const double *vel, const double *a, double share, const sensed_set *sensed, double wall_now,
                     double give_up, double harm[4]) {
@@ -1988,20 +1993,18 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
         const double *op = objects->pos + 3 * o, *ov = objects->vel + 3 * o;
         backup_path theirs;
         int coop = objects->cooperative[o], mobile = objects->mobile[o] && !coop;
-        double their_reach = 0.0, their_accel = 0.0;
         if (sensed->key && sensed->key[o] - chord_slack(mine_reach, mine_accel + sensed->accel[o], dt) > limit)
             continue;
-        if (coop) {
-            if (!their_path(shield, route, objects, o, &theirs)) return;
-            their_reach = path_reach(&theirs, op, dt);
-            their_accel = path_accel(&theirs);
-        }
+        if (coop && !their_path(shield, route, objects, o, &theirs)) return;
         int steps = coop && theirs.steps > mine.steps ? theirs.steps : mine.steps;
         if (mobile && steps > 2) steps = 2;
-        if (mobile) their_reach = sqrt(dot(ov, ov)) * (steps + 1) * dt; /* followed over steps 0..steps */
-        if (sensed->shortcuts &&
-            chord_distance_floor(pos, mine_reach, mine_accel, op, their_reach, their_accel, dt) > limit)
-            continue;
+        if (!sensed->key && sensed->shortcuts) { /* without the index: the same skip by reach */
+            double their_reach = coop     ? path_reach(&theirs, op, dt)
+                                 : mobile ? sqrt(dot(ov, ov)) * (steps + 1) * dt /* followed over steps 0..steps */
+                                          : 0.0;
+            double their_accel = coop ? path_accel(&theirs) : 0.0;
+            if (chord_distance_floor(pos, mine_reach, mine_accel, op, their_reach, their_accel, dt) > limit) continue;
+        }
         for (int k = 0; k <= steps; k++) {
             double p0[3], v0[3], a0[3], p1[3], v1[3], a1[3], q0[3], q1[3], q2[3];
             step_start(&mine, k, p0, v0, a0);
@@ -2051,11 +2054,11 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
 }
 
 /* Outside the safe set with no path that passes: of the flown nominal, cs_recovery's command, the backup,
-   the backup turning up to ESCAPE_TURN_SHARE and the a_max ball's polytope directions (each as the dynamics fly it; cs_recovery's first with
-   recovery_first), the one whose path (harm_of, each measure clipped at 0, compared in this order) comes
-   least deep into a collision (centres nearer than two body radii), then takes the body least deeper
-   through the wall than it is now (in-step), then keeps sensed objects clear best (up to D), then the wall
-   (up to the clearance); ties go to the earlier candidate.  Each candidate's path is judged with the
+   the backup turning up to ESCAPE_TURN_SHARE and the a_max ball's polytope directions (each as the
+   dynamics fly it; cs_recovery's first with recovery_first), the one whose path (harm_of, each measure
+   clipped at 0, compared in this order) comes least deep into a collision (centres nearer than two body
+   radii), then takes the body least deeper through the wall than it is now (in-step), then keeps sensed
+   objects clear best (up to D), then the wall (up to the clearance); ties go to the earlier candidate.  Each candidate's path is judged with the
    settings' backup after its step and, when that turns less, with a backup turning up to ESCAPE_TURN_SHARE
    of a_max along a torus, the better of the two counting: straight braking alone cannot keep a UAV
    handed over at v_max onto the outer lane of a tight torus inside, a command toward the ring axis now
