@@ -2054,15 +2054,15 @@ static void harm_of(const cs_shield *shield, const cs_route *route, int corridor
 }
 
 /* Outside the safe set with no path that passes: of the flown nominal, cs_recovery's command, the backup,
-   the backup turning up to ESCAPE_TURN_SHARE and the a_max ball's polytope directions (each as the
-   dynamics fly it; cs_recovery's first with recovery_first), the one whose path (harm_of, each measure
-   clipped at 0, compared in this order) comes least deep into a collision (centres nearer than two body
-   radii), then takes the body least deeper through the wall than it is now (in-step), then keeps sensed
-   objects clear best (up to D), then the wall (up to the clearance); ties go to the earlier candidate.
-   Each candidate's path is judged with the settings' backup after its step and, when that turns less,
-   with a backup turning up to ESCAPE_TURN_SHARE of a_max along a torus, the better of the two counting: straight braking alone cannot keep a UAV
-   handed over at v_max onto the outer lane of a tight torus inside, a command toward the ring axis now
-   and then can, and each later call chooses again.
+   the backup turning up to ESCAPE_TURN_SHARE and the a_max ball's polytope directions (each as the dynamics
+   fly it; cs_recovery's first with recovery_first), the one whose path (harm_of, each measure clipped at 0,
+   compared in this order) comes least deep into a collision (centres nearer than two body radii), then
+   takes the body least deeper through the wall than it is now (in-step), then keeps sensed objects clear
+   best (up to D), then the wall (up to the clearance); ties go to the earlier candidate. Each candidate's
+   path is judged with the settings' backup after its step and, when that turns less, with a backup turning
+   up to ESCAPE_TURN_SHARE of a_max along a torus, the better of the two counting: straight braking alone
+   cannot keep a UAV handed over at v_max onto the outer lane of a tight torus inside, a command toward the
+   ring axis now and then can, and each later call chooses again.
    Sets accel, flown and outcome (CS_BRAKING_UNSAFE when it is the backup, else CS_RECOVERING). */
 static void least_harm(const cs_shield *shield, const cs_route *route, int corridor, const double *pos,
                        const double *vel, const double *a_nom, const sensed_set *sensed, int recovery_first,
